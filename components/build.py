@@ -1,0 +1,188 @@
+"""Build every SSMR FMU from the current sources into one folder, in one go.
+
+Each FMU bundles the shared packages `modelmath` (the math) and `fmukit` (wrapper support)
+under those single names, built from one source version for all FMUs. The build then patches
+each modelDescription.xml from the wrappers' `VARIABLES` tables (pythonfmu 0.7 writes none of
+this): `unit` attributes and <UnitDefinitions>, `initial` of outputs, explicit variability of
+Integer variables, <Outputs> with their real `dependencies`, <InitialUnknowns>, and the
+`version` attribute = the source version stamp (also written to resources/ssmr_source_version.txt),
+so a mix of FMUs built from different sources can be detected and refused.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+__all__ = ["COMPONENTS", "FMU_SCRIPTS", "source_version", "build_all", "fmu_source_version",
+           "project_version"]
+
+COMPONENTS = Path(__file__).resolve().parent
+FMU_SCRIPTS = {
+    "Plant": "ssmr_plant.py",
+    "KinematicPlant": "ssmr_kinematic_plant.py",
+    "Drive": "ssmr_drive.py",
+    "Reference": "ssmr_reference.py",
+    "KinematicController": "ssmr_kinematic_controller.py",
+    "DynamicController": "ssmr_dynamic_controller.py",
+    "MotorController": "ssmr_motor_controller.py",
+}
+_PACKAGES = ("modelmath", "fmukit")
+_UNIT_BASE = {  # SI base-unit exponents of each unit used (FMI 2.0 <BaseUnit>)
+    "m": dict(m=1), "m/s": dict(m=1, s=-1), "m/s2": dict(m=1, s=-2), "rad": dict(rad=1),
+    "rad/s": dict(rad=1, s=-1), "rad/s2": dict(rad=1, s=-2), "s": dict(s=1), "1/s": dict(s=-1),
+    "s/m": dict(s=1, m=-1), "kg": dict(kg=1), "kg.m2": dict(kg=1, m=2),
+    "N.m": dict(kg=1, m=2, s=-2), "V": dict(kg=1, m=2, s=-3, A=-1), "A": dict(A=1),
+    "H": dict(kg=1, m=2, s=-2, A=-2), "Ohm": dict(kg=1, m=2, s=-3, A=-2),
+    "V.s/rad": dict(kg=1, m=2, s=-2, A=-1, rad=-1), "N.m/A": dict(kg=1, m=2, s=-2, A=-1),
+    "1": {}, "N.m/s": dict(kg=1, m=2, s=-3),
+}
+
+
+def project_version() -> str:
+    """The package version from pyproject.toml (without importing an installed copy)."""
+    import tomllib
+    data = tomllib.loads((COMPONENTS.parent / "pyproject.toml").read_text())
+    return data["project"]["version"]
+
+
+def source_version() -> str:
+    """Version stamp of the FMU sources: project version + SHA-256 (12 hex) of every source file."""
+    digest = hashlib.sha256()
+    files = [COMPONENTS / s for s in sorted(FMU_SCRIPTS.values())] + [COMPONENTS / "build.py"]
+    for pkg in _PACKAGES:
+        files += sorted((COMPONENTS / pkg).rglob("*.py"))
+    for f in files:
+        digest.update(f.relative_to(COMPONENTS).as_posix().encode())
+        digest.update(f.read_bytes())
+    return f"{project_version()}+{digest.hexdigest()[:12]}"
+
+
+def fmu_source_version(fmu: Path) -> str | None:
+    """The source version stamped into a built FMU, or None when it has none."""
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return z.read(f"resources/{_stamp_name()}").decode().strip()
+    except (KeyError, zipfile.BadZipFile, FileNotFoundError):
+        return None
+
+
+def _stamp_name() -> str:
+    sys.path.insert(0, str(COMPONENTS))
+    try:
+        from fmukit import SOURCE_VERSION_FILE
+    finally:
+        sys.path.remove(str(COMPONENTS))
+    return SOURCE_VERSION_FILE
+
+
+def _model_class(model: str):
+    sys.path.insert(0, str(COMPONENTS))
+    try:
+        module = importlib.import_module(Path(FMU_SCRIPTS[model]).stem)
+        return getattr(module, model)
+    finally:
+        sys.path.remove(str(COMPONENTS))
+
+
+def _patch_description(xml: bytes, cls, version: str) -> bytes:
+    root = ET.fromstring(xml)
+    root.set("version", version)
+    spec = {v.name: v for v in cls.VARIABLES}
+    units = sorted({v.unit for v in cls.VARIABLES})
+    unknown = [u for u in units if u not in _UNIT_BASE]
+    if unknown:
+        raise ValueError(f"{cls.__name__}: units {unknown} have no base-unit definition in build.py")
+    model_vars = root.find("ModelVariables")
+    index = {}
+    for i, sv in enumerate(model_vars.findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        index[name] = i
+        v = spec[name]
+        typed = sv[0]
+        if v.kind == "Real":
+            typed.set("unit", v.unit)
+        if v.min is not None:
+            typed.set("min", repr(v.min))
+        if v.max is not None:
+            typed.set("max", repr(v.max))
+        if v.causality == "output":
+            sv.set("initial", "calculated")
+            typed.attrib.pop("start", None)
+        if v.kind == "Integer":
+            sv.set("variability", "fixed" if v.causality == "parameter" else "discrete")
+    # FMI 2.0 element order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, ...
+    unit_defs = ET.Element("UnitDefinitions")
+    for u in units:
+        unit = ET.SubElement(unit_defs, "Unit", name=u)
+        base = _UNIT_BASE[u]
+        if base:
+            ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in base.items()})
+    old = root.find("UnitDefinitions")
+    if old is not None:
+        root.remove(old)
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = [v for v in cls.VARIABLES if v.causality == "output"]
+    if outputs:
+        out_node = ET.SubElement(structure, "Outputs")
+        for v in outputs:
+            deps = " ".join(str(index[d]) for d in v.depends)
+            kinds = " ".join("dependent" for _ in v.depends)
+            attrs = {"index": str(index[v.name]), "dependencies": deps}
+            if v.depends:
+                attrs["dependenciesKind"] = kinds
+            ET.SubElement(out_node, "Unknown", attrs)
+        init_node = ET.SubElement(structure, "InitialUnknowns")
+        for v in outputs:
+            ET.SubElement(init_node, "Unknown", {"index": str(index[v.name])})
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def build_all(dest: Path | str | None = None, models: list[str] | None = None) -> list[Path]:
+    """Build the FMUs (all seven by default) into `dest` (default: <project>/fmus).
+
+    Returns the paths of the FMUs written. Existing FMUs of the same names are replaced
+    atomically (written to a temporary file, then renamed).
+    """
+    from pythonfmu import FmuBuilder
+
+    dest = Path(dest) if dest is not None else COMPONENTS.parent / "fmus"
+    dest.mkdir(parents=True, exist_ok=True)
+    version = source_version()
+    stamp = _stamp_name()
+    written = []
+    with tempfile.TemporaryDirectory(prefix="ssmr_build_") as tmp:
+        tmp = Path(tmp)
+        for model in models or list(FMU_SCRIPTS):
+            script = COMPONENTS / FMU_SCRIPTS[model]
+            cls = _model_class(model)
+            raw = Path(FmuBuilder.build_FMU(script, dest=tmp / f"{model}.raw.fmu",
+                                            project_files=[COMPONENTS / p for p in _PACKAGES]))
+            final_tmp = dest / f".{model}.fmu.tmp"
+            with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(final_tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+                for item in zin.infolist():
+                    if "__pycache__" in item.filename:
+                        continue
+                    data = zin.read(item.filename)
+                    if item.filename == "modelDescription.xml":
+                        data = _patch_description(data, cls, version)
+                    zout.writestr(item, data)
+                zout.writestr(f"resources/{stamp}", version + "\n")
+            target = dest / f"{model}.fmu"
+            final_tmp.replace(target)
+            written.append(target)
+    return written
+
+
+if __name__ == "__main__":  # pragma: no cover - manual use: python components/build.py [DEST]
+    for path in build_all(sys.argv[1] if len(sys.argv) > 1 else None, sys.argv[2:] or None):
+        print(path)

@@ -1,0 +1,157 @@
+"""Base class of the SSMR FMU wrappers."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+__all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]
+
+SOURCE_VERSION_FILE = "ssmr_source_version.txt"
+"""File in the FMU resources holding the source version stamp written by the build step."""
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI variable: name, causality ("parameter" | "input" | "output"), start, unit,
+    description; `kind` "Real" or "Integer"; `depends` lists the inputs an output depends on
+    directly (empty = none, i.e. no direct feedthrough)."""
+
+    name: str
+    causality: str
+    start: float
+    unit: str
+    description: str
+    kind: str = "Real"
+    depends: tuple[str, ...] = ()
+    min: float | None = None
+    max: float | None = None
+
+
+_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
+              "output": Fmi2Causality.output}
+
+
+class ModelSlave(Fmi2Slave):
+    """Common behaviour of the SSMR FMUs; subclasses define VARIABLES and the hooks.
+
+    Hooks: `initialize()` (read parameters, may raise modelmath.params.ParameterError),
+    `evaluate()` (compute outputs from inputs and state at the current time; called lazily
+    when an output is read after an input changed), and `advance(t, h)` (integrate the state
+    over [t, t + h] with inputs held).
+    """
+
+    VARIABLES: tuple[Var, ...] = ()
+    DESCRIPTION = ""
+    DEFAULT_EXPERIMENT = (0.0, 10.0, 0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.description = self.DESCRIPTION
+        self.author = "ssmr-cosim"
+        self.default_experiment = DefaultExperiment(start_time=self.DEFAULT_EXPERIMENT[0],
+                                                    stop_time=self.DEFAULT_EXPERIMENT[1],
+                                                    step_size=self.DEFAULT_EXPERIMENT[2])
+        self._time = 0.0
+        self._dirty = True
+        self._failed: str | None = None
+        self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
+        for v in self.VARIABLES:
+            setattr(self, v.name, v.start)
+            self.register_variable(self._make(v))
+
+    # -- variable registration -------------------------------------------------------------
+    def _make(self, v: Var):
+        cls = Real if v.kind == "Real" else Integer
+        kwargs = dict(causality=_CAUSALITY[v.causality], description=f"[{v.unit}] {v.description}")
+        if v.causality == "parameter":
+            kwargs.update(variability=Fmi2Variability.fixed, start=v.start, initial=Fmi2Initial.exact)
+        elif v.causality == "input":
+            kwargs.update(variability=Fmi2Variability.continuous if v.kind == "Real"
+                          else Fmi2Variability.discrete, start=v.start)
+            kwargs["setter"] = self._input_setter(v.name)
+        else:
+            kwargs.update(variability=Fmi2Variability.continuous if v.kind == "Real"
+                          else Fmi2Variability.discrete)
+            kwargs["getter"] = self._output_getter(v.name)
+        return cls(v.name, **kwargs)
+
+    def _input_setter(self, name: str) -> Callable:
+        def setter(value):
+            setattr(self, name, value)
+            self._dirty = True
+        return setter
+
+    def _output_getter(self, name: str) -> Callable:
+        def getter():
+            if self._dirty:
+                self._evaluate_guarded()
+            return getattr(self, name)
+        return getter
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._time = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self.initialize()
+        except Exception as exc:  # logged for the importer, then reported (pythonfmu: fmi2Fatal)
+            self.log(f"{self.instance_name}: initialization rejected: {exc}", Fmi2Status.error)
+            raise
+        self._dirty = True
+
+    def do_step(self, current_time, step_size):
+        if self._failed:
+            self.log(self._failed, Fmi2Status.error)
+            return False
+        bad = self._bad_input()
+        if bad:
+            self._failed = (f"{self.instance_name}: input {bad} = {getattr(self, bad)!r} at "
+                            f"t = {current_time:.9g} s is not finite; inputs must be finite numbers")
+            self.log(self._failed, Fmi2Status.error)
+            return False
+        if not (step_size > 0.0 and math.isfinite(step_size)):
+            self.log(f"{self.instance_name}: communication step {step_size!r} must be > 0", Fmi2Status.error)
+            return False
+        try:
+            if self._dirty:
+                self.evaluate()
+            self.advance(float(current_time), float(step_size))
+            self._time = float(current_time) + float(step_size)
+            self._dirty = True
+        except Exception as exc:  # keep the process alive: discard, with the cause logged
+            self._failed = f"{self.instance_name}: step at t = {current_time:.9g} s failed: {exc!r}"
+            self.log(self._failed, Fmi2Status.error)
+            return False
+        return True
+
+    def _bad_input(self) -> str | None:
+        for name in self._inputs:
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                return name
+        return None
+
+    def _evaluate_guarded(self) -> None:
+        if self._bad_input():
+            return          # rejected at the next doStep, which names the input
+        try:
+            self.evaluate()
+            self._dirty = False
+        except Exception as exc:
+            self._failed = f"{self.instance_name}: output evaluation at t = {self._time:.9g} s failed: {exc!r}"
+
+    # -- hooks ------------------------------------------------------------------------------
+    def initialize(self) -> None:
+        """Read and validate parameters; set the initial state."""
+
+    def evaluate(self) -> None:
+        """Compute outputs from the current inputs and state."""
+
+    def advance(self, t: float, h: float) -> None:
+        """Integrate the state over [t, t + h] with the inputs held."""

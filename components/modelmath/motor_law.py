@@ -1,0 +1,42 @@
+"""Motor-level control law (136)-(145), with the factor-2 correction of NOTES.md."""
+from __future__ import annotations
+
+import math
+
+from .params import DriveParams
+
+__all__ = ["voltage_law", "zoh_gain"]
+
+
+def zoh_gain(h: float, p: DriveParams) -> float:
+    """Gain that replaces L_a in (145) for a voltage held over a step h (exact ZOH equivalent).
+
+    With u held, (59) gives tau(h) - tau(0) = 2 k_i n (1 - e^{-h/T_e}) (i_ss - i_0), T_e = L_a/R_a.
+    Asking for the increment h (tau_d_dot + k4 tau_tilde + B^T u_tilde) that (144) prescribes
+    gives the gain R_a h / (1 - e^{-h/T_e}), which tends to L_a as h -> 0. Departure from the
+    paper: (145) is a continuous-time law; applied through a ZOH at steps h >> T_e it would
+    deliver only T_e/h of the prescribed torque rate (see docs/equations.md).
+    """
+    if h <= 0.0:
+        return p.L_a
+    x = h * p.R_a / p.L_a
+    return p.R_a * h / (-math.expm1(-x))
+
+
+def voltage_law(tau_d_dot: tuple[float, float], tau_tilde: tuple[float, float],
+                coupling: tuple[float, float], i_a: tuple[float, float],
+                omega_w: tuple[float, float], p: DriveParams, k4: float, gain_L: float
+                ) -> tuple[float, float]:
+    """(145) corrected: u_va = gain_L (k_i n)^-1 (tau_d_dot + k4 tau_tilde + B^T u_tilde)
+    + 2 R_a i_a + 2 k_e n omega_w, per side (L, R).
+
+    The paper's (145) drops the factor 2 of (137) on the last two terms (NOTES.md); this is
+    the law that makes (144) hold. `coupling` is B_bar_bar^T u_tilde from the dynamic level;
+    `gain_L` is L_a (continuous) or zoh_gain(h) (sampled).
+    """
+    kin = p.k_i * p.n
+    out = []
+    for s in range(2):
+        out.append(gain_L / kin * (tau_d_dot[s] + k4 * tau_tilde[s] + coupling[s])
+                   + 2.0 * p.R_a * i_a[s] + 2.0 * p.k_e * p.n * omega_w[s])
+    return out[0], out[1]
