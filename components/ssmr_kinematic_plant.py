@@ -15,6 +15,7 @@ class KinematicPlant(ModelSlave):
 
     The pose is integrated exactly for eta held over the step (circular arc about the ICR
     at x0), so results do not depend on the communication step beyond the input hold.
+    Outputs depend on no input (v_y is the lateral velocity of the last step).
     """
 
     DESCRIPTION = "SSMR kinematic plant q_dot = S(q) eta, (14) with (62)"
@@ -31,16 +32,17 @@ class KinematicPlant(ModelSlave):
         Var("X", O, 0.0, "m", "COM position X"),
         Var("Y", O, 0.0, "m", "COM position Y"),
         Var("theta", O, 0.0, "rad", "heading (not wrapped)"),
-        Var("v_y", O, 0.0, "m/s", "lateral velocity -x0 omega of (60)", depends=("omega",)),
+        Var("v_y", O, 0.0, "m/s", "lateral velocity -x0 omega of (60) over the last step"),
     )
 
     def initialize(self):
         check_x0("x0", self.x0, self.a, self.b)
         self._q = [float(self.X0), float(self.Y0), float(self.theta0)]
+        self._omega_applied = 0.0
 
     def evaluate(self):
         self.X, self.Y, self.theta = self._q
-        self.v_y = -self.x0 * self.omega
+        self.v_y = -self.x0 * self._omega_applied
 
     def advance(self, t, h):
         X, Y, th = self._q
@@ -54,3 +56,4 @@ class KinematicPlant(ModelSlave):
             dX, dY, _ = pose_rate(th + 0.5 * w * h, v, w, x0)
             X, Y = X + dX * h, Y + dY * h
         self._q = [X, Y, th1]
+        self._omega_applied = w

@@ -98,11 +98,18 @@ class ModelSlave(Fmi2Slave):
         self._time = float(start_time)
 
     def exit_initialization_mode(self):
+        """Validate parameters and set the initial state.
+
+        A rejected parameter is logged with status error here, and every doStep then returns
+        fmi2Discard with the same message. It is not raised: pythonfmu 0.7 turns any exception
+        of this callback into fmi2Fatal, after which fmi2FreeInstance releases Python objects a
+        second time and corrupts the importing interpreter (a crash at a later garbage collection).
+        """
         try:
             self.initialize()
-        except Exception as exc:  # logged for the importer, then reported (pythonfmu: fmi2Fatal)
-            self.log(f"{self.instance_name}: initialization rejected: {exc}", Fmi2Status.error)
-            raise
+        except Exception as exc:
+            self._failed = f"{self.instance_name}: initialization rejected: {exc}"
+            self.log(self._failed, Fmi2Status.error)
         self._dirty = True
 
     def do_step(self, current_time, step_size):
@@ -138,7 +145,7 @@ class ModelSlave(Fmi2Slave):
         return None
 
     def _evaluate_guarded(self) -> None:
-        if self._bad_input():
+        if self._failed or self._bad_input():
             return          # rejected at the next doStep, which names the input
         try:
             self.evaluate()

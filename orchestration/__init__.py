@@ -1,0 +1,1 @@
+"""Co-simulation orchestration: system, master, recording, comparison and CLI."""

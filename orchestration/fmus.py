@@ -1,0 +1,104 @@
+"""The SSMR FMUs of this project: where they are, whether they are fresh, and building them.
+
+Every FMU carries the source version stamp of the build (components/build.py). Before a run
+the orchestrator checks that every FMU it loads is present and carries the stamp of the
+current sources; missing or stale FMUs are rebuilt (all together, so they stay consistent),
+or, when building is not allowed, the run is refused with the names of the stale FMUs.
+"""
+from __future__ import annotations
+
+import importlib.util
+import logging
+import zipfile
+from functools import lru_cache
+from pathlib import Path
+from types import ModuleType
+
+from .errors import ConfigError
+
+__all__ = ["PROJECT_ROOT", "COMPONENTS_DIR", "DEFAULT_FMU_DIR", "MODELS", "build_module",
+           "fmu_stamp", "ensure_fmus", "build_fmus"]
+
+logger = logging.getLogger(__name__)
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+COMPONENTS_DIR = PROJECT_ROOT / "components"
+DEFAULT_FMU_DIR = PROJECT_ROOT / "fmus"
+MODELS = ("Plant", "KinematicPlant", "Drive", "Reference", "KinematicController",
+          "DynamicController", "MotorController")
+_STAMP = "resources/ssmr_source_version.txt"
+
+
+@lru_cache(maxsize=1)
+def build_module() -> ModuleType | None:
+    """components/build.py as a module, or None when the sources are not beside the package."""
+    path = COMPONENTS_DIR / "build.py"
+    if not path.exists():
+        return None
+    spec = importlib.util.spec_from_file_location("ssmr_components_build", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def fmu_stamp(fmu: Path) -> str | None:
+    """Source version stamped into a built FMU, or None if it has none (or is not a zip)."""
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return z.read(_STAMP).decode().strip()
+    except (KeyError, OSError, zipfile.BadZipFile):
+        return None
+
+
+def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
+    """Build all seven FMUs from the current sources into `fmu_dir` (default: <project>/fmus)."""
+    module = build_module()
+    if module is None:
+        raise ConfigError(f"cannot build FMUs: the sources {COMPONENTS_DIR} are not present "
+                          "(install the project from its repository with `pip install -e .`)")
+    return module.build_all(Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR)
+
+
+def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -> dict[str, Path]:
+    """Return {model: path} for `models`, building when missing or stale (if `build`).
+
+    Raises
+    ------
+    ConfigError
+        If an FMU is missing or stale and `build` is False, if the loaded FMUs were built
+        from different source versions, or if a model name is unknown.
+    """
+    fmu_dir = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
+    unknown = sorted(set(models) - set(MODELS))
+    if unknown:
+        raise ConfigError(f"unknown FMU model(s) {', '.join(unknown)}; valid: {', '.join(MODELS)}")
+    paths = {m: fmu_dir / f"{m}.fmu" for m in models}
+    module = build_module()
+    current = module.source_version() if module is not None else None
+
+    def problems() -> list[str]:
+        out = []
+        for m, p in paths.items():
+            stamp = fmu_stamp(p) if p.exists() else None
+            if not p.exists():
+                out.append(f"{m} (missing)")
+            elif stamp is None:
+                out.append(f"{m} (no source stamp)")
+            elif current is not None and stamp != current:
+                out.append(f"{m} (built from {stamp}, sources are {current})")
+        return out
+
+    bad = problems()
+    if bad and build and module is not None:
+        logger.info("building FMUs into %s: %s", fmu_dir, "; ".join(bad))
+        module.build_all(fmu_dir)
+        bad = problems()
+    if bad:
+        raise ConfigError(f"FMUs in {fmu_dir} are missing or stale: {'; '.join(bad)}; "
+                          "run `ssmr-cosim build`")
+    stamps = {m: fmu_stamp(p) for m, p in paths.items()}
+    if len(set(stamps.values())) > 1:
+        detail = ", ".join(f"{m}={s}" for m, s in stamps.items())
+        raise ConfigError(f"refusing a mix of FMUs built from different sources: {detail}; "
+                          "run `ssmr-cosim build`")
+    return paths

@@ -1,0 +1,116 @@
+"""Shared pytest fixtures."""
+
+from __future__ import annotations
+
+# ---------------------------------------------------------------------------------------------------------------
+# BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)
+# Small pythonfmu FMUs with known answers, built once per session from tests/fmu_sources/tfmu_*.py.
+# pythonfmu writes no `dependencies` and no units into modelDescription.xml; `patch_fmu` adds them.
+
+import xml.etree.ElementTree as ET
+import zipfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import pytest
+
+TFMU_SOURCES = Path(__file__).parent / "fmu_sources"
+TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer")
+
+
+def patch_fmu(
+    src: Path,
+    dest: Path,
+    dependencies: Mapping[str, tuple[str, ...]] | None = None,
+    units: Mapping[str, str] | None = None,
+) -> Path:
+    """Copy the FMU `src` to `dest`, declaring output dependencies and Real units in modelDescription.xml.
+
+    Parameters
+    ----------
+    src, dest : pathlib.Path
+        Built FMU and the patched copy to write.
+    dependencies : mapping of str to tuple of str, optional
+        Output name -> names of the inputs it depends on (an empty tuple: no direct feedthrough).
+    units : mapping of str to str, optional
+        Variable name -> unit; the units are also declared in ``<UnitDefinitions>``.
+    """
+    with zipfile.ZipFile(src) as zf:
+        entries = {name: zf.read(name) for name in zf.namelist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {sv.get("name"): i + 1 for i, sv in enumerate(variables)}
+    for name, unit in (units or {}).items():
+        sv = variables[index[name] - 1]
+        sv.find("Real").set("unit", unit)
+    if units:
+        definitions = ET.Element("UnitDefinitions")
+        for unit in sorted(set(units.values())):
+            ET.SubElement(definitions, "Unit", name=unit)
+        position = list(root).index(root.find("CoSimulation")) + 1
+        root.insert(position, definitions)
+    for unknown in root.find("ModelStructure").find("Outputs") if dependencies else ():
+        name = variables[int(unknown.get("index")) - 1].get("name")
+        if name in dependencies:
+            unknown.set("dependencies", " ".join(str(index[d]) for d in dependencies[name]))
+    entries["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return dest
+
+
+@pytest.fixture(scope="session")
+def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Built test FMUs by short name: integrator, gain, counter, failer (dependencies declared)."""
+    from pythonfmu import FmuBuilder
+
+    raw = tmp_path_factory.mktemp("tfmu_raw")
+    out = tmp_path_factory.mktemp("tfmu")
+    built = {}
+    for script in TFMU_SCRIPTS:
+        built[script.removeprefix("tfmu_")] = Path(FmuBuilder.build_FMU(TFMU_SOURCES / f"{script}.py", raw))
+    no_feedthrough = {"integrator": {"x": ()}, "counter": {o: () for o in ("count", "last_step", "last_time",
+                                                                            "u_seen", "odd", "n_seen")},
+                      "failer": {"y": ()}, "gain": {"y": ("u",)}}
+    return {
+        name: patch_fmu(path, out / path.name, dependencies=no_feedthrough[name])
+        for name, path in built.items()
+    }
+
+
+@pytest.fixture(scope="session")
+def tfmu_raw_gain(tfmu: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The gain FMU exactly as pythonfmu builds it (no `dependencies` attribute)."""
+    from pythonfmu import FmuBuilder
+
+    return Path(FmuBuilder.build_FMU(TFMU_SOURCES / "tfmu_gain.py", tmp_path_factory.mktemp("tfmu_plain")))
+
+
+@pytest.fixture(scope="session")
+def patch_fmu_xml() -> Callable[..., Path]:
+    """The `patch_fmu` helper, for tests that need other dependencies or units."""
+    return patch_fmu
+
+
+# END master test FMUs
+# ---------------------------------------------------------------------------------------------------------------
+
+
+# END master test FMUs
+# ---------------------------------------------------------------------------------------------------------------
+# BEGIN SSMR FMUs (owner: components; built once per session from the current sources, never from fmus/)
+
+
+@pytest.fixture(scope="session")
+def ssmr_fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder with all seven SSMR FMUs freshly built from components/."""
+    from orchestration.fmus import build_fmus
+
+    out = tmp_path_factory.mktemp("ssmr_fmus")
+    build_fmus(out)
+    return out
+
+
+# END SSMR FMUs
