@@ -11,7 +11,14 @@ Gauss-Seidel (default), per tick ``k``:
 2. the due instances with direct feedthrough, in topological order of the feedthrough graph, get their inputs
    from the table and their outputs are read again;
 3. a row is recorded if ``t_k`` is an output point;
-4. every due instance gets its inputs from the table and steps from ``t_k``.
+4. the due instances step from ``t_k``: first those with feedthrough (their inputs are those of step 2), then
+   the others (those with steps longer than one tick first), in instance order, each getting its inputs from
+   the table just before its step. An instance
+   without feedthrough whose step is one base tick has its outputs read right after its step, so the
+   instances stepped after it in the same tick see its newest outputs (classic sequential Gauss-Seidel:
+   e.g. a fast drive listed before the plant gives the plant the torque at ``t_k + h``, which is what a drive
+   whose electrical time constant is far below ``h`` really delivers over the step). The outputs of an
+   instance with a longer step become visible when its step ends, never earlier.
 
 A sampled-data loop therefore has no extra delay: the plant steps with the controller output computed at
 ``t_k``. Jacobi: every due instance gets its inputs from the table as it was at the start of the tick, then
@@ -31,7 +38,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -341,10 +348,8 @@ def _topological(n: int, edges: dict[int, set[int]]) -> list[int]:
     return order
 
 
-def _compile(system: System) -> _Layout:
-    """Validate `system` against its FMUs' model descriptions and lay out the value tables."""
-    grid = system.time_grid()
-    names = [inst.name for inst in system.instances]
+def _load_models(system: System) -> list[_Model]:
+    """Read each distinct FMU's model description once; one entry per instance."""
     cache: dict[Path, _Model] = {}
     models = []
     for inst in system.instances:
@@ -352,9 +357,12 @@ def _compile(system: System) -> _Layout:
         if key not in cache:
             cache[key] = _read_model(inst.fmu, inst.name)
         models.append(cache[key])
-    n = len(names)
+    return models
 
-    parameters: list[list[tuple[str, str, Any]]] = []
+
+def _check_parameters(system: System, models: list[_Model]) -> list[list[tuple[str, str, Any]]]:
+    """Per instance: (kind, variable, value) of each start value, checked against the model description."""
+    parameters = []
     for inst, model in zip(system.instances, models):
         settable = model.settable()
         entries = []
@@ -364,11 +372,14 @@ def _compile(system: System) -> _Layout:
                     f"unknown parameter {inst.name}.{key} (parameters of {inst.name!r}: {_list(settable)})"
                 )
             var = model.variables[key]
-            value = _parameter_value(f"{inst.name}.{key}", var, value)
-            entries.append((_KIND_OF_TYPE.get(var.type, "str"), key, value))
+            entries.append((_KIND_OF_TYPE.get(var.type, "str"), key, _parameter_value(f"{inst.name}.{key}", var, value)))
         parameters.append(entries)
+    return parameters
 
-    connections: list[tuple[int, str, int, str]] = []
+
+def _check_connections(system: System, models: list[_Model]) -> list[tuple[int, str, int, str]]:
+    """Resolve the connections to (source instance, output, target instance, input), checking each one."""
+    connections = []
     sources_of: dict[tuple[int, str], str] = {}
     for conn in system.connections:
         si, sv = _variable(system, models, conn.source, "output", "connection source")
@@ -380,80 +391,58 @@ def _compile(system: System) -> _Layout:
             )
         su, tu = _unit(svar), _unit(tvar)
         if su and tu and su != tu:
-            raise ConfigError(
-                f"connection {conn.source} -> {conn.target} joins mismatched units {su!r} and {tu!r}"
-            )
+            raise ConfigError(f"connection {conn.source} -> {conn.target} joins mismatched units {su!r} and {tu!r}")
         if (ti, tv) in sources_of:
-            raise ConfigError(
-                f"input {conn.target} is connected twice: from {sources_of[(ti, tv)]} and {conn.source}"
-            )
+            raise ConfigError(f"input {conn.target} is connected twice: from {sources_of[(ti, tv)]} and {conn.source}")
         sources_of[(ti, tv)] = conn.source
         connections.append((si, sv, ti, tv))
+    return connections
 
-    for inst, model, nt in zip(system.instances, models, grid.instance_ticks):
-        if grid.n_ticks % nt and model.md.coSimulation.canHandleVariableCommunicationStepSize is False:
-            raise ConfigError(
-                f"stop_time - start_time is not a multiple of the step {inst.step!r} of instance {inst.name!r}, "
-                "and its FMU cannot shorten its last step (canHandleVariableCommunicationStepSize=false)"
-            )
 
-    # recorded variables
-    recorded: list[set[str]] = [set() for _ in range(n)]
+def _recorded_variables(system: System, models: list[_Model]) -> list[set[str]]:
+    """Per instance, the variables to record: `system.outputs`, or every non-String output."""
+    names = [inst.name for inst in system.instances]
+    recorded: list[set[str]] = [set() for _ in models]
     if system.outputs is None:
         for ii, model in enumerate(models):
             recorded[ii].update(
                 v.name for v in model.md.modelVariables
                 if v.causality == "output" and _KIND_OF_TYPE.get(v.type, "str") != "str"
             )
-    else:
-        for port in system.outputs:
-            inst_name, var_name = split_port(port, "output")
-            ii = names.index(inst_name)
-            model = models[ii]
-            if var_name not in model.variables:
-                raise ConfigError(
-                    f"output {port!r}: instance {inst_name!r} has no variable {var_name!r} "
-                    f"(outputs: {_list(model.names('output'))})"
-                )
-            var = model.variables[var_name]
-            if _KIND_OF_TYPE.get(var.type, "str") == "str":
-                raise ConfigError(f"output {port!r} has type String, which cannot be recorded")
-            recorded[ii].add(var_name)
+        return recorded
+    for port in system.outputs:
+        inst_name, var_name = split_port(port, "output")
+        ii = names.index(inst_name)
+        model = models[ii]
+        if var_name not in model.variables:
+            raise ConfigError(
+                f"output {port!r}: instance {inst_name!r} has no variable {var_name!r} "
+                f"(outputs: {_list(model.names('output'))})"
+            )
+        if _KIND_OF_TYPE.get(model.variables[var_name].type, "str") == "str":
+            raise ConfigError(f"output {port!r} has type String, which cannot be recorded")
+        recorded[ii].add(var_name)
+    return recorded
 
-    # variables to read = recorded or connected; tables laid out per kind, instance after instance
-    read_sets = [set(r) for r in recorded]
-    for si, sv, _, _ in connections:
-        read_sets[si].add(sv)
-    reads: list[dict[str, list[str]]] = []
-    slots: dict[tuple[int, str], tuple[str, int]] = {}
-    sizes = dict.fromkeys(_DTYPE, 0)
-    for ii, model in enumerate(models):
-        ordered = sorted(read_sets[ii], key=model.order.__getitem__)
-        reads.append({kind: [v for v in ordered if _KIND_OF_TYPE[model.variables[v].type] == kind] for kind in _KINDS})
-    for kind in _KINDS:
-        for ii in range(n):
-            for v in reads[ii][kind]:
-                slots[(ii, v)] = (kind, sizes[_STORAGE[kind]])
-                sizes[_STORAGE[kind]] += 1
 
-    inputs: list[dict[str, list[tuple[str, int]]]] = [{kind: [] for kind in _KINDS} for _ in range(n)]
-    for si, sv, ti, tv in connections:
-        kind, slot = slots[(si, sv)]
-        inputs[ti][kind].append((tv, slot))
-    for per_kind in inputs:
-        for kind in _KINDS:
-            per_kind[kind].sort(key=lambda item: item[1])
+def _feedthrough_order(
+    names: list[str], models: list[_Model], connections: list[tuple[int, str, int, str]]
+) -> tuple[list[bool], list[int], list[bool], list[bool]]:
+    """Feedthrough flags, topological order of the feedthrough instances, and the Gauss-Seidel shortcuts.
 
-    columns = []
-    for ii, model in enumerate(models):
-        for v in sorted(recorded[ii], key=model.order.__getitem__):
-            kind, slot = slots[(ii, v)]
-            columns.append((f"{names[ii]}.{v}", kind, slot))
+    An instance has feedthrough if one of its connected inputs reaches an output directly. ``read_early[i]`` is
+    False when its step-1 read is useless (nothing reads it before its step-2 read); ``set_late[i]`` is False
+    when its step-2 inputs are still current at step 4 (every source was updated before it).
 
-    # direct-feedthrough graph
+    Raises
+    ------
+    ConfigError
+        If the direct-feedthrough graph has a cycle (an algebraic loop).
+    """
+    n = len(names)
     edges: dict[int, set[int]] = {}
     feedthrough = [False] * n
-    for si, sv, ti, tv in connections:
+    for si, _, ti, tv in connections:
         if tv in models[ti].feedthrough:
             edges.setdefault(si, set()).add(ti)
             feedthrough[ti] = True
@@ -480,6 +469,52 @@ def _compile(system: System) -> _Layout:
         set_late[ii] = any(
             ti == ii and feedthrough[si] and position[si] >= position[ii] for si, _, ti, _ in connections
         )
+    return feedthrough, order, read_early, set_late
+
+
+def _compile(system: System) -> _Layout:
+    """Validate `system` against its FMUs' model descriptions and lay out the value tables."""
+    grid = system.time_grid()
+    names = [inst.name for inst in system.instances]
+    models = _load_models(system)
+    parameters = _check_parameters(system, models)
+    connections = _check_connections(system, models)
+    for inst, model, nt in zip(system.instances, models, grid.instance_ticks):
+        if grid.n_ticks % nt and model.md.coSimulation.canHandleVariableCommunicationStepSize is False:
+            raise ConfigError(
+                f"stop_time - start_time is not a multiple of the step {inst.step!r} of instance {inst.name!r}, "
+                "and its FMU cannot shorten its last step (canHandleVariableCommunicationStepSize=false)"
+            )
+    recorded = _recorded_variables(system, models)
+    feedthrough, order, read_early, set_late = _feedthrough_order(names, models, connections)
+
+    # read = recorded or connected; per storage table, kind after kind, instance after instance, model order
+    read_sets = [set(r) for r in recorded]
+    for si, sv, _, _ in connections:
+        read_sets[si].add(sv)
+    reads: list[dict[str, list[str]]] = []
+    for ii, model in enumerate(models):
+        ordered = sorted(read_sets[ii], key=model.order.__getitem__)
+        reads.append({kind: [v for v in ordered if _KIND_OF_TYPE[model.variables[v].type] == kind] for kind in _KINDS})
+    slots: dict[tuple[int, str], tuple[str, int]] = {}
+    sizes = dict.fromkeys(_DTYPE, 0)
+    for kind in _KINDS:
+        for ii in range(len(models)):
+            for v in reads[ii][kind]:
+                slots[(ii, v)] = (kind, sizes[_STORAGE[kind]])
+                sizes[_STORAGE[kind]] += 1
+    inputs: list[dict[str, list[tuple[str, int]]]] = [{kind: [] for kind in _KINDS} for _ in models]
+    for si, sv, ti, tv in connections:
+        kind, slot = slots[(si, sv)]
+        inputs[ti][kind].append((tv, slot))
+    for per_kind in inputs:
+        for entries in per_kind.values():
+            entries.sort(key=lambda item: item[1])
+    columns = [
+        (f"{names[ii]}.{v}", *slots[(ii, v)])
+        for ii, model in enumerate(models)
+        for v in sorted(recorded[ii], key=model.order.__getitem__)
+    ]
     return _Layout(
         names=names,
         models=models,
@@ -586,7 +621,6 @@ class _Runner:
         self.interrupted = [False]
         self.steps = [0] * n
         self.rows = 0
-        self.tick = 0
         self.tables = {
             storage: np.zeros(sum(1 for kind, _ in layout.slots.values() if _STORAGE[kind] == storage), dtype)
             for storage, dtype in _DTYPE.items()
@@ -799,7 +833,8 @@ class _Runner:
                     phase_a.extend(self.read_ops[ii])
         else:
             for ii in range(n):
-                if due[ii] and (not layout.feedthrough[ii] or layout.read_early[ii]):
+                if due[ii] and (not layout.feedthrough[ii] or layout.read_early[ii]) and not (
+                        stepping and self._post_read(ii)):
                     phase_a.extend(self.read_ops[ii])
             for ii in layout.order:
                 if due[ii]:
@@ -807,15 +842,25 @@ class _Runner:
                     phase_a.extend(self.read_ops[ii])
         if stepping:
             h = self.grid.base_step
-            for ii in range(n):
+            step_order = list(range(n))
+            if layout.scheme != "jacobi":  # feedthrough first, then longer steps, then one-tick steps in order
+                step_order.sort(key=lambda ii: (not layout.feedthrough[ii], self._post_read(ii)))
+            for ii in step_order:
                 if due[ii]:
                     sets = ()
                     if layout.scheme != "jacobi" and (not layout.feedthrough[ii] or layout.set_late[ii]):
                         sets = self.set_ops[ii]
                     nt = self.grid.instance_ticks[ii]
                     fn, comp = self.step_fns[ii]
-                    phase_b.append((sets, fn, comp, ctypes.c_double(nt * h), nt, ii))
+                    post = self.read_ops[ii] if self._post_read(ii) else ()
+                    phase_b.append((sets, fn, comp, ctypes.c_double(nt * h), nt, ii, post))
         return tuple(phase_a), tuple(phase_b)
+
+    def _post_read(self, ii: int) -> bool:
+        """Gauss-Seidel reads this instance's outputs right after its step (no feedthrough, one-tick step)."""
+        layout = self.layout
+        return (layout.scheme != "jacobi" and not layout.feedthrough[ii]
+                and self.grid.instance_ticks[ii] == 1)
 
     # -- the loop --------------------------------------------------------------------------------------------
 
@@ -916,7 +961,7 @@ class _Runner:
                             r += 1
                             next_row += every
                         # phase B: set inputs, then step
-                        for sets, fn, comp, size, nt, ii in phase_b:
+                        for sets, fn, comp, size, nt, ii, post in phase_b:
                             for sfn, scomp, vr, nv, ptr, gather, _ in sets:
                                 if gather is not None:
                                     gather[0][:] = gather[1][gather[2]]
@@ -938,6 +983,13 @@ class _Runner:
                                     st, t,
                                 )
                             steps[ii] += 1
+                            for rfn, rcomp, vr, nv, ptr, _, _ in post:  # newest outputs for later instances
+                                t1 = pc()
+                                st = rfn(rcomp, vr, nv, ptr)
+                                fmu += pc() - t1
+                                if st > 1:
+                                    raise _CallFailed(ii, f"{rfn.__name__} returned {STATUS_LABELS[min(st, 5)]}",
+                                                      st, t)
                     k_begin = k_end
                     if interrupted[0]:
                         raise _UserInterrupt(t0 + min(k_end, K) * h)

@@ -28,6 +28,8 @@ __all__ = ["write_result", "read_result", "sidecar_path", "package_versions"]
 logger = logging.getLogger(__name__)
 
 _PACKAGES = ("numpy", "pandas", "fmpy", "pythonfmu")
+_EXACT_FLOATS = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+"""read_csv options that parse ``%.17g`` floats exactly (the default parser does from pandas 3 on)."""
 
 
 def sidecar_path(csv_path: str | PathLike[str]) -> Path:
@@ -144,7 +146,7 @@ def read_result(csv_path: str | PathLike[str]) -> pd.DataFrame:
     """
     path = Path(csv_path)
     try:
-        frame = pd.read_csv(path, float_precision="round_trip")
+        frame = pd.read_csv(path, **_EXACT_FLOATS)
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read result {path}: {exc}") from exc
     if len(frame.columns) == 0 or frame.columns[0] != "time":

@@ -139,6 +139,20 @@ def test_time_column_is_exact_over_a_long_run(tfmu):
     assert result.steps == {"c": n}
 
 
+def test_long_schedule_period_is_not_tabulated(tfmu):
+    # lcm(257, 263) = 67591 ticks exceeds the tabulated period: the due set is computed tick by tick
+    h = 0.001
+    result = run([inst("a", tfmu["counter"], 257 * h), inst("b", tfmu["counter"], 263 * h)], base_step=h,
+                 stop_time=600 * h, output_interval=100 * h)
+    assert result.success, result.message
+    assert result.steps == {"a": 3, "b": 3}
+    final = result.frame.iloc[-1]
+    assert final["a.last_time"] == tick_time(0.0, h, 514) and final["a.last_step"] == (600 - 514) * h
+    assert final["b.last_time"] == tick_time(0.0, h, 526) and final["b.last_step"] == (600 - 526) * h
+    # a slow instance's outputs are read when it is next due (257, 514) and at stop time
+    np.testing.assert_array_equal(result.frame["a.count"], [0, 0, 0, 1, 1, 1, 3])
+
+
 def test_integer_and_boolean_connections(tfmu):
     n = 20
     result = run(
@@ -152,7 +166,8 @@ def test_integer_and_boolean_connections(tfmu):
     frame = result.frame
     assert frame["c1.count"].dtype == np.int64 and frame["c1.odd"].dtype == bool
     np.testing.assert_array_equal(frame["c1.odd"], k % 2 == 1)
-    np.testing.assert_array_equal(frame["c2.n_seen"], np.where(k >= 1, (k - 1) + (k - 1) % 2, 0))
+    # sequential Gauss-Seidel: c1 (one-tick step, no feedthrough) steps first and c2 sees its newest outputs
+    np.testing.assert_array_equal(frame["c2.n_seen"], np.where(k >= 1, k + k % 2, 0))
 
 
 def test_runs_are_identical(tfmu):

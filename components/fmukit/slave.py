@@ -59,10 +59,14 @@ class ModelSlave(Fmi2Slave):
         self._time = 0.0
         self._dirty = True
         self._failed: str | None = None
+        self._initialized = False
         self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
         for v in self.VARIABLES:
             setattr(self, v.name, v.start)
             self.register_variable(self._make(v))
+        # fast paths for get_real/set_real: value reference -> attribute name, per type
+        self._real_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Real)}
+        self._int_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Integer)}
 
     # -- variable registration -------------------------------------------------------------
     def _make(self, v: Var):
@@ -93,6 +97,44 @@ class ModelSlave(Fmi2Slave):
             return getattr(self, name)
         return getter
 
+    def get_real(self, vrs):
+        """fmi2GetReal: outputs are (re)computed once if an input changed since the last evaluation."""
+        if self._dirty:
+            self._evaluate_guarded()
+        names = self._real_names
+        try:
+            return [float(getattr(self, names[vr])) for vr in vrs]
+        except KeyError as exc:
+            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
+
+    def set_real(self, vrs, values):
+        """fmi2SetReal: store the values; outputs are recomputed at the next read or step."""
+        names = self._real_names
+        try:
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+        except KeyError as exc:
+            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
+        self._dirty = True
+
+    def get_integer(self, vrs):
+        """fmi2GetInteger."""
+        names = self._int_names
+        try:
+            return [int(getattr(self, names[vr])) for vr in vrs]
+        except KeyError as exc:
+            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Integer") from None
+
+    def set_integer(self, vrs, values):
+        """fmi2SetInteger."""
+        names = self._int_names
+        try:
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+        except KeyError as exc:
+            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Integer") from None
+        self._dirty = True
+
     # -- lifecycle ---------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._time = float(start_time)
@@ -110,6 +152,7 @@ class ModelSlave(Fmi2Slave):
         except Exception as exc:
             self._failed = f"{self.instance_name}: initialization rejected: {exc}"
             self.log(self._failed, Fmi2Status.error)
+        self._initialized = True
         self._dirty = True
 
     def do_step(self, current_time, step_size):
@@ -138,14 +181,19 @@ class ModelSlave(Fmi2Slave):
         return True
 
     def _bad_input(self) -> str | None:
+        """Name of the first non-finite input, or None (one sum first: cheap when all are fine)."""
+        total = 0.0
         for name in self._inputs:
-            value = getattr(self, name)
-            if not math.isfinite(value):
+            total += getattr(self, name)
+        if math.isfinite(total):
+            return None
+        for name in self._inputs:
+            if not math.isfinite(getattr(self, name)):
                 return name
         return None
 
     def _evaluate_guarded(self) -> None:
-        if self._failed or self._bad_input():
+        if not self._initialized or self._failed or self._bad_input():
             return          # rejected at the next doStep, which names the input
         try:
             self.evaluate()
