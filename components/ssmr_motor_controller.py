@@ -65,11 +65,15 @@ class MotorController(ModelSlave):
         drv = DriveParams(self.L_a, self.R_a, self.k_e, self.k_i, self.n, 1.0, self.u_max)
         self._g = MotorGains(self.k4, self.tau_f, DISCRETIZATIONS[self.discretization], drv).validate()
         self._xf = None
-        self._h = float(self.step_hint)
+        self._set_step(float(self.step_hint))
+        self._kin2 = 2 * drv.k_i * drv.n
 
-    def _gain(self):
+    def _set_step(self, h: float) -> None:
+        """Cache the gain of (145) and the filter factor for the step h."""
+        self._h = h
         p = self._g.drive
-        return ml.zoh_gain(self._h, p) if self._g.discretization == "zoh" else p.L_a
+        self._gain_L = ml.zoh_gain(h, p) if self._g.discretization == "zoh" else p.L_a
+        self._decay = math.exp(-h / self._g.tau_f)
 
     def evaluate(self):
         g, p = self._g, self._g.drive
@@ -78,16 +82,17 @@ class MotorController(ModelSlave):
             self._xf = list(tau_d)
         tdd = ((tau_d[0] - self._xf[0]) / g.tau_f, (tau_d[1] - self._xf[1]) / g.tau_f)
         i_a = (self.i_L, self.i_R)
-        tau = (2 * p.k_i * p.n * i_a[0], 2 * p.k_i * p.n * i_a[1])
-        ut = ml.voltage_law(tdd, (tau_d[0] - tau[0], tau_d[1] - tau[1]),
+        kin2 = self._kin2
+        ut = ml.voltage_law(tdd, (tau_d[0] - kin2 * i_a[0], tau_d[1] - kin2 * i_a[1]),
                             (self.coupling_L, self.coupling_R), i_a, (self.omega_L, self.omega_R),
-                            p, g.k4, self._gain())
+                            p, g.k4, self._gain_L)
         self.u_L_demand, self.u_R_demand = ut
         self.u_L, self.u_R = clip(ut[0], p.u_max), clip(ut[1], p.u_max)
         self.tau_d_dot_L, self.tau_d_dot_R = tdd
 
     def advance(self, t, h):
-        e = math.exp(-h / self._g.tau_f)
+        if h != self._h:
+            self._set_step(h)
+        e = self._decay
         self._xf = [self.tau_d_L + (self._xf[0] - self.tau_d_L) * e,
                     self.tau_d_R + (self._xf[1] - self.tau_d_R) * e]
-        self._h = h

@@ -1,10 +1,56 @@
-"""Benchmark: wall seconds per simulated second per level at the default rates, and the share
-of the stepping loop spent outside FMU calls (the master's overhead). Prints numbers; asserts nothing."""
+"""Benchmarks that print numbers (no timed tests: the machines are shared and noisy).
+
+- `run_bench`: wall seconds per simulated second per level at the default rates, and the share
+  of the stepping loop spent outside FMU calls (the master's overhead).
+- `fmu_step_costs`: microseconds per communication step of each FMU alone (set its connected
+  inputs, doStep, read its outputs), with inputs taken from a recorded motor-level run.
+"""
 from __future__ import annotations
 
 import sys
+import time
 
-__all__ = ["run_bench"]
+__all__ = ["run_bench", "fmu_step_costs"]
+
+
+def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_dir=None) -> dict[str, float]:
+    """Return {instance: microseconds per step} at the motor level's default rates."""
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+    from .master import run_system
+    from .scenarios import build_system, load_scenario
+    sc = load_scenario(scenario)
+    system, _ = build_system(sc, level="motor", stop_time=1.0, fmu_dir=fmu_dir)
+    row = run_system(system).check().frame.iloc[-1]
+    costs = {}
+    for inst in system.instances:
+        md = fmpy.read_model_description(inst.fmu)
+        unzip = fmpy.extract(inst.fmu)
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName=inst.name)
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        for key, value in inst.parameters.items():
+            (slave.setInteger if isinstance(value, int) and not isinstance(value, bool) else slave.setReal)(
+                [vr[key]], [value])
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        ins = [(c.target.split(".", 1)[1], float(row[c.source])) for c in system.connections
+               if c.target.split(".", 1)[0] == inst.name]
+        in_vrs, in_vals = [vr[n] for n, _ in ins], [v for _, v in ins]
+        out_vrs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+        h = inst.step
+        t0 = time.perf_counter()
+        for k in range(n_steps):
+            if in_vrs:
+                slave.setReal(in_vrs, in_vals)
+            slave.getReal(out_vrs)
+            slave.doStep(k * h, h)
+        costs[inst.name] = (time.perf_counter() - t0) / n_steps * 1e6
+        slave.terminate()
+        slave.freeInstance()
+    return costs
 
 
 def run_bench(args) -> int:
@@ -12,7 +58,7 @@ def run_bench(args) -> int:
     from .scenarios import build_system, load_scenario
     sc = load_scenario(args.scenario)
     print(f"benchmark: scenario {sc.name}, {args.stop_time:g} s simulated per level")
-    print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'overhead':>9s}  rates")
+    print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'overhead':>9s}  rates [Hz]")
     code = 0
     for level in args.levels.split(","):
         system, info = build_system(sc, level=level, stop_time=args.stop_time)
@@ -24,4 +70,7 @@ def run_bench(args) -> int:
         rates = ", ".join(f"{k} {v:g}" for k, v in info["rates_hz"].items())
         print(f"{level:10s} {res.wall_seconds / args.stop_time:9.3f} {res.wall_seconds:8.2f} "
               f"{res.fmu_seconds:8.2f} {100 * res.overhead:8.1f}%  {rates}")
+    print("\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep):")
+    for name, us in fmu_step_costs(args.scenario).items():
+        print(f"  {name:10s} {us:8.1f} us/step")
     return code

@@ -34,9 +34,7 @@ def voltage_law(tau_d_dot: tuple[float, float], tau_tilde: tuple[float, float],
     the law that makes (144) hold. `coupling` is B_bar_bar^T u_tilde from the dynamic level;
     `gain_L` is L_a (continuous) or zoh_gain(h) (sampled).
     """
-    kin = p.k_i * p.n
-    out = []
-    for s in range(2):
-        out.append(gain_L / kin * (tau_d_dot[s] + k4 * tau_tilde[s] + coupling[s])
-                   + 2.0 * p.R_a * i_a[s] + 2.0 * p.k_e * p.n * omega_w[s])
-    return out[0], out[1]
+    a = gain_L / (p.k_i * p.n)
+    r2, e2 = 2.0 * p.R_a, 2.0 * p.k_e * p.n
+    return (a * (tau_d_dot[0] + k4 * tau_tilde[0] + coupling[0]) + r2 * i_a[0] + e2 * omega_w[0],
+            a * (tau_d_dot[1] + k4 * tau_tilde[1] + coupling[1]) + r2 * i_a[1] + e2 * omega_w[1])
