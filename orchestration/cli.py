@@ -163,6 +163,15 @@ def cmd_compare(args) -> int:
     return run_compare_command(args)
 
 
+def cmd_reference(args) -> int:
+    from .regression import write_references
+    levels = args.levels.split(",") if args.levels else None
+    scenarios = args.scenarios.split(",") if args.scenarios else None
+    for path in write_references(args.out_dir, scenarios, levels, args.fmu_dir):
+        print(path)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import run_bench
     return run_bench(args)
@@ -208,6 +217,11 @@ def _parser() -> argparse.ArgumentParser:
     from .compare import add_compare_arguments
     add_compare_arguments(p)
     p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("reference", help="regenerate results/reference/ (shipped scenarios x levels)")
+    p.add_argument("--out-dir", type=Path, default=None, help="folder (default <project>/results/reference)")
+    p.add_argument("--scenarios", help="comma-separated scenario names (default: all shipped)")
+    p.add_argument("--levels", help="comma-separated levels (default: all)")
+    p.set_defaults(func=cmd_reference)
     p = sub.add_parser("bench", help="wall seconds per simulated second per level, and master overhead")
     p.add_argument("--scenario", default="paper-tracking-2")
     p.add_argument("--stop-time", type=float, default=2.0)

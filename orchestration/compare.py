@@ -219,8 +219,8 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     Parameters
     ----------
     path : str or path-like
-        CSV file with a header line naming a ``time`` column (any case, quoted or not)
-        and one numeric column per signal.
+        CSV file (gzipped when the name ends in .gz) with a header line naming a ``time``
+        column (any case, quoted or not) and one numeric column per signal.
 
     Returns
     -------
@@ -236,7 +236,7 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     """
     source = str(path)
     try:
-        with open(path, encoding="utf-8-sig", newline="") as file:
+        with _open_text(path) as file:
             first = file.readline()
     except OSError as exc:
         raise CompareError(f"cannot read {source}: {exc.strerror or exc}") from exc
@@ -258,7 +258,8 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", pd.errors.ParserWarning)  # ragged first row
-            frame = pd.read_csv(path, encoding="utf-8-sig", skipinitialspace=True, header=0, index_col=False)
+            frame = pd.read_csv(path, encoding="utf-8-sig", skipinitialspace=True, header=0, index_col=False,
+                                compression="infer")
     except pd.errors.EmptyDataError as exc:
         raise CompareError(f"{source} is empty: expected a header line and data rows") from exc
     except pd.errors.ParserWarning as exc:
@@ -270,9 +271,17 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     return _validate_frame(frame, source)
 
 
+def _open_text(path: str | PathLike[str]):
+    """Open a CSV as text; a name ending in .gz is read through gzip."""
+    if str(path).endswith(".gz"):
+        import gzip
+        return gzip.open(path, "rt", encoding="utf-8-sig", newline="")
+    return open(path, encoding="utf-8-sig", newline="")
+
+
 def _ragged_row(path: str | PathLike[str], n_names: int) -> str:
     """Describe the first line whose field count differs from the header's."""
-    with open(path, encoding="utf-8-sig", newline="") as file:
+    with _open_text(path) as file:
         for number, row in enumerate(csv.reader(file), start=1):
             if row and len(row) != n_names:
                 return f"line {number} has {len(row)} fields but the header names {n_names} columns"

@@ -250,7 +250,7 @@ def build_system(scenario: Scenario, *, level: str | None = None, sets=(), rates
                     output_interval=output_interval if output_interval is not None else scenario.output_interval,
                     scheme=scheme or scenario.scheme, outputs=tuple(outputs) if outputs else None)
     info = {"scenario": scenario.name, "scenario_file": str(scenario.path), "level": lv.name,
-            "rates_hz": hz, "fmus": {i: models[i] for i in lv.instances},
+            "rates_hz": hz, "models": {i: models[i] for i in lv.instances},
             "parameters": params, "initial_pose": list(pose) if pose else None,
             "not_applicable_at_level": skipped, "paper": dict(scenario.paper)}
     return system, info

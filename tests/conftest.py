@@ -114,3 +114,26 @@ def ssmr_fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 # END SSMR FMUs
+
+
+# BEGIN scenario runs (owner: orchestration; one co-simulation per (scenario, level) per session)
+
+
+@pytest.fixture(scope="session")
+def scenario_run(ssmr_fmu_dir):
+    """run(name, level) -> (Scenario, CosimResult), each run done once per session and shared."""
+    from orchestration.master import run_system
+    from orchestration.scenarios import build_system, load_scenario
+
+    cache = {}
+
+    def run(name, level):
+        if (name, level) not in cache:
+            sc = load_scenario(name)
+            system, _ = build_system(sc, level=level, fmu_dir=ssmr_fmu_dir)
+            cache[(name, level)] = (sc, run_system(system))
+        return cache[(name, level)]
+    return run
+
+
+# END scenario runs

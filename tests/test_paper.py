@@ -12,31 +12,27 @@ import math
 
 import pytest
 
-from orchestration.master import run_system
 from orchestration.paper import measure
-from orchestration.scenarios import build_system, load_scenario
 
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 
-def _run(name, ssmr_fmu_dir, level="motor"):
-    sc = load_scenario(name)
-    system, _ = build_system(sc, level=level, fmu_dir=ssmr_fmu_dir)
-    result = run_system(system)
+def _run(name, scenario_run, level="motor"):
+    sc, result = scenario_run(name, level)
     assert result.success, result.message
     return sc, result, measure(result.frame, sc.paper, name, level, sc.stop_time)
 
 
 @pytest.mark.parametrize("name", ["paper-regulation-2", "paper-tracking-1", "paper-tracking-2"])
-def test_within_the_papers_bounds(ssmr_fmu_dir, name):
-    _, _, check = _run(name, ssmr_fmu_dir)
+def test_within_the_papers_bounds(scenario_run, name):
+    _, _, check = _run(name, scenario_run)
     assert check.completed
     for key, ok in check.passed.items():
         assert ok, f"{name}: max |{key}| = {check.measured[key]:.4g} >= paper bound {check.bounds[key]:.4g}"
 
 
-def test_regulation_1_residual_is_the_oscillator_circle(ssmr_fmu_dir):
-    sc, result, check = _run("paper-regulation-1", ssmr_fmu_dir)
+def test_regulation_1_residual_is_the_oscillator_circle(scenario_run):
+    sc, result, check = _run("paper-regulation-1", scenario_run)
     assert check.passed["Y_err"] and check.passed["theta_err"]
     eps1 = 0.01
     assert check.z_norm_final == pytest.approx(eps1, rel=0.05)

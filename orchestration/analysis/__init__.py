@@ -1,0 +1,1 @@
+"""Linearized-loop analysis of the SSMR co-simulation with python-control (issue 4)."""

@@ -1,0 +1,49 @@
+"""Reference results of the shipped scenarios at every level, and their regeneration.
+
+`ssmr-cosim reference` runs every shipped scenario at every level and writes, per run, only the
+compared signals at 0.1 s into results/reference/<scenario>-<level>.csv.gz (plus a JSON sidecar);
+tests/test_regression.py reruns them and compares with `compare.compare_frames` (tube, tol 0.002).
+"""
+from __future__ import annotations
+
+import gzip
+import shutil
+from pathlib import Path
+
+from .fmus import PROJECT_ROOT
+
+__all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "reference_path", "write_references"]
+
+REFERENCE_DIR = PROJECT_ROOT / "results" / "reference"
+REFERENCE_INTERVAL = 0.1
+REFERENCE_SIGNALS = ("plant.X", "plant.Y", "plant.theta", "kinematic.X_err", "kinematic.Y_err",
+                     "kinematic.theta_err", "kinematic.z_d1", "kinematic.z_d2")
+
+
+def reference_path(scenario: str, level: str, folder: Path | None = None) -> Path:
+    """Where the reference of `scenario` at `level` lives."""
+    return (folder or REFERENCE_DIR) / f"{scenario}-{level}.csv.gz"
+
+
+def write_references(folder: Path | None = None, scenarios=None, levels=None, fmu_dir=None) -> list[Path]:
+    """Run the scenarios at the levels and write the gzipped reference CSVs; return their paths."""
+    from .master import run_system
+    from .results import write_result
+    from .scenarios import LEVELS, build_system, list_scenarios, load_scenario
+    folder = Path(folder or REFERENCE_DIR)
+    written = []
+    for name in scenarios or list_scenarios():
+        sc = load_scenario(name)
+        for level in levels or LEVELS:
+            system, info = build_system(sc, level=level, output_interval=REFERENCE_INTERVAL,
+                                        outputs=REFERENCE_SIGNALS, fmu_dir=fmu_dir)
+            result = run_system(system).check()
+            plain = folder / f"{name}-{level}.csv"
+            info["command"] = "ssmr-cosim reference"
+            write_result(result, plain, info)
+            target = reference_path(name, level, folder)
+            with open(plain, "rb") as src, gzip.open(target, "wb", compresslevel=9) as dst:
+                shutil.copyfileobj(src, dst)
+            plain.unlink()
+            written.append(target)
+    return written

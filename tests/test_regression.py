@@ -1,0 +1,28 @@
+"""Every shipped scenario at every level against its reviewed reference in results/reference/.
+
+References are regenerated with `ssmr-cosim reference` (see results/reference/README.md for how
+they were made and reviewed). Comparison: the csv-compare tube, tol 0.002, on the reference's
+signals (pose, errors, oscillator) at its 0.1 s grid.
+"""
+from __future__ import annotations
+
+import pytest
+
+from orchestration.compare import compare_frames, read_csv_result
+from orchestration.regression import REFERENCE_SIGNALS, reference_path
+from orchestration.scenarios import LEVELS, list_scenarios
+
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
+
+@pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.parametrize("name", list_scenarios())
+def test_matches_reference(scenario_run, name, level):
+    path = reference_path(name, level)
+    assert path.exists(), f"no reference {path}: run `ssmr-cosim reference`"
+    reference = read_csv_result(path)
+    _, result = scenario_run(name, level)
+    assert result.success, result.message
+    report = compare_frames(reference, result.frame[["time", *REFERENCE_SIGNALS]], method="tube",
+                            signals=list(REFERENCE_SIGNALS), tol=0.002)
+    assert report.passed, report.to_text()
