@@ -23,6 +23,11 @@ def test_matches_reference(scenario_run, name, level):
     reference = read_csv_result(path)
     _, result = scenario_run(name, level)
     assert result.success, result.message
-    report = compare_frames(reference, result.frame[["time", *REFERENCE_SIGNALS]], method="tube",
+    # compare on the reference's own grid (its 0.1 s samples are rows of the 0.01 s run): a tube built
+    # by linear interpolation of 0.1 s samples would not contain the fast early oscillator otherwise
+    frame = result.frame[["time", *REFERENCE_SIGNALS]]
+    on_grid = frame.set_index(frame["time"].round(9)).reindex(reference["time"].round(9).to_numpy())
+    assert not on_grid.isna().any().any(), "reference times are not on the run's output grid"
+    report = compare_frames(reference, on_grid.reset_index(drop=True), method="tube",
                             signals=list(REFERENCE_SIGNALS), tol=0.002)
     assert report.passed, report.to_text()
