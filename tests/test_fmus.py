@@ -135,24 +135,54 @@ def test_constrained_keeps_icr_and_free_body_puts_it_by_friction(ssmr_fmu_dir):
     assert x_icr == pytest.approx(0.0, abs=1e-4)
 
 
-def test_two_instances_do_not_share_state(ssmr_fmu_dir):
-    """Two Plant instances in one process, stepped differently, keep their own states."""
-    path = ssmr_fmu_dir / "Plant.fmu"
-    a, vr, _ = _instance(path, "a")
-    b, _, _ = _instance(path, "b")
-    for s in (a, b):
-        s.enterInitializationMode()
-        s.exitInitializationMode()
-    a.setReal([vr["tau_L"], vr["tau_R"]], [0.1, 0.1])
-    b.setReal([vr["tau_L"], vr["tau_R"]], [-0.1, -0.1])
-    for k in range(200):
-        a.doStep(k * 1e-3, 1e-3)
-        b.doStep(k * 1e-3, 1e-3)
-    xa, xb = a.getReal([vr["X"]])[0], b.getReal([vr["X"]])[0]
-    assert xa > 0.01 and xb == pytest.approx(-xa, rel=1e-12)
-    for s in (a, b):
-        s.terminate()
-        s.freeInstance()
+# per model: a parameter to give the second instance a different behaviour, and inputs to drive both
+_TWIN = {
+    "Plant": ("X0", 0.3, {"tau_L": 0.05, "tau_R": 0.09}),
+    "KinematicPlant": ("theta0", 1.0, {"v": 0.2, "omega": 0.5}),
+    "Drive": ("R_a", 5.0, {"u_L": 6.0, "u_R": -3.0}),
+    "Reference": ("kind", 2, {}),
+    "KinematicController": ("k1", 2.0, {"Y": 1.0, "v_x": 0.1}),
+    "DynamicController": ("k3", 9.0, {"u_d1": 0.1, "u_d2": 0.05}),
+    "MotorController": ("k4", 7.0, {"tau_d_L": 0.1, "tau_d_R": -0.1, "i_L": 0.2}),
+}
+
+
+def _run_twin(path, name, params, inputs, n=200, h=1e-3, other=None):
+    """Step `name` n times (interleaved with `other`'s steps if given) and return its outputs."""
+    md = fmpy.read_model_description(path)
+    outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    a, vr, _ = _instance(path, name, params)
+    a.enterInitializationMode()
+    a.exitInitializationMode()
+    a.setReal([vr[k] for k in inputs], list(inputs.values()))
+    for k in range(n):
+        a.doStep(k * h, h)
+        if other is not None:
+            other(k, h)
+    y = a.getReal(outs)
+    a.terminate()
+    a.freeInstance()
+    return y
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_two_instances_do_not_share_state(ssmr_fmu_dir, model):
+    """Two instances of each FMU in one process: stepping a second, differently parameterised
+    instance in between does not change the first one's outputs (bit for bit)."""
+    path = ssmr_fmu_dir / f"{model}.fmu"
+    param, value, inputs = _TWIN[model]
+    alone = _run_twin(path, "alone", {}, inputs)
+    b, vr, _ = _instance(path, "b", {param: value})
+    b.enterInitializationMode()
+    b.exitInitializationMode()
+    b.setReal([vr[k] for k in inputs], [2 * v for v in inputs.values()])
+    with_b = _run_twin(path, "a", {}, inputs, other=lambda k, h: b.doStep(k * h, h))
+    md = fmpy.read_model_description(path)
+    y_b = b.getReal([v.valueReference for v in md.modelVariables if v.causality == "output"])
+    b.terminate()
+    b.freeInstance()
+    assert with_b == alone
+    assert y_b != alone          # the second instance really did something else
 
 
 @pytest.mark.parametrize("model,param,value,needle", [
