@@ -49,7 +49,7 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
             slave.doStep(k * h, h)
         costs[inst.name] = (time.perf_counter() - t0) / n_steps * 1e6
         slave.terminate()
-        slave.freeInstance()
+        slave.fmi2FreeInstance(slave.component)   # no dlclose of a pythonfmu library (PythonFMU #228)
     return costs
 
 

@@ -86,6 +86,10 @@ _PROGRESS_PERIOD = 0.05
 """Minimum wall time between progress bar updates [s]."""
 _MAX_PERIOD = 1 << 16
 """Largest schedule period (lcm of the instances' ticks per step) that is tabulated."""
+_KEEP_LOADED = True
+"""FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): unloading a pythonfmu 0.7
+library corrupts the heap of the importing process, which then aborts at exit ("corrupted double-linked
+list", PythonFMU issue #228). Instances are freed with fmi2FreeInstance only."""
 _LEAKED_CALLBACKS: list[Any] = []
 """Logger callbacks of instances that could not be freed (see `_Runner.teardown`)."""
 
@@ -761,7 +765,7 @@ class _Runner:
                 leaked = True
             else:
                 try:
-                    slave.freeInstance()
+                    slave.fmi2FreeInstance(slave.component)  # not freeInstance(): see _KEEP_LOADED
                 except Exception as exc:
                     logger.warning("instance %s: fmi2FreeInstance failed: %s", self.names[ii], exc)
             self.slaves[ii] = None

@@ -103,6 +103,19 @@ def patch_fmu_xml() -> Callable[..., Path]:
 # BEGIN SSMR FMUs (owner: components; built once per session from the current sources, never from fmus/)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _never_unload_fmu_libraries():
+    """fmpy's freeInstance dlcloses the FMU library; unloading a pythonfmu 0.7 library corrupts the heap and
+    the process aborts at exit (PythonFMU issue #228). The master never unloads; fmpy.simulate_fmu in tests
+    gets the same treatment here."""
+    import fmpy.fmi1
+
+    original = fmpy.fmi1._FMU.freeLibrary
+    fmpy.fmi1._FMU.freeLibrary = lambda self: None
+    yield
+    fmpy.fmi1._FMU.freeLibrary = original
+
+
 @pytest.fixture(scope="session")
 def ssmr_fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A folder with all seven SSMR FMUs freshly built from components/."""

@@ -89,7 +89,7 @@ def _simulate_plant(path, model, h, T, tau, x_icr0=-0.015, name="p", h_max=5e-4)
         s.doStep(k * h, h)
     y = dict(zip(outs, s.getReal([vr[o] for o in outs])))
     s.terminate()
-    s.freeInstance()
+    s.fmi2FreeInstance(s.component)
     return y
 
 
@@ -130,7 +130,7 @@ def test_constrained_keeps_icr_and_free_body_puts_it_by_friction(ssmr_fmu_dir):
         s.doStep(k * 1e-3, 1e-3)
     omega, x_icr = s.getReal([vr["omega"], vr["x_icr"]])
     s.terminate()
-    s.freeInstance()
+    s.fmi2FreeInstance(s.component)
     assert abs(omega) > 0.5
     assert x_icr == pytest.approx(0.0, abs=1e-4)
 
@@ -161,7 +161,7 @@ def _run_twin(path, name, params, inputs, n=200, h=1e-3, other=None):
             other(k, h)
     y = a.getReal(outs)
     a.terminate()
-    a.freeInstance()
+    a.fmi2FreeInstance(a.component)
     return y
 
 
@@ -180,7 +180,7 @@ def test_two_instances_do_not_share_state(ssmr_fmu_dir, model):
     md = fmpy.read_model_description(path)
     y_b = b.getReal([v.valueReference for v in md.modelVariables if v.causality == "output"])
     b.terminate()
-    b.freeInstance()
+    b.fmi2FreeInstance(b.component)
     assert with_b == alone
     assert y_b != alone          # the second instance really did something else
 
@@ -206,7 +206,7 @@ def test_invalid_parameter_rejected_at_initialization(ssmr_fmu_dir, model, param
         s.doStep(0.0, 1e-3)
     assert info.value.status == 2
     s.terminate()
-    s.freeInstance()
+    s.fmi2FreeInstance(s.component)
 
 
 def test_nan_input_rejected_at_its_step_and_process_survives(ssmr_fmu_dir):
@@ -221,7 +221,7 @@ def test_nan_input_rejected_at_its_step_and_process_survives(ssmr_fmu_dir):
     assert info.value.status == 2
     assert any("input u_L" in m and "not finite" in m for _, m in messages)
     s.terminate()
-    s.freeInstance()
+    s.fmi2FreeInstance(s.component)
     # another instance works afterwards
     t, vr2, _ = _instance(ssmr_fmu_dir / "Drive.fmu", "d2")
     t.enterInitializationMode()
@@ -229,7 +229,7 @@ def test_nan_input_rejected_at_its_step_and_process_survives(ssmr_fmu_dir):
     t.doStep(0.0, 1e-4)
     assert t.getReal([vr2["i_L"]])[0] > 0
     t.terminate()
-    t.freeInstance()
+    t.fmi2FreeInstance(t.component)
 
 
 def test_stale_fmus_are_refused_without_build(ssmr_fmu_dir, tmp_path):
