@@ -43,7 +43,7 @@ def cmd_list(args) -> int:
         md = fmpy.read_model_description(path)
         print(f"  {model} ({path}, version {md.version})")
         for v in md.modelVariables:
-            print(f"    {v.causality:9s} {v.name:14s} [{v.unit or v.declaredType or '-'}] {v.description or ''}")
+            print(f"    {v.causality:9s} {v.type:7s} {v.name:20s} {v.description or ''}")
     return 0
 
 

@@ -14,7 +14,8 @@ the system. The SSD (SSP 1.0, namespaces ``ssd``/``ssc``/``ssv``) has
 - ``ssd:Connections`` (``startElement``/``startConnector`` -> ``endElement``/``endConnector``);
 - ``ssd:Units``: every unit used, with the base-unit exponents of the FMUs' ``<UnitDefinitions>``;
 - ``ssd:DefaultExperiment`` with start and stop time, and the base step as libcosim's
-  ``<osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="..."/></osp:Algorithm>``;
+  ``<osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="..."/></osp:Algorithm>`` (optionally with
+  ``numWorkerThreads``);
 - a top-level annotation ``type="org.ssmr-cosim"`` with what SSP 1.0 has no place for: the coupling scheme,
   the output interval and, when given, the scenario and level the system was resolved from.
 
@@ -261,7 +262,7 @@ def _check_connections(system: System, models: Mapping[Path, ModelDescription]) 
 
 
 def _ssd(system: System, models: Mapping[Path, ModelDescription], sources: Mapping[Path, str],
-         info: Mapping[str, Any] | None, name: str) -> etree._Element:
+         info: Mapping[str, Any] | None, name: str, worker_threads: int | None) -> etree._Element:
     info = info or {}
     _check_connections(system, models)
     units = _unit_table(models)
@@ -294,7 +295,10 @@ def _ssd(system: System, models: Mapping[Path, ModelDescription], sources: Mappi
     annotations = etree.SubElement(experiment, _q(SSD_NS, "Annotations"))
     annotation = etree.SubElement(annotations, _q(SSC_NS, "Annotation"), type=OSP_ANNOTATION_TYPE)
     algorithm = etree.SubElement(annotation, _q(OSP_NS, "Algorithm"))
-    etree.SubElement(algorithm, _q(OSP_NS, "FixedStepAlgorithm"), baseStepSize=_double(system.resolved_base_step))
+    fixed_step = etree.SubElement(algorithm, _q(OSP_NS, "FixedStepAlgorithm"),
+                                  baseStepSize=_double(system.resolved_base_step))
+    if worker_threads is not None:
+        fixed_step.set("numWorkerThreads", str(worker_threads))
     own = etree.SubElement(root, _q(SSD_NS, "Annotations"))
     annotation = etree.SubElement(own, _q(SSC_NS, "Annotation"), type=SSMR_ANNOTATION_TYPE)
     attrs = {"scheme": system.scheme, "baseStepSize": _double(system.resolved_base_step)}
@@ -307,7 +311,8 @@ def _ssd(system: System, models: Mapping[Path, ModelDescription], sources: Mappi
     return root
 
 
-def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, Any] | None = None) -> Path:
+def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, Any] | None = None, *,
+               worker_threads: int | None = None) -> Path:
     """Write `system` as an SSP 1.0 package: ``SystemStructure.ssd`` plus the FMUs under ``resources/``.
 
     Parameters
@@ -321,6 +326,10 @@ def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, A
         What `orchestration.scenarios.build_system` returns beside the System: its ``scenario`` and ``level``
         name the SSD (``<scenario>-<level>``) and are recorded in the ``org.ssmr-cosim`` annotation. Without
         it the SSD is named after `out`.
+    worker_threads : int, optional
+        ``numWorkerThreads`` of libcosim's fixed-step algorithm; None leaves libcosim's default (one thread
+        fewer than the machine's cores). ``0`` makes libcosim step the FMUs in its calling thread, which is
+        faster for pythonfmu FMUs: they all share one Python interpreter and its global lock.
 
     Returns
     -------
@@ -341,7 +350,10 @@ def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, A
         name = f"{info['scenario']}-{info['level']}"
     else:
         name = out.stem
-    root = _ssd(system, models, sources, info, name)
+    if worker_threads is not None and (isinstance(worker_threads, bool) or not isinstance(worker_threads, int)
+                                       or worker_threads < 0):
+        raise ConfigError(f"worker_threads must be an integer >= 0 or None, got {worker_threads!r}")
+    root = _ssd(system, models, sources, info, name, worker_threads)
     xml = etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
@@ -367,7 +379,7 @@ def add_export_arguments(parser: argparse.ArgumentParser) -> None:
     ----------
     parser : argparse.ArgumentParser
         Parser (or subparser) to extend with ``SCENARIO OUT.ssp --level --set --rate --stop-time
-        --output-interval --jacobi --no-build``. The FMU folder is read from ``args.fmu_dir`` when the
+        --output-interval --jacobi --no-build --worker-threads``. The FMU folder is read from ``args.fmu_dir`` when the
         parser (or its parent) defines it.
     """
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario name, scenario .toml or system .toml file")
@@ -382,6 +394,8 @@ def add_export_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output-interval", type=float, help="output interval [s] (recorded in an annotation)")
     parser.add_argument("--jacobi", action="store_true", help="record the Jacobi scheme in the annotation")
     parser.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
+    parser.add_argument("--worker-threads", type=int, default=None, metavar="N",
+                        help="numWorkerThreads of libcosim's algorithm (0: step in the calling thread)")
 
 
 def _is_system_file(path: Path) -> bool:
@@ -438,7 +452,7 @@ def run_export_command(args: argparse.Namespace) -> int:
                                     stop_time=args.stop_time, output_interval=args.output_interval,
                                     scheme="jacobi" if args.jacobi else None,
                                     fmu_dir=getattr(args, "fmu_dir", None), build=not args.no_build)
-    out = export_ssp(system, args.out, info)
+    out = export_ssp(system, args.out, info, worker_threads=args.worker_threads)
     print(f"SSP: {out} ({len(system.instances)} components, {len(system.connections)} connections, "
           f"stop time {system.stop_time:g} s)")
     return 0

@@ -39,6 +39,20 @@ def _schema(path: Path) -> etree.XMLSchema:
     return etree.XMLSchema(etree.parse(str(path)))
 
 
+def _osp_schema() -> etree.XMLSchema:
+    """libcosim's OSPAnnotations.xsd, with its ``osp:Algorithm`` choice made deterministic.
+
+    The stored file is verbatim; its ``<xs:choice>`` of ``osp:FixedStepAlgorithm`` and ``<xs:any>`` (any
+    namespace) breaks XSD 1.0's Unique Particle Attribution rule, so libxml2 refuses to compile it. Restricting
+    the wildcard to other namespaces keeps every document it was meant to accept.
+    """
+    text = OSP_SCHEMA.read_text()
+    wildcard = '<xs:any processContents="skip"/>'
+    assert wildcard in text
+    return etree.XMLSchema(etree.fromstring(text.replace(wildcard, '<xs:any namespace="##other" processContents="skip"/>')
+                                            .encode()))
+
+
 def _assert_valid(schema: etree.XMLSchema, element: etree._Element, what: str) -> None:
     doc = etree.ElementTree(etree.fromstring(etree.tostring(element)))  # a standalone copy
     assert schema.validate(doc), f"{what}: " + "; ".join(str(e) for e in schema.error_log)
@@ -73,7 +87,7 @@ def test_ssd_is_valid_ssp_1_0(exported: dict, level: str) -> None:
     assert sets
     for pset in sets:
         _assert_valid(ssv, pset, f"parameter set {pset.get('name')}")
-    osp = _schema(OSP_SCHEMA)
+    osp = _osp_schema()
     hints = root.findall(".//osp:StepSizeHint", NS)
     algorithms = root.findall(".//osp:Algorithm", NS)
     assert len(algorithms) == 1
@@ -167,6 +181,8 @@ def test_export_rejects_a_bad_parameter_and_keeps_the_old_file(ssmr_fmu_dir: Pat
     unknown = System(instances=(Instance("reference", ssmr_fmu_dir / "Reference.fmu", 1e-3, {"nope": 1.0}),))
     with pytest.raises(ConfigError, match="unknown parameter reference.nope"):
         export_ssp(unknown, out)
+    with pytest.raises(ConfigError, match="worker_threads must be an integer >= 0"):
+        export_ssp(good, out, worker_threads=-1)
     assert out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.ssp"]
 
@@ -177,7 +193,8 @@ def test_export_command(ssmr_fmu_dir: Path, tmp_path: Path, capsys: pytest.Captu
     add_export_arguments(parser)
     out = tmp_path / "pt2.ssp"
     args = parser.parse_args(["--fmu-dir", str(ssmr_fmu_dir), "paper-tracking-2", str(out), "--level", "kinematic",
-                              "--set", "kinematic.k1=0.7", "--rate", "plant=2000", "--stop-time", "3", "--no-build"])
+                              "--set", "kinematic.k1=0.7", "--rate", "plant=2000", "--stop-time", "3", "--no-build",
+                              "--worker-threads", "0"])
     assert run_export_command(args) == 0
     assert str(out) in capsys.readouterr().out
     root = _ssd(out)
@@ -186,7 +203,9 @@ def test_export_command(ssmr_fmu_dir: Path, tmp_path: Path, capsys: pytest.Captu
     plant = root.find("ssd:System/ssd:Elements/ssd:Component[@name='plant']", NS)
     assert float(plant.find(".//osp:StepSizeHint", NS).get("value")) == 1 / 2000
     assert root.find("ssd:DefaultExperiment", NS).get("stopTime") == "3.0"
-    assert float(root.find(".//osp:FixedStepAlgorithm", NS).get("baseStepSize")) == 1 / 2000
+    algorithm = root.find(".//osp:FixedStepAlgorithm", NS)
+    assert float(algorithm.get("baseStepSize")) == 1 / 2000 and algorithm.get("numWorkerThreads") == "0"
+    _assert_valid(_osp_schema(), algorithm.getparent(), "osp:Algorithm")
     bad = parser.parse_args(["--fmu-dir", str(ssmr_fmu_dir), "paper-tracking-2", str(tmp_path / "x.ssp"),
                              "--set", "motor.k4", "--no-build"])
     with pytest.raises(ConfigError, match="expected instance.parameter=value"):

@@ -64,7 +64,7 @@ from modelmath.kinematics import icr_x, pose_rate, side_wheel_speeds
 from modelmath.params import DriveParams, DynamicGains, KinematicGains, MotorGains, PlantParams
 
 __all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "component_system", "initial_state",
-           "closed_loop", "closed_loop_inputs", "stack_states", "split_states", "Model", "model_of", "level_models", "evaluate_signals", "steady_reference_system",
+           "label", "closed_loop", "closed_loop_inputs", "stack_states", "split_states", "Model", "model_of", "level_models", "evaluate_signals", "steady_reference_system",
            "plant_params", "drive_params", "kinematic_gains", "dynamic_gains", "motor_gains"]
 
 PLANT_MODELS = {0: "constrained", 1: "free_body"}
@@ -269,21 +269,25 @@ def _kplant_out(t, x, u, params):
     return np.array([x[0], x[1], x[2], -p["x0"] * u[1]])
 
 
-def _drive_rhs(t, x, u, params):
-    p = drive_params(params)
-    out = []
-    for s in range(2):
-        rate = drv.current_rate(x[s], drv.clip(u[s], p.u_max), u[2 + s], p)
-        if (x[s] >= p.i_max and rate > 0.0) or (x[s] <= -p.i_max and rate < 0.0):
-            rate = 0.0      # current-limited amplifier
-        out.append(rate)
-    return np.array(out)
+def _drive_rhs_factory(limits: bool) -> Callable:
+    def rhs(t, x, u, params):
+        p = drive_params(params)
+        out = []
+        for s in range(2):
+            rate = drv.current_rate(x[s], drv.clip(u[s], p.u_max) if limits else u[s], u[2 + s], p)
+            if limits and ((x[s] >= p.i_max and rate > 0.0) or (x[s] <= -p.i_max and rate < 0.0)):
+                rate = 0.0      # current-limited amplifier
+            out.append(rate)
+        return np.array(out)
+    return rhs
 
 
-def _drive_out(t, x, u, params):
-    p = drive_params(params)
-    return np.array([drv.torque(x[0], p), drv.torque(x[1], p), x[0], x[1],
-                     drv.clip(u[0], p.u_max), drv.clip(u[1], p.u_max)])
+def _drive_out_factory(limits: bool) -> Callable:
+    def out(t, x, u, params):
+        p = drive_params(params)
+        ua = (drv.clip(u[0], p.u_max), drv.clip(u[1], p.u_max)) if limits else (u[0], u[1])
+        return np.array([drv.torque(x[0], p), drv.torque(x[1], p), x[0], x[1], ua[0], ua[1]])
+    return out
 
 
 def _reference_values(t: float, theta_r: float, params) -> list[float]:
@@ -408,9 +412,13 @@ def dynamic_signals(u: Sequence[float], params) -> dict[str, Any]:
 _DYN_OUT = SPECS["DynamicController"].outputs
 
 
-def _dyn_out(t, x, u, params):
-    s = dynamic_signals(u, params)
-    return np.array([s[name] for name in _DYN_OUT])
+def _dyn_out_factory(limits: bool) -> Callable:
+    def out(t, x, u, params):
+        s = dynamic_signals(u, params)
+        if not limits:
+            s["tau_L"], s["tau_R"] = s["tau_d_L"], s["tau_d_R"]
+        return np.array([s[name] for name in _DYN_OUT])
+    return out
 
 
 def _motor_rhs(t, x, u, params):
@@ -418,7 +426,7 @@ def _motor_rhs(t, x, u, params):
     return np.array([(u[0] - x[0]) / g.tau_f, (u[1] - x[1]) / g.tau_f])
 
 
-def _motor_out_factory(continuous: bool) -> Callable:
+def _motor_out_factory(continuous: bool, limits: bool = True) -> Callable:
     def out(t, x, u, params):
         g = motor_gains(params)
         p = g.drive
@@ -429,8 +437,8 @@ def _motor_out_factory(continuous: bool) -> Callable:
         tau = (2 * p.k_i * p.n * i_a[0], 2 * p.k_i * p.n * i_a[1])
         ut = ml.voltage_law(tdd, (tau_d[0] - tau[0], tau_d[1] - tau[1]), (u[2], u[3]), i_a,
                             (u[6], u[7]), p, g.k4, gain)
-        return np.array([drv.clip(ut[0], p.u_max), drv.clip(ut[1], p.u_max), ut[0], ut[1],
-                         tdd[0], tdd[1]])
+        uc = (drv.clip(ut[0], p.u_max), drv.clip(ut[1], p.u_max)) if limits else ut
+        return np.array([uc[0], uc[1], ut[0], ut[1], tdd[0], tdd[1]])
     return out
 
 
@@ -444,7 +452,7 @@ def plant_states(params: Mapping[str, Any]) -> tuple[str, ...]:
 
 
 def component_system(model: str, name: str, params: Mapping[str, Any] | None = None, *,
-                     continuous_motor: bool = True) -> ct.NonlinearIOSystem:
+                     continuous_motor: bool = True, limits: bool = True) -> ct.NonlinearIOSystem:
     """The `ct.nlsys` of one FMU model, named `name`, with the FMU's parameters.
 
     Parameters
@@ -458,6 +466,11 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
     continuous_motor : bool
         MotorController only: use L_a in (145) (the continuous-time equivalent of the wrapper's
         zoh gain) instead of the wrapper's sampled gain.
+    limits : bool
+        Keep the wrappers' limits (torque clip of the DynamicController, voltage clip of the
+        MotorController, supply and current limits of the Drive). Without them the system is
+        the law as designed: a linearization where a limit is active then describes the loop
+        as it behaves once the demand is back inside the limit (the rate check uses that).
 
     Returns
     -------
@@ -485,8 +498,8 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
                         outputs=outs, params=full, name=name)
     if model == "Drive":
         drive_params(full)
-        return ct.nlsys(_drive_rhs, _drive_out, states=("i_L", "i_R"), inputs=ins, outputs=outs,
-                        params=full, name=name)
+        return ct.nlsys(_drive_rhs_factory(limits), _drive_out_factory(limits), states=("i_L", "i_R"),
+                        inputs=ins, outputs=outs, params=full, name=name)
     if model == "Reference":
         return ct.nlsys(_reference_rhs, _reference_out, states=("theta_r",), inputs=ins,
                         outputs=outs, params=full, name=name)
@@ -496,9 +509,9 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
                         params=full, name=name)
     if model == "DynamicController":
         dynamic_gains(full)
-        return ct.nlsys(None, _dyn_out, inputs=ins, outputs=outs, params=full, name=name)
+        return ct.nlsys(None, _dyn_out_factory(limits), inputs=ins, outputs=outs, params=full, name=name)
     motor_gains(full)
-    return ct.nlsys(_motor_rhs, _motor_out_factory(continuous_motor), states=("x_f_L", "x_f_R"),
+    return ct.nlsys(_motor_rhs, _motor_out_factory(continuous_motor, limits), states=("x_f_L", "x_f_R"),
                     inputs=ins, outputs=outs, params=full, name=name)
 
 
@@ -551,6 +564,8 @@ class Model:
     system: ct.NonlinearIOSystem
     step: float
     """Communication step of the instance in the co-simulation [s]."""
+    limits: bool = True
+    """Whether the system keeps the wrapper's limits (see `component_system`)."""
 
     @property
     def spec(self) -> ComponentSpec:
@@ -582,7 +597,7 @@ def model_of(instance, info: Mapping[str, Any] | None = None) -> str:
     return Path(instance.fmu).stem
 
 
-def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = True,
+def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = True, limits: bool = True,
                  replace: Mapping[str, tuple[str, Mapping[str, Any]]] | None = None) -> list[Model]:
     """The analysis models of a resolved scenario (`build_system`'s System and info).
 
@@ -592,7 +607,7 @@ def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = Tr
         Instances (steps, parameters) in instance order.
     info : mapping
         `build_system`'s info (see `model_of`).
-    continuous_motor : bool
+    continuous_motor, limits : bool
         See `component_system`.
     replace : mapping, optional
         instance -> (model, params) to substitute (e.g. the steady reference).
@@ -603,13 +618,19 @@ def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = Tr
         params = dict(inst.parameters)
         if replace and inst.name in replace:
             model, params = replace[inst.name][0], dict(replace[inst.name][1])
-        sys_ = component_system(model, inst.name, params, continuous_motor=continuous_motor)
-        models.append(Model(inst.name, model, dict(sys_.params), sys_, inst.step))
+        sys_ = component_system(model, inst.name, params, continuous_motor=continuous_motor, limits=limits)
+        models.append(Model(inst.name, model, dict(sys_.params), sys_, inst.step, limits))
     return models
 
 
 def _pairs(connections) -> list[tuple[str, str]]:
     return [(c.source, c.target) if hasattr(c, "source") else (c[0], c[1]) for c in connections]
+
+
+def label(port: str) -> str:
+    """Closed-loop signal label of ``"instance.variable"``: ``"instance:variable"`` (python-control
+    signal names cannot contain dots)."""
+    return port.replace(".", ":", 1)
 
 
 def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple[str, str]] = (),
@@ -634,9 +655,9 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
     Returns
     -------
     InterconnectedSystem or LinearICSystem
-        Outputs: every output of every instance (``"instance.variable"``) then the break
-        outputs; inputs: the unconnected instance inputs (``"instance.variable"``, held at their
-        FMU start values by `closed_loop_inputs`), then the break and injection inputs.
+        Signal labels use `label` (``"plant:v_x"``). Outputs: every output of every instance,
+        then the break outputs; inputs: the unconnected instance inputs (held at their FMU start
+        values by `closed_loop_inputs`), then the break and injection inputs.
     """
     pairs = _pairs(connections)
     opened = {tuple(p) for p in open_at}
@@ -649,9 +670,11 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
     connected = {t for s, t in pairs}
     free = [f"{m.name}.{i}" for m in models for i in m.inputs if f"{m.name}.{i}" not in connected]
     inplist = list(free) + [t for _, t in open_at] + [t for _, t in inject_at]
-    inputs = list(free) + [f"in:{t}" for _, t in open_at] + [f"d:{t}" for _, t in inject_at]
-    outlist = [f"{m.name}.{o}" for m in models for o in m.outputs] + [s for s, _ in open_at]
-    outputs = list(outlist[:len(outlist) - len(open_at)]) + [f"out:{s}" for s, _ in open_at]
+    inputs = ([label(p) for p in free] + [f"in:{label(t)}" for _, t in open_at]
+              + [f"d:{label(t)}" for _, t in inject_at])
+    outlist = [f"{m.name}.{o}" for m in models for o in m.outputs]
+    outputs = [label(p) for p in outlist] + [f"out:{label(s)}" for s, _ in open_at]
+    outlist += [s for s, _ in open_at]
     return ct.interconnect(syslist, connections=conns, inplist=inplist, inputs=inputs,
                            outlist=outlist, outputs=outputs, name=name, check_unused=False)
 
@@ -659,7 +682,7 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
 def closed_loop_inputs(models: Sequence[Model], loop) -> NDArray[np.float64]:
     """Values of the closed loop's inputs: FMU start values for unconnected inputs, 0 for the
     break and injection inputs."""
-    starts = {f"{m.name}.{i}": m.spec.inputs[i] for m in models for i in m.inputs}
+    starts = {label(f"{m.name}.{i}"): m.spec.inputs[i] for m in models for i in m.inputs}
     return np.array([starts.get(label, 0.0) for label in loop.input_labels], float)
 
 

@@ -2,13 +2,14 @@
 
 Usage::
 
-    python tests/libcosim/run_libcosim.py SYSTEM.ssp OUT.csv [--stop-time T] [--threads N]
+    python tests/libcosim/run_libcosim.py SYSTEM.ssp OUT.csv [--stop-time T]
 
 The execution is created from the package itself (``cosim_ssp_execution_create``: components, parameter
 bindings, connections, ``osp:StepSizeHint`` and the ``osp:FixedStepAlgorithm`` base step all come from the
 SSD). Values are taken from libcosim's time-series observer (full double precision; its CSV file observer
 keeps only 6 significant digits), one row per base step from the start time (the values after
-initialization) to the stop time. Columns: ``time`` [s], then ``<component>.<output>`` in SSD order, which is
+initialization) to the stop time; a component with a longer step is sampled when its step ends and holds its
+values in between, as libcosim itself does. Columns: ``time`` [s], then ``<component>.<output>`` in SSD order, which is
 the order of the orchestrator's result frames. Prints ``wall_seconds=<s>`` (initialization and stepping) on
 stdout.
 
@@ -56,7 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("ssp", type=Path)
     parser.add_argument("out", type=Path)
     parser.add_argument("--stop-time", type=float, help="default: the SSD's DefaultExperiment stopTime")
-    parser.add_argument("--threads", type=int, default=None, help="not used: the SSD's algorithm decides")
     args = parser.parse_args(argv)
 
     from libcosimpy.CosimEnums import CosimVariableType
@@ -103,27 +103,40 @@ def main(argv: list[str] | None = None) -> int:
     getters = {"Real": (lib.cosim_observer_slave_get_real_samples, ctypes.c_double),
                "Integer": (lib.cosim_observer_slave_get_integer_samples, ctypes.c_int)}
     data: dict[str, list[float]] = {}
-    times = None
+    times = [(round(start * NS_PER_S) + k * base_ns) / NS_PER_S for k in range(n)]
     for name, index, ref, kind in columns:
         fn, ctype = getters[kind]
+        fn.restype = ctypes.c_int64
         values = (ctype * n)()
         steps = (ctypes.c_int64 * n)()
         points = (ctypes.c_int64 * n)()
-        fn.restype = ctypes.c_int64
         got = fn(observer.ptr(), ctypes.c_int(index), ctypes.c_uint32(ref), ctypes.c_int64(0), ctypes.c_size_t(n),
                  values, steps, points)
-        if got != n or list(steps[:3]) != [0, 1, 2][:n]:
-            print(f"{name}: {got} samples of {n} (steps {list(steps[:3])}...)", file=sys.stderr)
+        if got < 1 or steps[0] != 0:
+            print(f"{name}: no sample at step 0 ({got} samples)", file=sys.stderr)
             return 1
-        data[name] = list(values)
-        if times is None:
-            times = [p / NS_PER_S for p in points]
+        # a simulator with a longer step is sampled when its step ends: hold its values in between
+        column: list[float] = []
+        for i in range(got):
+            if steps[i] < len(column):
+                print(f"{name}: step numbers out of order", file=sys.stderr)
+                return 1
+            if points[i] != round(start * NS_PER_S) + steps[i] * base_ns:
+                print(f"{name}: sample of step {steps[i]} at {points[i]} ns, not on the base grid", file=sys.stderr)
+                return 1
+            if steps[i] > len(column):
+                column.extend([column[-1]] * (steps[i] - len(column)))
+            column.append(float(values[i]))
+        if len(column) != n:
+            print(f"{name}: samples up to step {len(column) - 1}, expected {n - 1}", file=sys.stderr)
+            return 1
+        data[name] = column
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["time"] + [c[0] for c in columns])
         for i in range(n):
-            writer.writerow([repr(times[i])] + [repr(float(data[c[0]][i])) for c in columns])
+            writer.writerow([repr(times[i])] + [repr(data[c[0]][i]) for c in columns])
     print(f"wall_seconds={wall:.6f}")
     return 0
 
