@@ -131,7 +131,9 @@ def _read_models(system: System) -> dict[Path, ModelDescription]:
         try:
             md = fmpy.read_model_description(str(inst.fmu), validate=False)
         except Exception as exc:  # zip or XML problems
-            raise ConfigError(f"instance {inst.name!r}: cannot read the model description of {inst.fmu}: {exc}") from exc
+            raise ConfigError(
+                f"instance {inst.name!r}: cannot read the model description of {inst.fmu}: {exc}"
+            ) from exc
         if md.fmiVersion != "2.0" or md.coSimulation is None:
             raise ConfigError(f"instance {inst.name!r}: {inst.fmu} is not an FMI 2.0 co-simulation FMU")
         models[key] = md

@@ -49,8 +49,8 @@ def _osp_schema() -> etree.XMLSchema:
     text = OSP_SCHEMA.read_text()
     wildcard = '<xs:any processContents="skip"/>'
     assert wildcard in text
-    return etree.XMLSchema(etree.fromstring(text.replace(wildcard, '<xs:any namespace="##other" processContents="skip"/>')
-                                            .encode()))
+    deterministic = text.replace(wildcard, '<xs:any namespace="##other" processContents="skip"/>')
+    return etree.XMLSchema(etree.fromstring(deterministic.encode()))
 
 
 def _assert_valid(schema: etree.XMLSchema, element: etree._Element, what: str) -> None:
@@ -132,7 +132,8 @@ def test_ssd_describes_the_system(exported: dict, level: str) -> None:
                 value = p[0]
                 expected = inst.parameters[p.get("name")]
                 assert etree.QName(value).localname == variables[p.get("name")].type
-                parsed = float(value.get("value")) if variables[p.get("name")].type == "Real" else int(value.get("value"))
+                text = value.get("value")
+                parsed = float(text) if variables[p.get("name")].type == "Real" else int(text)
                 assert parsed == expected
             hint = comp.find("ssd:Annotations/ssc:Annotation[@type='com.opensimulationplatform']/osp:StepSizeHint", NS)
             assert float(hint.get("value")) == inst.step
