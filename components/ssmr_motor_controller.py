@@ -19,7 +19,8 @@ class MotorController(ModelSlave):
     tau_d_dot is NOT available analytically (it needs the plant acceleration, which no input
     carries): it is estimated by a first-order filtered derivative of the tau_d input,
     tau_d_dot ~ (tau_d - x_f)/tau_f with x_f_dot = (tau_d - x_f)/tau_f, integrated exactly
-    over each step (tau_d held) and started at x_f = tau_d so it starts at zero.
+    over each step (tau_d held); until the first step x_f follows tau_d, so tau_d_dot starts at zero
+    whatever inputs an importer sets during initialization.
     The measured torque is tau = 2 k_i n i_a (58) from the drive's currents.
     discretization 0 "zoh" (default): the gain L_a of (145) is replaced by its exact ZOH
     equivalent R_a h / (1 - exp(-h R_a/L_a)) for the step h = step_hint (set it to this
@@ -64,7 +65,8 @@ class MotorController(ModelSlave):
             raise ParameterError("step_hint", self.step_hint, "> 0 s")
         drv = DriveParams(self.L_a, self.R_a, self.k_e, self.k_i, self.n, 1.0, self.u_max)
         self._g = MotorGains(self.k4, self.tau_f, DISCRETIZATIONS[self.discretization], drv).validate()
-        self._xf = None
+        self._xf = [0.0, 0.0]
+        self._stepped = False
         self._set_step(float(self.step_hint))
         self._kin2 = 2 * drv.k_i * drv.n
 
@@ -78,7 +80,7 @@ class MotorController(ModelSlave):
     def evaluate(self):
         g, p = self._g, self._g.drive
         tau_d = (self.tau_d_L, self.tau_d_R)
-        if self._xf is None:
+        if not self._stepped:       # until the first step the filter follows its input: tau_d_dot = 0
             self._xf = list(tau_d)
         tdd = ((tau_d[0] - self._xf[0]) / g.tau_f, (tau_d[1] - self._xf[1]) / g.tau_f)
         i_a = (self.i_L, self.i_R)
@@ -91,6 +93,7 @@ class MotorController(ModelSlave):
         self.tau_d_dot_L, self.tau_d_dot_R = tdd
 
     def advance(self, t, h):
+        self._stepped = True
         if h != self._h:
             self._set_step(h)
         e = self._decay

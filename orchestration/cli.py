@@ -1,4 +1,4 @@
-"""The `ssmr-cosim` command line: build, list, run, plot, paper, compare, bench."""
+"""The `ssmr-cosim` command line: build, list, run, plot, paper, compare, reference, bench, export-ssp."""
 from __future__ import annotations
 
 import argparse
@@ -172,6 +172,11 @@ def cmd_reference(args) -> int:
     return 0
 
 
+def cmd_export_ssp(args) -> int:
+    from .ssp import run_export_command
+    return run_export_command(args)
+
+
 def cmd_bench(args) -> int:
     from .bench import run_bench
     return run_bench(args)
@@ -227,6 +232,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=2.0)
     p.add_argument("--levels", default="kinematic,dynamic,motor")
     p.set_defaults(func=cmd_bench)
+    p = sub.add_parser("export-ssp", help="write a scenario (or system file) as an SSP 1.0 package for other tools")
+    from .ssp import add_export_arguments
+    add_export_arguments(p)
+    p.set_defaults(func=cmd_export_ssp)
     return parser
 
 

@@ -21,8 +21,11 @@ Gauss-Seidel (default), per tick ``k``:
    instance with a longer step become visible when its step ends, never earlier.
 
 A sampled-data loop therefore has no extra delay: the plant steps with the controller output computed at
-``t_k``. Jacobi: every due instance gets its inputs from the table as it was at the start of the tick, then
-its outputs are read and it steps, which gives one tick of delay per connection.
+``t_k``. Jacobi (classic, as libcosim's fixed-step algorithm): every due instance's outputs are read at
+``t_k``, then every due instance gets its inputs from that table and steps; a feedthrough controller's outputs
+are thus those computed from its previous inputs, one step of delay per connection. Before the first step
+the initial values are resolved once through the feedthrough graph (topological order), so the first step
+starts from consistent inputs.
 
 An algebraic loop (a cycle in the direct-feedthrough graph) is rejected. An output whose model structure entry
 has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0 prescribes.
@@ -828,13 +831,13 @@ class _Runner:
         n = len(due)
         phase_a: list[Any] = []
         phase_b: list[Any] = []
-        if layout.scheme == "jacobi":
-            for ii in range(n):
-                if due[ii]:
-                    phase_a.extend(self.set_ops[ii])
+        if layout.scheme == "jacobi":  # classic Jacobi: read every output at t_k, then set every input
             for ii in range(n):
                 if due[ii]:
                     phase_a.extend(self.read_ops[ii])
+            for ii in range(n):
+                if due[ii]:
+                    phase_a.extend(self.set_ops[ii])
         else:
             for ii in range(n):
                 if due[ii] and (not layout.feedthrough[ii] or layout.read_early[ii]) and not (
@@ -900,6 +903,10 @@ class _Runner:
         plans = [plan_for(k) for k in range(period)] if period <= _MAX_PERIOD else None
         final_a, _ = self._plan((True,) * n, stepping=False)
         initial = tuple(op for ii in range(n) for op in self.read_ops[ii])
+        if self.layout.scheme == "jacobi":
+            # initial values resolved through the feedthrough graph before the first step (as libcosim's
+            # initialization does), so that Jacobi's first step starts from consistent inputs
+            initial += tuple(op for ii in self.layout.order for op in (*self.set_ops[ii], *self.read_ops[ii]))
 
         pc = time.perf_counter
         t0, h, K = grid.start_time, grid.base_step, grid.n_ticks
@@ -929,6 +936,8 @@ class _Runner:
             try:
                 # initial values (used by Jacobi at tick 0 and checked for NaN)
                 for fn, comp, vr, nv, ptr, gather, ii in initial:
+                    if gather is not None:
+                        gather[0][:] = gather[1][gather[2]]
                     t1 = pc()
                     st = fn(comp, vr, nv, ptr)
                     fmu += pc() - t1

@@ -60,23 +60,23 @@ def test_gauss_seidel_sampled_loop_has_no_extra_delay(tfmu, h):
 
 
 def test_jacobi_delays_every_connection_by_one_tick(tfmu):
-    # At tick j each instance gets its inputs from the table as it was at the start of the tick:
-    #   plant.u(j) = ctrl.y read at tick j-1 = k * ctrl.u(j-1) = k * x_{j-2}   (two connections in the loop)
-    # so x_{j+1} = x_j + h k x_{j-2}, with the initial read x_{-1} = x0 and the gain's initial output 0
-    # (its input starts at 0), which gives x_1 = x_0.
+    # Classic Jacobi (libcosim's fixed-step algorithm): at tick j every output is read, then every input is
+    # set from that table, then all step. The gain's output read at tick j comes from the input it got at
+    # tick j-1: ctrl.y(j) = k * x_{j-1}, and the plant steps with it: x_{j+1} = x_j + h k x_{j-1}, one step of
+    # delay against Gauss-Seidel. Before the first step the initial values are made consistent through the
+    # feedthrough graph, so ctrl.y(0) = k x_0.
     k, x0, h, n = -3.0, 1.5, 0.01, 100
     result = feedback_loop(tfmu, h, k, x0, "jacobi", stop=n * h)
     assert result.success, result.message
-    x = {-1: x0, 0: x0}
-    y = {-1: 0.0}
+    x = {0: x0}
+    y = {0: k * x0}
     for j in range(n):
-        y[j] = k * x[j - 1]
-        x[j + 1] = x[j] + y[j - 1] * h
-    y[n] = k * x[n - 1]
+        x[j + 1] = x[j] + y[j] * h
+        y[j + 1] = k * x[j]
     np.testing.assert_allclose(result.frame["plant.x"], [x[j] for j in range(n + 1)], rtol=0, atol=1e-12)
     np.testing.assert_allclose(result.frame["ctrl.y"], [y[j] for j in range(n + 1)], rtol=0, atol=1e-12)
-    for j in range(2, n):
-        assert x[j + 1] == pytest.approx(x[j] + k * h * x[j - 2], rel=1e-14)
+    for j in range(1, n):
+        assert x[j + 1] == pytest.approx(x[j] + k * h * x[j - 1], rel=1e-14)
 
 
 def test_slow_instance_holds_its_inputs_and_outputs_between_its_steps(tfmu):

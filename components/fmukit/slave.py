@@ -192,7 +192,17 @@ class ModelSlave(Fmi2Slave):
                 return name
         return None
 
+    def enter_initialization_mode(self):
+        self._in_init = True
+
     def _evaluate_guarded(self) -> None:
+        if not self._initialized and getattr(self, "_in_init", False) and not self._failed:
+            try:  # FMI 2.0: outputs in Initialization Mode follow the parameters and inputs set so far
+                self.initialize()
+                self.evaluate()
+            except Exception:
+                pass  # a rejected parameter is logged by exit_initialization_mode
+            return
         if not self._initialized or self._failed or self._bad_input():
             return          # rejected at the next doStep, which names the input
         try:
