@@ -73,4 +73,11 @@ def run_bench(args) -> int:
     print("\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep):")
     for name, us in fmu_step_costs(args.scenario).items():
         print(f"  {name:10s} {us:8.1f} us/step")
+    if getattr(args, "libcosim", False):
+        import subprocess
+        from .fmus import PROJECT_ROOT
+        script = PROJECT_ROOT / "tests" / "libcosim" / "bench_vs_libcosim.py"
+        print("\nside by side with libcosim (same FMUs, connections, rates, stop time; motor level):", flush=True)
+        code |= subprocess.run([sys.executable, str(script), "--scenario", args.scenario, "--level", "motor",
+                                "--stop-time", repr(args.stop_time), "--repeat", "2"]).returncode
     return code

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -231,6 +232,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="paper-tracking-2")
     p.add_argument("--stop-time", type=float, default=2.0)
     p.add_argument("--levels", default="kinematic,dynamic,motor")
+    p.add_argument("--libcosim", action="store_true", help="also run the motor level in libcosim, side by side")
     p.set_defaults(func=cmd_bench)
     p = sub.add_parser("export-ssp", help="write a scenario (or system file) as an SSP 1.0 package for other tools")
     from .ssp import add_export_arguments
@@ -255,5 +257,18 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The console script: `main`, then leave without interpreter finalization.
+
+    pythonfmu 0.7's libraries can corrupt the heap when the interpreter that hosts them is finalized
+    (glibc then aborts with "corrupted double-linked list" after the work is done; PythonFMU issue
+    #228). Every result is written and flushed before this point, so the process exits directly.
+    """
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

@@ -150,3 +150,26 @@ def scenario_run(ssmr_fmu_dir):
 
 
 # END scenario runs
+
+
+# BEGIN process exit (owner: components)
+# pythonfmu 0.7's libraries can corrupt the heap when the interpreter hosting them is finalized (glibc aborts with
+# "corrupted double-linked list" after the session is over; PythonFMU issue #228). After pytest has reported
+# everything, leave without finalization, keeping pytest's exit status.
+
+_EXIT_STATUS = [0]
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS[0] = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    import os
+    import sys
+
+    if not hasattr(config, "workerinput"):  # not inside an xdist worker
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[0])
+# END process exit
