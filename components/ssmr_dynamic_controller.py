@@ -10,6 +10,8 @@ from modelmath.params import DynamicGains
 P, I, O = "parameter", "input", "output"
 INPUTS = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r",
           "v_r_dot", "omega_r_dot", "u_d1", "u_d2", "u_d1_dot", "u_d2_dot", "z_d1", "z_d2")
+# u~ = u_d - u (94), (120) and the coupling B2^T u~ need neither the accelerations nor z_d
+UT_INPUTS = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r", "u_d1", "u_d2")
 
 
 class DynamicController(ModelSlave):
@@ -61,10 +63,10 @@ class DynamicController(ModelSlave):
         Var("tau_R", O, 0.0, "N.m", "right torque command clip(tau_d_R, tau_max)", depends=INPUTS),
         Var("tau_d_L", O, 0.0, "N.m", "left desired torque tau_d of (139), unclipped", depends=INPUTS),
         Var("tau_d_R", O, 0.0, "N.m", "right desired torque tau_d of (139), unclipped", depends=INPUTS),
-        Var("coupling_L", O, 0.0, "N.m/s", "left component of B2^T u~ for (145)", depends=INPUTS),
-        Var("coupling_R", O, 0.0, "N.m/s", "right component of B2^T u~ for (145)", depends=INPUTS),
-        Var("u_tilde1", O, 0.0, "rad/s", "velocity error u~1 = u_d1 - u1 (120)", depends=INPUTS),
-        Var("u_tilde2", O, 0.0, "m/s", "velocity error u~2 = u_d2 - u2 (120)", depends=INPUTS),
+        Var("coupling_L", O, 0.0, "N.m/s", "left component of B2^T u~ for (145)", depends=UT_INPUTS),
+        Var("coupling_R", O, 0.0, "N.m/s", "right component of B2^T u~ for (145)", depends=UT_INPUTS),
+        Var("u_tilde1", O, 0.0, "rad/s", "velocity error u~1 = u_d1 - u1 (120)", depends=UT_INPUTS),
+        Var("u_tilde2", O, 0.0, "m/s", "velocity error u~2 = u_d2 - u2 (120)", depends=UT_INPUTS),
     )
 
     def initialize(self):

@@ -566,9 +566,13 @@ class Model:
     """Communication step of the instance in the co-simulation [s]."""
     limits: bool = True
     """Whether the system keeps the wrapper's limits (see `component_system`)."""
+    custom_spec: ComponentSpec | None = None
+    """Interface of a model that is not an SSMR FMU (tests, other systems)."""
 
     @property
     def spec(self) -> ComponentSpec:
+        if self.custom_spec is not None:
+            return self.custom_spec
         if self.model == ANALYSIS_REFERENCE:
             return ComponentSpec(ANALYSIS_REFERENCE, {}, _REF_OUT, STEADY_REFERENCE_PARAMETERS)
         return SPECS[self.model]
@@ -673,8 +677,9 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
     inputs = ([label(p) for p in free] + [f"in:{label(t)}" for _, t in open_at]
               + [f"d:{label(t)}" for _, t in inject_at])
     outlist = [f"{m.name}.{o}" for m in models for o in m.outputs]
-    outputs = [label(p) for p in outlist] + [f"out:{label(s)}" for s, _ in open_at]
-    outlist += [s for s, _ in open_at]
+    broken_sources = list(dict.fromkeys(s for s, _ in open_at))
+    outputs = [label(p) for p in outlist] + [f"out:{label(s)}" for s in broken_sources]
+    outlist += broken_sources
     return ct.interconnect(syslist, connections=conns, inplist=inplist, inputs=inputs,
                            outlist=outlist, outputs=outputs, name=name, check_unused=False)
 
