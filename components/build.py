@@ -155,6 +155,10 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     """
     from pythonfmu import FmuBuilder
 
+    if not FmuBuilder.has_binary():
+        import pythonfmu
+        raise RuntimeError(f"pythonfmu imported from {pythonfmu.__file__} has no binaries (a copy bundled in "
+                           "an FMU's resources?); build in a fresh interpreter: python components/build.py DEST")
     dest = Path(dest) if dest is not None else COMPONENTS.parent / "fmus"
     dest.mkdir(parents=True, exist_ok=True)
     version = source_version()
@@ -177,6 +181,9 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
                         data = _patch_description(data, cls, version)
                     zout.writestr(item, data)
                 zout.writestr(f"resources/{stamp}", version + "\n")
+            with zipfile.ZipFile(final_tmp) as z:
+                if not any(n.startswith("binaries/") for n in z.namelist()):
+                    raise RuntimeError(f"{model}: the built FMU has no binaries/")
             target = dest / f"{model}.fmu"
             final_tmp.replace(target)
             written.append(target)

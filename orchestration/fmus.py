@@ -51,12 +51,23 @@ def fmu_stamp(fmu: Path) -> str | None:
 
 
 def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
-    """Build all seven FMUs from the current sources into `fmu_dir` (default: <project>/fmus)."""
-    module = build_module()
-    if module is None:
+    """Build all seven FMUs from the current sources into `fmu_dir` (default: <project>/fmus).
+
+    The build runs in a fresh interpreter (`python components/build.py DEST`): a process that has
+    loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
+    building there would write FMUs without binaries; the builder also imports the FMU scripts.
+    """
+    import subprocess
+    import sys
+    if build_module() is None:
         raise ConfigError(f"cannot build FMUs: the sources {COMPONENTS_DIR} are not present "
                           "(install the project from its repository with `pip install -e .`)")
-    return module.build_all(Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR)
+    dest = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
+    proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise ConfigError(f"building the FMUs into {dest} failed:\n{proc.stderr[-3000:]}")
+    return [Path(line) for line in proc.stdout.splitlines() if line.strip()]
 
 
 def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -> dict[str, Path]:
@@ -91,7 +102,7 @@ def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -
     bad = problems()
     if bad and build and module is not None:
         logger.info("building FMUs into %s: %s", fmu_dir, "; ".join(bad))
-        module.build_all(fmu_dir)
+        build_fmus(fmu_dir)
         bad = problems()
     if bad:
         raise ConfigError(f"FMUs in {fmu_dir} are missing or stale: {'; '.join(bad)}; "

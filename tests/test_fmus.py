@@ -252,3 +252,17 @@ def test_stale_fmus_are_refused_without_build(ssmr_fmu_dir, tmp_path):
     with pytest.raises(ConfigError, match="Plant"):
         ensure_fmus(MODELS, stale, build=False)
     assert ensure_fmus(["Drive"], stale, build=False)["Drive"].exists()
+
+
+def test_building_after_loading_fmus_still_gives_binaries(ssmr_fmu_dir, tmp_path):
+    """A process that has run pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (no binaries):
+    build_fmus builds in a fresh interpreter, so the FMUs it writes have their binaries."""
+    import zipfile
+
+    from orchestration.fmus import build_fmus
+    _simulate_plant(ssmr_fmu_dir / "Plant.fmu", 0, 1e-3, 0.01, (0.0, 0.0), name="before_build")
+    paths = build_fmus(tmp_path / "fresh")
+    assert len(paths) == len(MODELS)
+    for p in paths:
+        with zipfile.ZipFile(p) as z:
+            assert any(n.startswith("binaries/linux64/") for n in z.namelist()), p
