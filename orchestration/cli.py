@@ -1,4 +1,4 @@
-"""The `ssmr-cosim` command line: build, list, run, plot, paper, compare, reference, bench, export-ssp."""
+"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, export-ssp."""
 from __future__ import annotations
 
 import argparse
@@ -83,6 +83,10 @@ def _run_one(name_or_file: str, args, level: str | None = None, out: Path | None
                                     scheme="jacobi" if args.jacobi else None, fmu_dir=args.fmu_dir,
                                     build=not args.no_build)
         name, lv, paper = sc.name, info["level"], sc.paper
+        if not args.quiet:
+            from .analysis import predict_unstable
+            for msg in predict_unstable(system, info):
+                print(f"warning: {msg}", file=sys.stderr)
     out = out or _out_paths(args, name, lv)
     if not args.quiet:
         print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "
@@ -219,6 +223,10 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(level="motor", out=None)
     p.add_argument("--out-dir", default="results/paper", help="output folder (default results/paper)")
     p.set_defaults(func=cmd_paper)
+    p = sub.add_parser("analyze", help="linearized loops: margins, poles, the sampled-data rate check")
+    from .analysis.cli import add_analyze_arguments, run_analyze_command
+    add_analyze_arguments(p)
+    p.set_defaults(func=run_analyze_command)
     p = sub.add_parser("compare", help="compare two result CSVs (tube or band)")
     from .compare import add_compare_arguments
     add_compare_arguments(p)

@@ -15,6 +15,24 @@ from pathlib import Path
 import pytest
 
 TFMU_SOURCES = Path(__file__).parent / "fmu_sources"
+
+
+def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = ()) -> Path:
+    """pythonfmu's FmuBuilder.build_FMU, run in a fresh interpreter.
+
+    Once this process has run a pythonfmu FMU, `import pythonfmu` resolves to the copy bundled in that FMU's
+    resources/, which has no binaries: building in-process would write FMUs without binaries
+    (see orchestration.fmus.build_fmus)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pythonfmu import FmuBuilder; "
+            "print(FmuBuilder.build_FMU(sys.argv[1], sys.argv[2], project_files=sys.argv[3:]))")
+    proc = subprocess.run([sys.executable, "-c", code, str(script), str(dest), *map(str, project_files)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"building {script} failed:\n{proc.stderr[-3000:]}")
+    return Path(proc.stdout.strip().splitlines()[-1])
 TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer")
 
 
@@ -64,13 +82,11 @@ def patch_fmu(
 @pytest.fixture(scope="session")
 def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Built test FMUs by short name: integrator, gain, counter, failer (dependencies declared)."""
-    from pythonfmu import FmuBuilder
-
     raw = tmp_path_factory.mktemp("tfmu_raw")
     out = tmp_path_factory.mktemp("tfmu")
     built = {}
     for script in TFMU_SCRIPTS:
-        built[script.removeprefix("tfmu_")] = Path(FmuBuilder.build_FMU(TFMU_SOURCES / f"{script}.py", raw))
+        built[script.removeprefix("tfmu_")] = build_fmu_fresh(TFMU_SOURCES / f"{script}.py", raw)
     no_feedthrough = {"integrator": {"x": ()}, "counter": {o: () for o in ("count", "last_step", "last_time",
                                                                             "u_seen", "odd", "n_seen")},
                       "failer": {"y": ()}, "gain": {"y": ("u",)}}
@@ -83,9 +99,7 @@ def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="session")
 def tfmu_raw_gain(tfmu: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The gain FMU exactly as pythonfmu builds it (no `dependencies` attribute)."""
-    from pythonfmu import FmuBuilder
-
-    return Path(FmuBuilder.build_FMU(TFMU_SOURCES / "tfmu_gain.py", tmp_path_factory.mktemp("tfmu_plain")))
+    return build_fmu_fresh(TFMU_SOURCES / "tfmu_gain.py", tmp_path_factory.mktemp("tfmu_plain"))
 
 
 @pytest.fixture(scope="session")

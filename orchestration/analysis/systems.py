@@ -96,6 +96,7 @@ _REF = ("X_r", "Y_r", "theta_r", "v_r", "omega_r")
 _KIN_ALL = _POSE + ("v_x", "omega") + _REF + ("v_r_dot", "omega_r_dot")
 _DYN_IN = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r",
            "v_r_dot", "omega_r_dot", "u_d1", "u_d2", "u_d1_dot", "u_d2_dot", "z_d1", "z_d2")
+_DYN_UT = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r", "u_d1", "u_d2")
 _MOT_IN = ("tau_d_L", "tau_d_R", "coupling_L", "coupling_R", "i_L", "i_R", "omega_L", "omega_R")
 _REF_OUT = ("X_r", "Y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot", "X_r_dot", "Y_r_dot")
 
@@ -138,8 +139,8 @@ SPECS: dict[str, ComponentSpec] = {
         {"k3": 5.0, "eps2": 0.02, "rho": 2.0, "m0": 1.2, "I0": 0.0054, "mu_l0": 0.5, "mu_s0": 0.1,
          "tau_max": 0.25, "k_s": 1000.0, "x0": -0.015, "a": 0.039, "b": 0.039, "c": 0.034,
          "r": 0.0265},
-        {o: _DYN_IN for o in ("tau_L", "tau_R", "tau_d_L", "tau_d_R", "coupling_L", "coupling_R",
-                              "u_tilde1", "u_tilde2")}),
+        {**{o: _DYN_IN for o in ("tau_L", "tau_R", "tau_d_L", "tau_d_R")},
+         **{o: _DYN_UT for o in ("coupling_L", "coupling_R", "u_tilde1", "u_tilde2")}}),
     "MotorController": ComponentSpec(
         "MotorController",
         {"tau_d_L": 0.1, "tau_d_R": 0.1, "coupling_L": 0.0, "coupling_R": 0.0, "i_L": 0.0,

@@ -1,0 +1,221 @@
+"""The analysis of one scenario at one level: computed once, rendered as tables and markdown.
+
+`analyze_scenario` does the work (operating points, loops, sampled-data check, rate limits) and
+returns an `Analysis`; `margins_frame`, `poles_frame`, `rates_frame` and `markdown` render it.
+Nothing here writes files (cli.py does).
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from . import loops as Lp
+from . import sampled as Sm
+from .operating import OperatingPoint, linear_components, operating_point
+
+__all__ = ["PointAnalysis", "Analysis", "analyze_scenario", "margins_frame", "poles_frame",
+           "rates_frame", "markdown", "summary_lines", "slug"]
+
+
+def slug(text: str) -> str:
+    """File-name friendly form of an operating point name."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_")
+
+
+@dataclass
+class PointAnalysis:
+    """Everything computed at one operating point."""
+
+    op: OperatingPoint
+    loops: list[Lp.LoopResult]
+    poles: pd.DataFrame
+    sampled: Sm.SampledCheck
+    sampled_responses: dict[str, dict[str, tuple]] = field(default_factory=dict)
+    """loop -> channel -> (omega, L(e^{j omega h})) of the sampled loop (single rate only)."""
+
+
+@dataclass
+class Analysis:
+    """The analysis of a scenario at a level."""
+
+    scenario: str
+    level: str
+    rates: dict[str, float]
+    scheme: str
+    points: list[PointAnalysis]
+    uniform_stable_hz: float
+    uniform_ok_hz: float
+    per_instance: pd.DataFrame
+    rate_points: list[str]
+    parameters: dict[str, dict[str, Any]]
+
+
+def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
+                     rate_limits: bool = True, responses: bool = True) -> Analysis:
+    """Analyze a resolved scenario (`build_system`'s System and info).
+
+    Parameters
+    ----------
+    at : sequence of str
+        Operating points (`operating.parse_at`), each analysed in full.
+    rate_limits : bool
+        Also search the slowest rates (uniform and per instance) over `sampled.default_points`.
+    responses : bool
+        Compute the sampled loop responses for the Bode plots (single-rate systems only).
+    """
+    rates = Sm.rates_of(system)
+    points = []
+    for text in at:
+        op = operating_point(system, info, text)
+        comps = linear_components(op)
+        res, poles = Lp.analyze_loops(op)
+        chk = Sm.check(op, rates, system.scheme, components=comps)
+        pa = PointAnalysis(op, res, poles, chk)
+        if responses and len(set(rates.values())) == 1:
+            for r in res:
+                pa.sampled_responses[r.loop.name] = {
+                    Lp.channel_key(ch): Sm.sampled_loop_response(op, ch, Lp.FREQUENCIES, rates, system.scheme,
+                                                                 components=comps)
+                    for ch in r.loop.channels}
+        points.append(pa)
+    uni_stable = uni_ok = math.nan
+    per = pd.DataFrame()
+    names: list[str] = []
+    if rate_limits:
+        ops = Sm.default_points(system, info)
+        names = [op.name for op in ops]
+        comps = [linear_components(op) for op in ops]
+        uni_stable = Sm.uniform_rate_limit(ops, criterion="stable", components=comps, scheme=system.scheme)
+        uni_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps, scheme=system.scheme)
+        per = Sm.slowest_rates(ops, rates, system.scheme, components=comps)
+    params = {i.name: dict(i.parameters) for i in system.instances}
+    return Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points,
+                    uni_stable, uni_ok, per, names, params)
+
+
+def margins_frame(an: Analysis) -> pd.DataFrame:
+    """One row per operating point, loop and channel: margins, crossover, bandwidth."""
+    rows = []
+    for pa in an.points:
+        for r in pa.loops:
+            for ch, m in r.margins.items():
+                rows.append({"point": pa.op.name, "loop": r.loop.name, "channel": ch, **m})
+    return pd.DataFrame(rows)
+
+
+def poles_frame(an: Analysis) -> pd.DataFrame:
+    """Continuous closed-loop poles and the sampled ones, per operating point."""
+    frames = []
+    for pa in an.points:
+        c = pa.poles.copy()
+        c.insert(0, "kind", "continuous")
+        c.insert(0, "point", pa.op.name)
+        d = pa.sampled.poles.copy()
+        d.insert(0, "kind", f"sampled (T = {pa.sampled.period * 1e3:.4g} ms)")
+        d.insert(0, "point", pa.op.name)
+        frames += [c, d]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def rates_frame(an: Analysis) -> pd.DataFrame:
+    """Slowest rates: uniform, then per instance."""
+    rows = [{"instance": "(all, same rate)", "rate_hz": float("nan"),
+             "slowest_stable_hz": an.uniform_stable_hz, "slowest_ok_hz": an.uniform_ok_hz,
+             "first_failing_hz": float("nan"), "why": f"rates / {Sm.RATE_MARGIN:g} must stay stable"}]
+    per = an.per_instance.to_dict("records") if len(an.per_instance) else []
+    return pd.DataFrame(rows + per)
+
+
+def _fmt(x: float, nd: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "inf" if x == math.inf else "-"
+    if abs(x) >= 1e4 or (abs(x) < 1e-3 and x != 0):
+        return f"{x:.3g}"
+    return f"{x:.{nd}g}"
+
+
+def _table(df: pd.DataFrame, cols: Sequence[str], headers: Sequence[str] | None = None) -> str:
+    headers = list(headers or cols)
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for _, row in df.iterrows():
+        cells = []
+        for c in cols:
+            v = row[c]
+            cells.append(_fmt(float(v)) if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)
+                         else str(v))
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def summary_lines(an: Analysis) -> list[str]:
+    """A few lines for the terminal."""
+    lines = [f"{an.scenario} at level {an.level}, rates "
+             + ", ".join(f"{k} {v:g} Hz" for k, v in an.rates.items()) + f", {an.scheme}"]
+    for pa in an.points:
+        lines.append(f"  {pa.op.name}: sampled {pa.sampled.summary()}")
+        for r in pa.loops:
+            for ch, m in r.margins.items():
+                lines.append(f"    {r.loop.name:10s} {ch:16s} crossover {_fmt(m['w_gc'])} rad/s, "
+                             f"PM {_fmt(m['pm_deg'])} deg, GM {_fmt(m['gm_db'])} dB, "
+                             f"min|1+L| {_fmt(m['sm'])}, bandwidth {_fmt(m['bandwidth'])} rad/s")
+    if math.isfinite(an.uniform_stable_hz) or math.isfinite(an.uniform_ok_hz):
+        lines.append(f"  slowest common rate: stable from {_fmt(an.uniform_stable_hz, 4)} Hz, with the "
+                     f"{Sm.RATE_MARGIN:g}x margin from {_fmt(an.uniform_ok_hz, 4)} Hz "
+                     f"(points {', '.join(an.rate_points)})")
+    for _, row in an.per_instance.iterrows():
+        lines.append(f"  {row['instance']:10s} at {row['rate_hz']:g} Hz: slowest ok {_fmt(row['slowest_ok_hz'], 4)} Hz"
+                     f" (others unchanged)")
+    return lines
+
+
+def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -> str:
+    """The report: rates, per point the loops' margins, the poles and the sampled check."""
+    figures = figures or {}
+    md = [f"# Loop analysis: {an.scenario} at the {an.level} level", "",
+          "Generated by `ssmr-cosim analyze` (orchestration/analysis; method: docs/analysis.md).", "",
+          "Rates: " + ", ".join(f"{k} {v:g} Hz" for k, v in an.rates.items()) + f"; coupling {an.scheme}.", ""]
+    for pa in an.points:
+        op = pa.op
+        md += [f"## Operating point `{op.name}` (t frozen at {op.t:g} s)", ""]
+        notes = ", ".join(f"{k} = {_fmt(v)}" for k, v in op.notes.items()
+                          if isinstance(v, (int, float)) and not isinstance(v, bool))
+        md += [f"Signals: {notes}.", ""]
+        mf = pd.DataFrame([{"loop": r.loop.name, "channel": ch, **m} for r in pa.loops
+                           for ch, m in r.margins.items()])
+        if len(mf):
+            md += ["Loops broken at their input, one channel at a time (L = -out/in):", "",
+                   _table(mf, ["loop", "channel", "w_gc", "pm_deg", "gm_db", "w_pc", "sm", "w_sm", "bandwidth",
+                               "peak_S_db", "open_loop_rhp"],
+                          ["loop", "broken at", "crossover [rad/s]", "PM [deg]", "GM [dB]", "phase crossover [rad/s]",
+                           "min abs(1+L)", "at [rad/s]", "bandwidth [rad/s]", "peak abs(S) [dB]",
+                           "unstable open-loop poles"]), ""]
+        md += ["Closed-loop poles (continuous time), with the state that participates most:", "",
+               _table(pa.poles, ["real", "imag", "wn", "zeta", "dominant"],
+                      ["Re s [1/s]", "Im s [rad/s]", "wn [rad/s]", "zeta", "dominant state"]), ""]
+        sc = pa.sampled
+        md += [f"Sampled-data check at the scenario's rates: **{sc.summary()}**.", "",
+               "Discrete poles over one hyperperiod (largest first), their equivalent s = ln(z)/T and the "
+               "continuous pole each pairs with:", "",
+               _table(sc.poles.head(12), ["abs_z", "s_d_real", "s_d_imag", "zeta_d", "s_c_real", "s_c_imag",
+                                          "zeta_c"],
+                      ["abs(z)", "Re s_d", "Im s_d", "zeta_d", "Re s_c", "Im s_c", "zeta_c"]), ""]
+        for f in figures.get(op.name, []):
+            md.append(f"![{f}]({f})")
+        md.append("")
+    if math.isfinite(an.uniform_stable_hz) or len(an.per_instance):
+        md += ["## Slowest rates", "",
+               f"Over the quasi-steady points {', '.join(f'`{n}`' for n in an.rate_points)} "
+               f"(linearized without the limits). Margin: the loops must stay stable with every rate divided "
+               f"by {Sm.RATE_MARGIN:g}.", "",
+               _table(rates_frame(an), ["instance", "rate_hz", "slowest_stable_hz", "slowest_ok_hz",
+                                        "first_failing_hz", "why"],
+                      ["instance", "rate [Hz]", "slowest stable [Hz]", "slowest with margin [Hz]",
+                       "next slower fails [Hz]", "why"]), "",
+               "Per instance: the others at the scenario's rates; candidates are whole divisors of the "
+               "fastest rate (the master's tick rule).", ""]
+    return "\n".join(md)

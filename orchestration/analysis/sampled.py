@@ -1,0 +1,641 @@
+"""Sampled-data check: the closed loop as the master runs it, at the chosen rates.
+
+Each instance's linearization is discretized at its communication step with zero-order hold
+(`ct.sample_system(..., "zoh")`): the wrappers hold their inputs over a step (the drive and the
+motor's filter integrate exactly; the plant's ROS2 and the oscillator's RK4 are accurate to the
+linear order here). The MotorController uses the wrapper's own gain (zoh_gain(step_hint) for
+discretization 0), not the continuous L_a.
+
+The master's ordering is modelled exactly (orchestration/master.py docstring): a lifted linear
+map over one base tick is composed of elementary operations on the vector
+[instance states, instance inputs as set in the FMU, value table of connected outputs]:
+
+- READ(i): table <- C_i x_i + D_i u_i (controllers have direct feedthrough: D_i != 0);
+- SET(i): u_i <- table (its sources);
+- STEP(i): x_i <- Ad_i x_i + Bd_i u_i over its own step n_i h.
+
+Gauss-Seidel, tick k (due instances only): READ of the non-feedthrough instances not read
+right after their previous step; SET + READ of the feedthrough instances in topological order
+(controllers evaluated at t_k from the newest plant outputs: no extra delay); then STEP of the
+feedthrough instances, then of the others (longer steps first), in instance order, each SET
+just before its step, and a one-tick instance without feedthrough READ right after its step,
+so later ones see its newest outputs (the Drive is listed before the Plant: the plant steps with
+the drive torque at t_k + h). Jacobi: SET of every due instance from the table as it was at the
+start of the tick, READ, STEP: one tick of delay per connection.
+
+The map over the hyperperiod (lcm of the instances' ticks) has the discrete closed-loop poles
+as its nonzero eigenvalues (table and input entries are overwritten every period and add
+zeros; Jacobi delays add genuine poles).
+
+Verdict (`check`), with a stated margin:
+  * stable: no more discrete poles outside the unit circle than the continuous-time loop has
+    in the right half plane (sampling must not destabilize; at standstill the continuous loop
+    itself has unstable modes, see docs/analysis.md);
+  * margin: still stable with every rate divided by RATE_MARGIN = 1.25 (20 % slower). The runs
+    show why a margin is needed: the frozen-time linearization places the boundary within
+    5-30 % of where the nonlinear co-simulation starts to chatter (docs/analysis.md).
+  * information only: the least equivalent damping ratio zeta_d = -ln|z| / |ln z| of the
+    discrete poles that ring at more than 1/8 of the sampling rate (|arg z| > pi/4).
+"Damping lost" compares each discrete pole's zeta_d with that of the continuous pole it is
+paired with (an assignment minimising |z - exp(s T)|; extra discrete poles, e.g. Jacobi delays,
+stay unpaired).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import reduce
+from typing import Any, Mapping, Sequence
+
+import control as ct
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from . import systems as S
+from .operating import OperatingPoint, linear_closed_loop, linear_components, linearize
+
+__all__ = ["RATE_MARGIN", "ZETA_MIN", "ARG_MIN", "DEFAULT_POINTS", "default_points", "reference_extremes", "Lifted", "lift", "check", "SampledCheck", "rates_of",
+           "with_rates", "slowest_rates", "uniform_rate_limit", "predict_unstable",
+           "sampled_loop_response"]
+
+RATE_MARGIN = 1.25
+"""The rates must keep every loop stable when all are divided by this factor."""
+ZETA_MIN = 0.1
+"""Damping ratio below which a ringing discrete pole is flagged in the pole table."""
+ARG_MIN = math.pi / 4
+"""|arg z| above which a discrete pole counts as a sampling oscillation."""
+
+
+@dataclass
+class Lifted:
+    """The linear map of one hyperperiod of the master at an operating point."""
+
+    Phi: NDArray[np.float64]
+    period: float
+    """Hyperperiod [s]."""
+    base_step: float
+    ticks: dict[str, int]
+    layout: dict[str, slice]
+    tick_maps: list[NDArray[np.float64]] = field(default_factory=list)
+    inputs: NDArray[np.float64] | None = None
+    """Per tick (single-rate only): the map of the external injection d."""
+    probe: NDArray[np.float64] | None = None
+
+    def poles(self, tol: float = 1e-10) -> NDArray[np.complex128]:
+        """Nonzero eigenvalues of the hyperperiod map."""
+        lam = np.linalg.eigvals(self.Phi).astype(complex)
+        return lam[np.abs(lam) > tol]
+
+
+def rates_of(system) -> dict[str, float]:
+    """Communication rates [Hz] of a System's instances."""
+    return {i.name: 1.0 / i.step for i in system.instances}
+
+
+def with_rates(system, rates: Mapping[str, float]):
+    """A copy of `system` with instance rates replaced (the motor's step_hint follows its rate
+    when it was the default 1/rate)."""
+    from dataclasses import replace
+    insts = []
+    for inst in system.instances:
+        if inst.name in rates:
+            params = dict(inst.parameters)
+            if "step_hint" in params and abs(params["step_hint"] - inst.step) < 1e-15:
+                params["step_hint"] = 1.0 / rates[inst.name]
+            inst = replace(inst, step=1.0 / rates[inst.name], parameters=params)
+        insts.append(inst)
+    return replace(system, instances=tuple(insts), base_step=None,
+                   output_interval=None)
+
+
+def _ticks(steps: Sequence[float]) -> tuple[float, list[int]]:
+    base = min(steps)
+    ticks = []
+    for h in steps:
+        n = h / base
+        if abs(n - round(n)) > 1e-6 * n:
+            raise ValueError(f"step {h:g} s is not a whole multiple of the base step {base:g} s")
+        ticks.append(int(round(n)))
+    return base, ticks
+
+
+def _feedthrough_order(names, ft_inputs, pairs):
+    """Mirror of orchestration.master._feedthrough_order (flags, topological order, shortcuts)."""
+    n = len(names)
+    idx = {nm: i for i, nm in enumerate(names)}
+    conns = [(idx[s.split(".", 1)[0]], s.split(".", 1)[1], idx[t.split(".", 1)[0]], t.split(".", 1)[1])
+             for s, t in pairs]
+    edges: dict[int, set[int]] = {}
+    ft = [False] * n
+    for si, _, ti, tv in conns:
+        if tv in ft_inputs[ti]:
+            edges.setdefault(si, set()).add(ti)
+            ft[ti] = True
+    indeg = [0] * n
+    for ts in edges.values():
+        for w in ts:
+            indeg[w] += 1
+    ready = sorted(v for v in range(n) if indeg[v] == 0)
+    topo = []
+    while ready:
+        v = ready.pop(0)
+        topo.append(v)
+        for w in sorted(edges.get(v, ())):
+            indeg[w] -= 1
+            if indeg[w] == 0:
+                ready.append(w)
+                ready.sort()
+    if len(topo) != n:
+        raise ValueError("algebraic loop in the feedthrough graph")
+    pos = {v: p for p, v in enumerate(topo)}
+    order = sorted((i for i in range(n) if ft[i]), key=pos.__getitem__)
+    read_early, set_late = [True] * n, [True] * n
+    for ii in order:
+        read_early[ii] = any(si == ii and ft[ti] and pos[ti] <= pos[ii] for si, _, ti, _ in conns)
+        set_late[ii] = any(ti == ii and ft[si] and pos[si] >= pos[ii] for si, _, ti, _ in conns)
+    return ft, order, read_early, set_late
+
+
+@dataclass
+class _Part:
+    name: str
+    Ad: NDArray
+    Bd: NDArray
+    C: NDArray
+    D: NDArray
+    inputs: list[str]
+    outputs: list[str]
+    ft_inputs: frozenset[str]
+    ticks: int
+
+
+def _discretize(lin: ct.StateSpace, h: float) -> tuple[NDArray, NDArray]:
+    if lin.nstates == 0:
+        return np.zeros((0, 0)), np.zeros((0, lin.ninputs))
+    d = ct.sample_system(lin, h, method="zoh")
+    return np.asarray(d.A), np.asarray(d.B)
+
+
+def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: str = "gauss_seidel",
+         *, components: Mapping[str, ct.StateSpace] | None = None, method: str = "central",
+         inject: tuple[str, str] | None = None, cache: dict | None = None) -> Lifted:
+    """The master's hyperperiod map at `op` for the given rates (Hz; default: each model's step).
+
+    Parameters
+    ----------
+    inject : (source, target) or (source, (target, ...)), optional
+        Insert a feedthrough injector instance ``_inject`` (y = u + d, listed last, as the
+        test FMU of tests/test_analysis_fmu.py) at that connection; `Lifted.inputs` then maps
+        d and `Lifted.probe` reads [u, y] of the injector after each tick (single rate only).
+    cache : dict, optional
+        Discretizations by (instance, step), reused between calls at the same point.
+    """
+    rates = dict(rates or {})
+    steps = [1.0 / rates.get(m.name, 1.0 / m.step) for m in op.models]
+    base, ticks = _ticks(steps)
+    lin = dict(components) if components is not None else linear_components(op, method)
+    parts: list[_Part] = []
+    for m, nt in zip(op.models, ticks):
+        L = lin[m.name]
+        if m.model == "MotorController":   # the wrapper's own (sampled) gain
+            params = dict(m.params)
+            if m.name in rates and abs(params["step_hint"] - m.step) < 1e-12 * m.step:
+                params["step_hint"] = 1.0 / rates[m.name]      # the default 1/rate follows the rate
+            sysm = S.component_system(m.model, m.name, params, continuous_motor=False, limits=m.limits)
+            L = linearize(sysm, op.states[m.name], op.inputs[m.name], op.t, method)
+        key = (m.name, round(nt * base, 15), m.model == "MotorController" and float(L.D[0, 0]))
+        if cache is not None and key in cache:
+            Ad, Bd = cache[key]
+        else:
+            Ad, Bd = _discretize(L, nt * base)
+            if cache is not None:
+                cache[key] = (Ad, Bd)
+        ins = [i for i in L.input_labels]
+        parts.append(_Part(m.name, Ad, Bd, np.asarray(L.C), np.asarray(L.D), ins, list(L.output_labels),
+                           m.spec.feedthrough_inputs, nt))
+    pairs = list(op.connections)
+    if inject is not None:
+        src = inject[0]
+        targets = tuple(inject[1]) if isinstance(inject[1], (tuple, list)) else (inject[1],)
+        cut = {(src, t) for t in targets}
+        pairs = [p for p in pairs if tuple(p) not in cut] + [(src, "_inject.u")] + [("_inject.y", t) for t in targets]
+        parts.append(_Part("_inject", np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
+                           np.ones((1, 1)), ["u"], ["y"], frozenset({"u"}), 1))
+        if len(set(p.ticks for p in parts)) != 1:
+            raise ValueError("loop responses of the lifted model need a single rate")
+    names = [p.name for p in parts]
+    ft, order, read_early, set_late = _feedthrough_order(names, [p.ft_inputs for p in parts], pairs)
+    # layout: states, connected inputs, table of connected source outputs
+    layout: dict[str, slice] = {}
+    k = 0
+    for p in parts:
+        layout[f"x:{p.name}"] = slice(k, k + p.Ad.shape[0])
+        k += p.Ad.shape[0]
+    conn_in = {p.name: [i for i in p.inputs if f"{p.name}.{i}" in {t for _, t in pairs}] for p in parts}
+    for p in parts:
+        layout[f"u:{p.name}"] = slice(k, k + len(conn_in[p.name]))
+        k += len(conn_in[p.name])
+    sources = sorted({s for s, _ in pairs}, key=lambda s: (names.index(s.split(".")[0]), s))
+    tpos = {}
+    for s in sources:
+        tpos[s] = k
+        k += 1
+    N = k
+    src_of = {t: s for s, t in pairs}
+    has_d = inject is not None
+
+    def op_read(i):
+        p = parts[i]
+        M = np.eye(N)
+        E = np.zeros((N, 1))
+        xs, us = layout[f"x:{p.name}"], layout[f"u:{p.name}"]
+        for o_idx, o in enumerate(p.outputs):
+            port = f"{p.name}.{o}"
+            if port not in tpos:
+                continue
+            r = tpos[port]
+            M[r, :] = 0.0
+            M[r, xs] = p.C[o_idx]
+            for j, inp in enumerate(conn_in[p.name]):
+                M[r, us.start + j] = p.D[o_idx, p.inputs.index(inp)]
+            if p.name == "_inject":
+                E[r, 0] = 1.0
+        return M, E
+
+    def op_set(i):
+        p = parts[i]
+        M = np.eye(N)
+        us = layout[f"u:{p.name}"]
+        for j, inp in enumerate(conn_in[p.name]):
+            r = us.start + j
+            M[r, :] = 0.0
+            M[r, tpos[src_of[f"{p.name}.{inp}"]]] = 1.0
+        return M, np.zeros((N, 1))
+
+    def op_step(i):
+        p = parts[i]
+        M = np.eye(N)
+        xs, us = layout[f"x:{p.name}"], layout[f"u:{p.name}"]
+        if p.Ad.shape[0]:
+            M[xs, :] = 0.0
+            M[xs, xs] = p.Ad
+            for j, inp in enumerate(conn_in[p.name]):
+                M[xs, us.start + j] = p.Bd[:, p.inputs.index(inp)]
+        return M, np.zeros((N, 1))
+
+    n = len(parts)
+
+    def post_read(i):
+        return scheme != "jacobi" and not ft[i] and parts[i].ticks == 1
+
+    def plan(due):
+        ops = []
+        if scheme == "jacobi":
+            ops += [("set", i) for i in range(n) if due[i]]
+            ops += [("read", i) for i in range(n) if due[i]]
+            ops += [("step", i) for i in range(n) if due[i]]
+            return ops
+        for i in range(n):
+            if due[i] and (not ft[i] or read_early[i]) and not post_read(i):
+                ops.append(("read", i))
+        for i in order:
+            if due[i]:
+                ops += [("set", i), ("read", i)]
+        step_order = sorted(range(n), key=lambda i: (not ft[i], post_read(i)))
+        for i in step_order:
+            if due[i]:
+                if not ft[i] or set_late[i]:
+                    ops.append(("set", i))
+                ops.append(("step", i))
+                if post_read(i):
+                    ops.append(("read", i))
+        return ops
+
+    funcs = {"read": op_read, "set": op_set, "step": op_step}
+    cache: dict[tuple, tuple[NDArray, NDArray]] = {}
+    period = reduce(math.lcm, [p.ticks for p in parts])
+    tick_maps = []
+    Phi = np.eye(N)
+    Ein = np.zeros((N, 1))
+    for kk in range(period):
+        due = tuple(kk % p.ticks == 0 for p in parts)
+        if due not in cache:
+            M, E = np.eye(N), np.zeros((N, 1))
+            for kind, i in plan(due):
+                Mi, Ei = funcs[kind](i)
+                M, E = Mi @ M, Mi @ E + Ei
+            cache[due] = (M, E)
+        M, E = cache[due]
+        tick_maps.append(M)
+        Phi = M @ Phi
+        Ein = M @ Ein + E
+    lifted = Lifted(Phi, period * base, base, {p.name: p.ticks for p in parts}, layout, tick_maps)
+    if has_d:
+        lifted.inputs = Ein
+        probe = np.zeros((2, N))
+        probe[0, layout["u:_inject"].start] = 1.0          # u: the returned signal
+        probe[1, tpos["_inject.y"]] = 1.0                   # y = u + d: what the target gets
+        lifted.probe = probe
+    return lifted
+
+
+def sampled_loop_response(op: OperatingPoint, channel: tuple[str, str], omega: NDArray,
+                          rates: Mapping[str, float] | None = None, scheme: str = "gauss_seidel",
+                          components=None) -> tuple[NDArray, NDArray[np.complex128]]:
+    """L(e^{j omega h}) = -U/Y of the sampled loop broken at `channel` with an injector, as an
+    injection experiment through the master measures it. Frequencies above Nyquist are dropped."""
+    lifted = lift(op, rates, scheme, components=components, inject=channel)
+    h = lifted.period
+    Phi, E, Q = lifted.Phi, lifted.inputs, lifted.probe
+    sysd = ct.ss(Phi, E, Q @ Phi, Q @ E, dt=h)
+    w = omega[omega < math.pi / h]
+    resp = np.asarray(ct.frequency_response(sysd, w).complex)   # (2, 1, nw)
+    u, y = resp[0, 0], resp[1, 0]
+    return w, -u / y
+
+
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class SampledCheck:
+    """Discrete closed-loop poles at some rates, and the verdict."""
+
+    ok: bool
+    stable: bool
+    margin_ok: bool
+    rho: float
+    unstable_discrete: int
+    unstable_continuous: int
+    worst_zeta: float
+    poles: pd.DataFrame
+    period: float
+    rates: dict[str, float]
+    reason: str = ""
+
+    def summary(self) -> str:
+        verdict = "ok" if self.ok else ("UNSTABLE" if not self.stable else
+                                        f"stable, but not at rates / {RATE_MARGIN:g}")
+        return (f"{verdict}: max|z| = {self.rho:.4f} over T = {self.period * 1e3:.3g} ms, "
+                f"{self.unstable_discrete} discrete / {self.unstable_continuous} continuous unstable modes, "
+                f"least zeta_d of ringing poles {self.worst_zeta:.3f}" + (f" ({self.reason})" if self.reason else ""))
+
+
+def _continuous_poles(op, components):
+    lin = linear_closed_loop(op, components=components)
+    return np.linalg.eigvals(np.asarray(lin.A)) if lin.nstates else np.zeros(0, complex)
+
+
+def check(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: str = "gauss_seidel",
+          *, components=None, method: str = "central", continuous: NDArray | None = None,
+          margin: float = RATE_MARGIN, cache: dict | None = None) -> SampledCheck:
+    """Sampled-data verdict at `op` for the rates (see the module docstring for the margin)."""
+    comps = dict(components) if components is not None else linear_components(op, method)
+    rates = {m.name: float((rates or {}).get(m.name, 1.0 / m.step)) for m in op.models}
+    lifted = lift(op, rates, scheme, components=comps, method=method, cache=cache)
+    z = lifted.poles()
+    T = lifted.period
+    s_c = _continuous_poles(op, comps) if continuous is None else continuous
+    n_c = int(np.sum(s_c.real > 1e-9 * np.maximum(1.0, np.abs(s_c))))
+    n_d = int(np.sum(np.abs(z) > 1.0 + 1e-9))
+    # pair discrete poles with the continuous ones mapped to exp(s T) (assignment on |z - exp(sT)|)
+    from scipy.optimize import linear_sum_assignment
+    mapped = np.exp(s_c * T)
+    match = {}
+    if z.size and s_c.size:
+        rr, cc = linear_sum_assignment(np.abs(z[:, None] - mapped[None, :]))
+        match = dict(zip(rr.tolist(), cc.tolist()))
+    rows = []
+    worst = math.inf
+    for i, zi in enumerate(z):
+        sd = np.log(zi) / T
+        zeta_d = -sd.real / abs(sd) if abs(sd) > 0 else 1.0
+        j = match.get(i, -1)
+        sc = s_c[j] if j >= 0 else np.nan
+        zeta_c = (-sc.real / abs(sc)) if j >= 0 and abs(sc) > 0 else np.nan
+        ringing = abs(np.angle(zi)) > ARG_MIN
+        if ringing and abs(zi) <= 1.0 + 1e-9:
+            worst = min(worst, zeta_d)
+        rows.append({"z_real": zi.real, "z_imag": zi.imag, "abs_z": abs(zi), "s_d_real": sd.real,
+                     "s_d_imag": sd.imag, "zeta_d": zeta_d, "s_c_real": np.real(sc), "s_c_imag": np.imag(sc),
+                     "zeta_c": zeta_c, "zeta_lost": zeta_c - zeta_d, "ringing": ringing})
+    poles = pd.DataFrame(rows).sort_values("abs_z", ascending=False).reset_index(drop=True)
+    stable = n_d <= n_c
+    margin_ok = stable
+    if stable and margin > 1.0:
+        slow = lift(op, {k: v / margin for k, v in rates.items()}, scheme, components=comps, method=method,
+                    cache=cache)
+        zs = slow.poles()
+        margin_ok = int(np.sum(np.abs(zs) > 1.0 + 1e-9)) <= n_c
+    ok = stable and margin_ok
+    reason = ""
+    if not stable:
+        reason = f"{n_d - n_c} mode(s) destabilized by sampling"
+    elif not margin_ok:
+        reason = f"unstable with the rates divided by {margin:g}"
+    return SampledCheck(ok, stable, margin_ok, float(np.max(np.abs(z))) if z.size else 0.0, n_d, n_c,
+                        worst if math.isfinite(worst) else 1.0, poles, T, dict(rates), reason)
+
+
+def uniform_rate_limit(ops: Sequence[OperatingPoint], lo: float = 20.0, hi: float = 1e5,
+                       scheme: str = "gauss_seidel", criterion: str = "ok", rtol: float = 0.01,
+                       components: Sequence[Mapping] | None = None) -> float:
+    """Slowest common rate (all instances equal) that passes `criterion` ("ok" or "stable") at
+    every point, by bisection on log(rate) (nan if even `hi` fails; `lo` if `lo` passes)."""
+    comps = list(components) if components is not None else [linear_components(op) for op in ops]
+    conts = [_continuous_poles(op, c) for op, c in zip(ops, comps)]
+    caches = [dict() for _ in ops]
+
+    def passes(f):
+        for op, c, sc, cache in zip(ops, comps, conts, caches):
+            res = check(op, {m.name: f for m in op.models}, scheme, components=c, continuous=sc,
+                        margin=1.0 if criterion == "stable" else RATE_MARGIN, cache=cache)
+            if not getattr(res, criterion):
+                return False
+        return True
+
+    if not passes(hi):
+        return math.nan
+    if passes(lo):
+        return lo
+    a, b = math.log(lo), math.log(hi)
+    while b - a > rtol:
+        mid = 0.5 * (a + b)
+        if passes(math.exp(mid)):
+            b = mid
+        else:
+            a = mid
+    return math.exp(b)
+
+
+def slowest_rates(ops: Sequence[OperatingPoint], base_rates: Mapping[str, float],
+                  scheme: str = "gauss_seidel", divisors: Sequence[int] = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20,
+                                                                            25, 30, 40, 50, 60, 80, 100),
+                  components: Sequence[Mapping] | None = None) -> pd.DataFrame:
+    """Per instance, the slowest rate base/n (n in `divisors`, a whole multiple of the fastest
+    rate, as the master requires) that keeps every point "ok" with the others at `base_rates`.
+
+    Returns a DataFrame: instance, rate_hz at base, slowest_ok_hz, slowest_stable_hz,
+    first_failing_hz (the next slower candidate) and why it fails.
+    """
+    comps = list(components) if components is not None else [linear_components(op) for op in ops]
+    conts = [_continuous_poles(op, c) for op, c in zip(ops, comps)]
+    caches = [dict() for _ in ops]
+    fastest = max(base_rates.values())
+    rows = []
+    names = [m.name for m in ops[0].models]
+    for name in names:
+        results = []
+        for n in divisors:       # descending rates; stop at the first candidate that fails
+            f = fastest / n
+            if f > base_rates[name] * (1 + 1e-9) and n != 1:
+                continue
+            rates = dict(base_rates)
+            rates[name] = f
+            worst = None
+            for op, c, sc, cache in zip(ops, comps, conts, caches):
+                res = check(op, rates, scheme, components=c, continuous=sc, cache=cache)
+                if worst is None or not res.ok:
+                    worst = res
+                if not res.stable:
+                    break
+            results.append((f, worst))
+            if not worst.stable:
+                break
+        slowest_ok = slowest_stable = None
+        for f, r in results:
+            if not r.ok:
+                break
+            slowest_ok = f
+        for f, r in results:
+            if not r.stable:
+                break
+            slowest_stable = f
+        fail = next(((f, r) for f, r in results if not r.ok), (math.nan, None))
+        rows.append({"instance": name, "rate_hz": base_rates[name],
+                     "slowest_ok_hz": slowest_ok if slowest_ok is not None else math.nan,
+                     "slowest_stable_hz": slowest_stable if slowest_stable is not None else math.nan,
+                     "first_failing_hz": fail[0],
+                     "why": fail[1].reason if fail[1] is not None else "every candidate passes"})
+    return pd.DataFrame(rows)
+
+
+DEFAULT_POINTS = ("reference:1", "auto", "straight:0.2", "turn:0.5")
+"""Operating points of `predict_unstable` (see `default_points`)."""
+
+
+def default_points(system, info, points: Sequence[str] = DEFAULT_POINTS, extremes: bool = True
+                   ) -> list[OperatingPoint]:
+    """The quasi-steady points `predict_unstable` checks, linearized without the limits (a loop
+    in saturation is open; what matters is the loop once the demand is back inside the limits):
+    the robot on the oscillator at t = 1 s (``reference:1``: z = z_d, w = 0, u~ = 0, at the
+    velocity the law demands), the end state (standstill for a regulation, the reference at the
+    paper's settling time for tracking), straight:0.2 and turn:0.5, the last three at
+    T = max(stop time, the paper's settling time), so a shortened run is judged like a full one;
+    for tracking (`extremes`), also the reference at the times after the settling time where
+    |omega_r| and |v_r| peak (`reference_extremes`).
+
+    Not covered: the first second of a run with large initial errors, where the torque is
+    mostly at its limit (the loop is open) and the frozen-time linearization does not tell
+    whether the chattering that starts there dies out (docs/analysis.md)."""
+    from .operating import operating_point
+    paper = dict(info.get("paper") or {})
+    t_end = max(float(system.stop_time), float(paper.get("settling_time", 0.0)))
+    ops = []
+    for at in points:
+        if "@" not in at and at.split(":")[0] in ("straight", "turn", "standstill"):
+            at = f"{at}@{t_end:g}"      # the end state, whatever the run's stop time
+        if at == "auto":
+            ref = next((i for i in system.instances if S.model_of(i, info) == "Reference"), None)
+            regulation = ref is None or int(ref.parameters.get("kind", 1)) == 0
+            at = f"standstill@{t_end:g}" if regulation else f"reference:{paper.get('settling_time', t_end):g}"
+        try:
+            ops.append(operating_point(system, info, at, limits=False))
+        except (ValueError, StopIteration) as exc:   # a point that does not apply at this level
+            import logging
+            logging.getLogger(__name__).debug("point %s skipped: %s", at, exc)
+    ref = next((i for i in system.instances if S.model_of(i, info) == "Reference"), None)
+    if ref is not None and int(ref.parameters.get("kind", 1)) != 0 and extremes:
+        t0 = float(paper.get("settling_time", 0.0))
+        for t in reference_extremes(ref.parameters, t0, t_end):
+            try:
+                ops.append(operating_point(system, info, f"reference:{t:g}", limits=False))
+            except (ValueError, StopIteration):
+                pass
+    return ops
+
+
+def reference_extremes(params: Mapping[str, Any], t0: float, t1: float, dt: float = 0.05) -> list[float]:
+    """Times in [t0, t1] where the reference's |omega_r| and |v_r| peak (the reference model
+    (64) integrated from t = 0 as the FMU does): the quasi-steady points where the pose loop's
+    gains, hence the rate it needs, are largest."""
+    from modelmath import reference as rf
+    from modelmath.integrate import rk4, substeps_for
+    p = {**S.SPECS["Reference"].parameters, **params}
+    kind, x0 = int(p["kind"]), float(p["x0"])
+    if kind == 0 or t1 <= t0:
+        return []
+    th = [rf.initial_heading(kind, 0.0)]
+    t, best = 0.0, {"omega": (0.0, None), "v": (0.0, None)}
+    n = int(round(t1 / dt))
+    for k in range(n + 1):
+        t = k * dt
+        if k:
+            th = rk4(rf.theta_r_rate, t - dt, th, kind, dt, x0, substeps_for(dt, 1e-3))
+        if t < t0 - 1e-9:
+            continue
+        _, _, xd, yd, _, _ = rf.path(kind, t)
+        v, om = rf.velocities(th[0], xd, yd, x0)
+        if abs(om) > best["omega"][0]:
+            best["omega"] = (abs(om), t)
+        if abs(v) > best["v"][0]:
+            best["v"] = (abs(v), t)
+    return sorted({round(b[1], 3) for b in best.values() if b[1] is not None})
+
+
+def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
+    """Warnings for `ssmr-cosim run`: the loops the chosen rates are predicted to destabilize.
+
+    Checks `default_points` with `check` at the system's rates and scheme.
+
+    Parameters
+    ----------
+    system : orchestration.system.System
+        As `build_system` resolved it (rates, parameters, scheme).
+    info : mapping
+        `build_system`'s info.
+
+    Returns
+    -------
+    list of str
+        One message per operating point where sampling destabilizes a loop, or where the loops
+        would not stay stable with every rate 20 % lower (RATE_MARGIN); empty if all pass.
+    """
+    messages = []
+    try:
+        ops = default_points(system, info)
+    except Exception as exc:  # the analysis must never stop a run
+        return [f"rate check skipped: {exc}"]
+    rates = rates_of(system)
+    for op in ops:
+        try:
+            res = check(op, rates, system.scheme)
+        except Exception as exc:
+            messages.append(f"rate check at {op.name} skipped: {exc}")
+            continue
+        if not res.ok:
+            what = ("predicted UNSTABLE" if not res.stable else
+                    f"stable, but without the {RATE_MARGIN:g}x rate margin")
+            fast = res.poles.iloc[0]
+            messages.append(
+                f"rates {_rates_text(rates)} at {op.name}: {what} (max|z| = {res.rho:.3f} over "
+                f"{res.period * 1e3:.3g} ms; worst mode pairs with s = {fast.s_c_real:.4g}{fast.s_c_imag:+.4g}j "
+                "1/s); `ssmr-cosim analyze` gives the slowest safe rates")
+    return messages
+
+
+def _rates_text(rates: Mapping[str, float]) -> str:
+    values = set(rates.values())
+    if len(values) == 1:
+        return f"all {next(iter(values)):g} Hz"
+    return ", ".join(f"{k} {v:g} Hz" for k, v in rates.items())

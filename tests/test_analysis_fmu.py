@@ -1,0 +1,256 @@
+"""The analysis against co-simulations of the FMUs through the orchestrator (marker `fmu`).
+
+- the python-control closed loop against an FMU run near an operating point;
+- loop frequency responses measured on the FMUs (a multisine injected at the loop break by a
+  test-only FMU built here) against the Bode prediction;
+- the rate check at the motor level, in both directions, on real runs;
+- the free body late in a tracking run: the ICR mismatch the analysis predicts, in the run.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import control as ct
+import numpy as np
+import pytest
+
+from orchestration.analysis import loops as Lp
+from orchestration.analysis import operating as O
+from orchestration.analysis import sampled as Sm
+from orchestration.analysis import systems as S
+from orchestration.master import run_system
+from orchestration.scenarios import build_system, load_scenario
+from orchestration.system import Connection, Instance
+
+pytestmark = pytest.mark.fmu
+
+INJECTOR_SOURCE = '''"""Test-only FMU: y = u + a multisine, to measure a loop's frequency response at its break."""
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class Injector(Fmi2Slave):
+    """y = u + amp sum_i sin(h_i w0 (t - t_on) - pi i (i + 1) / 5) for t >= t_on (Schroeder phases)."""
+
+    author = "ssmr-cosim tests"
+    description = "multisine injector for loop-transfer measurements"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.0
+        self.amp = 0.0
+        self.w0 = 1.0
+        self.t_on = 0.0
+        self.h1, self.h2, self.h3, self.h4, self.h5 = 1.0, 2.0, 3.0, 4.0, 5.0
+        self._t = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("y", causality=Fmi2Causality.output, getter=self._y))
+        for name in ("amp", "w0", "t_on", "h1", "h2", "h3", "h4", "h5"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.fixed))
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t = float(start_time)
+
+    def _y(self):
+        t = self._t - self.t_on
+        if t < 0.0:
+            return self.u
+        hs = (self.h1, self.h2, self.h3, self.h4, self.h5)
+        d = sum(math.sin(h * self.w0 * t - math.pi * i * (i + 1) / len(hs)) for i, h in enumerate(hs))
+        return self.u + self.amp * d
+
+    def do_step(self, current_time, step_size):
+        self._t = current_time + step_size
+        return True
+'''
+
+
+@pytest.fixture(scope="module")
+def injector_fmu(tmp_path_factory) -> Path:
+    """The injector FMU (y depends on u: the master treats it as feedthrough)."""
+    from conftest import build_fmu_fresh
+    src = tmp_path_factory.mktemp("injector_src") / "ssmr_test_injector.py"
+    src.write_text(INJECTOR_SOURCE)
+    return build_fmu_fresh(src, tmp_path_factory.mktemp("injector"))
+
+
+def _errors_within(frame, paper, factor=1.0):
+    late = frame[frame["time"] > paper["settling_time"]]
+    return (np.abs(late["kinematic.X_err"]).max() < factor * paper["X_err"]
+            and np.abs(late["kinematic.Y_err"]).max() < factor * paper["Y_err"]
+            and np.abs(late["kinematic.theta_err"]).max() < factor * paper["theta_err"])
+
+
+def test_closed_loop_matches_fmu_run_near_the_point(ssmr_fmu_dir):
+    """paper-tracking-2, motor level, default rates: from the FMU state at t = 3 s (the
+    csv-type operating point), the python-control closed loop (ct.input_output_response) and the
+    co-simulation agree for 0.3 s within 0.5 % of each signal's largest value (pose errors, w,
+    velocities, torques, voltage). The residual is the 1 kHz sampling."""
+    t_star, span = 3.0, 0.3
+    sc = load_scenario("paper-tracking-2")
+    system, info = build_system(sc, level="motor", stop_time=t_star + span, output_interval=1e-3,
+                                fmu_dir=ssmr_fmu_dir)
+    result = run_system(system).check()
+    frame = result.frame
+    op = O.csv_point(system, info, frame, t_star)
+    loop = S.closed_loop(op.models, op.connections)
+    u = S.closed_loop_inputs(op.models, loop)
+    window = frame[frame["time"] >= op.t - 1e-9]
+    timepts = window["time"].to_numpy()
+    resp = ct.input_output_response(loop, timepts, np.tile(u[:, None], (1, timepts.size)), op.x,
+                                    solve_ivp_method="LSODA",
+                                    solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10, "max_step": 1e-3})
+    labels = list(loop.output_labels)
+    for col in ("plant.v_x", "plant.omega", "kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err",
+                "kinematic.w", "drive.tau_L", "drive.tau_R", "dynamic.tau_d_L", "motor.u_L"):
+        fmu = window[col].to_numpy()
+        ours = resp.outputs[labels.index(S.label(col))]
+        assert np.max(np.abs(ours - fmu)) <= 5e-3 * np.max(np.abs(fmu)), col
+
+
+LOOPS = {  # loop: (break, multisine amplitude per sine)
+    "torque": (("motor.u_L", "drive.u_L"), 0.05),
+    "velocity": (("dynamic.tau_d_L", "motor.tau_d_L"), 2e-4),
+    "pose": (("kinematic.u_d1", "dynamic.u_d1"), 2e-3),
+}
+
+
+def test_frequency_response_measured_through_the_master(ssmr_fmu_dir, injector_fmu):
+    """A multisine (5 harmonics of 4 pi rad/s: 25 to 754 rad/s) injected at each loop's break by a
+    feedthrough FMU; the loop's response measured on the FMUs through the orchestrator (baseline
+    run subtracted, DFT over a 0.5 s window after 0.3 s of settling, from t = 3 s of
+    paper-tracking-2 at the motor level, 1 kHz) agrees with the sampled-data Bode prediction at the
+    operating point in the middle of the window within 1 dB and 5 degrees. The continuous-time
+    prediction agrees too for the pose loop; the torque loop's (145) is a sampled design (the zoh
+    gain), whose continuous equivalent holds only in closed loop (docs/analysis.md)."""
+    t_on, settle, span, h = 3.0, 0.3, 0.5, 1e-3
+    w0 = 2 * math.pi / span
+    harmonics = (2, 5, 10, 25, 60)
+    omega = np.array(harmonics) * w0
+    sc = load_scenario("paper-tracking-2")
+    base, info = build_system(sc, level="motor", stop_time=t_on + settle + span, output_interval=h,
+                              fmu_dir=ssmr_fmu_dir)
+    fb = run_system(base).check().frame
+    op = O.csv_point(base, info, fb, t_on + settle + span / 2)
+    comps = O.linear_components(op)
+    win = (fb["time"] >= t_on + settle - 1e-9) & (fb["time"] < t_on + settle + span - 1e-9)
+    t = fb["time"][win].to_numpy()
+    dft = np.exp(-1j * np.outer(omega, t - t_on))
+    for name, ((src, tgt), amp) in LOOPS.items():
+        inj = Instance("inject", injector_fmu, h, {"amp": amp, "w0": w0, "t_on": t_on,
+                                                   **{f"h{i + 1}": float(k) for i, k in enumerate(harmonics)}})
+        conns = tuple(c for c in base.connections if (c.source, c.target) != (src, tgt))
+        conns += (Connection(src, "inject.u"), Connection("inject.y", tgt))
+        f = run_system(replace(base, instances=base.instances + (inj,), connections=conns)).check().frame
+        du = f[src][win].to_numpy() - fb[src][win].to_numpy()           # what comes back
+        dy = f["inject.y"][win].to_numpy() - fb[src][win].to_numpy()    # what the target gets
+        measured = -(dft @ du) / (dft @ dy)
+        _, sampled = Sm.sampled_loop_response(op, (src, tgt), omega, Sm.rates_of(base), components=comps)
+        db = 20 * np.log10(np.abs(measured / sampled))
+        deg = np.degrees(np.angle(measured / sampled))
+        assert np.all(np.abs(db) < 1.0) and np.all(np.abs(deg) < 5.0), (name, db, deg)
+        if name == "pose":
+            cont = np.asarray(ct.frequency_response(Lp.loop_transfer(op, (src, tgt), components=comps),
+                                                    omega).complex).ravel()
+            assert np.all(np.abs(20 * np.log10(np.abs(measured / cont))) < 1.5)
+
+
+def test_rate_check_right_in_both_directions(ssmr_fmu_dir):
+    """paper-tracking-2 at the motor level, all instances at one rate. The analysis (quasi-steady
+    points of sampled.default_points) calls 600 Hz unstable: the run hits the 12 V / 1.2 A limits
+    most of the time and the errors leave the paper's bounds by far. The slowest rate it calls
+    stable with the 1.25x rate margin (rounded up to 50 Hz) converges to the paper's bounds
+    over the whole 40 s run."""
+    sc = load_scenario("paper-tracking-2")
+    system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
+    ops = Sm.default_points(system, info)
+    comps = [O.linear_components(op) for op in ops]
+    f_stable = Sm.uniform_rate_limit(ops, criterion="stable", components=comps)
+    f_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps)
+    assert 650 < f_stable < 800 and f_ok == pytest.approx(Sm.RATE_MARGIN * f_stable, rel=0.03)
+    bad = 600.0
+    assert not all(Sm.check(op, {m.name: bad for m in op.models}, components=c).stable
+                   for op, c in zip(ops, comps))
+    slow, _ = build_system(sc, level="motor", rates={i.name: bad for i in system.instances}, stop_time=6.0,
+                           output_interval=1 / bad * 6, fmu_dir=ssmr_fmu_dir)
+    fr = run_system(slow).frame
+    late = fr[fr["time"] > 2.0]
+    assert (np.abs(late["motor.u_L"]) >= 11.999).mean() > 0.5
+    assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
+    good = 50.0 * math.ceil(f_ok / 50.0)
+    fast, fast_info = build_system(sc, level="motor", rates={i.name: good for i in system.instances},
+                                   output_interval=20.0 / good, fmu_dir=ssmr_fmu_dir)
+    assert Sm.predict_unstable(fast, fast_info) == []
+    result = run_system(fast).check()
+    assert _errors_within(result.frame, sc.paper)
+    assert (np.abs(result.frame["motor.u_L"]) >= 11.999).mean() < 0.01
+
+
+def test_free_body_late_in_a_tracking_run(ssmr_fmu_dir):
+    """paper-tracking-1 at the motor level with the free-body plant (model 1). At points taken
+    from the run (10 s, 14 s) the analysis's ICR mismatch d = v_y + x0 omega and w are the run's,
+    w sits at the -2 d / k1 the analysis estimates, and it predicts the time t_crit at which
+    delta_d(t) falls below |d| / |eta_r| (no relative equilibrium after it: the oscillator cannot
+    stop turning). The run breaks down right there: before t_crit the oscillator is still and the
+    voltage never saturates; after t_crit + 1 s psi turns at tens of rad/s and the voltage is at
+    its limit most of the time. The constrained plant tracks quietly over the same window."""
+    sc = load_scenario("paper-tracking-1")
+    stop = 22.0
+    system, info = build_system(sc, level="motor", sets=[("plant", "model", 1)], stop_time=stop,
+                                output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
+    frame = run_system(system).check().frame
+    x0 = -0.015
+    t_crit = []
+    for t in (10.0, 14.0):
+        op = O.csv_point(system, info, frame, t)
+        fx = O.icr_mismatch_effect(op)
+        row = frame.iloc[int(np.argmin(np.abs(frame["time"] - t)))]
+        assert fx["d"] == pytest.approx(row["plant.v_y"] + x0 * row["plant.omega"], rel=1e-9, abs=1e-12)
+        assert fx["w"] == pytest.approx(row["kinematic.w"], rel=1e-6, abs=1e-9)
+        assert fx["equilibrium_possible"] and abs(fx["d"]) > 1e-3
+        assert fx["w"] == pytest.approx(fx["w_ss_estimate"], rel=0.1)
+        t_crit.append(fx["t_crit"])
+    tc = t_crit[-1]
+    assert 17.0 < tc < 21.0 and abs(t_crit[0] - tc) < 1.5
+
+    def behaviour(fr, lo, hi):
+        w = fr[(fr["time"] > lo) & (fr["time"] <= hi)]
+        psi = np.unwrap(np.arctan2(w["kinematic.z_d2"], w["kinematic.z_d1"]))
+        return np.median(np.abs(np.diff(psi))) / 1e-3, (np.abs(w["motor.u_L"]) >= 11.999).mean()
+
+    rate_before, sat_before = behaviour(frame, 10.0, tc - 2.0)
+    rate_after, sat_after = behaviour(frame, tc + 1.0, stop)
+    assert rate_before < 1.0 and sat_before == 0.0
+    assert rate_after > 20.0 and sat_after > 0.2
+    constrained, _ = build_system(sc, level="motor", stop_time=stop, output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
+    rate_c, sat_c = behaviour(run_system(constrained).check().frame, tc + 1.0, stop)
+    assert rate_c < 1.0 and sat_c == 0.0
+
+
+def test_default_rate_against_ten_times_faster(ssmr_fmu_dir):
+    """paper-tracking-2, motor level, first second: the default 1 kHz and 10 kHz runs differ by
+    less than 2 mm, 0.5 mm, 2e-3 rad in X~, Y~, theta~ (measured 0.80 mm, 0.079 mm, 1.4e-4 rad;
+    docs/analysis.md gives the whole runs, where the transient's saturation dominates), while
+    the analysis puts the 1 kHz pose-loop modes (slower than 5 rad/s) within 1 % of continuous
+    time: the rate does not reach the pose loop."""
+    sc = load_scenario("paper-tracking-2")
+    frames = []
+    for rate in (1000.0, 10000.0):
+        s0, _ = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
+        system, _ = build_system(sc, level="motor", rates={i.name: rate for i in s0.instances}, stop_time=1.0,
+                                 output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
+        frames.append(run_system(system).check().frame)
+    a, b = frames
+    for col, tol in (("kinematic.X_err", 2e-3), ("kinematic.Y_err", 5e-4), ("kinematic.theta_err", 2e-3)):
+        assert np.max(np.abs(a[col].to_numpy() - b[col].to_numpy())) < tol, col
+    system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
+    op = O.operating_point(system, info, "reference:20")
+    res = Sm.check(op, Sm.rates_of(system))
+    slow = res.poles[np.hypot(res.poles.s_c_real, res.poles.s_c_imag) < 5.0]
+    assert len(slow) >= 3
+    assert_allclose = np.testing.assert_allclose
+    assert_allclose(slow.s_d_real, slow.s_c_real, rtol=0.01)
