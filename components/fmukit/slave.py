@@ -60,6 +60,7 @@ class ModelSlave(Fmi2Slave):
         self._dirty = True
         self._failed: str | None = None
         self._initialized = False
+        self._in_init = False
         self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
         for v in self.VARIABLES:
             setattr(self, v.name, v.start)
@@ -196,7 +197,7 @@ class ModelSlave(Fmi2Slave):
         self._in_init = True
 
     def _evaluate_guarded(self) -> None:
-        if not self._initialized and getattr(self, "_in_init", False) and not self._failed:
+        if not self._initialized and self._in_init and not self._failed:
             try:  # FMI 2.0: outputs in Initialization Mode follow the parameters and inputs set so far
                 self.initialize()
                 self.evaluate()
