@@ -121,40 +121,20 @@ def _ticks(steps: Sequence[float]) -> tuple[float, list[int]]:
 
 
 def _feedthrough_order(names, ft_inputs, pairs):
-    """Mirror of orchestration.master._feedthrough_order (flags, topological order, shortcuts)."""
-    n = len(names)
+    """orchestration.master's own feedthrough ordering (flags, topological order, shortcuts), so the lifted
+    model follows exactly the master's Gauss-Seidel; `ft_inputs[i]` are instance i's feedthrough inputs."""
+    from types import SimpleNamespace
+
+    from ..errors import ConfigError
+    from ..master import _feedthrough_order as master_order
     idx = {nm: i for i, nm in enumerate(names)}
     conns = [(idx[s.split(".", 1)[0]], s.split(".", 1)[1], idx[t.split(".", 1)[0]], t.split(".", 1)[1])
              for s, t in pairs]
-    edges: dict[int, set[int]] = {}
-    ft = [False] * n
-    for si, _, ti, tv in conns:
-        if tv in ft_inputs[ti]:
-            edges.setdefault(si, set()).add(ti)
-            ft[ti] = True
-    indeg = [0] * n
-    for ts in edges.values():
-        for w in ts:
-            indeg[w] += 1
-    ready = sorted(v for v in range(n) if indeg[v] == 0)
-    topo = []
-    while ready:
-        v = ready.pop(0)
-        topo.append(v)
-        for w in sorted(edges.get(v, ())):
-            indeg[w] -= 1
-            if indeg[w] == 0:
-                ready.append(w)
-                ready.sort()
-    if len(topo) != n:
-        raise ValueError("algebraic loop in the feedthrough graph")
-    pos = {v: p for p, v in enumerate(topo)}
-    order = sorted((i for i in range(n) if ft[i]), key=pos.__getitem__)
-    read_early, set_late = [True] * n, [True] * n
-    for ii in order:
-        read_early[ii] = any(si == ii and ft[ti] and pos[ti] <= pos[ii] for si, _, ti, _ in conns)
-        set_late[ii] = any(ti == ii and ft[si] and pos[si] >= pos[ii] for si, _, ti, _ in conns)
-    return ft, order, read_early, set_late
+    models = [SimpleNamespace(feedthrough=frozenset(f)) for f in ft_inputs]
+    try:
+        return master_order(list(names), models, conns)
+    except ConfigError as exc:
+        raise ValueError(f"algebraic loop in the feedthrough graph: {exc}") from None
 
 
 @dataclass
