@@ -19,8 +19,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-__all__ = ["COMPONENTS", "FMU_SCRIPTS", "source_version", "build_all", "fmu_source_version",
-           "project_version"]
+__all__ = ["COMPONENTS", "FMU_SCRIPTS", "source_version", "build_all", "project_version"]
 
 COMPONENTS = Path(__file__).resolve().parent
 FMU_SCRIPTS = {
@@ -61,15 +60,6 @@ def source_version() -> str:
         digest.update(f.relative_to(COMPONENTS).as_posix().encode())
         digest.update(f.read_bytes())
     return f"{project_version()}+{digest.hexdigest()[:12]}"
-
-
-def fmu_source_version(fmu: Path) -> str | None:
-    """The source version stamped into a built FMU, or None when it has none."""
-    try:
-        with zipfile.ZipFile(fmu) as z:
-            return z.read(f"resources/{_stamp_name()}").decode().strip()
-    except (KeyError, zipfile.BadZipFile, FileNotFoundError):
-        return None
 
 
 def _stamp_name() -> str:
