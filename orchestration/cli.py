@@ -86,7 +86,7 @@ def _run_one(name_or_file: str, args, level: str | None = None, out: Path | None
         if not args.quiet:
             from .analysis import predict_unstable
             for msg in predict_unstable(system, info):
-                print(f"warning: {msg}", file=sys.stderr)
+                print(msg if msg.startswith("note: ") else f"warning: {msg}", file=sys.stderr)
     out = out or _out_paths(args, name, lv)
     if not args.quiet:
         print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "

@@ -302,8 +302,10 @@ def test_torque_loop_cancellation_margin(resolve):
 # ---------------------------------------------------------------------------------------------
 # CLI
 
-def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys):
+def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypatch):
     import argparse
+    from orchestration.analysis import transient as Tr
+    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
     parser = argparse.ArgumentParser()
     add_analyze_arguments(parser)
     args = parser.parse_args(["paper-regulation-2", "--level", "kinematic", "--at", "standstill",
@@ -311,11 +313,79 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys):
     args.fmu_dir = ssmr_fmu_dir
     assert run_analyze_command(args) == 0
     out = capsys.readouterr().out
-    assert "pose" in out and "slowest common rate" in out
+    assert "pose" in out and "slowest common rate" in out and "start over 8 s: stays linear" in out
+    assert "verdict at these rates: stable" in out
+    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 1
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
+                 "kinematic_start.csv", "kinematic_start.png",
                  "kinematic_standstill_40_pose_bode.png", "kinematic_standstill_40_pose_nyquist.png",
                  "kinematic_standstill_40_poles.png"):
         assert (tmp_path / name).is_file(), name
     import pandas as pd
     margins = pd.read_csv(tmp_path / "kinematic_margins.csv")
     assert set(margins["loop"]) == {"pose"} and len(margins) == 4
+
+
+# ---------------------------------------------------------------------------------------------
+# the start (transient.py)
+
+def test_continuous_current_limit_holds_i_max():
+    """The drive's continuous stand-in with the current-limited amplifier: a saturating voltage
+    drives the current to i_max and holds it there within the 0.1 % boundary layer (I_LAYER),
+    the wrapper's exact step clips it at i_max: the two agree to 0.1 % of i_max."""
+    from modelmath import drive as drv
+    drive = S.component_system("Drive", "drive")
+    p = S.drive_params(drive.params)
+    t = np.linspace(0.0, 5e-3, 201)
+    u = np.tile(np.array([[12.0], [-12.0], [0.0], [0.0]]), (1, t.size))
+    resp = ct.input_output_response(drive, t, u, [0.0, 0.0], solve_ivp_method="LSODA",
+                                    solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10})
+    i = resp.states
+    assert np.max(np.abs(i)) <= p.i_max * (1 + 1e-6)      # LSODA at rtol 1e-8
+    assert np.abs(i[:, -1]).min() >= p.i_max * (1 - S.I_LAYER)
+    exact = drv.clip(drv.current_step(0.0, 12.0, 0.0, 5e-3, p), p.i_max)     # the wrapper's step
+    assert exact == p.i_max and abs(i[0, -1] - exact) <= S.I_LAYER * p.i_max
+
+
+def test_start_growth_is_the_frozen_time_sum(resolve, tmp_path):
+    """paper-tracking-2 at the dynamic level, 500 Hz (its velocity loop needs 1.5 kHz): the
+    start's growth is the sum over the points of max(0, ln max|z_ringing| - T max Re s_c)
+    dt / T, recomputed here from `sampled.lift` and the continuous poles; the trajectory is
+    cached on the second call (same arrays), and 5 kHz keeps the start linear."""
+    from orchestration.analysis import transient as Tr
+    system, info = resolve("paper-tracking-2", "dynamic")
+    traj = Tr.trajectory(system, info, window=1.0, dt=0.05, cache_dir=tmp_path)
+    again = Tr.trajectory(system, info, window=1.0, dt=0.05, cache_dir=tmp_path)
+    assert not traj.cached and again.cached and np.array_equal(traj.states, again.states)
+    assert Tr.is_cached(system, info, 1.0, 0.05, cache_dir=tmp_path)
+    ops = Tr.points(traj)
+    rates = {i.name: 500.0 for i in system.instances}
+    res = Tr.check(ops, rates)
+    total = 0.0
+    for op in ops:
+        comps = O.linear_components(op)
+        lifted = Sm.lift(op, rates, components=comps)
+        z = lifted.poles()
+        z = z[np.abs(np.angle(z)) > Sm.ARG_MIN]
+        s_c = np.linalg.eigvals(np.asarray(O.linear_closed_loop(op, components=comps).A))
+        e = math.log(np.max(np.abs(z))) - max(0.0, s_c.real.max()) * lifted.period if z.size else 0.0
+        total += max(0.0, e) * 0.05 / lifted.period
+    assert res.growth == pytest.approx(total, rel=1e-9)
+    assert res.growth > Tr.GROWTH_MAX and not res.linear
+    assert Tr.check(ops, {i.name: 5000.0 for i in system.instances}).linear
+
+
+def test_run_warnings_check_the_start_once_cached(resolve, tmp_path, monkeypatch):
+    """`analysis.predict_unstable` (what `ssmr-cosim run` prints): without a cached start it says
+    how to get the start checked (a `note:`, not a warning); once computed (start=True) the next
+    call reads the verdict from the cache, and the kinematic level of paper-regulation-2 at its
+    default 1 kHz has a linear start: no message at all."""
+    from orchestration import analysis
+    from orchestration.analysis import transient as Tr
+    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path)
+    system, info = resolve("paper-regulation-2", "kinematic")
+    first = analysis.predict_unstable(system, info)
+    assert len(first) == 1 and first[0].startswith("note: ") and "ssmr-cosim analyze" in first[0]
+    assert analysis.predict_unstable(system, info, start=True) == []
+    assert Tr.is_cached(system, info) and len(list(tmp_path.glob("*.checks.json"))) == 1
+    assert analysis.predict_unstable(system, info) == []

@@ -20,6 +20,7 @@ from orchestration.analysis import loops as Lp
 from orchestration.analysis import operating as O
 from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
+from orchestration.analysis import transient as Tr
 from orchestration.master import run_system
 from orchestration.scenarios import build_system, load_scenario
 from orchestration.system import Connection, Instance
@@ -159,12 +160,38 @@ def test_frequency_response_measured_through_the_master(ssmr_fmu_dir, injector_f
             assert np.all(np.abs(20 * np.log10(np.abs(measured / cont))) < 1.5)
 
 
-def test_rate_check_right_in_both_directions(ssmr_fmu_dir):
-    """paper-tracking-2 at the motor level, all instances at one rate. The analysis (quasi-steady
-    points of sampled.default_points) calls 600 Hz unstable: the run hits the 12 V / 1.2 A limits
-    most of the time and the errors leave the paper's bounds by far. The slowest rate it calls
-    stable with the 1.25x rate margin (rounded up to 50 Hz) converges to the paper's bounds
-    over the whole 40 s run."""
+def _zigzags(frame, dv: float = 0.5) -> int:
+    """Steps where a motor voltage reverses direction by more than `dv` volts on both sides:
+    the step-to-step chatter of a sampling mode (the continuous-time loop has none)."""
+    n = 0
+    for col in ("motor.u_L", "motor.u_R"):
+        d = np.diff(frame[col].to_numpy())
+        n += int(np.sum((d[1:] * d[:-1] < 0) & (np.minimum(np.abs(d[1:]), np.abs(d[:-1])) > dv)))
+    return n
+
+
+@pytest.fixture(scope="module")
+def start_cache(tmp_path_factory) -> Path:
+    """Cache folder of the continuous-time starts (transient.trajectory) of this module."""
+    return tmp_path_factory.mktemp("start_cache")
+
+
+def _rates(system, f):
+    return {i.name: f for i in system.instances}
+
+
+def test_rate_check_right_in_both_directions(ssmr_fmu_dir, start_cache):
+    """paper-tracking-2 at the motor level, all instances at one rate.
+
+    Unstable: the quasi-steady points (sampled.default_points) call 600 Hz unstable; the run hits
+    the 12 V / 1.2 A limits most of the time and the errors leave the paper's bounds by far.
+    Start not linear: at the default 1 kHz the quasi-steady loops are fine, but along the
+    continuous-time start (transient.py) the frozen-time sampled loop is unstable around
+    t = 5 s (peak max|z| at 4.99 s); the 1 kHz run's voltage chatters step to step right
+    there (measured 246 reversals between 4.89 and 5.13 s), then recovers.
+    Stable: the slowest rate called stable (the quasi-steady points with the 1.25x margin, the
+    start linear with every rate divided by 1.25; rounded up to 50 Hz: 1850 Hz) has no chatter
+    and converges to the paper's bounds over the whole 40 s run."""
     sc = load_scenario("paper-tracking-2")
     system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
     ops = Sm.default_points(system, info)
@@ -175,19 +202,74 @@ def test_rate_check_right_in_both_directions(ssmr_fmu_dir):
     bad = 600.0
     assert not all(Sm.check(op, {m.name: bad for m in op.models}, components=c).stable
                    for op, c in zip(ops, comps))
-    slow, _ = build_system(sc, level="motor", rates={i.name: bad for i in system.instances}, stop_time=6.0,
+    slow, _ = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
                            output_interval=1 / bad * 6, fmu_dir=ssmr_fmu_dir)
     fr = run_system(slow).frame
     late = fr[fr["time"] > 2.0]
     assert (np.abs(late["motor.u_L"]) >= 11.999).mean() > 0.5
     assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
-    good = 50.0 * math.ceil(f_ok / 50.0)
-    fast, fast_info = build_system(sc, level="motor", rates={i.name: good for i in system.instances},
-                                   output_interval=20.0 / good, fmu_dir=ssmr_fmu_dir)
+
+    prep = Tr.prepare(Tr.points(Tr.trajectory(system, info, cache_dir=start_cache)))
+    default = Tr.check(prep, _rates(system, 1000.0))
+    assert not default.linear and 4.8 < default.t_peak < 5.2
+    run_1k, _ = build_system(sc, level="motor", stop_time=6.0, output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
+    fr = run_system(run_1k).frame
+    chatter = fr[(fr["time"] > default.t_peak - 0.3) & (fr["time"] < default.t_peak + 0.3)]
+    assert _zigzags(chatter) > 50 and _zigzags(fr[fr["time"] < default.t_peak - 0.3]) == 0
+
+    f_lin = Tr.rate_limit(prep)
+    good = 50.0 * math.ceil(max(f_ok, Sm.RATE_MARGIN * f_lin) / 50.0)
+    assert 1400 < f_lin < 1600 and Tr.check(prep, _rates(system, good / Sm.RATE_MARGIN)).linear
+    fast, fast_info = build_system(sc, level="motor", rates=_rates(system, good), output_interval=20.0 / good,
+                                   fmu_dir=ssmr_fmu_dir)
     assert Sm.predict_unstable(fast, fast_info) == []
+    assert Tr.start_messages(fast, fast_info, True, cache_dir=start_cache) == []
     result = run_system(fast).check()
     assert _errors_within(result.frame, sc.paper)
     assert (np.abs(result.frame["motor.u_L"]) >= 11.999).mean() < 0.01
+
+
+def test_start_check_where_the_quasi_steady_points_are_optimistic(ssmr_fmu_dir, start_cache):
+    """paper-tracking-1 at the motor level, all instances at one rate. The quasi-steady points
+    call 700 Hz stable with the 1.25x margin, but the 700 Hz run locks into chattering between the
+    12 V limits for good (measured: runs at 750 and 800 Hz too; 850 Hz and faster converge). The
+    start check sees it: along the continuous-time start the frozen-time sampled loop at 700 Hz
+    grows by far more than one e-fold (around t = 0.26 s, where ||Y_d|| reaches 45), and
+    `ssmr-cosim run` says so. At the default 1 kHz the start is still not linear: the run's
+    voltage chatters in the first half second (79 reversals measured), then recovers. At the
+    slowest rate called stable (the start linear with the rates divided by 1.25, 1300 Hz) the
+    chatter falls more than tenfold (7 measured) and the 40 s run is within the paper's bounds."""
+    sc = load_scenario("paper-tracking-1")
+    system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
+    ops = Sm.default_points(system, info)
+    comps = [O.linear_components(op) for op in ops]
+    f_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps)
+    bad = 700.0
+    assert f_ok < bad and all(Sm.check(op, {m.name: bad for m in op.models}, components=c).ok
+                              for op, c in zip(ops, comps))
+    prep = Tr.prepare(Tr.points(Tr.trajectory(system, info, cache_dir=start_cache)))
+    at_bad = Tr.check(prep, _rates(system, bad))
+    assert at_bad.growth > 20 and 0.2 < at_bad.t_peak < 0.6
+    slow, slow_info = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
+                                   output_interval=6 / bad, fmu_dir=ssmr_fmu_dir)
+    messages = Tr.start_messages(slow, slow_info, True, cache_dir=start_cache)
+    assert len(messages) == 1 and "leaves the small-signal regime" in messages[0]
+    fr = run_system(slow).frame
+    late = fr[fr["time"] > 3.0]
+    assert ((np.abs(late["motor.u_L"]) >= 11.999) | (np.abs(late["motor.u_R"]) >= 11.999)).mean() > 0.9
+    assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
+
+    assert not Tr.check(prep, _rates(system, 1000.0)).linear
+    run_1k, _ = build_system(sc, level="motor", stop_time=2.0, output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
+    n_default = _zigzags(run_system(run_1k).frame)
+    f_lin = Tr.rate_limit(prep)
+    good = 50.0 * math.ceil(max(f_ok, Sm.RATE_MARGIN * f_lin) / 50.0)
+    assert 950 < f_lin < 1150 and Tr.check(prep, _rates(system, good / Sm.RATE_MARGIN)).linear
+    fast, _ = build_system(sc, level="motor", rates=_rates(system, good), output_interval=1.0 / good,
+                           fmu_dir=ssmr_fmu_dir)
+    result = run_system(fast).check()
+    assert n_default > 40 and _zigzags(result.frame[result.frame["time"] < 2.0]) < n_default / 10
+    assert _errors_within(result.frame, sc.paper)
 
 
 def test_free_body_late_in_a_tracking_run(ssmr_fmu_dir):

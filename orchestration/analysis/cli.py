@@ -2,11 +2,12 @@
 
     ssmr-cosim analyze SCENARIO [--level L] [--at straight:0.2|turn:0.5|csv:FILE@T ...]
                                 [--rate instance=HZ ...] [--set inst.param=value ...] [--jacobi]
-                                [--out-dir DIR] [--no-plot] [--no-rates]
+                                [--out-dir DIR] [--no-plot] [--no-rates] [--no-start]
+                                [--start-window S]
 
 writes results/analysis/<scenario>/ (``<level>_report.md``, ``<level>_margins.csv``,
-``<level>_poles.csv``, ``<level>_rates.csv`` and the Bode, Nyquist and pole-map PNGs) and prints a
-short summary.
+``<level>_poles.csv``, ``<level>_rates.csv``, ``<level>_start.csv`` and the Bode, Nyquist, pole-map
+and start PNGs) and prints a short summary.
 """
 from __future__ import annotations
 
@@ -35,6 +36,10 @@ def add_analyze_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
     parser.add_argument("--no-plot", action="store_true", help="skip the figures")
     parser.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
+    parser.add_argument("--no-start", action="store_true",
+                        help="skip the check along the continuous-time start (10-60 s at the motor level)")
+    parser.add_argument("--start-window", type=float, metavar="S",
+                        help="length of the start to check [s] (default 8, at most the stop time)")
     parser.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
 
 
@@ -58,7 +63,8 @@ def run_analyze_command(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..scenarios import build_system, load_scenario, parse_assignment, parse_rate
     from . import loops as Lp
-    from .report import analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, summary_lines
+    from .report import (analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, start_frame,
+                         summary_lines)
 
     sc = load_scenario(args.scenario)
     sets = [parse_assignment(s) for s in args.set or []]
@@ -67,7 +73,8 @@ def run_analyze_command(args: argparse.Namespace) -> int:
                                 scheme="jacobi" if args.jacobi else None,
                                 fmu_dir=getattr(args, "fmu_dir", None), build=not args.no_build)
     try:
-        an = analyze_scenario(system, info, args.at or ["auto"], rate_limits=not args.no_rates)
+        an = analyze_scenario(system, info, args.at or ["auto"], rate_limits=not args.no_rates,
+                              start=not args.no_start, start_window=args.start_window)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
     out = Path(args.out_dir) if args.out_dir else RESULTS_DIR / sc.name
@@ -89,8 +96,16 @@ def run_analyze_command(args: argparse.Namespace) -> int:
                                              pa.sampled.period, title=f"{pa.op.name}: closed-loop poles"),
                                out / f"{base}_poles.png"))
             figures[pa.op.name] = names
+        if an.start is not None:
+            from .transient import plot_start
+            figures["start"] = [_save(plot_start(an.start, an.start_at_limit,
+                                                 f"{sc.name} {lv}: sampled-data check along the start"),
+                                      out / f"{lv}_start.png")]
     paths = []
-    for name, frame in (("margins", margins_frame(an)), ("poles", poles_frame(an)), ("rates", rates_frame(an))):
+    tables = [("margins", margins_frame(an)), ("poles", poles_frame(an)), ("rates", rates_frame(an))]
+    if an.start is not None:
+        tables.append(("start", start_frame(an)))
+    for name, frame in tables:
         path = out / f"{lv}_{name}.csv"
         tmp = path.with_name(path.name + ".tmp")
         frame.to_csv(tmp, index=False)

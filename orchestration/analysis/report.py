@@ -19,7 +19,7 @@ from . import sampled as Sm
 from .operating import OperatingPoint, linear_components, operating_point
 
 __all__ = ["PointAnalysis", "Analysis", "analyze_scenario", "margins_frame", "poles_frame",
-           "rates_frame", "markdown", "summary_lines", "slug"]
+           "rates_frame", "start_frame", "markdown", "summary_lines", "slug"]
 
 
 def slug(text: str) -> str:
@@ -53,10 +53,39 @@ class Analysis:
     per_instance: pd.DataFrame
     rate_points: list[str]
     parameters: dict[str, dict[str, Any]]
+    start: Any = None
+    """transient.TransientCheck along the continuous-time start at the scenario's rates (or None)."""
+    start_linear_hz: float = math.nan
+    """Slowest common rate for which the start stays linear (transient.rate_limit)."""
+    start_at_limit: Any = None
+    """transient.TransientCheck at the next 50 Hz above start_linear_hz (for the figure)."""
+    start_margin: Any = None
+    """transient.TransientCheck with every rate divided by RATE_MARGIN (None if `start` fails)."""
+
+    @property
+    def verdict(self) -> str:
+        """unstable / start not linear / stable (docs/analysis.md 3.2), at the scenario's rates."""
+        checks = [pa.sampled for pa in self.points]
+        if any(not c.stable for c in checks):
+            return "unstable"
+        if any(not c.ok for c in checks):
+            return "stable without the rate margin"
+        if self.start is not None and not self.start.linear:
+            return "start not linear"
+        if self.start_margin is not None and not self.start_margin.linear:
+            return "start linear without the rate margin"
+        return "stable"
+
+    @property
+    def slowest_safe_hz(self) -> float:
+        """Slowest common rate with the quasi-steady margin and the start linear with it."""
+        vals = [v for v in (self.uniform_ok_hz, Sm.RATE_MARGIN * self.start_linear_hz) if math.isfinite(v)]
+        return max(vals) if vals else math.nan
 
 
 def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
-                     rate_limits: bool = True, responses: bool = True) -> Analysis:
+                     rate_limits: bool = True, responses: bool = True, start: bool = True,
+                     start_window: float | None = None) -> Analysis:
     """Analyze a resolved scenario (`build_system`'s System and info).
 
     Parameters
@@ -67,6 +96,9 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
         Also search the slowest rates (uniform and per instance) over `sampled.default_points`.
     responses : bool
         Compute the sampled loop responses for the Bode plots (single-rate systems only).
+    start, start_window : bool, float
+        Also check the continuous-time start (`transient`, over `start_window` seconds, default
+        transient.DEFAULT_WINDOW) and, with `rate_limits`, the common rate from which it is linear.
     """
     rates = Sm.rates_of(system)
     points = []
@@ -94,8 +126,22 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
         uni_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps, scheme=system.scheme)
         per = Sm.slowest_rates(ops, rates, system.scheme, components=comps)
     params = {i.name: dict(i.parameters) for i in system.instances}
-    return Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points,
-                    uni_stable, uni_ok, per, names, params)
+    an = Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points,
+                  uni_stable, uni_ok, per, names, params)
+    if start:
+        from . import transient as Tr
+        traj = Tr.trajectory(system, info, start_window or Tr.DEFAULT_WINDOW)
+        prep = Tr.prepare(Tr.points(traj))
+        an.start = Tr.check(prep, rates, system.scheme)
+        if an.start.linear:
+            an.start_margin = Tr.check(prep, {k: v / Sm.RATE_MARGIN for k, v in rates.items()}, system.scheme,
+                                       stop_above=Tr.GROWTH_MAX)
+        if rate_limits:
+            an.start_linear_hz = Tr.rate_limit(prep, scheme=system.scheme)
+            if math.isfinite(an.start_linear_hz):
+                f = 50.0 * math.ceil(an.start_linear_hz / 50.0)
+                an.start_at_limit = Tr.check(prep, {k: f for k in rates}, system.scheme)
+    return an
 
 
 def margins_frame(an: Analysis) -> pd.DataFrame:
@@ -127,8 +173,26 @@ def rates_frame(an: Analysis) -> pd.DataFrame:
     rows = [{"instance": "(all, same rate)", "rate_hz": float("nan"),
              "slowest_stable_hz": an.uniform_stable_hz, "slowest_ok_hz": an.uniform_ok_hz,
              "first_failing_hz": float("nan"), "why": f"rates / {Sm.RATE_MARGIN:g} must stay stable"}]
+    if math.isfinite(an.start_linear_hz):
+        rows.append({"instance": "(all, same rate: the start)", "rate_hz": float("nan"),
+                     "slowest_stable_hz": an.start_linear_hz, "slowest_ok_hz": an.start_linear_hz,
+                     "first_failing_hz": float("nan"),
+                     "why": "frozen-time growth along the continuous-time start < 1 e-fold"})
     per = an.per_instance.to_dict("records") if len(an.per_instance) else []
     return pd.DataFrame(rows + per)
+
+
+def start_frame(an: Analysis) -> pd.DataFrame:
+    """Per point of the start: t, max|z| and excess growth per period at the scenario's rates
+    (and at the slowest linear rate, rounded up to 50 Hz)."""
+    if an.start is None:
+        return pd.DataFrame()
+    df = an.start.profile[["t", "rho", "excess", "growth_c"]].copy()
+    if an.start_at_limit is not None:
+        f = next(iter(an.start_at_limit.rates.values()))
+        other = an.start_at_limit.profile.set_index("t")
+        df[f"rho_at_{f:g}Hz"] = other["rho"].reindex(df["t"]).to_numpy()
+    return df
 
 
 def _fmt(x: float, nd: int = 3) -> str:
@@ -170,6 +234,16 @@ def summary_lines(an: Analysis) -> list[str]:
     for _, row in an.per_instance.iterrows():
         lines.append(f"  {row['instance']:10s} at {row['rate_hz']:g} Hz: slowest ok {_fmt(row['slowest_ok_hz'], 4)} Hz"
                      f" (others unchanged)")
+    if an.start is not None:
+        lines.append(f"  {an.start.summary()}"
+                     + (f"; linear from {_fmt(an.start_linear_hz, 4)} Hz (common rate)"
+                        if math.isfinite(an.start_linear_hz) else ""))
+    if an.start_margin is not None:
+        lines.append(f"  start with every rate / {Sm.RATE_MARGIN:g}: "
+                     + ("linear" if an.start_margin.linear else "not linear"))
+    lines.append(f"  verdict at these rates: {an.verdict}"
+                 + (f"; slowest safe common rate {_fmt(an.slowest_safe_hz, 4)} Hz"
+                    if math.isfinite(an.slowest_safe_hz) else ""))
     return lines
 
 
@@ -218,4 +292,35 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
                        "next slower fails [Hz]", "why"]), "",
                "Per instance: the others at the scenario's rates; candidates are whole divisors of the "
                "fastest rate (the master's tick rule).", ""]
+    if an.start is not None:
+        st = an.start
+        md += ["## The start", "",
+               f"The sampled-data check along the continuous-time start (0-{st.window:g} s, the level's "
+               "nonlinear closed loop with its limits, frozen-time points every "
+               f"{(st.profile['t'].diff().median() if len(st.profile) > 1 else 0):.3g} s; module "
+               "orchestration/analysis/transient.py): growth = sum of the excess ln max|z| per period "
+               "weighted by the time each point stands for.", "",
+               f"At the scenario's rates: **{st.summary()}**.", ""]
+        if math.isfinite(an.start_linear_hz):
+            md += [f"The start stays linear (growth < 1 e-fold) from **{_fmt(an.start_linear_hz, 4)} Hz** "
+                   f"(all instances at one rate), with the {Sm.RATE_MARGIN:g}x margin from "
+                   f"{_fmt(Sm.RATE_MARGIN * an.start_linear_hz, 4)} Hz.", ""]
+        top = st.profile.sort_values("excess", ascending=False).head(8)
+        top = top[top["excess"] > 0]
+        if len(top):
+            md += ["Points with the largest growth per period at the scenario's rates:", "",
+                   _table(top, ["t", "rho", "excess"], ["t [s]", "max abs(z)", "excess ln max abs(z)"]), ""]
+        for f in figures.get("start", []):
+            md.append(f"![{f}]({f})")
+        md.append("")
+    md += ["## Verdict", "",
+           f"At the scenario's rates: **{an.verdict}**"
+           + (f"; the slowest common rate with the quasi-steady margin and a linear start is "
+              f"{_fmt(an.slowest_safe_hz, 4)} Hz." if math.isfinite(an.slowest_safe_hz) else "."), "",
+           "unstable: a quasi-steady loop is destabilized (the run cannot settle); stable without the "
+           "rate margin: the runs show the boundary within 5-30 % of the frozen-time one; start not "
+           "linear: the voltage chatters step to step during the start and the run may recover or lock "
+           "into it; start linear without the rate margin: as before, the frozen-time boundary is "
+           f"optimistic; stable: both hold with every rate divided by {Sm.RATE_MARGIN:g} "
+           "(docs/analysis.md 3.2).", ""]
     return "\n".join(md)

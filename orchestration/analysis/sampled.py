@@ -56,7 +56,7 @@ from . import systems as S
 from .operating import OperatingPoint, linear_closed_loop, linear_components, linearize
 
 __all__ = ["RATE_MARGIN", "ZETA_MIN", "ARG_MIN", "DEFAULT_POINTS", "default_points", "reference_extremes", "Lifted", "lift", "check", "SampledCheck", "rates_of",
-           "with_rates", "slowest_rates", "uniform_rate_limit", "predict_unstable",
+           "with_rates", "slowest_rates", "uniform_rate_limit", "slowest_passing", "predict_unstable",
            "sampled_loop_response"]
 
 RATE_MARGIN = 1.25
@@ -434,6 +434,12 @@ def uniform_rate_limit(ops: Sequence[OperatingPoint], lo: float = 20.0, hi: floa
                 return False
         return True
 
+    return slowest_passing(passes, lo, hi, rtol)
+
+
+def slowest_passing(passes, lo: float, hi: float, rtol: float = 0.01) -> float:
+    """Slowest rate in [lo, hi] for which `passes(rate)` holds, by bisection on log(rate)
+    (assumes it holds from some rate up): nan if `hi` fails, `lo` if `lo` passes."""
     if not passes(hi):
         return math.nan
     if passes(lo):
@@ -515,9 +521,9 @@ def default_points(system, info, points: Sequence[str] = DEFAULT_POINTS, extreme
     for tracking (`extremes`), also the reference at the times after the settling time where
     |omega_r| and |v_r| peak (`reference_extremes`).
 
-    Not covered: the first second of a run with large initial errors, where the torque is
-    mostly at its limit (the loop is open) and the frozen-time linearization does not tell
-    whether the chattering that starts there dies out (docs/analysis.md)."""
+    Not covered here: the start of a run with large initial errors, where the velocity loop is
+    faster for a moment; `transient.py` checks it along the continuous-time start
+    (docs/analysis.md 3.2)."""
     from .operating import operating_point
     paper = dict(info.get("paper") or {})
     t_end = max(float(system.stop_time), float(paper.get("settling_time", 0.0)))

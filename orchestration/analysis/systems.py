@@ -27,7 +27,12 @@ Continuous-time stand-ins for the sampled parts of the wrappers (the only places
 continuous system cannot be the wrapper itself):
 
 - Drive: the wrapper integrates (59) exactly over a step with the voltage held; here (59) is
-  the ODE, with the supply clip on u and the current limit as a rate that stops at +-i_max.
+  the ODE, with the supply clip on u and the current limit as a rate that stops at +-i_max:
+  a rate pushing |i_a| outward is scaled by (i_max - |i_a|) / (I_LAYER i_max), clipped to
+  [0, 1], i.e. it fades over the last 0.1 % of i_max. A rate that switches off exactly at
+  i_max (the wrapper's exact step with its clip) makes the ODE discontinuous, and LSODA then
+  crawls through the sliding motion along the limit (paper-tracking-1, motor level: 3 s of
+  the start in 17 s, the fourth second not within 300 s; with the layer all 8 s in 25 s).
 - MotorController: discretization 0 ("zoh") makes the wrapper use the gain
   zoh_gain(step_hint) in place of L_a, which realises (145) exactly at the sample points of a
   zero-order-held voltage. Its continuous-time equivalent is (145) with L_a itself, so the
@@ -270,14 +275,18 @@ def _kplant_out(t, x, u, params):
     return np.array([x[0], x[1], x[2], -p["x0"] * u[1]])
 
 
+I_LAYER = 1e-3
+"""Width of the continuous current limit's boundary layer, relative to i_max."""
+
+
 def _drive_rhs_factory(limits: bool) -> Callable:
     def rhs(t, x, u, params):
         p = drive_params(params)
         out = []
         for s in range(2):
             rate = drv.current_rate(x[s], drv.clip(u[s], p.u_max) if limits else u[s], u[2 + s], p)
-            if limits and ((x[s] >= p.i_max and rate > 0.0) or (x[s] <= -p.i_max and rate < 0.0)):
-                rate = 0.0      # current-limited amplifier
+            if limits and rate * x[s] > 0.0:     # current-limited amplifier (module docstring)
+                rate *= min(1.0, max(0.0, (p.i_max - abs(x[s])) / (I_LAYER * p.i_max)))
             out.append(rate)
         return np.array(out)
     return rhs
