@@ -66,9 +66,9 @@ DEFAULT_WINDOW = 8.0
 3 s, paper-tracking-2's second turn-in is at 5 s)."""
 DEFAULT_DT = 0.01
 """Spacing of the frozen-time points along the start [s]."""
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-CACHE_DIR = PROJECT_ROOT / "results" / "analysis" / ".cache"
-"""Where `trajectory` keeps its simulations (run output, not committed)."""
+CACHE_DIR = Path("results") / "analysis" / ".cache"
+"""Where `trajectory` keeps its simulations, beside the reports of ``ssmr-cosim analyze``
+(relative to the working directory, like them; run output, not committed)."""
 
 
 @dataclass
@@ -85,7 +85,8 @@ class Trajectory:
 
 def _sources_digest() -> str:
     """Digest of the code the trajectory depends on: modelmath and the analysis systems."""
-    files = sorted((PROJECT_ROOT / "components" / "modelmath").glob("*.py")) + [Path(S.__file__).resolve()]
+    import modelmath
+    files = sorted(Path(modelmath.__file__).resolve().parent.glob("*.py")) + [Path(S.__file__).resolve()]
     h = hashlib.sha256()
     for f in files:
         h.update(f.name.encode())
