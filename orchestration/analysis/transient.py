@@ -287,7 +287,11 @@ def start_check(system, info, rates: Mapping[str, float] | None = None, *, windo
     from .sampled import rates_of
     rates = dict(rates) if rates is not None else rates_of(system)
     path = _cache_path(system, info, window, dt, 1e-6, cache_dir)[3]
-    book = path.with_suffix(".checks.json") if path is not None else None
+    book = None
+    if path is not None:     # verdicts also depend on this module and sampled.py
+        from . import sampled
+        h = hashlib.sha256(Path(__file__).read_bytes() + Path(sampled.__file__).read_bytes()).hexdigest()[:8]
+        book = path.with_name(f"{path.stem}-{h}.checks.json")
     key = system.scheme + "|" + ",".join(f"{k}={rates[k]!r}" for k in sorted(rates))
     if book is not None and book.exists():
         entry = json.loads(book.read_text()).get(key)
