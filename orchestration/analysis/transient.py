@@ -190,8 +190,8 @@ class TransientCheck:
     """Total time [s] of the points where sampling adds growth."""
     window: float
     profile: pd.DataFrame | None = None
-    """Per point: t, rho (max|z| over the hyperperiod), excess (growth per period), growth_c
-    (the continuous loop's own growth rate max(0, max Re s) [1/s])."""
+    """Per point: t, rho (max|z| of the sampling modes over the hyperperiod, 0 if none), excess
+    (growth per period), growth_c (the continuous loop's own growth rate max(0, max Re s) [1/s])."""
 
     @property
     def linear(self) -> bool:
