@@ -130,12 +130,12 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
                   uni_stable, uni_ok, per, names, params)
     if start:
         from . import transient as Tr
-        traj = Tr.trajectory(system, info, start_window or Tr.DEFAULT_WINDOW)
-        prep = Tr.prepare(Tr.points(traj))
-        an.start = Tr.check(prep, rates, system.scheme)
+        # through StartVerdicts, so that `ssmr-cosim run` later reads these verdicts from the cache
+        verdicts = Tr.StartVerdicts(system, info, window=start_window or Tr.DEFAULT_WINDOW)
+        prep = verdicts.prepared
+        an.start = verdicts.store(Tr.check(prep, rates, system.scheme))   # with its profile, for the table
         if an.start.linear:
-            an.start_margin = Tr.check(prep, {k: v / Sm.RATE_MARGIN for k, v in rates.items()}, system.scheme,
-                                       stop_above=Tr.GROWTH_MAX)
+            an.start_margin = verdicts.verdict({k: v / Sm.RATE_MARGIN for k, v in rates.items()})
         if rate_limits:
             an.start_linear_hz = Tr.rate_limit(prep, scheme=system.scheme)
             if math.isfinite(an.start_linear_hz):

@@ -56,7 +56,7 @@ from .operating import OperatingPoint, _with_states, linear_components
 from .sampled import ARG_MIN, _continuous_poles, lift, slowest_passing
 
 __all__ = ["GROWTH_MAX", "DEFAULT_WINDOW", "DEFAULT_DT", "CACHE_DIR", "Trajectory", "trajectory",
-           "is_cached", "points", "prepare", "TransientCheck", "check", "rate_limit", "start_check",
+           "is_cached", "points", "prepare", "TransientCheck", "check", "rate_limit", "StartVerdicts", "start_check",
            "start_messages"]
 
 GROWTH_MAX = 1.0
@@ -277,36 +277,67 @@ def rate_limit(ops, names: Sequence[str] | None = None, lo: float = 20.0, hi: fl
     return slowest_passing(passes, lo, hi, rtol)
 
 
-def start_check(system, info, rates: Mapping[str, float] | None = None, *, window: float = DEFAULT_WINDOW,
-                dt: float = DEFAULT_DT, cache_dir: Path | str | bool | None = True) -> TransientCheck:
-    """`check` along the start of the resolved scenario at its rates (or `rates`).
+class StartVerdicts:
+    """Verdicts (`check`) along the start of one resolved scenario, for any rates.
 
-    With a cache, the verdict (without the profile) is kept beside the trajectory, by scheme
-    and rates: linearizing the 800 points costs 10-25 s, a verdict read from the cache nothing.
+    With a cache, each verdict (without its profile) is kept beside the trajectory, by scheme
+    and rates, so `ssmr-cosim run` reads what `ssmr-cosim analyze` computed; the points are
+    linearized at most once per object (10-25 s at the motor level), whatever the number of
+    verdicts asked for.
     """
-    from .sampled import rates_of
-    rates = dict(rates) if rates is not None else rates_of(system)
-    path = _cache_path(system, info, window, dt, 1e-6, cache_dir)[3]
-    book = None
-    if path is not None:     # verdicts also depend on this module and sampled.py
-        from . import sampled
-        h = hashlib.sha256(Path(__file__).read_bytes() + Path(sampled.__file__).read_bytes()).hexdigest()[:8]
-        book = path.with_name(f"{path.stem}-{h}.checks.json")
-    key = system.scheme + "|" + ",".join(f"{k}={rates[k]!r}" for k in sorted(rates))
-    if book is not None and book.exists():
-        entry = json.loads(book.read_text()).get(key)
+
+    def __init__(self, system, info, *, window: float = DEFAULT_WINDOW, dt: float = DEFAULT_DT,
+                 cache_dir: Path | str | bool | None = True):
+        self.system, self.info, self.window, self.dt, self.cache_dir = system, info, window, dt, cache_dir
+        self._prepared: _Prepared | None = None
+        path = _cache_path(system, info, window, dt, 1e-6, cache_dir)[3]
+        self.book = None
+        if path is not None:     # verdicts also depend on this module and sampled.py
+            from . import sampled
+            h = hashlib.sha256(Path(__file__).read_bytes() + Path(sampled.__file__).read_bytes()).hexdigest()[:8]
+            self.book = path.with_name(f"{path.stem}-{h}.checks.json")
+
+    @property
+    def prepared(self) -> _Prepared:
+        """The linearized points of the start (computed on first use)."""
+        if self._prepared is None:
+            traj = trajectory(self.system, self.info, self.window, self.dt, cache_dir=self.cache_dir)
+            self._prepared = prepare(points(traj))
+        return self._prepared
+
+    def _key(self, rates: Mapping[str, float]) -> str:
+        return self.system.scheme + "|" + ",".join(f"{k}={rates[k]!r}" for k in sorted(rates))
+
+    def _known(self) -> dict:
+        return json.loads(self.book.read_text()) if self.book is not None and self.book.exists() else {}
+
+    def verdict(self, rates: Mapping[str, float] | None = None) -> TransientCheck:
+        """`check` at `rates` (default the system's), from the cache when it has it (then
+        without the profile)."""
+        from .sampled import rates_of
+        rates = dict(rates) if rates is not None else rates_of(self.system)
+        entry = self._known().get(self._key(rates))
         if entry is not None:
             return TransientCheck(rates, **entry)
-    traj = trajectory(system, info, window, dt, cache_dir=cache_dir)
-    res = check(points(traj), rates, system.scheme)
-    if book is not None:
-        known = json.loads(book.read_text()) if book.exists() else {}
-        known[key] = {"growth": res.growth, "peak_rho": res.peak_rho, "t_peak": res.t_peak,
-                      "unstable_time": res.unstable_time, "window": res.window}
-        tmp = book.with_suffix(".tmp")
-        tmp.write_text(json.dumps(known, indent=1))
-        tmp.replace(book)
-    return res
+        return self.store(check(self.prepared, rates, self.system.scheme))
+
+    def store(self, res: TransientCheck) -> TransientCheck:
+        """Keep the verdict of a full `check` (not one stopped early) in the cache; returns it."""
+        if self.book is not None:
+            known = self._known()
+            known[self._key(res.rates)] = {"growth": res.growth, "peak_rho": res.peak_rho, "t_peak": res.t_peak,
+                                           "unstable_time": res.unstable_time, "window": res.window}
+            tmp = self.book.with_suffix(".tmp")
+            tmp.write_text(json.dumps(known, indent=1))
+            tmp.replace(self.book)
+        return res
+
+
+def start_check(system, info, rates: Mapping[str, float] | None = None, *, window: float = DEFAULT_WINDOW,
+                dt: float = DEFAULT_DT, cache_dir: Path | str | bool | None = True) -> TransientCheck:
+    """`check` along the start of the resolved scenario at its rates (or `rates`), through the
+    verdict cache of `StartVerdicts`."""
+    return StartVerdicts(system, info, window=window, dt=dt, cache_dir=cache_dir).verdict(rates)
 
 
 def start_messages(system, info, compute: bool | None = None, *, window: float = DEFAULT_WINDOW,
@@ -317,17 +348,16 @@ def start_messages(system, info, compute: bool | None = None, *, window: float =
     level), False never checks, None (default) checks only when it is cached (a run of
     ``ssmr-cosim analyze`` caches it) and otherwise says how to get it checked.
     """
-    from .sampled import _rates_text, rates_of
+    from .sampled import RATE_MARGIN, _rates_text
     if compute is False:
         return []
     if compute is None and not is_cached(system, info, window, dt, cache_dir=cache_dir):
         return ["note: the start of the run is not checked for these parameters yet: `ssmr-cosim analyze` "
                 "checks it (and caches it for later runs)"]
-    from .sampled import RATE_MARGIN
-    res = start_check(system, info, window=window, dt=dt, cache_dir=cache_dir)
+    verdicts = StartVerdicts(system, info, window=window, dt=dt, cache_dir=cache_dir)
+    res = verdicts.verdict()
     if res.linear:
-        slow = start_check(system, info, {k: v / RATE_MARGIN for k, v in res.rates.items()}, window=window, dt=dt,
-                           cache_dir=cache_dir)
+        slow = verdicts.verdict({k: v / RATE_MARGIN for k, v in res.rates.items()})
         if slow.linear:
             return []
         return [f"rates {_rates_text(res.rates)}: the start stays linear, but not with every rate divided by "
@@ -341,8 +371,8 @@ def start_messages(system, info, compute: bool | None = None, *, window: float =
 
 
 def plot_start(res: TransientCheck, other: TransientCheck | None = None, title: str = ""):
-    """max|z| of the hyperperiod map along the start at the rates of `res` (and of `other`),
-    with the continuous loop's own growth exp(T max Re s) for reference; a matplotlib Figure."""
+    """max|z| of the sampling modes along the start at the rates of `res` (and of `other`), the
+    unit circle marked; a matplotlib Figure."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
