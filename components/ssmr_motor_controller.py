@@ -1,4 +1,4 @@
-"""MotorController FMU: the voltage law (145) with the factor-2 correction of NOTES.md."""
+"""MotorController FMU: the voltage law (145) with the factor-2 correction of docs/paper-notes.md."""
 from __future__ import annotations
 
 import math

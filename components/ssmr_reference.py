@@ -16,7 +16,7 @@ class Reference(ModelSlave):
 
     kind 0: q_r = (X_r0, Y_r0, theta_r0) constant. kind 1: spiral (Fig. 14). kind 2: (153)-(154).
     For kinds 1, 2 theta_r is integrated from (64) with S of (62) (RK4, substeps <= 1 ms) from
-    theta_r(0) = atan2(Y_r_dot(0), X_r_dot(0)) (NOTES.md); X_r, Y_r and their derivatives are
+    theta_r(0) = atan2(Y_r_dot(0), X_r_dot(0)) (docs/paper-notes.md); X_r, Y_r and their derivatives are
     analytic. No inputs.
     """
 

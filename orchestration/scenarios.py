@@ -171,7 +171,7 @@ def parse_rate(text: str) -> tuple[str, float]:
 
 
 def _reference_start(fmu: Path, params: Mapping[str, Any]) -> tuple[float, float, float]:
-    """q_r(0) from the Reference FMU itself (theta_r(0) by the NOTES.md convention)."""
+    """q_r(0) from the Reference FMU itself (theta_r(0) by the docs/paper-notes.md convention)."""
     from .master import run_system
     system = System(instances=(Instance("reference", fmu, 1e-3, params),), stop_time=1e-3,
                     output_interval=1e-3)

@@ -65,7 +65,7 @@ def transformed_state(v_x: float, omega: float, z1: float, z2: float, l: float, 
 def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: float, k_s: float):
     """R_bar per unit (mu_s m) and per unit (mu_l m): R_bar = mu_s m Rs + mu_l m Rl.
 
-    From (19), (23)-(24) with N_i, (32) and R_bar = [sum F_s, -x0 sum F_l + M_r] (NOTES.md),
+    From (19), (23)-(24) with N_i, (32) and R_bar = [sum F_s, -x0 sum F_l + M_r] (docs/paper-notes.md),
     with v_ix = v_x - omega y_i and v_iy = omega (x_i - x0) (constraint (60)).
     """
     xs, ys = wheel_positions(a, b, c)

@@ -61,7 +61,7 @@ def B_bar(r: float, c: float) -> tuple[tuple[float, float], tuple[float, float]]
 
 
 def R_bar(sum_fs: float, sum_fl: float, m_r: float, x0: float) -> tuple[float, float]:
-    """S^T R with S of (62). Departure: (49) mixes frames; computed directly (NOTES.md) it is
+    """S^T R with S of (62). Departure: (49) mixes frames; computed directly (docs/paper-notes.md) it is
     [sum F_si, -x0 sum F_li + M_r]."""
     return (sum_fs, -x0 * sum_fl + m_r)
 

@@ -1,6 +1,6 @@
 """Wheel-ground friction: (18)-(24) and the resultant forces (30)-(33), plus the surface maps.
 
-Departure from (23)-(24), per NOTES.md: the per-wheel forces use the normal force N_i of (19),
+Departure from (23)-(24), per docs/paper-notes.md: the per-wheel forces use the normal force N_i of (19),
 F_li = mu_l N_i sgn_hat(v_iy), F_si = mu_s N_i sgn_hat(v_ix), instead of m g.
 """
 from __future__ import annotations

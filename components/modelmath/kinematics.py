@@ -1,6 +1,6 @@
 """Kinematics of the SSMR: (1)-(16) and the operational constraint (60)-(62).
 
-Frames (NOTES.md): local frame at the COM, x forward, y left. Wheels 1 rear-left (-a, +c),
+Frames (docs/paper-notes.md): local frame at the COM, x forward, y left. Wheels 1 rear-left (-a, +c),
 2 front-left (b, +c), 3 front-right (b, -c), 4 rear-right (-a, -c).
 """
 from __future__ import annotations

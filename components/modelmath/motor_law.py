@@ -1,4 +1,4 @@
-"""Motor-level control law (136)-(145), with the factor-2 correction of NOTES.md."""
+"""Motor-level control law (136)-(145), with the factor-2 correction of docs/paper-notes.md."""
 from __future__ import annotations
 
 import math
@@ -30,7 +30,7 @@ def voltage_law(tau_d_dot: tuple[float, float], tau_tilde: tuple[float, float],
     """(145) corrected: u_va = gain_L (k_i n)^-1 (tau_d_dot + k4 tau_tilde + B^T u_tilde)
     + 2 R_a i_a + 2 k_e n omega_w, per side (L, R).
 
-    The paper's (145) drops the factor 2 of (137) on the last two terms (NOTES.md); this is
+    The paper's (145) drops the factor 2 of (137) on the last two terms (docs/paper-notes.md); this is
     the law that makes (144) hold. `coupling` is B_bar_bar^T u_tilde from the dynamic level;
     `gain_L` is L_a (continuous) or zoh_gain(h) (sampled).
     """

@@ -94,7 +94,7 @@ class DriveParams:
     """DC drive of one side, two motors in series (Table 1, (51)-(59)).
 
     `i_max` [A] is the current limit and `u_max` [V] the supply limit of Table 1. Reading of
-    this project (NOTES.md): both apply to a side, i.e. to the current i_a shared by the two
+    this project (docs/paper-notes.md): both apply to a side, i.e. to the current i_a shared by the two
     series motors and to the side voltage u_va = u_va1 + u_va2 of (56). With (58) the current
     limit caps the side torque at 2 k_i n i_max = 0.246 N.m.
     """
@@ -194,7 +194,7 @@ class DynamicGains:
 
 @dataclass(frozen=True)
 class MotorGains:
-    """Motor-level law (145) (corrected, NOTES.md): gain k4 and the nominal drive.
+    """Motor-level law (145) (corrected, docs/paper-notes.md): gain k4 and the nominal drive.
 
     `tau_f` [s] is the time constant of the filter that differentiates the torque demand
     (tau_d dot, not available analytically: it needs the plant acceleration).

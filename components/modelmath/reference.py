@@ -2,7 +2,7 @@
 
 Kinds: 0 set-point q_r = const; 1 spiral of Fig. 14; 2 curve (153)-(154).
 Both curves have the form X_r = rho(t) cos(a t) - 1, Y_r = rho(t) sin(a t); their derivatives
-are analytic. theta_r follows (64) with (62), as NOTES.md fixes it:
+are analytic. theta_r follows (64) with (62), as docs/paper-notes.md fixes it:
 v_r = cos(theta_r) X_r_dot + sin(theta_r) Y_r_dot,
 omega_r = (sin(theta_r) X_r_dot - cos(theta_r) Y_r_dot) / x0,
 from theta_r(0) = atan2(Y_r_dot(0), X_r_dot(0)). For x0 = 0, theta_r is the path tangent.
@@ -39,7 +39,7 @@ def path(kind: int, t: float, setpoint=(0.0, 0.0)) -> tuple[float, float, float,
 
 
 def initial_heading(kind: int, t0: float = 0.0) -> float:
-    """theta_r(0) = atan2(Y_r_dot, X_r_dot) at t0 (this project's convention, NOTES.md)."""
+    """theta_r(0) = atan2(Y_r_dot, X_r_dot) at t0 (this project's convention, docs/paper-notes.md)."""
     p = path(kind, t0)
     return math.atan2(p[3], p[2])
 

@@ -2,7 +2,7 @@
 
 q_tilde = q - q_r (63); Z = [w, z1, z2] = P(theta, theta_tilde) q_tilde (76), (93);
 u = T^-1 eta - [omega_r, v_r cos z1 - x0 omega_r sin z1] (94); eta = T u + Pi (96), (97).
-theta_tilde is never wrapped (NOTES.md): the law is smooth on the real line.
+theta_tilde is never wrapped (docs/paper-notes.md): the law is smooth on the real line.
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ Kinds (the `--at` argument of ``ssmr-cosim analyze``):
 ``standstill[@T]``
     The end state of a regulation: q at the set-point up to the oscillator circle, z = z_d with
     ||z_d|| = delta_d(T), w = 0, at rest. psi is fixed at the scenario's phi (every psi is an
-    equilibrium: the set is a circle, NOTES.md). Found with `ct.find_operating_point`.
+    equilibrium: the set is a circle, docs/paper-notes.md). Found with `ct.find_operating_point`.
 ``straight:V[@T]`` / ``turn:R[,V][@T]``
     Steady motion along an analysis-only reference (systems.ANALYSIS_REFERENCE): a straight line
     at V m/s (default 0.2), or a circle of signed radius R m (R > 0 turns left) at V m/s. The
