@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["run_bench", "fmu_step_costs"]
 
@@ -18,9 +20,8 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
     import fmpy
     from fmpy.fmi2 import FMU2Slave
     from .master import run_system
-    from .scenarios import build_system, load_scenario
-    sc = load_scenario(scenario)
-    system, _ = build_system(sc, level="motor", stop_time=1.0, fmu_dir=fmu_dir)
+    from .runspec import RunOptions, resolve_run
+    system = resolve_run(scenario, RunOptions(level="motor", stop_time=1.0, fmu_dir=fmu_dir)).system
     row = run_system(system).check().frame.iloc[-1]
     costs = {}
     for inst in system.instances:
@@ -53,31 +54,54 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
     return costs
 
 
-def run_bench(args) -> int:
+def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
+              levels: Sequence[str] = ("kinematic", "dynamic", "motor"), *, libcosim: bool = False,
+              fmu_dir: Path | None = None) -> int:
+    """Print wall seconds per simulated second per level, the master's overhead and the per-FMU step costs.
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name or file, resolved by `runspec.resolve_run` at each level.
+    stop_time : float
+        Simulated seconds per level.
+    levels : sequence of str
+        Levels to time.
+    libcosim : bool
+        Also run the motor level in libcosim, side by side (tests/libcosim/bench_vs_libcosim.py).
+    fmu_dir : pathlib.Path, optional
+        Folder of the FMUs.
+
+    Returns
+    -------
+    int
+        `errors.EXIT_OK`, or `errors.EXIT_FAILED` if a run failed.
+    """
+    from .errors import EXIT_FAILED, EXIT_OK
     from .master import run_system
-    from .scenarios import build_system, load_scenario
-    sc = load_scenario(args.scenario)
-    print(f"benchmark: scenario {sc.name}, {args.stop_time:g} s simulated per level")
+    from .runspec import RunOptions, resolve_run
+    print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level")
     print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'overhead':>9s}  rates [Hz]")
-    code = 0
-    for level in args.levels.split(","):
-        system, info = build_system(sc, level=level, stop_time=args.stop_time)
-        res = run_system(system)
+    code = EXIT_OK
+    for level in levels:
+        resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, fmu_dir=fmu_dir))
+        res = run_system(resolved.system)
         if not res.success:
             print(f"{level}: run failed: {res.message}", file=sys.stderr)
-            code = 1
+            code = EXIT_FAILED
             continue
-        rates = ", ".join(f"{k} {v:g}" for k, v in info["rates_hz"].items())
-        print(f"{level:10s} {res.wall_seconds / args.stop_time:9.3f} {res.wall_seconds:8.2f} "
+        rates = ", ".join(f"{k} {v:g}" for k, v in resolved.info["rates_hz"].items())
+        print(f"{level:10s} {res.wall_seconds / stop_time:9.3f} {res.wall_seconds:8.2f} "
               f"{res.fmu_seconds:8.2f} {100 * res.overhead:8.1f}%  {rates}")
     print("\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep):")
-    for name, us in fmu_step_costs(args.scenario).items():
+    for name, us in fmu_step_costs(scenario, fmu_dir=fmu_dir).items():
         print(f"  {name:10s} {us:8.1f} us/step")
-    if getattr(args, "libcosim", False):
+    if libcosim:
         import subprocess
         from .fmus import PROJECT_ROOT
         script = PROJECT_ROOT / "tests" / "libcosim" / "bench_vs_libcosim.py"
         print("\nside by side with libcosim (same FMUs, connections, rates, stop time; motor level):", flush=True)
-        code |= subprocess.run([sys.executable, str(script), "--scenario", args.scenario, "--level", "motor",
-                                "--stop-time", repr(args.stop_time), "--repeat", "2"]).returncode
+        if subprocess.run([sys.executable, str(script), "--scenario", scenario, "--level", "motor",
+                           "--stop-time", repr(stop_time), "--repeat", "2"]).returncode:
+            code = EXIT_FAILED
     return code

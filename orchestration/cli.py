@@ -1,4 +1,11 @@
-"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, export-ssp."""
+"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, export-ssp.
+
+All argument parsing of the project is here; the library functions behind the commands take typed arguments
+(`runspec.RunOptions` for the shared run options). A run (`run`, `paper`, `analyze`, `export-ssp`, `bench`,
+`reference`) is resolved by `runspec.resolve_run`, for a scenario and for a plain system file alike.
+Exit codes follow `orchestration.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
+130 interrupted.
+"""
 from __future__ import annotations
 
 import argparse
@@ -9,7 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import CosimError
+from .errors import EXIT_FAILED, EXIT_OK, CosimError, Interrupted, exit_code
+from .runspec import ResolvedRun, RunOptions, resolve_run
+from .scenarios import LEVELS
 
 __all__ = ["main"]
 
@@ -27,7 +36,7 @@ def cmd_build(args) -> int:
     for p in paths:
         print(p)
     print(f"built {len(paths)} FMUs in {time.perf_counter() - t0:.1f} s")
-    return 0
+    return EXIT_OK
 
 
 def cmd_list(args) -> int:
@@ -45,81 +54,89 @@ def cmd_list(args) -> int:
         print(f"  {model} ({path}, version {md.version})")
         for v in md.modelVariables:
             print(f"    {v.causality:9s} {v.type:7s} {v.name:20s} {v.description or ''}")
-    return 0
+    return EXIT_OK
 
 
-def _out_paths(args, scenario_name: str, level: str) -> Path:
-    if args.out:
-        return Path(args.out)
-    return RESULTS / f"{scenario_name}-{level}" / f"{scenario_name}-{level}.csv"
+def _run_options(args: argparse.Namespace, **fixed) -> RunOptions:
+    """The typed `RunOptions` of the parsed run options (`_run_parent`); `fixed` overrides fields."""
+    from .scenarios import parse_assignment, parse_rate
+    fields = dict(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
+                  rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
+                  output_interval=args.output_interval, scheme="jacobi" if args.jacobi else None,
+                  fmu_dir=args.fmu_dir, build=not args.no_build)
+    fields.update(fixed)
+    return RunOptions(**fields)
 
 
-def _run_one(name_or_file: str, args, level: str | None = None, out: Path | None = None,
-             plot: bool = True):
-    """Run a scenario (or a plain system file) and write CSV, sidecar and figures."""
-    import tomllib
+def _default_out(resolved: ResolvedRun) -> Path:
+    stem = f"{resolved.name}-{resolved.level}"
+    return RESULTS / stem / f"{stem}.csv"
+
+
+def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
+    """The stability pre-check of a run: its warnings always go to stderr, its notes unless `quiet`.
+
+    It runs for scenarios and for system files whose FMU models are those of a level topology (the analysis
+    models closed loops of the project's FMUs only).
+    """
+    from .scenarios import load_level
+    if resolved.scenario is None:
+        models = sorted(resolved.info.get("models", {}).get(i.name, "?") for i in resolved.system.instances)
+        if all(models != sorted(m for m, _, _ in load_level(lv).instances.values()) for lv in LEVELS):
+            if not quiet:
+                print(f"note: no stability pre-check: the FMU models ({', '.join(models)}) are not those of "
+                      f"a level ({', '.join(LEVELS)})", file=sys.stderr)
+            return
+    from .analysis import predict_unstable
+    for msg in predict_unstable(resolved.system, resolved.info):
+        if msg.startswith("note: "):
+            if not quiet:
+                print(msg, file=sys.stderr)
+        else:
+            print(f"warning: {msg}", file=sys.stderr)
+
+
+def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool):
+    """Pre-check, run and write CSV, sidecar and figures of a resolved run."""
     from .master import run_system
     from .results import write_result
-    from .scenarios import build_system, load_scenario, parse_assignment, parse_rate
-    from .system import load_system
-    path = Path(name_or_file)
-    plain = False
-    if path.suffix == ".toml" and path.exists():
-        with open(path, "rb") as fh:
-            try:
-                plain = "instances" in tomllib.load(fh)
-            except tomllib.TOMLDecodeError:
-                plain = False
-    if plain:
-        system = load_system(path)
-        info = {"system_file": str(path)}
-        name, lv, paper = path.stem, "system", {}
-    else:
-        sc = load_scenario(name_or_file)
-        sets = [parse_assignment(s) for s in args.set or []]
-        rates = dict(parse_rate(r) for r in args.rate or [])
-        system, info = build_system(sc, level=level or args.level, sets=sets, rates=rates,
-                                    stop_time=args.stop_time, output_interval=args.output_interval,
-                                    scheme="jacobi" if args.jacobi else None, fmu_dir=args.fmu_dir,
-                                    build=not args.no_build)
-        name, lv, paper = sc.name, info["level"], sc.paper
-        if not args.quiet:
-            from .analysis import predict_unstable
-            for msg in predict_unstable(system, info):
-                print(msg if msg.startswith("note: ") else f"warning: {msg}", file=sys.stderr)
-    out = out or _out_paths(args, name, lv)
-    if not args.quiet:
+    system, name, lv = resolved.system, resolved.name, resolved.level
+    _precheck(resolved, quiet)
+    if not quiet:
         print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "
               + ", ".join(f"{i.name} {1 / i.step:g} Hz" for i in system.instances), file=sys.stderr)
-    result = run_system(system, progress=not args.quiet and sys.stderr.isatty(),
-                        on_message=_print_message)
+    result = run_system(system, progress=not quiet and sys.stderr.isatty(), on_message=_print_message)
+    info = dict(resolved.info)
     info["command"] = " ".join(sys.argv)
     info["scheme"] = system.scheme
     csv, sidecar = write_result(result, out, info)
     figures = []
     if plot and len(result.frame) > 1:
         from .plots import plot_result
-        figures = plot_result(result.frame, out.parent, out.stem, paper.get("settling_time"),
+        figures = plot_result(result.frame, out.parent, out.stem, resolved.paper.get("settling_time"),
                               f"{name} ({lv}): ")
-    return result, csv, sidecar, figures, info
+    return result, csv, sidecar, figures
 
 
-def _report(result, csv, sidecar, figures) -> int:
+def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
     if result.success:
-        print(f"ok: {result.steps and sum(result.steps.values())} FMU steps in {result.wall_seconds:.1f} s "
-              f"(FMU calls {result.fmu_seconds:.1f} s)")
+        if not quiet:
+            print(f"ok: {result.steps and sum(result.steps.values())} FMU steps in {result.wall_seconds:.1f} s "
+                  f"(FMU calls {result.fmu_seconds:.1f} s)")
     else:
         print(f"run failed ({result.status}): {result.message}", file=sys.stderr)
         print(f"the {len(result.frame)} rows computed before the failure are kept", file=sys.stderr)
     print(f"CSV: {csv}\nsidecar: {sidecar}")
     if figures:
         print("figures: " + ", ".join(str(f) for f in figures))
-    return 0 if result.success else 1
+    return EXIT_OK if result.success else EXIT_FAILED
 
 
 def cmd_run(args) -> int:
-    result, csv, sidecar, figures, _ = _run_one(args.scenario, args, plot=not args.no_plot)
-    return _report(result, csv, sidecar, figures)
+    resolved = resolve_run(args.scenario, _run_options(args))
+    out = Path(args.out) if args.out else _default_out(resolved)
+    result, csv, sidecar, figures = _run_one(resolved, out, quiet=args.quiet, plot=not args.no_plot)
+    return _report(result, csv, sidecar, figures, args.quiet)
 
 
 def cmd_plot(args) -> int:
@@ -134,21 +151,20 @@ def cmd_plot(args) -> int:
     out = Path(args.out_dir) if args.out_dir else csv.parent
     for f in plot_result(frame, out, csv.stem, settling, f"{csv.stem}: "):
         print(f)
-    return 0
+    return EXIT_OK
 
 
 def cmd_paper(args) -> int:
     from .paper import PAPER_SCENARIOS, measure, table_markdown
     out_dir = Path(args.out_dir)
-    checks, code = [], 0
+    options = _run_options(args)
+    checks, code = [], EXIT_OK
     for name in PAPER_SCENARIOS:
-        result, csv, sidecar, figures, info = _run_one(name, args, level=args.level,
-                                                       out=out_dir / f"{name}.csv")
-        code |= _report(result, csv, sidecar, figures)
-        from .scenarios import load_scenario
-        sc = load_scenario(name)
-        checks.append(measure(result.frame, sc.paper, name, info["level"], result.frame["time"].iloc[-1]
-                              if not result.success else sc.stop_time))
+        resolved = resolve_run(name, options)
+        result, csv, sidecar, figures = _run_one(resolved, out_dir / f"{name}.csv", quiet=args.quiet,
+                                                 plot=not args.no_plot)
+        code |= _report(result, csv, sidecar, figures, args.quiet)
+        checks.append(measure(result.frame, resolved.paper, name, resolved.level, resolved.system.stop_time))
     table = table_markdown(checks)
     analysis = Path(__file__).resolve().parent / "scenarios" / "paper_analysis.md"
     text = "# Section 4 of the paper: measured against its bounds\n\n" + table
@@ -165,7 +181,8 @@ def cmd_paper(args) -> int:
 
 def cmd_compare(args) -> int:
     from .compare import run_compare_command
-    return run_compare_command(args)
+    return run_compare_command(args.reference, args.actual, method=args.method, signals=args.signals,
+                               tol=args.tol, plot=args.plot)
 
 
 def cmd_reference(args) -> int:
@@ -174,95 +191,160 @@ def cmd_reference(args) -> int:
     scenarios = args.scenarios.split(",") if args.scenarios else None
     for path in write_references(args.out_dir, scenarios, levels, args.fmu_dir):
         print(path)
-    return 0
+    return EXIT_OK
 
 
 def cmd_export_ssp(args) -> int:
-    from .ssp import run_export_command
-    return run_export_command(args)
+    from .ssp import export_ssp
+    resolved = resolve_run(args.scenario, _run_options(args))
+    system = resolved.system
+    out = export_ssp(system, args.out, resolved.info, worker_threads=args.worker_threads)
+    print(f"SSP: {out} ({len(system.instances)} components, {len(system.connections)} connections, "
+          f"stop time {system.stop_time:g} s)")
+    return EXIT_OK
+
+
+def cmd_analyze(args) -> int:
+    from .analysis.cli import run_analyze
+    resolved = resolve_run(args.scenario, _run_options(args))
+    return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
+                       rate_limits=not args.no_rates, start=not args.no_start, start_window=args.start_window,
+                       quiet=args.quiet)
 
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    return run_bench(args)
+    return run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=args.libcosim,
+                     fmu_dir=args.fmu_dir)
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--level", choices=("kinematic", "dynamic", "motor"), help="modelling level (default: the scenario's)")
-    p.add_argument("--set", action="append", metavar="INSTANCE.PARAM=VALUE", help="override a parameter (repeatable)")
-    p.add_argument("--rate", action="append", metavar="INSTANCE=HZ", help="communication rate of an instance (repeatable)")
-    p.add_argument("--stop-time", type=float, help="stop time [s]")
-    p.add_argument("--output-interval", type=float, help="output interval [s]")
-    p.add_argument("--jacobi", action="store_true", help="Jacobi coupling instead of Gauss-Seidel")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or run banner")
-    p.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
+def _run_parent() -> argparse.ArgumentParser:
+    """The run options shared by run, paper, analyze and export-ssp (`RunOptions`).
+
+    A new parser per subcommand: argparse's `parents=` shares the action objects, so one subcommand's
+    `set_defaults` (paper's level) would otherwise change the others' defaults.
+    """
+    p = argparse.ArgumentParser(add_help=False)
+    g = p.add_argument_group("run options (a system file refuses --level and --fmu-dir)")
+    g.add_argument("--level", choices=LEVELS, help="modelling level (default: the scenario's)")
+    g.add_argument("--set", action="append", metavar="INSTANCE.PARAM=VALUE", help="override a parameter (repeatable)")
+    g.add_argument("--rate", action="append", metavar="INSTANCE=HZ",
+                   help="communication rate of an instance (repeatable)")
+    g.add_argument("--stop-time", type=float, help="stop time [s]")
+    g.add_argument("--output-interval", type=float, help="output interval [s]")
+    g.add_argument("--jacobi", action="store_true", help="Jacobi coupling instead of Gauss-Seidel")
+    g.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
+    return p
+
+
+def _output_parent() -> argparse.ArgumentParser:
+    """The output options shared by run, paper and analyze."""
+    p = argparse.ArgumentParser(add_help=False)
+    g = p.add_argument_group("output options")
+    g.add_argument("--quiet", action="store_true",
+                   help="output only: no progress bar or informational lines (the pre-check's warnings stay)")
+    g.add_argument("--no-plot", action="store_true", help="skip the figures")
+    return p
 
 
 def _parser() -> argparse.ArgumentParser:
+    from .compare import DEFAULT_TOL, METHODS
     parser = argparse.ArgumentParser(prog="ssmr-cosim", description=__doc__)
     parser.add_argument("--fmu-dir", type=Path, default=None, help="folder of the FMUs (default: <project>/fmus)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
     sub = parser.add_subparsers(dest="command", required=True)
+
     p = sub.add_parser("build", help="build all FMUs from the current sources")
     p.set_defaults(func=cmd_build)
+
     p = sub.add_parser("list", help="list scenarios and FMUs with their variables")
     p.add_argument("--no-build", action="store_true")
     p.set_defaults(func=cmd_list)
-    p = sub.add_parser("run", help="run a scenario (default paper-regulation-1) or a system TOML file")
-    p.add_argument("scenario", nargs="?", default="paper-regulation-1", help="scenario name or .toml file")
-    _add_run_options(p)
-    p.add_argument("--out", type=Path, help="CSV path (default results/<scenario>-<level>/<scenario>-<level>.csv)")
-    p.add_argument("--no-plot", action="store_true", help="skip the figures")
+
+    p = sub.add_parser("run", parents=[_run_parent(), _output_parent()],
+                       help="run a scenario (default paper-regulation-1) or a system TOML file")
+    p.add_argument("scenario", nargs="?", default="paper-regulation-1",
+                   help="scenario name, scenario .toml or system .toml file")
+    p.add_argument("--out", type=Path, help="CSV path (default results/<name>-<level>/<name>-<level>.csv)")
     p.set_defaults(func=cmd_run)
+
     p = sub.add_parser("plot", help="figures like the paper's from a result CSV")
     p.add_argument("result", help="result CSV")
     p.add_argument("--out-dir", help="folder for the PNGs (default: beside the CSV)")
     p.set_defaults(func=cmd_plot)
-    p = sub.add_parser("paper", help="run the four paper scenarios and write results/paper/")
-    _add_run_options(p)
-    p.set_defaults(level="motor", out=None)
+
+    p = sub.add_parser("paper", parents=[_run_parent(), _output_parent()],
+                       help="run the four paper scenarios and write results/paper/")
     p.add_argument("--out-dir", default="results/paper", help="output folder (default results/paper)")
-    p.set_defaults(func=cmd_paper)
-    p = sub.add_parser("analyze", help="linearized loops: margins, poles, the sampled-data rate check")
-    from .analysis.cli import add_analyze_arguments, run_analyze_command
-    add_analyze_arguments(p)
-    p.set_defaults(func=run_analyze_command)
+    p.set_defaults(level="motor", func=cmd_paper)
+
+    p = sub.add_parser("analyze", parents=[_run_parent(), _output_parent()],
+                       help="linearized loops: margins, poles, the sampled-data rate check")
+    p.add_argument("scenario", help="scenario name, scenario .toml or system .toml file of project FMUs")
+    p.add_argument("--at", action="append", metavar="POINT",
+                   help="operating point: auto (default), standstill[@T], straight:V[@T], "
+                        "turn:R[,V][@T], reference:T, start, csv:FILE@T (repeatable)")
+    p.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
+    p.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
+    p.add_argument("--no-start", action="store_true",
+                   help="skip the check along the continuous-time start (10-60 s at the motor level)")
+    p.add_argument("--start-window", type=float, metavar="S",
+                   help="length of the start to check [s] (default 8, at most the stop time)")
+    p.set_defaults(func=cmd_analyze)
+
     p = sub.add_parser("compare", help="compare two result CSVs (tube or band)")
-    from .compare import add_compare_arguments
-    add_compare_arguments(p)
+    p.add_argument("reference", metavar="A", type=Path, help="reference result CSV")
+    p.add_argument("actual", metavar="B", type=Path, help="result CSV to check against A")
+    p.add_argument("--method", choices=METHODS, default="tube",
+                   help="tube: csv-compare, any sample outside fails (default); band: FMI cross-check, "
+                        ">10%% outside fails")
+    p.add_argument("--signals", nargs="+", metavar="S", default=None,
+                   help="signals to compare (default: all, which must match)")
+    p.add_argument("--tol", type=float, default=DEFAULT_TOL, metavar="T",
+                   help=f"relative tolerance (default {DEFAULT_TOL})")
+    p.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="write a PNG of the differences")
     p.set_defaults(func=cmd_compare)
+
     p = sub.add_parser("reference", help="regenerate results/reference/ (shipped scenarios x levels)")
     p.add_argument("--out-dir", type=Path, default=None, help="folder (default <project>/results/reference)")
     p.add_argument("--scenarios", help="comma-separated scenario names (default: all shipped)")
     p.add_argument("--levels", help="comma-separated levels (default: all)")
     p.set_defaults(func=cmd_reference)
+
     p = sub.add_parser("bench", help="wall seconds per simulated second per level, and master overhead")
     p.add_argument("--scenario", default="paper-tracking-2")
     p.add_argument("--stop-time", type=float, default=2.0)
     p.add_argument("--levels", default="kinematic,dynamic,motor")
     p.add_argument("--libcosim", action="store_true", help="also run the motor level in libcosim, side by side")
     p.set_defaults(func=cmd_bench)
-    p = sub.add_parser("export-ssp", help="write a scenario (or system file) as an SSP 1.0 package for other tools")
-    from .ssp import add_export_arguments
-    add_export_arguments(p)
+
+    p = sub.add_parser("export-ssp", parents=[_run_parent()],
+                       help="write a scenario (or system file) as an SSP 1.0 package for other tools")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario name, scenario .toml or system .toml file")
+    p.add_argument("out", metavar="OUT.ssp", type=Path, help="SSP package to write")
+    p.add_argument("--worker-threads", type=int, default=None, metavar="N",
+                   help="numWorkerThreads of libcosim's algorithm (0: step in the calling thread)")
     p.set_defaults(func=cmd_export_ssp)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of `ssmr-cosim`; returns the exit code."""
+    """Entry point of `ssmr-cosim`; returns the exit code (orchestration.errors: 0, 1, 2 or 130)."""
     parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:       # argparse: usage errors exit 2 (EXIT_USAGE), --help exits 0
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        print("interrupted", file=sys.stderr)
+        return exit_code(exc)
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return exit_code(exc)
 
 
 def console_main() -> None:

@@ -25,7 +25,6 @@ half-width ``dx`` (or ``w``); otherwise every signal fails. Equal consecutive ti
 
 from __future__ import annotations
 
-import argparse
 import csv
 import logging
 import math
@@ -41,7 +40,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from orchestration.errors import ConfigError
+from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, ConfigError
 
 __all__ = [
     "BAND_FRACTION",
@@ -51,7 +50,6 @@ __all__ = [
     "CompareError",
     "ComparisonReport",
     "SignalComparison",
-    "add_compare_arguments",
     "band_bounds",
     "compare_band",
     "compare_files",
@@ -892,53 +890,34 @@ def plot_difference(
 # --------------------------------------------------------------------------------------
 
 
-def add_compare_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``compare`` arguments to a parser.
+def run_compare_command(
+    reference: str | PathLike[str],
+    actual: str | PathLike[str],
+    *,
+    method: Method = "tube",
+    signals: Sequence[str] | None = None,
+    tol: float = DEFAULT_TOL,
+    plot: str | PathLike[str] | None = None,
+) -> int:
+    """Compare two result files as ``ssmr-cosim compare`` does, print the report and return the exit code.
 
     Parameters
     ----------
-    parser : argparse.ArgumentParser
-        Parser (or subparser) to extend with ``A B --method --signals --tol --plot``.
-    """
-    parser.add_argument("reference", metavar="A", type=Path, help="reference result CSV")
-    parser.add_argument("actual", metavar="B", type=Path, help="result CSV to check against A")
-    parser.add_argument(
-        "--method",
-        choices=METHODS,
-        default="tube",
-        help="tube: csv-compare, any sample outside fails (default); band: FMI cross-check, >10%% outside fails",
-    )
-    parser.add_argument(
-        "--signals", nargs="+", metavar="S", default=None, help="signals to compare (default: all, which must match)"
-    )
-    parser.add_argument(
-        "--tol", type=float, default=DEFAULT_TOL, metavar="T", help=f"relative tolerance (default {DEFAULT_TOL})"
-    )
-    parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="write a PNG of the differences")
-
-
-def run_compare_command(args: argparse.Namespace) -> int:
-    """Compare the files named in parsed arguments and print the report.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed by a parser extended with `add_compare_arguments`.
+    reference, actual, method, signals, tol, plot
+        See `compare_files`.
 
     Returns
     -------
     int
-        0 if every signal passes, 1 if any fails, 2 on invalid input (one line
-        ``error: ...`` on stderr).
+        `errors.EXIT_OK` if every signal passes, `errors.EXIT_FAILED` if any fails, `errors.EXIT_USAGE` on
+        invalid input (one line ``error: ...`` on stderr).
     """
     try:
-        report = compare_files(
-            args.reference, args.actual, method=args.method, signals=args.signals, tol=args.tol, plot=args.plot
-        )
+        report = compare_files(reference, actual, method=method, signals=signals, tol=tol, plot=plot)
     except CompareError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     print(report.to_text())
-    if args.plot is not None:
-        print(f"plot written to {args.plot}")
-    return 0 if report.passed else 1
+    if plot is not None:
+        print(f"plot written to {plot}")
+    return EXIT_OK if report.passed else EXIT_FAILED

@@ -1,12 +1,36 @@
-"""Exceptions raised by the orchestration package.
+"""Exceptions raised by the orchestration package, and the exit codes of every `ssmr-cosim` command.
 
 Every error of this project derives from `CosimError`, so a command-line front end can catch that one class,
-print its one-line message and exit with a non-zero code.
+print its one-line message (never a traceback) and exit with the code of the convention below.
+
+Exit codes (the same for every command):
+
+=====================  ===  ======================================================================
+`EXIT_OK`                0  success
+`EXIT_FAILED`            1  the work ran and failed: an FMU failure or a non-finite output
+                            (`StepFailed`), a comparison that does not pass, a paper bound missed
+`EXIT_USAGE`             2  bad input or usage: `ConfigError` (unknown scenario, instance, parameter,
+                            an override that does not apply, a bad file) and argparse's own usage
+                            errors
+`EXIT_INTERRUPTED`     130  interrupted (Ctrl-C, `Interrupted`)
+=====================  ===  ======================================================================
+
+`exit_code` maps an exception to its code.
 """
 
 from __future__ import annotations
 
-__all__ = ["CosimError", "ConfigError", "StepFailed", "Interrupted"]
+__all__ = ["CosimError", "ConfigError", "StepFailed", "Interrupted", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE",
+           "EXIT_INTERRUPTED", "exit_code"]
+
+EXIT_OK = 0
+"""Success."""
+EXIT_FAILED = 1
+"""The work ran and failed (FMU failure or NaN, a comparison or a bound that does not pass)."""
+EXIT_USAGE = 2
+"""Bad input or usage (`ConfigError`, argparse's usage errors)."""
+EXIT_INTERRUPTED = 130
+"""Interrupted (128 + SIGINT, the shell's convention)."""
 
 
 class CosimError(Exception):
@@ -45,3 +69,23 @@ class StepFailed(CosimError, RuntimeError):
 
 class Interrupted(CosimError):
     """The user pressed Ctrl-C."""
+
+
+def exit_code(exc: BaseException) -> int:
+    """The exit code of the convention (module docstring) for an exception that ended a command.
+
+    `KeyboardInterrupt` and `Interrupted` -> `EXIT_INTERRUPTED`; `ConfigError` -> `EXIT_USAGE`; any other
+    `CosimError` (e.g. `StepFailed`) -> `EXIT_FAILED`. Other exceptions are bugs and have no code here.
+
+    Raises
+    ------
+    TypeError
+        If `exc` is none of those (the caller lets it propagate with its traceback).
+    """
+    if isinstance(exc, (KeyboardInterrupt, Interrupted)):
+        return EXIT_INTERRUPTED
+    if isinstance(exc, ConfigError):
+        return EXIT_USAGE
+    if isinstance(exc, CosimError):
+        return EXIT_FAILED
+    raise TypeError(f"no exit code for {type(exc).__name__}: only CosimError and KeyboardInterrupt have one")

@@ -11,13 +11,14 @@ import importlib.util
 import logging
 import zipfile
 from functools import lru_cache
+from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
 
 from .errors import ConfigError
 
 __all__ = ["PROJECT_ROOT", "COMPONENTS_DIR", "DEFAULT_FMU_DIR", "MODELS", "build_module",
-           "fmu_stamp", "ensure_fmus", "build_fmus"]
+           "fmu_stamp", "ensure_fmus", "build_fmus", "check_same_stamp"]
 
 logger = logging.getLogger(__name__)
 
@@ -113,3 +114,24 @@ def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -
         raise ConfigError(f"refusing a mix of FMUs built from different sources: {detail}; "
                           "run `ssmr-cosim build`")
     return paths
+
+
+def check_same_stamp(fmus: Mapping[str, Path]) -> dict[str, str]:
+    """Refuse project FMUs built from different sources; return {name: stamp} of those with a stamp.
+
+    Parameters
+    ----------
+    fmus : mapping of str to pathlib.Path
+        Instance (or model) name -> FMU file. FMUs without the source stamp (foreign FMUs) are not checked.
+
+    Raises
+    ------
+    ConfigError
+        If the stamped FMUs carry different stamps (the message names every stamped FMU and its stamp).
+    """
+    stamps = {name: stamp for name, path in fmus.items() if (stamp := fmu_stamp(Path(path))) is not None}
+    if len(set(stamps.values())) > 1:
+        detail = ", ".join(f"{name} ({Path(fmus[name]).name}) built from {stamp}" for name, stamp in stamps.items())
+        raise ConfigError(f"refusing a mix of FMUs built from different sources: {detail}; rebuild them together "
+                          "(`ssmr-cosim build`) or use FMUs of one build")
+    return stamps

@@ -29,15 +29,16 @@ def write_references(folder: Path | None = None, scenarios=None, levels=None, fm
     """Run the scenarios at the levels and write the gzipped reference CSVs; return their paths."""
     from .master import run_system
     from .results import write_result
-    from .scenarios import LEVELS, build_system, list_scenarios, load_scenario
+    from .runspec import RunOptions, resolve_run
+    from .scenarios import LEVELS, list_scenarios
     folder = Path(folder or REFERENCE_DIR)
     written = []
     for name in scenarios or list_scenarios():
-        sc = load_scenario(name)
         for level in levels or LEVELS:
-            system, info = build_system(sc, level=level, output_interval=REFERENCE_INTERVAL,
-                                        outputs=REFERENCE_SIGNALS, fmu_dir=fmu_dir)
-            result = run_system(system).check()
+            resolved = resolve_run(name, RunOptions(level=level, output_interval=REFERENCE_INTERVAL,
+                                                    outputs=REFERENCE_SIGNALS, fmu_dir=fmu_dir))
+            info = resolved.info
+            result = run_system(resolved.system).check()
             plain = folder / f"{name}-{level}.csv"
             info["command"] = "ssmr-cosim reference"
             write_result(result, plain, info)

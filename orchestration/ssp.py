@@ -25,14 +25,11 @@ always uses exactly those. See docs/interop.md for what importers do with the pa
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import datetime as _dt
 import logging
 import math
 import os
 import tempfile
-import tomllib
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -54,8 +51,6 @@ __all__ = [
     "OSP_ANNOTATION_TYPE",
     "SSMR_ANNOTATION_TYPE",
     "export_ssp",
-    "add_export_arguments",
-    "run_export_command",
 ]
 
 logger = logging.getLogger(__name__)
@@ -325,7 +320,7 @@ def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, A
         The ``.ssp`` file to write. It is written to a temporary name in the same folder and renamed, so an
         existing file is never half-overwritten.
     info : mapping, optional
-        What `orchestration.scenarios.build_system` returns beside the System: its ``scenario`` and ``level``
+        `orchestration.runspec.ResolvedRun.info`: its ``scenario`` and ``level``
         name the SSD (``<scenario>-<level>``) and are recorded in the ``org.ssmr-cosim`` annotation. Without
         it the SSD is named after `out`.
     worker_threads : int, optional
@@ -372,89 +367,3 @@ def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, A
         raise
     logger.info("wrote %s: %d components, %d connections", out, len(system.instances), len(system.connections))
     return out
-
-
-def add_export_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``export-ssp`` arguments to a parser.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-        Parser (or subparser) to extend with ``SCENARIO OUT.ssp --level --set --rate --stop-time
-        --output-interval --jacobi --no-build --worker-threads``. The FMU folder is read from ``args.fmu_dir`` when the
-        parser (or its parent) defines it.
-    """
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario name, scenario .toml or system .toml file")
-    parser.add_argument("out", metavar="OUT.ssp", type=Path, help="SSP package to write")
-    parser.add_argument("--level", choices=("kinematic", "dynamic", "motor"),
-                        help="modelling level (default: the scenario's)")
-    parser.add_argument("--set", action="append", metavar="INSTANCE.PARAM=VALUE",
-                        help="override a parameter (repeatable)")
-    parser.add_argument("--rate", action="append", metavar="INSTANCE=HZ",
-                        help="communication rate of an instance (repeatable)")
-    parser.add_argument("--stop-time", type=float, help="stop time [s] of the default experiment")
-    parser.add_argument("--output-interval", type=float, help="output interval [s] (recorded in an annotation)")
-    parser.add_argument("--jacobi", action="store_true", help="record the Jacobi scheme in the annotation")
-    parser.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
-    parser.add_argument("--worker-threads", type=int, default=None, metavar="N",
-                        help="numWorkerThreads of libcosim's algorithm (0: step in the calling thread)")
-
-
-def _is_system_file(path: Path) -> bool:
-    if path.suffix != ".toml" or not path.is_file():
-        return False
-    with open(path, "rb") as fh:
-        try:
-            return "instances" in tomllib.load(fh)
-        except tomllib.TOMLDecodeError:
-            return False
-
-
-def run_export_command(args: argparse.Namespace) -> int:
-    """Resolve the scenario named in parsed arguments and export it with `export_ssp`.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed by a parser extended with `add_export_arguments` (``fmu_dir`` optional).
-
-    Returns
-    -------
-    int
-        0 once the package is written (its path is printed).
-
-    Raises
-    ------
-    ConfigError
-        For an unknown scenario, level, instance or parameter, a malformed ``--set``/``--rate``, or any
-        reason of `export_ssp`; the CLI prints it on one line and exits with 1.
-    """
-    from .scenarios import build_system, load_scenario, parse_assignment, parse_rate
-    from .system import load_system
-
-    path = Path(args.scenario)
-    if _is_system_file(path):
-        if args.set or args.rate or args.level:
-            raise ConfigError("--set, --rate and --level apply to scenarios, not to a plain system file")
-        system = load_system(path)
-        changes: dict[str, Any] = {}
-        if args.stop_time is not None:
-            changes["stop_time"] = args.stop_time
-        if args.output_interval is not None:
-            changes["output_interval"] = args.output_interval
-        if args.jacobi:
-            changes["scheme"] = "jacobi"
-        system = dataclasses.replace(system, **changes) if changes else system
-        info: dict[str, Any] = {"system_file": str(path)}
-    else:
-        scenario = load_scenario(args.scenario)
-        sets = [parse_assignment(s) for s in args.set or []]
-        rates = dict(parse_rate(r) for r in args.rate or [])
-        system, info = build_system(scenario, level=args.level, sets=sets, rates=rates,
-                                    stop_time=args.stop_time, output_interval=args.output_interval,
-                                    scheme="jacobi" if args.jacobi else None,
-                                    fmu_dir=getattr(args, "fmu_dir", None), build=not args.no_build)
-    out = export_ssp(system, args.out, info, worker_threads=args.worker_threads)
-    print(f"SSP: {out} ({len(system.instances)} components, {len(system.connections)} connections, "
-          f"stop time {system.stop_time:g} s)")
-    return 0

@@ -41,6 +41,7 @@ from .errors import ConfigError
 __all__ = [
     "Instance",
     "Connection",
+    "SCHEMES",
     "System",
     "TimeGrid",
     "load_system",

@@ -1,4 +1,4 @@
-"""``ssmr-cosim analyze``: argument set-up and the handler (wired into orchestration/cli.py).
+"""``ssmr-cosim analyze``: the handler behind the command (its arguments are in orchestration/cli.py).
 
     ssmr-cosim analyze SCENARIO [--level L] [--at straight:0.2|turn:0.5|csv:FILE@T ...]
                                 [--rate instance=HZ ...] [--set inst.param=value ...] [--jacobi]
@@ -11,36 +11,12 @@ and start PNGs) and prints a short summary.
 """
 from __future__ import annotations
 
-import argparse
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["add_analyze_arguments", "run_analyze_command", "RESULTS_DIR"]
+__all__ = ["run_analyze", "RESULTS_DIR"]
 
 RESULTS_DIR = Path("results") / "analysis"
-
-
-def add_analyze_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the `analyze` arguments to a (sub)parser."""
-    parser.add_argument("scenario", help="scenario name or scenario .toml file")
-    parser.add_argument("--level", choices=("kinematic", "dynamic", "motor"),
-                        help="modelling level (default: the scenario's)")
-    parser.add_argument("--at", action="append", metavar="POINT",
-                        help="operating point: auto (default), standstill[@T], straight:V[@T], "
-                             "turn:R[,V][@T], reference:T, start, csv:FILE@T (repeatable)")
-    parser.add_argument("--rate", action="append", metavar="INSTANCE=HZ",
-                        help="communication rate of an instance (repeatable)")
-    parser.add_argument("--set", action="append", metavar="INSTANCE.PARAM=VALUE",
-                        help="override a parameter (repeatable)")
-    parser.add_argument("--jacobi", action="store_true", help="analyse Jacobi coupling")
-    parser.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
-    parser.add_argument("--no-plot", action="store_true", help="skip the figures")
-    parser.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
-    parser.add_argument("--no-start", action="store_true",
-                        help="skip the check along the continuous-time start (10-60 s at the motor level)")
-    parser.add_argument("--start-window", type=float, metavar="S",
-                        help="length of the start to check [s] (default 8, at most the stop time)")
-    parser.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
 
 
 def _save(fig, path: Path) -> str:
@@ -58,36 +34,58 @@ def _write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def run_analyze_command(args: argparse.Namespace) -> int:
-    """Handle `ssmr-cosim analyze`; returns the exit code (0, or 1 on a configuration error)."""
-    from ..errors import ConfigError
-    from ..scenarios import build_system, load_scenario, parse_assignment, parse_rate
+def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None = None, plot: bool = True,
+                rate_limits: bool = True, start: bool = True, start_window: float | None = None,
+                quiet: bool = False) -> int:
+    """Analyze a resolved run, write its report, tables and figures, and print a summary.
+
+    Parameters
+    ----------
+    resolved : orchestration.runspec.ResolvedRun
+        The run as `resolve_run` resolved it (a scenario at a level, or a system file of project FMUs).
+    at : sequence of str
+        Operating points (`operating.parse_at`).
+    out_dir : pathlib.Path, optional
+        Output folder; default results/analysis/<name>.
+    plot : bool
+        Write the Bode, Nyquist, pole-map and start PNGs.
+    rate_limits, start, start_window
+        See `report.analyze_scenario`.
+    quiet : bool
+        Print only where the report and tables are, not the summary.
+
+    Returns
+    -------
+    int
+        `errors.EXIT_OK` once the report is written.
+
+    Raises
+    ------
+    ConfigError
+        If an operating point cannot be parsed or computed.
+    """
+    from ..errors import EXIT_OK, ConfigError
     from . import loops as Lp
     from .report import (analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, start_frame,
                          summary_lines)
 
-    sc = load_scenario(args.scenario)
-    sets = [parse_assignment(s) for s in args.set or []]
-    rates = dict(parse_rate(r) for r in args.rate or [])
-    system, info = build_system(sc, level=args.level, sets=sets, rates=rates,
-                                scheme="jacobi" if args.jacobi else None,
-                                fmu_dir=getattr(args, "fmu_dir", None), build=not args.no_build)
+    system, info, name = resolved.system, resolved.info, resolved.name
     try:
-        an = analyze_scenario(system, info, args.at or ["auto"], rate_limits=not args.no_rates,
-                              start=not args.no_start, start_window=args.start_window)
+        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
+                              start=start, start_window=start_window)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
-    out = Path(args.out_dir) if args.out_dir else RESULTS_DIR / sc.name
+    out = Path(out_dir) if out_dir else RESULTS_DIR / name
     out.mkdir(parents=True, exist_ok=True)
     lv = an.level
     figures: dict[str, list[str]] = {}
-    if not args.no_plot:
+    if plot:
         for pa in an.points:
             names = []
             base = f"{lv}_{slug(pa.op.name)}"
             for r in pa.loops:
                 names.append(_save(Lp.plot_bode(r, sampled=pa.sampled_responses.get(r.loop.name),
-                                                title=f"{sc.name} {lv} {pa.op.name}: {r.loop.name} loop"),
+                                                title=f"{name} {lv} {pa.op.name}: {r.loop.name} loop"),
                                    out / f"{base}_{r.loop.name}_bode.png"))
                 names.append(_save(Lp.plot_nyquist(r, title=f"{pa.op.name}: {r.loop.name} loop (|L| < 3)"),
                                    out / f"{base}_{r.loop.name}_nyquist.png"))
@@ -99,7 +97,7 @@ def run_analyze_command(args: argparse.Namespace) -> int:
         if an.start is not None:
             from .transient import plot_start
             figures["start"] = [_save(plot_start(an.start, an.start_at_limit,
-                                                 f"{sc.name} {lv}: sampled-data check along the start"),
+                                                 f"{name} {lv}: sampled-data check along the start"),
                                       out / f"{lv}_start.png")]
     paths = []
     tables = [("margins", margins_frame(an)), ("poles", poles_frame(an)), ("rates", rates_frame(an))]
@@ -113,29 +111,11 @@ def run_analyze_command(args: argparse.Namespace) -> int:
         paths.append(path)
     report = out / f"{lv}_report.md"
     _write(report, markdown(an, figures))
-    for line in summary_lines(an):
-        print(line)
+    if not quiet:
+        for line in summary_lines(an):
+            print(line)
     print(f"report: {report}")
     print("tables: " + ", ".join(str(p) for p in paths))
     if figures:
         print(f"figures: {sum(len(v) for v in figures.values())} PNGs in {out}")
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:  # pragma: no cover - convenience entry point
-    """Run the analyze command standalone (`python -m orchestration.analysis.cli SCENARIO ...`)."""
-    from ..errors import CosimError
-    parser = argparse.ArgumentParser(prog="ssmr-cosim analyze", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--fmu-dir", type=Path, default=None, help="folder of the FMUs")
-    add_analyze_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run_analyze_command(args)
-    except CosimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    return EXIT_OK

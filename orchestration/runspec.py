@@ -1,0 +1,257 @@
+"""One resolution of a run: a scenario (name or file) or a plain system file, plus the command-line overrides.
+
+Every command that simulates or describes a run (`run`, `analyze`, `export-ssp`, `paper`, `bench`, `reference`)
+resolves it here, so an override means the same for all of them. Each override in `RunOptions` either applies
+or is refused with a `ConfigError` naming the flag, the value and what would be right:
+
+========================  =================================  ==========================================
+override (flag)           scenario                           plain system file
+========================  =================================  ==========================================
+``level`` (--level)       the level topology to use          refused: a system file has no levels
+``sets`` (--set)          parameter of an instance at the    parameter of an instance of the file (the
+                          level                              FMU's modelDescription names the valid ones)
+``rates`` (--rate)        communication rate of an instance  the instance's step becomes 1 / rate
+``stop_time``             stop time                          stop time
+``output_interval``       output interval                    output interval
+``scheme`` (--jacobi)     coupling scheme                    coupling scheme
+``fmu_dir`` (--fmu-dir)   folder of the project FMUs         refused: the file names its FMUs
+``build`` (--no-build)    whether stale FMUs may be rebuilt  nothing is ever built (always satisfied)
+========================  =================================  ==========================================
+
+The FMU source-stamp check applies to both: a scenario's FMUs must carry the stamp of the current sources
+(`fmus.ensure_fmus`); the project FMUs of a system file (those that carry a stamp) must carry one and the same
+stamp (`fmus.check_same_stamp`); foreign FMUs without a stamp are not checked.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from .errors import ConfigError
+from .fmus import check_same_stamp
+from .scenarios import LEVELS, Scenario, build_system, list_scenarios, load_scenario
+from .system import SCHEMES, System, load_system
+
+__all__ = ["RunOptions", "ResolvedRun", "is_system_file", "resolve_run", "SYSTEM_LEVEL"]
+
+SYSTEM_LEVEL = "system"
+"""The `ResolvedRun.level` of a plain system file (it has no modelling level)."""
+
+
+def _positive_time(value: float | None, flag: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{flag} {value!r}: expected a finite time in seconds > 0, e.g. {flag} 2")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """The overrides of a run (the shared run options of the command line), typed.
+
+    Parameters
+    ----------
+    level : str, optional
+        Modelling level (``--level``); None uses the scenario's. Refused for a system file.
+    sets : tuple of (instance, parameter, value)
+        Parameter overrides (``--set instance.parameter=value``), applied in order.
+    rates : mapping of instance to Hz
+        Communication rates (``--rate instance=HZ``).
+    stop_time, output_interval : float, optional
+        ``--stop-time`` and ``--output-interval`` [s]; None keeps the file's.
+    scheme : {"gauss_seidel", "jacobi"}, optional
+        Coupling scheme (``--jacobi``); None keeps the file's.
+    fmu_dir : pathlib.Path, optional
+        Folder of the project FMUs for scenarios (``--fmu-dir``); None: <project>/fmus. Refused for a system
+        file (it names its FMUs itself).
+    build : bool
+        Whether missing or stale project FMUs of a scenario may be rebuilt (``--no-build`` makes it False).
+        The FMUs of a system file are never built, so False is what a system file always gets.
+    outputs : tuple of str, optional
+        ``"instance.variable"`` to record; None keeps the file's (a scenario records every output).
+
+    Raises
+    ------
+    ConfigError
+        If a time is not a finite number > 0, a rate is not > 0, the level or scheme is unknown, or an
+        assignment is not an (instance, parameter, value) triple.
+    """
+
+    level: str | None = None
+    sets: tuple[tuple[str, str, Any], ...] = ()
+    rates: Mapping[str, float] = field(default_factory=dict)
+    stop_time: float | None = None
+    output_interval: float | None = None
+    scheme: str | None = None
+    fmu_dir: Path | None = None
+    build: bool = True
+    outputs: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.level is not None and self.level not in LEVELS:
+            raise ConfigError(f"--level {self.level!r}: unknown level; valid levels: {', '.join(LEVELS)}")
+        if self.scheme is not None and self.scheme not in SCHEMES:
+            raise ConfigError(f"scheme {self.scheme!r}: valid schemes: {', '.join(SCHEMES)}")
+        sets = tuple(tuple(s) for s in self.sets)
+        for s in sets:
+            if len(s) != 3 or not all(isinstance(x, str) and x for x in s[:2]):
+                raise ConfigError(f"--set {s!r}: expected (instance, parameter, value), e.g. ('kinematic', 'k1', 0.5)")
+        object.__setattr__(self, "sets", sets)
+        rates = {}
+        for inst, hz in dict(self.rates).items():
+            if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not math.isfinite(hz) or hz <= 0:
+                raise ConfigError(f"--rate {inst}={hz!r}: expected a rate in Hz > 0, e.g. --rate plant=5000")
+            rates[inst] = float(hz)
+        object.__setattr__(self, "rates", MappingProxyType(rates))
+        object.__setattr__(self, "stop_time", _positive_time(self.stop_time, "--stop-time"))
+        object.__setattr__(self, "output_interval", _positive_time(self.output_interval, "--output-interval"))
+        if self.fmu_dir is not None:
+            object.__setattr__(self, "fmu_dir", Path(self.fmu_dir))
+        if self.outputs is not None:
+            object.__setattr__(self, "outputs", tuple(self.outputs))
+
+
+@dataclass(frozen=True)
+class ResolvedRun:
+    """A run resolved from its source and options, ready for the master, the analysis or the SSP export.
+
+    Parameters
+    ----------
+    system : System
+        The system to simulate, with every override applied.
+    info : dict
+        What the result sidecar and the analysis read: ``level``, ``rates_hz``, ``models``, ``parameters``
+        and, for a scenario, ``scenario``, ``scenario_file``, ``initial_pose``, ``not_applicable_at_level`` and
+        ``paper``; for a system file ``system_file``.
+    name : str
+        The scenario's name, or the system file's stem.
+    level : str
+        The modelling level, or `SYSTEM_LEVEL` for a system file.
+    scenario : Scenario or None
+        The scenario as read; None for a system file.
+    paper : mapping
+        The scenario's paper bounds (``[paper]``); empty for a system file.
+    """
+
+    system: System
+    info: dict
+    name: str
+    level: str
+    scenario: Scenario | None
+    paper: Mapping[str, Any]
+
+
+def is_system_file(source: str | Path) -> bool:
+    """Whether `source` is a plain system file: an existing ``.toml`` with an ``[instances]`` table."""
+    path = Path(source)
+    if path.suffix != ".toml" or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as fh:
+            return "instances" in tomllib.load(fh)
+    except (tomllib.TOMLDecodeError, OSError):
+        return False
+
+
+def resolve_run(source: str | Path, options: RunOptions = RunOptions()) -> ResolvedRun:
+    """Resolve a scenario (shipped name or file) or a plain system file with `options` applied.
+
+    Parameters
+    ----------
+    source : str or path-like
+        A shipped scenario name, a scenario ``.toml`` or a system ``.toml`` (see `is_system_file`).
+    options : RunOptions
+        The overrides; see the module docstring for what each does to either kind of file.
+
+    Returns
+    -------
+    ResolvedRun
+
+    Raises
+    ------
+    ConfigError
+        For an unknown scenario or level, a bad file, an override that does not apply (naming the flag, the value
+        and what would be right), or FMUs built from different sources.
+    """
+    if is_system_file(source):
+        return _resolve_system_file(Path(source), options)
+    scenario = load_scenario(source)
+    system, info = build_system(scenario, level=options.level, sets=options.sets, rates=options.rates,
+                                stop_time=options.stop_time, output_interval=options.output_interval,
+                                scheme=options.scheme, fmu_dir=options.fmu_dir, build=options.build,
+                                outputs=options.outputs)
+    return ResolvedRun(system, info, scenario.name, info["level"], scenario, MappingProxyType(dict(scenario.paper)))
+
+
+def _model_variables(fmu: Path) -> tuple[str, dict[str, str]]:
+    """(model identifier, {variable: causality}) of an FMU's modelDescription."""
+    import fmpy
+    try:
+        md = fmpy.read_model_description(str(fmu), validate=False)
+    except Exception as exc:  # zip or XML problems
+        raise ConfigError(f"cannot read the model description of {fmu}: {exc}") from exc
+    ident = md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName
+    return ident, {v.name: v.causality for v in md.modelVariables}
+
+
+def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
+    if options.fmu_dir is not None:
+        raise ConfigError(f"--fmu-dir {options.fmu_dir}: a system file names its FMUs itself (fmu = \"...\" in "
+                          f"each [instances.<name>] of {path}); drop --fmu-dir, or edit the paths in the file")
+    if options.level is not None:
+        raise ConfigError(f"--level {options.level}: a system file has no levels ({path} lists its instances "
+                          "itself); drop --level, or give a scenario instead "
+                          f"(shipped: {', '.join(list_scenarios())})")
+    system = load_system(path)
+    names = [inst.name for inst in system.instances]
+    check_same_stamp({inst.name: inst.fmu for inst in system.instances if inst.fmu.is_file()})
+    variables: dict[str, tuple[str, dict[str, str]]] = {}
+    for inst in system.instances:
+        if inst.fmu.is_file():
+            variables[inst.name] = _model_variables(inst.fmu)
+
+    params = {inst.name: dict(inst.parameters) for inst in system.instances}
+    for inst, param, value in options.sets:
+        flag = f"--set {inst}.{param}={value}"
+        if inst not in params:
+            raise ConfigError(f"{flag}: no instance {inst!r} in {path}; instances: {', '.join(names)}")
+        if inst in variables:
+            causality = variables[inst][1]
+            settable = sorted(n for n, c in causality.items() if c in ("parameter", "input"))
+            if param not in settable:
+                raise ConfigError(f"{flag}: the FMU of instance {inst!r} ({system.instance(inst).fmu.name}) has no "
+                                  f"parameter {param!r}; parameters: {', '.join(settable) or 'none'}")
+        params[inst][param] = value
+    steps = {inst.name: inst.step for inst in system.instances}
+    for inst, hz in options.rates.items():
+        if inst not in steps:
+            raise ConfigError(f"--rate {inst}={hz:g}: no instance {inst!r} in {path}; instances: {', '.join(names)}")
+        steps[inst] = 1.0 / hz
+    changes: dict[str, Any] = {}
+    flags = [f"--set {i}.{p}={v}" for i, p, v in options.sets] + [f"--rate {i}={h:g}" for i, h in options.rates.items()]
+    if options.sets or options.rates:
+        changes["instances"] = tuple(dataclasses.replace(inst, step=steps[inst.name], parameters=params[inst.name])
+                                     for inst in system.instances)
+    for key, flag in (("stop_time", "--stop-time"), ("output_interval", "--output-interval"),
+                      ("scheme", "--jacobi"), ("outputs", "outputs")):
+        value = getattr(options, key)
+        if value is not None:
+            changes[key] = value
+            flags.append(flag if key in ("scheme", "outputs") else f"{flag} {value:g}")
+    if changes:
+        try:
+            system = dataclasses.replace(system, **changes)
+        except ConfigError as exc:
+            raise ConfigError(f"{path} with {' '.join(flags)}: {exc}") from None
+    info = {"system_file": str(path), "level": SYSTEM_LEVEL,
+            "rates_hz": {inst.name: 1.0 / inst.step for inst in system.instances},
+            "models": {name: ident for name, (ident, _) in variables.items()},
+            "parameters": {inst.name: dict(inst.parameters) for inst in system.instances}}
+    return ResolvedRun(system, info, path.stem, SYSTEM_LEVEL, None, MappingProxyType({}))
