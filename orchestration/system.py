@@ -24,6 +24,7 @@ A TOML file read by `load_system` (relative ``fmu`` paths are resolved against t
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from collections.abc import Mapping
@@ -45,6 +46,7 @@ __all__ = [
     "System",
     "TimeGrid",
     "load_system",
+    "system_toml",
     "split_port",
     "tick_count",
     "tick_time",
@@ -481,3 +483,49 @@ def load_system(path: str | PathLike[str]) -> System:
         )
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf"))
+    if isinstance(value, int):
+        return str(value)
+    return json.dumps(str(value))  # a JSON string is a TOML basic string
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() and key.isascii() else json.dumps(key)
+
+
+def system_toml(system: System) -> str:
+    """The text of a system file (the format `load_system` reads) that describes `system`.
+
+    Parameters
+    ----------
+    system : System
+        Any system; its FMU paths are written as absolute paths, its steps as ``step`` [s].
+
+    Returns
+    -------
+    str
+        TOML; ``load_system`` of it gives back an equal system.
+    """
+    lines = [f"start_time = {_toml_value(system.start_time)}", f"stop_time = {_toml_value(system.stop_time)}"]
+    if system.output_interval is not None:
+        lines.append(f"output_interval = {_toml_value(system.output_interval)}")
+    if system.base_step is not None:
+        lines.append(f"base_step = {_toml_value(system.base_step)}")
+    lines.append(f"scheme = {_toml_value(system.scheme)}")
+    if system.outputs is not None:
+        lines.append("outputs = [" + ", ".join(_toml_value(o) for o in system.outputs) + "]")
+    for inst in system.instances:
+        lines += ["", f"[instances.{inst.name}]", f"fmu = {_toml_value(str(inst.fmu.resolve()))}",
+                  f"step = {_toml_value(inst.step)}"]
+        if inst.parameters:
+            lines.append(f"[instances.{inst.name}.parameters]")
+            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in inst.parameters.items()]
+    for conn in system.connections:
+        lines += ["", "[[connections]]", f"source = {_toml_value(conn.source)}", f"target = {_toml_value(conn.target)}"]
+    return "\n".join(lines) + "\n"

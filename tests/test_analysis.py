@@ -21,7 +21,7 @@ from orchestration.analysis import loops as Lp
 from orchestration.analysis import operating as O
 from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
-from orchestration.analysis.cli import add_analyze_arguments, run_analyze_command
+from orchestration.cli import main
 from orchestration.scenarios import build_system, load_scenario
 
 COMPONENTS = Path(__file__).resolve().parents[1] / "components"
@@ -303,15 +303,10 @@ def test_torque_loop_cancellation_margin(resolve):
 # CLI
 
 def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypatch):
-    import argparse
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
-    parser = argparse.ArgumentParser()
-    add_analyze_arguments(parser)
-    args = parser.parse_args(["paper-regulation-2", "--level", "kinematic", "--at", "standstill",
-                              "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build"])
-    args.fmu_dir = ssmr_fmu_dir
-    assert run_analyze_command(args) == 0
+    assert main(["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-2", "--level", "kinematic",
+                 "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build"]) == 0
     out = capsys.readouterr().out
     assert "pose" in out and "slowest common rate" in out and "start over 8 s: stays linear" in out
     assert "verdict at these rates: stable" in out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -12,16 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+from orchestration.cli import main
 from orchestration.compare import (
     CompareError,
     ComparisonReport,
     SignalComparison,
-    add_compare_arguments,
     band_bounds,
     compare_files,
     compare_frames,
     read_csv_result,
-    run_compare_command,
     tube_bounds,
     tube_size,
 )
@@ -372,29 +370,28 @@ def test_compare_error_is_a_config_error() -> None:
 # ---------------------------------------------------------------------------- CLI and plot
 
 
-def parse(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="compare")
-    add_compare_arguments(parser)
-    return parser.parse_args(argv)
+def compare_cli(argv: list[str]) -> int:
+    """`ssmr-cosim compare ARGV...`; returns the exit code."""
+    return main(["compare", *argv])
 
 
 def test_run_compare_command_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     ref = write(tmp_path / "ref.csv", sine_frame(0.01))
     bad = write(tmp_path / "bad.csv", sine_frame(0.01, amplitude=1.01))
-    assert run_compare_command(parse([str(ref), str(ref)])) == 0
+    assert compare_cli([str(ref), str(ref)]) == 0
     assert "PASSED" in capsys.readouterr().out
 
     plot = tmp_path / "out" / "diff.png"
-    assert run_compare_command(parse([str(ref), str(bad), "--plot", str(plot), "--tol", "0.002"])) == 1
+    assert compare_cli([str(ref), str(bad), "--plot", str(plot), "--tol", "0.002"]) == 1
     out = capsys.readouterr().out
     assert "plant.x" in out and "FAIL" in out
     assert plot.stat().st_size > 1000
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    assert run_compare_command(parse([str(ref), str(bad), "--method", "band", "--signals", "plant.x"])) == 0
+    assert compare_cli([str(ref), str(bad), "--method", "band", "--signals", "plant.x"]) == 0
     capsys.readouterr()
 
-    assert run_compare_command(parse([str(ref), str(tmp_path / "missing.csv")])) == 2
+    assert compare_cli([str(ref), str(tmp_path / "missing.csv")]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
     assert captured.err.startswith("error: cannot read") and captured.err.count("\n") == 1

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import math
 import zipfile
@@ -12,7 +11,8 @@ import fmpy
 import pytest
 from lxml import etree
 
-from orchestration.errors import ConfigError
+from orchestration.cli import main
+from orchestration.errors import EXIT_OK, EXIT_USAGE, ConfigError
 from orchestration.scenarios import build_system, load_scenario
 from orchestration.ssp import (
     OSP_NS,
@@ -20,9 +20,7 @@ from orchestration.ssp import (
     SSD_NS,
     SSMR_NS,
     SSV_NS,
-    add_export_arguments,
     export_ssp,
-    run_export_command,
 )
 from orchestration.system import Instance, System
 
@@ -189,14 +187,10 @@ def test_export_rejects_a_bad_parameter_and_keeps_the_old_file(ssmr_fmu_dir: Pat
 
 
 def test_export_command(ssmr_fmu_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--fmu-dir", type=Path)
-    add_export_arguments(parser)
     out = tmp_path / "pt2.ssp"
-    args = parser.parse_args(["--fmu-dir", str(ssmr_fmu_dir), "paper-tracking-2", str(out), "--level", "kinematic",
-                              "--set", "kinematic.k1=0.7", "--rate", "plant=2000", "--stop-time", "3", "--no-build",
-                              "--worker-threads", "0"])
-    assert run_export_command(args) == 0
+    assert main(["--fmu-dir", str(ssmr_fmu_dir), "export-ssp", "paper-tracking-2", str(out), "--level", "kinematic",
+                 "--set", "kinematic.k1=0.7", "--rate", "plant=2000", "--stop-time", "3", "--no-build",
+                 "--worker-threads", "0"]) == EXIT_OK
     assert str(out) in capsys.readouterr().out
     root = _ssd(out)
     kinematic = root.find("ssd:System/ssd:Elements/ssd:Component[@name='kinematic']", NS)
@@ -207,7 +201,7 @@ def test_export_command(ssmr_fmu_dir: Path, tmp_path: Path, capsys: pytest.Captu
     algorithm = root.find(".//osp:FixedStepAlgorithm", NS)
     assert float(algorithm.get("baseStepSize")) == 1 / 2000 and algorithm.get("numWorkerThreads") == "0"
     _assert_valid(_osp_schema(), algorithm.getparent(), "osp:Algorithm")
-    bad = parser.parse_args(["--fmu-dir", str(ssmr_fmu_dir), "paper-tracking-2", str(tmp_path / "x.ssp"),
-                             "--set", "motor.k4", "--no-build"])
-    with pytest.raises(ConfigError, match="expected instance.parameter=value"):
-        run_export_command(bad)
+    assert main(["--fmu-dir", str(ssmr_fmu_dir), "export-ssp", "paper-tracking-2", str(tmp_path / "x.ssp"),
+                 "--set", "motor.k4", "--no-build"]) == EXIT_USAGE
+    assert "expected instance.parameter=value" in capsys.readouterr().err
+    assert not (tmp_path / "x.ssp").exists()
