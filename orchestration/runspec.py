@@ -187,6 +187,8 @@ def resolve_run(source: str | Path, options: RunOptions = RunOptions()) -> Resol
                                 stop_time=options.stop_time, output_interval=options.output_interval,
                                 scheme=options.scheme, fmu_dir=options.fmu_dir, build=options.build,
                                 outputs=options.outputs)
+    if options.sets:
+        _check_set_names(system, options.sets, _variables(system))
     return ResolvedRun(system, info, scenario.name, info["level"], scenario, MappingProxyType(dict(scenario.paper)))
 
 
@@ -201,6 +203,23 @@ def _model_variables(fmu: Path) -> tuple[str, dict[str, str]]:
     return ident, {v.name: v.causality for v in md.modelVariables}
 
 
+def _variables(system: System) -> dict[str, tuple[str, dict[str, str]]]:
+    """Per instance whose FMU file exists: (model identifier, {variable: causality})."""
+    return {inst.name: _model_variables(inst.fmu) for inst in system.instances if inst.fmu.is_file()}
+
+
+def _check_set_names(system: System, sets, variables: Mapping[str, tuple[str, Mapping[str, str]]]) -> None:
+    """Refuse a --set of a variable its FMU cannot be given a value of (its modelDescription is the truth)."""
+    for inst, param, value in sets:
+        if inst not in variables:
+            continue
+        settable = sorted(n for n, c in variables[inst][1].items() if c in ("parameter", "input"))
+        if param not in settable:
+            raise ConfigError(f"--set {inst}.{param}={value}: the FMU of instance {inst!r} "
+                              f"({system.instance(inst).fmu.name}) has no parameter {param!r}; "
+                              f"parameters: {', '.join(settable) or 'none'}")
+
+
 def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
     if options.fmu_dir is not None:
         raise ConfigError(f"--fmu-dir {options.fmu_dir}: a system file names its FMUs itself (fmu = \"...\" in "
@@ -212,23 +231,15 @@ def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
     system = load_system(path)
     names = [inst.name for inst in system.instances]
     check_same_stamp({inst.name: inst.fmu for inst in system.instances if inst.fmu.is_file()})
-    variables: dict[str, tuple[str, dict[str, str]]] = {}
-    for inst in system.instances:
-        if inst.fmu.is_file():
-            variables[inst.name] = _model_variables(inst.fmu)
+    variables = _variables(system)
 
     params = {inst.name: dict(inst.parameters) for inst in system.instances}
     for inst, param, value in options.sets:
         flag = f"--set {inst}.{param}={value}"
         if inst not in params:
             raise ConfigError(f"{flag}: no instance {inst!r} in {path}; instances: {', '.join(names)}")
-        if inst in variables:
-            causality = variables[inst][1]
-            settable = sorted(n for n, c in causality.items() if c in ("parameter", "input"))
-            if param not in settable:
-                raise ConfigError(f"{flag}: the FMU of instance {inst!r} ({system.instance(inst).fmu.name}) has no "
-                                  f"parameter {param!r}; parameters: {', '.join(settable) or 'none'}")
         params[inst][param] = value
+    _check_set_names(system, options.sets, variables)
     steps = {inst.name: inst.step for inst in system.instances}
     for inst, hz in options.rates.items():
         if inst not in steps:
@@ -239,12 +250,12 @@ def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
     if options.sets or options.rates:
         changes["instances"] = tuple(dataclasses.replace(inst, step=steps[inst.name], parameters=params[inst.name])
                                      for inst in system.instances)
-    for key, flag in (("stop_time", "--stop-time"), ("output_interval", "--output-interval"),
-                      ("scheme", "--jacobi"), ("outputs", "outputs")):
+    for key, flag in (("stop_time", "--stop-time {:g}"), ("output_interval", "--output-interval {:g}"),
+                      ("scheme", "scheme {}"), ("outputs", "outputs {}")):
         value = getattr(options, key)
         if value is not None:
             changes[key] = value
-            flags.append(flag if key in ("scheme", "outputs") else f"{flag} {value:g}")
+            flags.append("--jacobi" if key == "scheme" and value == "jacobi" else flag.format(value))
     if changes:
         try:
             system = dataclasses.replace(system, **changes)

@@ -9,6 +9,8 @@ import pandas as pd
 import pytest
 
 from orchestration.cli import main
+from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from test_runspec import kinematic_system_file
 
 pytestmark = pytest.mark.fmu
 
@@ -46,8 +48,9 @@ def test_run_writes_csv_sidecar_and_figures(ssmr_fmu_dir, tmp_path, capsys):
 def test_bad_input_is_a_clear_error(ssmr_fmu_dir, tmp_path, capsys, argv, needle):
     code = _run([*argv, "--out", str(tmp_path / "x.csv"), "--quiet", "--no-plot"], ssmr_fmu_dir)
     err = capsys.readouterr().err
-    assert code == 1
+    assert code == EXIT_USAGE
     assert needle in err, err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err
     assert not (tmp_path / "x.csv").exists()
 
 
@@ -61,7 +64,7 @@ def test_unknown_parameter_lists_valid_names(ssmr_fmu_dir, tmp_path, capsys):
 def test_toml_syntax_error_names_file_and_line(ssmr_fmu_dir, tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nlevel = "motor"\nstop_time = = 3\n')
-    assert _run(["run", str(bad), "--quiet"], ssmr_fmu_dir) == 1
+    assert _run(["run", str(bad), "--quiet"], ssmr_fmu_dir) == EXIT_USAGE
     err = capsys.readouterr().err
     assert str(bad) in err and "line 3" in err
 
@@ -73,7 +76,7 @@ def test_failed_run_keeps_rows_and_records_status(ssmr_fmu_dir, tmp_path, capsys
     code = _run(["run", "paper-regulation-1", "--level", "kinematic", "--set", "kinematic.eps1=-1",
                  "--out", str(out), "--quiet", "--no-plot"], ssmr_fmu_dir)
     err = capsys.readouterr().err
-    assert code == 1
+    assert code == EXIT_FAILED
     assert "kinematic" in err and "eps1" in err and "allowed" in err
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["status"] == "discard" and not side["success"]
@@ -87,3 +90,226 @@ def test_main_job_in_a_subprocess(ssmr_fmu_dir, tmp_path):
                            "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "CSV:" in proc.stdout and out.exists() and (tmp_path / "smoke_path.png").exists()
+
+
+def test_usage_errors_exit_2(capsys):
+    assert main(["run", "--no-such-flag"]) == EXIT_USAGE
+    assert "unrecognized arguments: --no-such-flag" in capsys.readouterr().err
+    assert main(["run", "--level", "quantum"]) == EXIT_USAGE
+    assert main(["--help"]) == EXIT_OK
+
+
+# ------------------------------------------------------------------ a plain system file, override by override
+
+
+@pytest.fixture()
+def system_file(tmp_path, ssmr_fmu_dir):
+    return kinematic_system_file(tmp_path, ssmr_fmu_dir, stop_time=0.2)
+
+
+def _run_system(system_file, tmp_path, *flags):
+    out = tmp_path / "sys.csv"
+    code = main(["run", str(system_file), *flags, "--out", str(out), "--quiet", "--no-plot"])
+    return code, out
+
+
+def _sidecar(out):
+    return json.loads(out.with_suffix(".json").read_text())
+
+
+def test_run_system_file_without_overrides(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path)
+    assert code == EXIT_OK
+    frame = pd.read_csv(out)
+    assert frame["time"].iloc[-1] == 0.2 and len(frame) == 21
+    side = _sidecar(out)
+    assert side["level"] == "system" and side["scheme"] == "gauss_seidel" and side["rates_hz"]["plant"] == 1000.0
+
+
+def test_run_system_file_stop_time(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path, "--stop-time", "0.1")
+    assert code == EXIT_OK and pd.read_csv(out)["time"].iloc[-1] == 0.1
+
+
+def test_run_system_file_output_interval(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path, "--output-interval", "0.05")
+    assert code == EXIT_OK
+    assert pd.read_csv(out)["time"].tolist() == [k * 0.05 for k in range(5)]   # the master: start + k * interval
+
+
+def test_run_system_file_jacobi(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path, "--jacobi")
+    assert code == EXIT_OK and _sidecar(out)["scheme"] == "jacobi"
+
+
+def test_run_system_file_set(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path, "--set", "kinematic.k1=0.7")
+    assert code == EXIT_OK and _sidecar(out)["parameters"]["kinematic"]["k1"] == 0.7
+
+
+def test_run_system_file_rate(system_file, tmp_path):
+    code, out = _run_system(system_file, tmp_path, "--rate", "kinematic=500")
+    side = _sidecar(out)
+    assert code == EXIT_OK and side["rates_hz"]["kinematic"] == 500.0 and side["steps"]["kinematic"] == 100
+
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--level", "motor"], "--level motor: a system file has no levels"),
+    (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
+    (["--set", "kinematic.k9=1"], "has no parameter 'k9'; parameters:"),
+    (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
+    (["--stop-time", "-1"], "--stop-time -1.0: expected a finite time in seconds > 0"),
+])
+def test_run_system_file_refuses_by_name(system_file, tmp_path, capsys, flags, needle):
+    code, out = _run_system(system_file, tmp_path, *flags)
+    err = capsys.readouterr().err
+    assert code == EXIT_USAGE and needle in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_system_file_of_a_scenario_runs_to_the_same_csv(system_file, ssmr_fmu_dir, tmp_path):
+    """The scenario and the system file it resolves to are one run: same CSV bytes."""
+    code, out = _run_system(system_file, tmp_path)
+    scen = tmp_path / "scen.csv"
+    assert code == EXIT_OK and _run(["run", "paper-regulation-1", "--level", "kinematic", "--stop-time", "0.2",
+                                     "--out", str(scen), "--quiet", "--no-plot"], ssmr_fmu_dir) == EXIT_OK
+    assert out.read_bytes() == scen.read_bytes()
+
+
+def test_run_refuses_mixed_source_stamps(tmp_path, ssmr_fmu_dir, capsys):
+    import shutil
+    import zipfile
+    stamp = "resources/ssmr_source_version.txt"
+    a = shutil.copy(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefA.fmu")
+    b = tmp_path / "RefB.fmu"
+    with zipfile.ZipFile(a) as zin, zipfile.ZipFile(b, "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item, b"9.9.9+other\n" if item.filename == stamp else zin.read(item.filename))
+    path = tmp_path / "two.toml"
+    path.write_text(f'stop_time = 0.1\n[instances.ref_a]\nfmu = "{a}"\nrate = 100.0\n'
+                    f'[instances.ref_b]\nfmu = "{b}"\nrate = 100.0\n')
+    assert main(["run", str(path), "--out", str(tmp_path / "x.csv"), "--quiet", "--no-plot"]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "different sources" in err and "ref_b (RefB.fmu) built from 9.9.9+other" in err and "RefA.fmu" in err
+
+
+# ------------------------------------------------------------------ export-ssp of a system file
+
+
+SSD_NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+          "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations", "ssmr": "urn:ssmr-cosim:ssp"}
+
+
+def _export(system_file, tmp_path, *flags):
+    import zipfile
+    from lxml import etree
+    out = tmp_path / "sys.ssp"
+    code = main(["export-ssp", str(system_file), str(out), *flags])
+    if code != EXIT_OK:
+        return code, None
+    with zipfile.ZipFile(out) as z:
+        return code, etree.fromstring(z.read("SystemStructure.ssd"))
+
+
+def test_export_system_file_set(system_file, tmp_path):
+    code, root = _export(system_file, tmp_path, "--set", "kinematic.k1=0.7")
+    assert code == EXIT_OK
+    assert root.find(".//ssd:Component[@name='kinematic']//ssv:Parameter[@name='k1']/ssv:Real",
+                     SSD_NS).get("value") == "0.7"
+
+
+def test_export_system_file_rate(system_file, tmp_path):
+    code, root = _export(system_file, tmp_path, "--rate", "plant=2000")
+    hint = root.find(".//ssd:Component[@name='plant']//osp:StepSizeHint", SSD_NS)
+    assert code == EXIT_OK and float(hint.get("value")) == 1 / 2000
+
+
+def test_export_system_file_stop_time(system_file, tmp_path):
+    code, root = _export(system_file, tmp_path, "--stop-time", "0.1")
+    assert code == EXIT_OK and root.find("ssd:DefaultExperiment", SSD_NS).get("stopTime") == "0.1"
+
+
+def test_export_system_file_output_interval(system_file, tmp_path):
+    code, root = _export(system_file, tmp_path, "--output-interval", "0.05")
+    assert code == EXIT_OK and root.find(".//ssmr:Experiment", SSD_NS).get("outputInterval") == "0.05"
+
+
+def test_export_system_file_jacobi(system_file, tmp_path):
+    code, root = _export(system_file, tmp_path, "--jacobi")
+    assert code == EXIT_OK and root.find(".//ssmr:Experiment", SSD_NS).get("scheme") == "jacobi"
+
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--level", "kinematic"], "--level kinematic: a system file has no levels"),
+    (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
+    (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
+])
+def test_export_system_file_refuses_by_name(system_file, tmp_path, capsys, flags, needle):
+    code, _ = _export(system_file, tmp_path, *flags)
+    err = capsys.readouterr().err
+    assert code == EXIT_USAGE and needle in err, err
+    assert not (tmp_path / "sys.ssp").exists()
+
+
+# ------------------------------------------------------------------ analyze of a system file
+
+
+@pytest.fixture()
+def analyzed(monkeypatch):
+    """Replace the analysis behind `analyze` by a recorder of the resolved run it is given."""
+    import orchestration.analysis.cli as acli
+    seen = {}
+
+    def record(resolved, **kwargs):
+        seen["run"], seen["kwargs"] = resolved, kwargs
+        return EXIT_OK
+    monkeypatch.setattr(acli, "run_analyze", record)
+    return seen
+
+
+@pytest.mark.parametrize("flags,check", [
+    (["--set", "kinematic.k1=0.7"], lambda s: s.instance("kinematic").parameters["k1"] == 0.7),
+    (["--rate", "kinematic=500"], lambda s: s.instance("kinematic").step == 1 / 500),
+    (["--jacobi"], lambda s: s.scheme == "jacobi"),
+    (["--stop-time", "0.1"], lambda s: s.stop_time == 0.1),
+    (["--output-interval", "0.05"], lambda s: s.output_interval == 0.05),
+])
+def test_analyze_system_file_applies(system_file, analyzed, flags, check):
+    assert main(["analyze", str(system_file), *flags, "--no-plot"]) == EXIT_OK
+    assert analyzed["run"].level == "system" and check(analyzed["run"].system)
+    assert not analyzed["kwargs"]["plot"]
+
+
+def test_analyze_system_file_refuses_level(system_file, analyzed, capsys):
+    assert main(["analyze", str(system_file), "--level", "motor"]) == EXIT_USAGE
+    assert "--level motor: a system file has no levels" in capsys.readouterr().err and not analyzed
+
+
+def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypatch):
+    from orchestration.analysis import transient as Tr
+    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    out = tmp_path / "an"
+    assert main(["analyze", str(system_file), "--rate", "kinematic=500", "--at", "standstill", "--no-rates",
+                 "--no-start", "--no-plot", "--out-dir", str(out)]) == EXIT_OK
+    report = (out / "system_report.md").read_text()
+    assert "kinematic 500 Hz" in report or "kinematic 500" in report, report[:400]
+
+
+# ------------------------------------------------------------------ --quiet changes output only
+
+
+def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
+    """Same CSV bytes with and without --quiet; the pre-check's warnings are printed either way
+    (kinematic at 20 Hz is predicted unstable in a turn)."""
+    argv = ["run", "paper-regulation-1", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2",
+            "--no-plot"]
+    assert _run([*argv, "--out", str(tmp_path / "loud.csv")], ssmr_fmu_dir) == EXIT_OK
+    loud = capsys.readouterr()
+    assert _run([*argv, "--out", str(tmp_path / "quiet.csv"), "--quiet"], ssmr_fmu_dir) == EXIT_OK
+    quiet = capsys.readouterr()
+    assert (tmp_path / "loud.csv").read_bytes() == (tmp_path / "quiet.csv").read_bytes()
+    for err in (loud.err, quiet.err):
+        assert "warning: rates" in err and "predicted UNSTABLE" in err, err
+    assert "running paper-regulation-1" in loud.err and "running" not in quiet.err
+    assert "ok:" in loud.out and "ok:" not in quiet.out
