@@ -176,6 +176,8 @@ def cmd_paper(args) -> int:
     tmp.replace(path)
     print(table)
     print(f"table: {path}")
+    if not all(c.all_passed for c in checks):   # a bound missed is a comparison that does not pass
+        code = EXIT_FAILED
     return code
 
 
