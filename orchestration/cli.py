@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import EXIT_FAILED, EXIT_OK, CosimError, Interrupted, exit_code
+from .errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, CosimError, Interrupted, exit_code
 from .runspec import ResolvedRun, RunOptions, resolve_run
 from .scenarios import LEVELS
 
@@ -129,7 +129,9 @@ def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
     print(f"CSV: {csv}\nsidecar: {sidecar}")
     if figures:
         print("figures: " + ", ".join(str(f) for f in figures))
-    return EXIT_OK if result.success else EXIT_FAILED
+    if result.success:
+        return EXIT_OK
+    return exit_code(result.error) if result.error is not None else EXIT_FAILED   # Ctrl-C: 130
 
 
 def cmd_run(args) -> int:
@@ -163,7 +165,10 @@ def cmd_paper(args) -> int:
         resolved = resolve_run(name, options)
         result, csv, sidecar, figures = _run_one(resolved, out_dir / f"{name}.csv", quiet=args.quiet,
                                                  plot=not args.no_plot)
-        code |= _report(result, csv, sidecar, figures, args.quiet)
+        rc = _report(result, csv, sidecar, figures, args.quiet)
+        if rc == EXIT_INTERRUPTED:
+            return rc
+        code = max(code, rc)
         checks.append(measure(result.frame, resolved.paper, name, resolved.level, resolved.system.stop_time))
     table = table_markdown(checks)
     analysis = Path(__file__).resolve().parent / "scenarios" / "paper_analysis.md"

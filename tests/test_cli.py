@@ -10,7 +10,7 @@ import pytest
 
 from orchestration.cli import main
 from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from test_runspec import kinematic_system_file
+from test_runspec import kinematic_system_file, restamp, two_references
 
 pytestmark = pytest.mark.fmu
 
@@ -178,19 +178,13 @@ def test_system_file_of_a_scenario_runs_to_the_same_csv(system_file, ssmr_fmu_di
 
 def test_run_refuses_mixed_source_stamps(tmp_path, ssmr_fmu_dir, capsys):
     import shutil
-    import zipfile
-    stamp = "resources/ssmr_source_version.txt"
     a = shutil.copy(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefA.fmu")
-    b = tmp_path / "RefB.fmu"
-    with zipfile.ZipFile(a) as zin, zipfile.ZipFile(b, "w") as zout:
-        for item in zin.infolist():
-            zout.writestr(item, b"9.9.9+other\n" if item.filename == stamp else zin.read(item.filename))
-    path = tmp_path / "two.toml"
-    path.write_text(f'stop_time = 0.1\n[instances.ref_a]\nfmu = "{a}"\nrate = 100.0\n'
-                    f'[instances.ref_b]\nfmu = "{b}"\nrate = 100.0\n')
+    b = restamp(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefB.fmu", "9.9.9+other")
+    path = two_references(tmp_path, a, b)
     assert main(["run", str(path), "--out", str(tmp_path / "x.csv"), "--quiet", "--no-plot"]) == EXIT_USAGE
     err = capsys.readouterr().err
     assert "different sources" in err and "ref_b (RefB.fmu) built from 9.9.9+other" in err and "RefA.fmu" in err
+    assert not (tmp_path / "x.csv").exists()
 
 
 # ------------------------------------------------------------------ export-ssp of a system file

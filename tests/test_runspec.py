@@ -144,7 +144,7 @@ def test_run_options_are_frozen():
 # ------------------------------------------------------------------ source stamps of a system file
 
 
-def _restamp(src: Path, dest: Path, stamp: str | None) -> Path:
+def restamp(src: Path, dest: Path, stamp: str | None) -> Path:
     """Copy the FMU `src` to `dest` with its source stamp replaced by `stamp` (None: removed)."""
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
@@ -156,7 +156,7 @@ def _restamp(src: Path, dest: Path, stamp: str | None) -> Path:
     return dest
 
 
-def _two_references(tmp_path: Path, fmu_a: Path, fmu_b: Path) -> Path:
+def two_references(tmp_path: Path, fmu_a: Path, fmu_b: Path) -> Path:
     path = tmp_path / "two.toml"
     path.write_text(f'stop_time = 0.1\n[instances.ref_a]\nfmu = "{fmu_a}"\nrate = 100.0\n'
                     f'[instances.ref_b]\nfmu = "{fmu_b}"\nrate = 100.0\n')
@@ -165,17 +165,17 @@ def _two_references(tmp_path: Path, fmu_a: Path, fmu_b: Path) -> Path:
 
 def test_mixed_source_stamps_are_refused_for_a_system_file(tmp_path, ssmr_fmu_dir):
     a = shutil.copy(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefA.fmu")
-    b = _restamp(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefB.fmu", "0.0.0+other")
+    b = restamp(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefB.fmu", "0.0.0+other")
     with zipfile.ZipFile(a) as z:
         stamp_a = z.read(STAMP).decode().strip()
     with pytest.raises(ConfigError, match=r"refusing a mix of FMUs built from different sources") as info:
-        resolve_run(_two_references(tmp_path, a, b))
+        resolve_run(two_references(tmp_path, a, b))
     message = str(info.value)
     assert f"ref_a (RefA.fmu) built from {stamp_a}" in message and "ref_b (RefB.fmu) built from 0.0.0+other" in message
 
 
 def test_a_foreign_fmu_without_a_stamp_is_not_checked(tmp_path, ssmr_fmu_dir):
     a = shutil.copy(ssmr_fmu_dir / "Reference.fmu", tmp_path / "RefA.fmu")
-    b = _restamp(ssmr_fmu_dir / "Reference.fmu", tmp_path / "Foreign.fmu", None)
-    resolved = resolve_run(_two_references(tmp_path, a, b))
+    b = restamp(ssmr_fmu_dir / "Reference.fmu", tmp_path / "Foreign.fmu", None)
+    resolved = resolve_run(two_references(tmp_path, a, b))
     assert [i.name for i in resolved.system.instances] == ["ref_a", "ref_b"]

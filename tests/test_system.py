@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from orchestration.errors import ConfigError
-from orchestration.system import Connection, Instance, System, load_system, split_port, tick_count, tick_time
+from orchestration.system import (Connection, Instance, System, load_system, split_port, system_toml, tick_count,
+                                  tick_time)
 
 GOOD_TOML = """\
 start_time = 0.5
@@ -211,3 +212,16 @@ def test_row_times_are_exact_and_end_at_stop_time():
     np.testing.assert_array_equal(times[:-1], 0.0 + np.arange(34) * 0.03)
     assert times[-1] == 1.0
     np.testing.assert_array_equal(grid.row_times(5), np.arange(5) * 0.03)
+
+
+def test_system_toml_writes_what_load_system_reads(tmp_path):
+    """Every field (types of parameters, a quoted key, outputs, base step) survives the round trip."""
+    system = load_system(write(tmp_path, GOOD_TOML))
+    system = System(instances=(*system.instances,
+                               Instance("odd", tmp_path / "odd dir" / "Odd.fmu", 0.002, {"a.b": -1e-300, 's"q': "x\\y"})),
+                    connections=system.connections, start_time=0.5, stop_time=2.5, output_interval=0.01,
+                    base_step=0.001, scheme="jacobi", outputs=("plant.x", "odd.y"))
+    again = load_system(write(tmp_path / "", system_toml(system), "again.toml"))
+    assert again == system
+    assert again.instance("plant").parameters == {"m": 1.5, "name": "robot", "enabled": True, "n": 3}
+    assert isinstance(again.instance("plant").parameters["n"], int)

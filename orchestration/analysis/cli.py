@@ -1,10 +1,11 @@
 """``ssmr-cosim analyze``: the handler behind the command (its arguments are in orchestration/cli.py).
 
-    ssmr-cosim analyze SCENARIO [--level L] [--at straight:0.2|turn:0.5|csv:FILE@T ...]
-                                [--rate instance=HZ ...] [--set inst.param=value ...] [--jacobi]
-                                [--out-dir DIR] [--no-plot] [--no-rates] [--no-start]
+    ssmr-cosim analyze SCENARIO|SYSTEM.toml [--at straight:0.2|turn:0.5|csv:FILE@T ...]
+                                [the run options: --level --set --rate --stop-time --output-interval --jacobi]
+                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--no-start]
                                 [--start-window S]
 
+resolves the run with `orchestration.runspec.resolve_run` (as `ssmr-cosim run` does) and
 writes results/analysis/<scenario>/ (``<level>_report.md``, ``<level>_margins.csv``,
 ``<level>_poles.csv``, ``<level>_rates.csv``, ``<level>_start.csv`` and the Bode, Nyquist, pole-map
 and start PNGs) and prints a short summary.
