@@ -57,15 +57,13 @@ def cmd_list(args) -> int:
     return EXIT_OK
 
 
-def _run_options(args: argparse.Namespace, **fixed) -> RunOptions:
-    """The typed `RunOptions` of the parsed run options (`_run_parent`); `fixed` overrides fields."""
+def _run_options(args: argparse.Namespace) -> RunOptions:
+    """The typed `RunOptions` of the parsed run options (`_run_parent`)."""
     from .scenarios import parse_assignment, parse_rate
-    fields = dict(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
-                  rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
-                  output_interval=args.output_interval, scheme="jacobi" if args.jacobi else None,
-                  fmu_dir=args.fmu_dir, build=not args.no_build)
-    fields.update(fixed)
-    return RunOptions(**fields)
+    return RunOptions(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
+                      rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
+                      output_interval=args.output_interval, scheme="jacobi" if args.jacobi else None,
+                      fmu_dir=args.fmu_dir, build=not args.no_build)
 
 
 def _default_out(resolved: ResolvedRun) -> Path:
