@@ -7,11 +7,18 @@ this): `unit` attributes and <UnitDefinitions>, `initial` of outputs, explicit v
 Integer variables, <Outputs> with their real `dependencies`, <InitialUnknowns>, and the
 `version` attribute = the source version stamp (also written to resources/ssmr_source_version.txt),
 so a mix of FMUs built from different sources can be detected and refused.
+
+Where the sources are: the wrapper scripts and this file in `COMPONENTS` (this file's folder:
+``components/`` of a source checkout, ``ssmr_components/`` of an installed wheel); `modelmath`
+and `fmukit` beside them if there, else wherever Python imports them from (an installed wheel
+has ``modelmath`` top-level and ``fmukit`` in ``ssmr_components/``). The stamp hashes paths
+relative to those folders, so a checkout and a wheel of the same sources carry the same stamp.
 """
 from __future__ import annotations
 
 import hashlib
 import importlib
+import importlib.util
 import shutil
 import sys
 import tempfile
@@ -19,7 +26,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-__all__ = ["COMPONENTS", "FMU_SCRIPTS", "source_version", "build_all", "project_version"]
+__all__ = ["COMPONENTS", "FMU_SCRIPTS", "package_dir", "source_files", "source_version", "build_all",
+           "project_version"]
 
 COMPONENTS = Path(__file__).resolve().parent
 FMU_SCRIPTS = {
@@ -44,21 +52,59 @@ _UNIT_BASE = {  # SI base-unit exponents of each unit used (FMI 2.0 <BaseUnit>)
 
 
 def project_version() -> str:
-    """The package version from pyproject.toml (without importing an installed copy)."""
-    import tomllib
-    data = tomllib.loads((COMPONENTS.parent / "pyproject.toml").read_text())
-    return data["project"]["version"]
+    """The package version: from pyproject.toml in a source checkout, else from the installed metadata."""
+    pyproject = COMPONENTS.parent / "pyproject.toml"
+    if pyproject.is_file():
+        import tomllib
+        return tomllib.loads(pyproject.read_text())["project"]["version"]
+    from importlib.metadata import version
+    return version("ssmr-cosim")
+
+
+def package_dir(name: str) -> Path:
+    """Folder of the shared package `name` ("modelmath" or "fmukit") that the FMUs bundle.
+
+    The copy beside this file if there (a source checkout; `fmukit` of a wheel), else the one
+    Python imports (`modelmath` of an installed wheel) - the one the wrapper scripts import here.
+
+    Raises
+    ------
+    RuntimeError
+        If `name` is neither beside this file nor importable as a regular package.
+    """
+    beside = COMPONENTS / name
+    if (beside / "__init__.py").is_file():
+        return beside
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None or Path(spec.origin).name != "__init__.py":
+        raise RuntimeError(f"the package {name!r} that the FMUs bundle is neither in {COMPONENTS} nor importable "
+                           "as a regular package; install the project (pip install .) or build from its checkout")
+    return Path(spec.origin).resolve().parent
+
+
+def source_files() -> list[tuple[str, Path]]:
+    """Every file the FMUs are built from, as (relative name, path), in stamp order.
+
+    Relative names: ``ssmr_*.py`` and ``build.py`` relative to `COMPONENTS`, ``<package>/<path>``
+    for the modules of `modelmath` and `fmukit` - the same in a checkout and in an installed wheel.
+    """
+    files = [(s, COMPONENTS / s) for s in sorted(FMU_SCRIPTS.values())] + [("build.py", COMPONENTS / "build.py")]
+    for pkg in _PACKAGES:
+        root = package_dir(pkg)
+        files += [(f"{pkg}/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
+    return files
 
 
 def source_version() -> str:
-    """Version stamp of the FMU sources: project version + SHA-256 (12 hex) of every source file."""
+    """Version stamp of the FMU sources: project version + SHA-256 (12 hex) of every source file.
+
+    Hashes each file's relative name (`source_files`) and bytes, so the stamp of a source checkout
+    and of an installed wheel of the same sources is the same.
+    """
     digest = hashlib.sha256()
-    files = [COMPONENTS / s for s in sorted(FMU_SCRIPTS.values())] + [COMPONENTS / "build.py"]
-    for pkg in _PACKAGES:
-        files += sorted((COMPONENTS / pkg).rglob("*.py"))
-    for f in files:
-        digest.update(f.relative_to(COMPONENTS).as_posix().encode())
-        digest.update(f.read_bytes())
+    for name, path in source_files():
+        digest.update(name.encode())
+        digest.update(path.read_bytes())
     return f"{project_version()}+{digest.hexdigest()[:12]}"
 
 
@@ -138,10 +184,16 @@ def _patch_description(xml: bytes, cls, version: str) -> bytes:
 
 
 def build_all(dest: Path | str | None = None, models: list[str] | None = None) -> list[Path]:
-    """Build the FMUs (all seven by default) into `dest` (default: <project>/fmus).
+    """Build the FMUs (all seven by default) into `dest` (default: <project>/fmus of a source checkout).
 
     Returns the paths of the FMUs written. Existing FMUs of the same names are replaced
     atomically (written to a temporary file, then renamed).
+
+    Raises
+    ------
+    ValueError
+        If `dest` is None outside a source checkout (an installed copy has no project folder;
+        `orchestration.fmus.build_fmus` passes its default FMU folder).
     """
     from pythonfmu import FmuBuilder
 
@@ -149,7 +201,12 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
         import pythonfmu
         raise RuntimeError(f"pythonfmu imported from {pythonfmu.__file__} has no binaries (a copy bundled in "
                            "an FMU's resources?); build in a fresh interpreter: python components/build.py DEST")
-    dest = Path(dest) if dest is not None else COMPONENTS.parent / "fmus"
+    if dest is None:
+        if not (COMPONENTS.parent / "pyproject.toml").is_file():
+            raise ValueError(f"no destination folder given and {COMPONENTS} is not in a source checkout; "
+                             "give one: python build.py DEST (or use `ssmr-cosim build`)")
+        dest = COMPONENTS.parent / "fmus"
+    dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     version = source_version()
     stamp = _stamp_name()
@@ -160,7 +217,7 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
             script = COMPONENTS / FMU_SCRIPTS[model]
             cls = _model_class(model)
             raw = Path(FmuBuilder.build_FMU(script, dest=tmp / f"{model}.raw.fmu",
-                                            project_files=[COMPONENTS / p for p in _PACKAGES]))
+                                            project_files=[package_dir(p) for p in _PACKAGES]))
             final_tmp = dest / f".{model}.fmu.tmp"
             with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(final_tmp, "w", zipfile.ZIP_DEFLATED) as zout:
                 for item in zin.infolist():

@@ -4,11 +4,19 @@ Every FMU carries the source version stamp of the build (components/build.py). B
 the orchestrator checks that every FMU it loads is present and carries the stamp of the
 current sources; missing or stale FMUs are rebuilt (all together, so they stay consistent),
 or, when building is not allowed, the run is refused with the names of the stale FMUs.
+
+Where the FMUs go (`default_fmu_dir`, overridden by ``--fmu-dir``): ``$SSMR_COSIM_FMU_DIR`` if
+set; else ``<project>/fmus`` in a source checkout (an editable install) whose folder is
+writable; else the user cache ``$XDG_CACHE_HOME/ssmr-cosim/fmus/<version>`` (XDG_CACHE_HOME
+defaults to ~/.cache), as for an installed wheel. The sources the FMUs are built from are
+``<project>/components`` in a checkout and the installed ``ssmr_components`` package beside
+this one otherwise (docs/install.md).
 """
 from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import zipfile
 from functools import lru_cache
 from pathlib import Path
@@ -16,22 +24,63 @@ from types import ModuleType
 
 from .errors import ConfigError
 
-__all__ = ["PROJECT_ROOT", "COMPONENTS_DIR", "DEFAULT_FMU_DIR", "MODELS", "build_module",
-           "fmu_stamp", "ensure_fmus", "build_fmus"]
+__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module",
+           "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus"]
 
 logger = logging.getLogger(__name__)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-COMPONENTS_DIR = PROJECT_ROOT / "components"
-DEFAULT_FMU_DIR = PROJECT_ROOT / "fmus"
+"""The folder holding the `orchestration` package: the checkout root, or site-packages when installed."""
+SOURCE_CHECKOUT = (PROJECT_ROOT / "pyproject.toml").is_file() and (PROJECT_ROOT / "components" / "build.py").is_file()
+"""True when running from a source checkout (plain or editable install), False for an installed wheel."""
+COMPONENTS_DIR = PROJECT_ROOT / ("components" if SOURCE_CHECKOUT else "ssmr_components")
+"""The FMU wrapper scripts and build.py: components/ of the checkout, or the installed ssmr_components."""
+FMU_DIR_ENV = "SSMR_COSIM_FMU_DIR"
 MODELS = ("Plant", "KinematicPlant", "Drive", "Reference", "KinematicController",
           "DynamicController", "MotorController")
 _STAMP = "resources/ssmr_source_version.txt"
 
 
+def _writable(folder: Path) -> bool:
+    """Whether `folder` can be created or written (checked on its nearest existing ancestor)."""
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe.is_dir() and os.access(probe, os.W_OK | os.X_OK)
+
+
+def default_fmu_dir() -> Path:
+    """The folder FMUs are built into and loaded from when no ``--fmu-dir`` is given.
+
+    ``$SSMR_COSIM_FMU_DIR`` if set; else ``<project>/fmus`` in a source checkout where that folder
+    is writable; else ``$XDG_CACHE_HOME/ssmr-cosim/fmus/<package version>`` (``~/.cache`` when
+    XDG_CACHE_HOME is unset or not absolute, as the XDG base directory spec says). Read at each
+    call, so the environment of the moment counts.
+    """
+    env = os.environ.get(FMU_DIR_ENV)
+    if env:
+        return Path(env).expanduser()
+    if SOURCE_CHECKOUT and _writable(PROJECT_ROOT / "fmus"):
+        return PROJECT_ROOT / "fmus"
+    cache = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(cache) if os.path.isabs(cache) else Path.home() / ".cache"
+    return base / "ssmr-cosim" / "fmus" / _package_version()
+
+
+def _package_version() -> str:
+    module = build_module()
+    if module is not None:
+        return module.project_version()
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("ssmr-cosim")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 @lru_cache(maxsize=1)
 def build_module() -> ModuleType | None:
-    """components/build.py as a module, or None when the sources are not beside the package."""
+    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
     path = COMPONENTS_DIR / "build.py"
     if not path.exists():
         return None
@@ -51,9 +100,9 @@ def fmu_stamp(fmu: Path) -> str | None:
 
 
 def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
-    """Build all seven FMUs from the current sources into `fmu_dir` (default: <project>/fmus).
+    """Build all seven FMUs from the current sources into `fmu_dir` (default: `default_fmu_dir`).
 
-    The build runs in a fresh interpreter (`python components/build.py DEST`): a process that has
+    The build runs in a fresh interpreter (`python <COMPONENTS_DIR>/build.py DEST`): a process that has
     loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
     building there would write FMUs without binaries; the builder also imports the FMU scripts.
     """
@@ -61,8 +110,8 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
     import sys
     if build_module() is None:
         raise ConfigError(f"cannot build FMUs: the sources {COMPONENTS_DIR} are not present "
-                          "(install the project from its repository with `pip install -e .`)")
-    dest = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
+                          "(reinstall the project: `pip install .` or, from its repository, `pip install -e .`)")
+    dest = Path(fmu_dir) if fmu_dir else default_fmu_dir()
     proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest)],
                           capture_output=True, text=True)
     if proc.returncode != 0:
@@ -79,7 +128,7 @@ def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -
         If an FMU is missing or stale and `build` is False, if the loaded FMUs were built
         from different source versions, or if a model name is unknown.
     """
-    fmu_dir = Path(fmu_dir) if fmu_dir else DEFAULT_FMU_DIR
+    fmu_dir = Path(fmu_dir) if fmu_dir else default_fmu_dir()
     unknown = sorted(set(models) - set(MODELS))
     if unknown:
         raise ConfigError(f"unknown FMU model(s) {', '.join(unknown)}; valid: {', '.join(MODELS)}")
