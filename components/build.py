@@ -10,15 +10,14 @@ so a mix of FMUs built from different sources can be detected and refused.
 
 Where the sources are: the wrapper scripts and this file in `COMPONENTS` (this file's folder:
 ``components/`` of a source checkout, ``ssmr_components/`` of an installed wheel); `modelmath`
-and `fmukit` beside them if there, else wherever Python imports them from (an installed wheel
-has ``modelmath`` top-level and ``fmukit`` in ``ssmr_components/``). The stamp hashes paths
+and `fmukit` in that folder or beside it (an installed wheel has ``modelmath`` top-level in
+site-packages and ``fmukit`` in ``ssmr_components/``). The stamp hashes paths
 relative to those folders, so a checkout and a wheel of the same sources carry the same stamp.
 """
 from __future__ import annotations
 
 import hashlib
 import importlib
-import importlib.util
 import shutil
 import sys
 import tempfile
@@ -64,22 +63,21 @@ def project_version() -> str:
 def package_dir(name: str) -> Path:
     """Folder of the shared package `name` ("modelmath" or "fmukit") that the FMUs bundle.
 
-    The copy beside this file if there (a source checkout; `fmukit` of a wheel), else the one
-    Python imports (`modelmath` of an installed wheel) - the one the wrapper scripts import here.
+    The copy beside this file (a source checkout; `fmukit` of an installed wheel), else the one
+    beside this file's folder (`modelmath` of an installed wheel, top-level in site-packages).
+    Found by place, not by import: once FMUs ran in a process, `import modelmath` there resolves
+    to a copy inside an FMU's (temporary) resources/, and so does a search of sys.path.
 
     Raises
     ------
     RuntimeError
-        If `name` is neither beside this file nor importable as a regular package.
+        If `name` is in neither place.
     """
-    beside = COMPONENTS / name
-    if (beside / "__init__.py").is_file():
-        return beside
-    spec = importlib.util.find_spec(name)
-    if spec is None or spec.origin is None or Path(spec.origin).name != "__init__.py":
-        raise RuntimeError(f"the package {name!r} that the FMUs bundle is neither in {COMPONENTS} nor importable "
-                           "as a regular package; install the project (pip install .) or build from its checkout")
-    return Path(spec.origin).resolve().parent
+    for folder in (COMPONENTS / name, COMPONENTS.parent / name):
+        if (folder / "__init__.py").is_file():
+            return folder
+    raise RuntimeError(f"the package {name!r} that the FMUs bundle is neither in {COMPONENTS} nor beside it in "
+                       f"{COMPONENTS.parent}; reinstall the project (pip install .) or build from its checkout")
 
 
 def source_files() -> list[tuple[str, Path]]:

@@ -25,7 +25,7 @@ from types import ModuleType
 from .errors import ConfigError
 
 __all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module",
-           "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus"]
+           "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath"]
 
 logger = logging.getLogger(__name__)
 
@@ -122,6 +122,8 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
 def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -> dict[str, Path]:
     """Return {model: path} for `models`, building when missing or stale (if `build`).
 
+    Also imports `modelmath` into this process (see `share_modelmath`) before any FMU is loaded.
+
     Raises
     ------
     ConfigError
@@ -161,4 +163,22 @@ def ensure_fmus(models, fmu_dir: Path | str | None = None, build: bool = True) -
         detail = ", ".join(f"{m}={s}" for m, s in stamps.items())
         raise ConfigError(f"refusing a mix of FMUs built from different sources: {detail}; "
                           "run `ssmr-cosim build`")
+    share_modelmath()
     return paths
+
+
+def share_modelmath() -> None:
+    """Import `modelmath` from the installed sources (the ones the FMUs were checked against).
+
+    The FMUs run in this interpreter and share `sys.modules`: an FMU's ``import modelmath``
+    returns whatever is there. Without this, the first FMU loaded puts its own copy there, from
+    its unzip folder, which the master deletes after that run (and `build_system` after its
+    Reference probe); FMUs loaded later then fail to import the `modelmath` submodules not yet
+    imported (an installed wheel), or import them from whatever else the import system finds
+    (an editable install: that checkout's files). Importing it here first makes every FMU in the
+    process use one copy whose folder stays. A no-op once `modelmath` is imported.
+    """
+    try:
+        importlib.import_module("modelmath")
+    except ImportError:  # not importable: the FMUs keep their bundled copies
+        logger.debug("modelmath is not importable; FMUs use the copies in their resources/")

@@ -4,7 +4,7 @@ The slow test builds the wheel (`pip wheel --no-deps`) from a copy of the checko
 egg-info is left in the tree and no stale build/lib file can slip into the wheel), installs it into a
 new venv (dependencies from the package index or pip's cache), and from an empty folder runs
 `ssmr-cosim run` (FMUs built into the user cache, CSV under the folder's results/), runs again (the
-FMUs are reused: same files, no rebuild) and `ssmr-cosim build`. The fast tests check where
+FMUs are reused: same files, no rebuild), `ssmr-cosim bench` and `ssmr-cosim build`. The fast tests check where
 `default_fmu_dir` puts the FMUs.
 """
 from __future__ import annotations
@@ -112,6 +112,10 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     assert "building FMUs" not in second.stderr
     assert {m: p.stat().st_mtime_ns for m, p in built.items()} == before
     _run([*run, "--no-build"], empty, env)  # the staleness check passes: no build needed
+    # bench checks the FMUs again after a run in the same process (the run's FMUs put their own
+    # modelmath on sys.path and in sys.modules; the stamp must not follow them)
+    _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic"], empty, env)
+    assert {m: p.stat().st_mtime_ns for m, p in built.items()} == before
 
     out = _run([cli, "build"], empty, env).stdout.splitlines()
     assert [Path(line) for line in out[:-1]] == [built[m] for m in MODELS] and out[-1].startswith("built 7 FMUs")
