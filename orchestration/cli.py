@@ -255,7 +255,7 @@ def _output_parent() -> argparse.ArgumentParser:
 def _parser() -> argparse.ArgumentParser:
     from .compare import DEFAULT_TOL, METHODS
     parser = argparse.ArgumentParser(prog="ssmr-cosim", description=__doc__)
-    parser.add_argument("--fmu-dir", type=Path, default=None, help="folder of the FMUs (default: <project>/fmus)")
+    parser.add_argument("--fmu-dir", type=Path, default=None, help="folder of the FMUs (default: $SSMR_COSIM_FMU_DIR, else <project>/fmus in a checkout, else the user cache; docs/install.md)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
     sub = parser.add_subparsers(dest="command", required=True)
 

@@ -10,11 +10,11 @@ import gzip
 import shutil
 from pathlib import Path
 
-from .fmus import PROJECT_ROOT
+from .fmus import PROJECT_ROOT, SOURCE_CHECKOUT
 
 __all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "reference_path", "write_references"]
 
-REFERENCE_DIR = PROJECT_ROOT / "results" / "reference"
+REFERENCE_DIR = (PROJECT_ROOT if SOURCE_CHECKOUT else Path.cwd()) / "results" / "reference"
 REFERENCE_INTERVAL = 0.1
 REFERENCE_SIGNALS = ("plant.X", "plant.Y", "plant.theta", "kinematic.X_err", "kinematic.Y_err",
                      "kinematic.theta_err", "kinematic.z_d1", "kinematic.z_d2")
