@@ -144,6 +144,7 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     atomically (written to a temporary file, then renamed).
     """
     from pythonfmu import FmuBuilder
+    from fmuloader import install_loader  # components/ is on sys.path: build.py runs as a script
 
     if not FmuBuilder.has_binary():
         import pythonfmu
@@ -171,6 +172,7 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
                         data = _patch_description(data, cls, version)
                     zout.writestr(item, data)
                 zout.writestr(f"resources/{stamp}", version + "\n")
+            install_loader(final_tmp)  # Linux: loads libpython itself in hosts that are not Python
             with zipfile.ZipFile(final_tmp) as z:
                 if not any(n.startswith("binaries/") for n in z.namelist()):
                     raise RuntimeError(f"{model}: the built FMU has no binaries/")

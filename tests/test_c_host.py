@@ -2,9 +2,11 @@
 
 The host is compiled with the system compiler and runs each of the seven FMUs for 1 s with a 1 ms step, with a
 few parameters and (constant) inputs set before initialization; every output at every communication point must
-equal the orchestrator's run of the same one-instance system to 1e-12. The pythonfmu binaries are not linked to
-libpython: the host gets it through LD_PRELOAD, PYTHONHOME (the embedded interpreter cannot find its standard
-library from the host's path) and PYTHONPATH (the site-packages with numpy), and no other environment.
+equal the orchestrator's run of the same one-instance system exactly (same bits). The host runs with no
+environment but PATH (on which /usr/bin/python3, another Python, may be found): the FMUs' Linux loader
+(components/loader/fmi2_loader.c) loads the building interpreter's libpython and gives it its home itself. Its
+override SSMR_COSIM_LIBPYTHON is tested with files that are no libpython (fmi2Instantiate returns NULL and logs
+what it tried), and inside a Python process, where the loader must use the Python already there.
 """
 
 from __future__ import annotations
@@ -56,23 +58,13 @@ def _libpython() -> Path | None:
     return path if path.is_file() else None
 
 
-def host_environment() -> dict[str, str]:
-    """The environment a non-Python process needs to run these pythonfmu FMUs on Linux.
+def host_environment(**extra: str) -> dict[str, str]:
+    """The whole environment of the C host: PATH only (plus `extra`); no LD_PRELOAD, PYTHONHOME or PYTHONPATH.
 
-    PYTHONPATH is not needed by these FMUs (their code uses the standard library only, see
-    `test_fmu_code_needs_only_the_standard_library`), but by FMUs whose code imports installed packages, when
-    those are not in the base prefix's site-packages (a virtual environment).
+    PYTHONPATH is not needed: the FMU code uses the standard library only (see
+    `test_fmu_code_needs_only_the_standard_library`).
     """
-    import numpy
-
-    libpython = _libpython()
-    assert libpython is not None
-    site = [str(Path(numpy.__file__).resolve().parents[1])]
-    purelib = sysconfig.get_paths()["purelib"]
-    if purelib not in site:
-        site.append(purelib)
-    return {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "LD_PRELOAD": str(libpython),
-            "PYTHONHOME": sys.base_prefix, "PYTHONPATH": os.pathsep.join(site), "PYTHONNOUSERSITE": "1"}
+    return {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), **extra}
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +75,7 @@ def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
         pytest.skip("gcc is not available to compile tests/c_host/host.c")
     if _libpython() is None:
         pytest.skip(f"this Python has no shared libpython ({sysconfig.get_config_var('LDLIBRARY')!r} in "
-                    f"{sysconfig.get_config_var('LIBDIR')!r}), which the pythonfmu binaries need in a C host")
+                    f"{sysconfig.get_config_var('LIBDIR')!r}), which the FMUs' loader needs in a C host")
     out = tmp_path_factory.mktemp("c_host") / "host"
     headers = Path(fmpy.__file__).parent / "c-code"
     command = [gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror"]
@@ -123,11 +115,11 @@ def test_c_host_matches_the_orchestrator(model: str, host: Path, ssmr_fmu_dir: P
     system = System(instances=(Instance(instance, fmu, STEP, values),), stop_time=STOP, output_interval=STEP)
     frame = run_system(system).check().frame
     assert len(hosted) == len(frame) == round(STOP / STEP) + 1
-    np.testing.assert_allclose(hosted["time"], frame["time"], rtol=0, atol=1e-12)
-    for var in outputs:
-        np.testing.assert_allclose(hosted[f"{TYPE_CODE[var.type]}{var.valueReference}"].to_numpy(dtype=float),
-                                   frame[f"{instance}.{var.name}"].to_numpy(dtype=float), rtol=1e-12, atol=1e-12,
-                                   err_msg=f"{model}.{var.name}")
+    np.testing.assert_array_equal(hosted["time"].to_numpy(dtype=float), frame["time"].to_numpy(dtype=float))
+    for var in outputs:  # %.17g round-trips a double: the same bits
+        np.testing.assert_array_equal(hosted[f"{TYPE_CODE[var.type]}{var.valueReference}"].to_numpy(dtype=float),
+                                      frame[f"{instance}.{var.name}"].to_numpy(dtype=float),
+                                      err_msg=f"{model}.{var.name}")
     nonzero = [v.name for v in outputs if np.any(frame[f"{instance}.{v.name}"].to_numpy(dtype=float) != 0.0)]
     assert len(nonzero) >= len(outputs) // 2, f"{model}: only {nonzero} are non-zero, the case tests little"
 
@@ -144,3 +136,75 @@ def test_fmu_code_needs_only_the_standard_library(model: str, ssmr_fmu_dir: Path
     proc = subprocess.run([sys.executable, "-S", "-I", "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert set(json.loads(proc.stdout)) <= {module, "modelmath", "fmukit", "pythonfmu"}, proc.stdout
+
+
+FMI2_CO_SIMULATION_FUNCTIONS = (  # FMI 2.0 standard, section 2.1 (common) and 4.2 (co-simulation)
+    "fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate", "fmi2FreeInstance",
+    "fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate",
+    "fmi2Reset", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString", "fmi2SetReal",
+    "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
+    "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate",
+    "fmi2GetDirectionalDerivative", "fmi2SetRealInputDerivatives", "fmi2GetRealOutputDerivatives", "fmi2DoStep",
+    "fmi2CancelStep", "fmi2GetStatus", "fmi2GetRealStatus", "fmi2GetIntegerStatus", "fmi2GetBooleanStatus",
+    "fmi2GetStringStatus",
+)
+
+
+def _run_host(host: Path, fmu_dir: Path, env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(host), str(fmu_dir), repr(STEP), "0.01", "-o", "r", "0"], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=120)
+
+
+def test_loader_is_the_fmus_linux_binary(ssmr_fmu_dir: Path, tmp_path: Path) -> None:
+    """binaries/linux64/<id>.so is the loader (all FMI 2.0 co-simulation functions), pythonfmu's is beside it."""
+    import ctypes
+
+    folder = _unzip(ssmr_fmu_dir / "Drive.fmu", tmp_path) / "binaries" / "linux64"
+    assert sorted(p.name for p in folder.iterdir()) == ["Drive.so", "Drive_pythonfmu.so"]
+    loader = ctypes.CDLL(str(folder / "Drive.so"))  # loads no Python: that happens in fmi2Instantiate
+    missing = [name for name in FMI2_CO_SIMULATION_FUNCTIONS if not hasattr(loader, name)]
+    assert not missing, f"the loader does not export {missing}"
+    loader.fmi2GetVersion.restype = loader.fmi2GetTypesPlatform.restype = ctypes.c_char_p
+    assert (loader.fmi2GetVersion(), loader.fmi2GetTypesPlatform()) == (b"2.0", b"default")
+
+
+@pytest.mark.parametrize("bad", ["missing", "not-libpython"])
+def test_libpython_override_that_fails_gives_null_and_says_why(bad: str, host: Path, ssmr_fmu_dir: Path,
+                                                               tmp_path: Path) -> None:
+    """SSMR_COSIM_LIBPYTHON naming no libpython: fmi2Instantiate returns NULL, the message names the file."""
+    fmu_dir = _unzip(ssmr_fmu_dir / "Drive.fmu", tmp_path / "Drive")
+    path = (tmp_path / "no" / "libpython3.11.so" if bad == "missing"
+            else fmu_dir / "binaries" / "linux64" / "Drive.so")  # loads, but has no Py_IsInitialized
+    proc = _run_host(host, fmu_dir, host_environment(SSMR_COSIM_LIBPYTHON=str(path)), tmp_path)
+    assert proc.returncode == 1, f"expected a clean failure, got {proc.returncode}:\n{proc.stderr}"
+    assert proc.stdout == ""
+    assert "fmi2Instantiate returned NULL" in proc.stderr
+    assert f"{path}" in proc.stderr and "SSMR_COSIM_LIBPYTHON" in proc.stderr, proc.stderr
+    assert ("cannot load libpython" if bad == "missing" else "is not a libpython") in proc.stderr, proc.stderr
+
+
+def test_libpython_override_loads_another_python(host: Path, ssmr_fmu_dir: Path, tmp_path: Path) -> None:
+    """SSMR_COSIM_LIBPYTHON naming another CPython 3.11 (Debian's): the FMU runs on it, same numbers."""
+    other = Path("/usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0")
+    if not other.is_file() or other.resolve() == _libpython().resolve():
+        pytest.skip(f"no other CPython 3.11 at {other}")
+    fmu_dir = _unzip(ssmr_fmu_dir / "Drive.fmu", tmp_path / "Drive")
+    runs = [_run_host(host, fmu_dir, host_environment(**extra), tmp_path)
+            for extra in ({}, {"SSMR_COSIM_LIBPYTHON": str(other)})]
+    assert [r.returncode for r in runs] == [0, 0], [r.stderr for r in runs]
+    assert runs[0].stdout == runs[1].stdout and len(runs[0].stdout.splitlines()) == 12
+
+
+def test_python_host_keeps_its_own_python(ssmr_fmu_dir: Path, tmp_path: Path) -> None:
+    """In a Python process (fmpy) the loader loads no libpython: a bogus override is not even looked at."""
+    code = ("import fmpy, json, pathlib; r = fmpy.simulate_fmu(%r, stop_time=0.01, output_interval=0.001); "
+            "maps = pathlib.Path('/proc/self/maps').read_text().splitlines(); "
+            "print(json.dumps([len(r), sorted({l.split()[-1] for l in maps if 'libpython' in l})]))"
+            % str(ssmr_fmu_dir / "Reference.fmu"))
+    env = {**os.environ, "SSMR_COSIM_LIBPYTHON": str(tmp_path / "bogus.so")}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    rows, libs = json.loads(proc.stdout)
+    assert rows == 11
+    assert len(libs) <= 1, f"more than one libpython loaded: {libs}"
