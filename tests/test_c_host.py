@@ -208,3 +208,39 @@ def test_python_host_keeps_its_own_python(ssmr_fmu_dir: Path, tmp_path: Path) ->
     rows, libs = json.loads(proc.stdout)
     assert rows == 11
     assert len(libs) <= 1, f"more than one libpython loaded: {libs}"
+
+
+def _fmuloader():
+    """components/fmuloader.py, loaded from its file (components/ is not a package on sys.path)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "components" / "fmuloader.py"
+    spec = importlib.util.spec_from_file_location("ssmr_components_fmuloader", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_build_without_a_c_compiler_says_what_it_tried(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    fmuloader = _fmuloader()
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no cc, gcc or clang
+    monkeypatch.setenv("CC", "my-cc -O1")
+    with pytest.raises(RuntimeError, match=r"no C compiler found.*\$CC='my-cc -O1', cc on PATH, gcc on PATH, "
+                                           r"clang on PATH"):
+        fmuloader.find_compiler()
+
+
+def test_recorded_paths_with_any_characters_compile(host: Path, tmp_path: Path) -> None:
+    """Quotes, backslashes, '?' and non-ASCII in the recorded paths reach the loader's message unchanged."""
+    fmuloader = _fmuloader()
+    odd = str(tmp_path / 'a "b\\c??=é' / "libpython3.11.so")
+    binary = fmuloader.compile_loader(fmuloader.RecordedPython(odd, "", str(tmp_path)))
+    lib = tmp_path / "Odd.so"
+    lib.write_bytes(binary)
+    (tmp_path / "modelDescription.xml").write_text(
+        '<fmiModelDescription guid="{x}"><CoSimulation modelIdentifier="Odd"/></fmiModelDescription>')
+    (tmp_path / "binaries" / "linux64").mkdir(parents=True)
+    lib.rename(tmp_path / "binaries" / "linux64" / "Odd.so")
+    proc = _run_host(host, tmp_path, host_environment(), tmp_path)
+    assert proc.returncode == 1 and f"cannot load libpython {odd} (recorded at build time" in proc.stderr, \
+        proc.stderr
