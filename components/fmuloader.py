@@ -161,6 +161,13 @@ def install_loader(fmu: Path | str, python: RecordedPython | None = None) -> Non
     interpreter) becomes <id>.so, and resources/ssmr_python.txt says which Python the FMU needs. Nothing is done
     when not running on Linux (the compiler would not build a linux64 library) or when the FMU has no Linux binary.
 
+    Parameters
+    ----------
+    fmu : Path or str
+        A co-simulation FMU as pythonfmu built it (rewritten through a temporary file beside it, then renamed).
+    python : RecordedPython, optional
+        The CPython recorded in the loader (default: `recorded_python()`, the building interpreter's).
+
     Raises
     ------
     ValueError
