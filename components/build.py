@@ -39,6 +39,7 @@ FMU_SCRIPTS = {
     "MotorController": "ssmr_motor_controller.py",
 }
 _PACKAGES = ("modelmath", "fmukit")
+_LOADER_FILES = ("fmuloader.py", "loader/fmi2_loader.c")  # the binary loader in front of pythonfmu's
 _UNIT_BASE = {  # SI base-unit exponents of each unit used (FMI 2.0 <BaseUnit>)
     "m": dict(m=1), "m/s": dict(m=1, s=-1), "m/s2": dict(m=1, s=-2), "rad": dict(rad=1),
     "rad/s": dict(rad=1, s=-1), "rad/s2": dict(rad=1, s=-2), "s": dict(s=1), "1/s": dict(s=-1),
@@ -87,6 +88,7 @@ def source_files() -> list[tuple[str, Path]]:
     for the modules of `modelmath` and `fmukit` - the same in a checkout and in an installed wheel.
     """
     files = [(s, COMPONENTS / s) for s in sorted(FMU_SCRIPTS.values())] + [("build.py", COMPONENTS / "build.py")]
+    files += [(name, COMPONENTS / name) for name in _LOADER_FILES]
     for pkg in _PACKAGES:
         root = package_dir(pkg)
         files += [(f"{pkg}/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
