@@ -6,22 +6,26 @@ motor's filter integrate exactly; the plant's ROS2 and the oscillator's RK4 are 
 linear order here). The MotorController uses the wrapper's own gain (zoh_gain(step_hint) for
 discretization 0), not the continuous L_a.
 
-The master's ordering is modelled exactly (orchestration/master.py docstring): a lifted linear
-map over one base tick is composed of elementary operations on the vector
-[instance states, instance inputs as set in the FMU, value table of connected outputs]:
+The master's ordering is modelled exactly: the lifted map is composed along the master's own
+coupling schedule (`orchestration.schedule`, the one description of it, which the master compiles
+into its FMI calls). A lifted linear map over one base tick is the product of the schedule's
+operations acting on the vector [instance states, instance inputs as set in the FMU, value table
+of connected outputs]:
 
-- READ(i): table <- C_i x_i + D_i u_i (controllers have direct feedthrough: D_i != 0);
-- SET(i): u_i <- table (its sources);
-- STEP(i): x_i <- Ad_i x_i + Bd_i u_i over its own step n_i h.
+- Read(i): table <- C_i x_i + D_i u_i (controllers have direct feedthrough: D_i != 0);
+- Set(i): u_i <- table (its sources);
+- Step(i, n_i): x_i <- Ad_i x_i + Bd_i u_i over its own step n_i h.
 
-Gauss-Seidel, tick k (due instances only): READ of the non-feedthrough instances not read
-right after their previous step; SET + READ of the feedthrough instances in topological order
-(controllers evaluated at t_k from the newest plant outputs: no extra delay); then STEP of the
-feedthrough instances, then of the others (longer steps first), in instance order, each SET
-just before its step, and a one-tick instance without feedthrough READ right after its step,
+Gauss-Seidel, tick k (due instances only): Read of the non-feedthrough instances not read
+right after their previous step; Set + Read of the feedthrough instances in topological order
+(controllers evaluated at t_k from the newest plant outputs: no extra delay); then Step of the
+feedthrough instances, then of the others (longer steps first), in instance order, each Set
+just before its step, and a one-tick instance without feedthrough Read right after its step,
 so later ones see its newest outputs (the Drive is listed before the Plant: the plant steps with
-the drive torque at t_k + h). Jacobi: SET of every due instance from the table as it was at the
-start of the tick, READ, STEP: one tick of delay per connection.
+the drive torque at t_k + h). Jacobi: Read of every due instance, then Set of every due instance
+from that table, then Step: a feedthrough instance's output at t_k comes from its inputs of the
+previous tick, one tick of delay per feedthrough connection (an instance without feedthrough
+passes its output at t_k on without extra delay).
 
 The map over the hyperperiod (lcm of the instances' ticks) has the discrete closed-loop poles
 as its nonzero eigenvalues (table and input entries are overwritten every period and add
@@ -44,7 +48,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import reduce
 from typing import Any, Mapping, Sequence
 
 import control as ct
@@ -52,6 +55,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from ..schedule import Read, Schedule, Set, Step, build_schedule
 from . import systems as S
 from .operating import OperatingPoint, linear_closed_loop, linear_components, linearize
 
@@ -81,6 +85,8 @@ class Lifted:
     inputs: NDArray[np.float64] | None = None
     """Per tick (single-rate only): the map of the external injection d."""
     probe: NDArray[np.float64] | None = None
+    schedule: Schedule | None = None
+    """The master's coupling schedule the map was composed from (`orchestration.schedule`)."""
 
     def poles(self, tol: float = 1e-10) -> NDArray[np.complex128]:
         """Nonzero eigenvalues of the hyperperiod map."""
@@ -118,23 +124,6 @@ def _ticks(steps: Sequence[float]) -> tuple[float, list[int]]:
             raise ValueError(f"step {h:g} s is not a whole multiple of the base step {base:g} s")
         ticks.append(int(round(n)))
     return base, ticks
-
-
-def _feedthrough_order(names, ft_inputs, pairs):
-    """orchestration.master's own feedthrough ordering (flags, topological order, shortcuts), so the lifted
-    model follows exactly the master's Gauss-Seidel; `ft_inputs[i]` are instance i's feedthrough inputs."""
-    from types import SimpleNamespace
-
-    from ..errors import ConfigError
-    from ..master import _feedthrough_order as master_order
-    idx = {nm: i for i, nm in enumerate(names)}
-    conns = [(idx[s.split(".", 1)[0]], s.split(".", 1)[1], idx[t.split(".", 1)[0]], t.split(".", 1)[1])
-             for s, t in pairs]
-    models = [SimpleNamespace(feedthrough=frozenset(f)) for f in ft_inputs]
-    try:
-        return master_order(list(names), models, conns)
-    except ConfigError as exc:
-        raise ValueError(f"algebraic loop in the feedthrough graph: {exc}") from None
 
 
 @dataclass
@@ -205,7 +194,7 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         if len(set(p.ticks for p in parts)) != 1:
             raise ValueError("loop responses of the lifted model need a single rate")
     names = [p.name for p in parts]
-    ft, order, read_early, set_late = _feedthrough_order(names, [p.ft_inputs for p in parts], pairs)
+    schedule = build_schedule(names, [p.ticks for p in parts], [p.ft_inputs for p in parts], pairs, scheme)
     # layout: states, connected inputs, table of connected source outputs
     layout: dict[str, slice] = {}
     k = 0
@@ -264,53 +253,26 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
                 M[xs, us.start + j] = p.Bd[:, p.inputs.index(inp)]
         return M, np.zeros((N, 1))
 
-    n = len(parts)
-
-    def post_read(i):
-        return scheme != "jacobi" and not ft[i] and parts[i].ticks == 1
-
-    def plan(due):
-        ops = []
-        if scheme == "jacobi":
-            ops += [("set", i) for i in range(n) if due[i]]
-            ops += [("read", i) for i in range(n) if due[i]]
-            ops += [("step", i) for i in range(n) if due[i]]
-            return ops
-        for i in range(n):
-            if due[i] and (not ft[i] or read_early[i]) and not post_read(i):
-                ops.append(("read", i))
-        for i in order:
-            if due[i]:
-                ops += [("set", i), ("read", i)]
-        step_order = sorted(range(n), key=lambda i: (not ft[i], post_read(i)))
-        for i in step_order:
-            if due[i]:
-                if not ft[i] or set_late[i]:
-                    ops.append(("set", i))
-                ops.append(("step", i))
-                if post_read(i):
-                    ops.append(("read", i))
-        return ops
-
-    funcs = {"read": op_read, "set": op_set, "step": op_step}
+    funcs = {Read: op_read, Set: op_set, Step: op_step}
     cache: dict[tuple, tuple[NDArray, NDArray]] = {}
-    period = reduce(math.lcm, [p.ticks for p in parts])
+    period = schedule.period
     tick_maps = []
     Phi = np.eye(N)
     Ein = np.zeros((N, 1))
     for kk in range(period):
-        due = tuple(kk % p.ticks == 0 for p in parts)
+        due = schedule.due(kk)
         if due not in cache:
             M, E = np.eye(N), np.zeros((N, 1))
-            for kind, i in plan(due):
-                Mi, Ei = funcs[kind](i)
+            for op in schedule.tick(due).ops:
+                Mi, Ei = funcs[type(op)](op.instance)
                 M, E = Mi @ M, Mi @ E + Ei
             cache[due] = (M, E)
         M, E = cache[due]
         tick_maps.append(M)
         Phi = M @ Phi
         Ein = M @ Ein + E
-    lifted = Lifted(Phi, period * base, base, {p.name: p.ticks for p in parts}, layout, tick_maps)
+    lifted = Lifted(Phi, period * base, base, {p.name: p.ticks for p in parts}, layout, tick_maps,
+                    schedule=schedule)
     if has_d:
         lifted.inputs = Ein
         probe = np.zeros((2, N))

@@ -1,0 +1,176 @@
+"""The master's ctypes call tables, and the compilation of a coupling schedule into them.
+
+Per instance, `CallTable` holds ready-made ctypes calls: the fmi2Get<Kind> calls that read its outputs into
+the value tables, the fmi2Set<Kind> calls that set its inputs from them, and its fmi2DoStep. `compile_tick`
+turns a tick's `orchestration.schedule.TickPlan` into the two phases the stepping loop executes:
+
+- phase A, the plan's ``sample``: a tuple of calls in `Call` field order;
+- phase B, the plan's ``advance``: a tuple of steps in `StepCall` field order, each with the sets just before
+  it and the reads just after it.
+
+The compiled entries are plain tuples, not the NamedTuples that name their fields: CPython 3.11 unpacks an
+exact tuple in a ``for`` statement about twice as fast as a tuple subclass, and the loop unpacks one per call.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+from fmpy.fmi2 import FMU2Slave
+
+from .layout import DTYPE, FMI_NAME, KINDS, STORAGE, Layout
+from .schedule import Op, Read, Set, Step, TickPlan
+
+__all__ = ["CTYPE", "Call", "StepCall", "CallTable", "c_function"]
+
+CTYPE = {"real": ctypes.c_double, "int": ctypes.c_int, "bool": ctypes.c_int}
+"""C type of each kind's values."""
+
+
+class Call(NamedTuple):
+    """One fmi2Get<Kind> or fmi2Set<Kind> call: ``fn(comp, vr, nv, ptr)``."""
+
+    fn: Any
+    """The ctypes function."""
+    comp: ctypes.c_void_p
+    """The fmi2Component."""
+    vr: Any
+    """Value references (a ``c_uint`` array)."""
+    nv: ctypes.c_size_t
+    """Number of values."""
+    ptr: Any
+    """Typed pointer into the value table (or, for a gathered set, into `gather`'s buffer)."""
+    gather: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    """For a set whose sources are not contiguous: (buffer, table, source slots), ``buffer[:] = table[slots]``
+    before the call; None otherwise."""
+    instance: int
+    """Index of the instance called."""
+
+
+class StepCall(NamedTuple):
+    """One fmi2DoStep with the sets before it and the reads after it."""
+
+    sets: tuple[tuple[Any, ...], ...]
+    """`Call` tuples setting the instance's inputs just before its step."""
+    fn: Any
+    """fmi2DoStep."""
+    comp: ctypes.c_void_p
+    size: ctypes.c_double
+    """Communication step size (``ticks`` base ticks) [s]."""
+    ticks: int
+    instance: int
+    post: tuple[tuple[Any, ...], ...]
+    """`Call` tuples reading the instance's outputs right after its step."""
+
+
+def c_function(slave: FMU2Slave, name: str) -> Any:
+    """A fresh ctypes handle on an FMI function of the slave's library, returning fmi2Status.
+
+    It has no ``argtypes``: the hot loop passes ready-made ctypes objects of the exact C types (``c_void_p``,
+    ``c_uint`` arrays, ``c_size_t``, typed pointers, ``c_double``, ``c_int``), which skips the per-call argument
+    conversion of ctypes (about 0.4 us per call).
+    """
+    function = slave.dll[name]
+    function.argtypes = None
+    function.restype = ctypes.c_int
+    return function
+
+
+class CallTable:
+    """Per instance: the calls that read its outputs, set its inputs, and its doStep.
+
+    Parameters
+    ----------
+    slaves : list of FMU2Slave
+        The instantiated FMUs, in instance order.
+    layout : Layout
+        What each instance reads and sets, and where in the value tables.
+    tables : dict of str to numpy.ndarray
+        The value tables by storage (``"real"``, ``"int"``); the calls point into them.
+    """
+
+    def __init__(self, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> None:
+        pointer = ctypes.POINTER
+        self.base_step = layout.grid.base_step
+        self.keep: list[Any] = []
+        """ctypes arrays and gather buffers the calls point into."""
+        self.reads: list[tuple[Call, ...]] = []
+        self.sets: list[tuple[Call, ...]] = []
+        self.steps: list[tuple[Any, ctypes.c_void_p]] = []
+        """(fmi2DoStep, component) per instance."""
+        for ii, slave in enumerate(slaves):
+            comp = ctypes.c_void_p(slave.component)
+            model = layout.models[ii]
+            reads, sets = [], []
+            for kind in KINDS:
+                ctype = CTYPE[kind]
+                table = tables[STORAGE[kind]]
+                names = layout.reads[ii][kind]
+                if names:
+                    fn = c_function(slave, f"fmi2Get{FMI_NAME[kind]}")
+                    vrs = (ctypes.c_uint * len(names))(*(model.variables[v].valueReference for v in names))
+                    first = layout.slots[(ii, names[0])][1]
+                    ptr = ctypes.cast(table.ctypes.data + first * table.itemsize, pointer(ctype))
+                    reads.append(Call(fn, comp, vrs, ctypes.c_size_t(len(names)), ptr, None, ii))
+                    self.keep.append(vrs)
+                entries = layout.inputs[ii][kind]
+                if entries:
+                    fn = c_function(slave, f"fmi2Set{FMI_NAME[kind]}")
+                    vrs = (ctypes.c_uint * len(entries))(*(model.variables[v].valueReference for v, _ in entries))
+                    src = [slot for _, slot in entries]
+                    if src == list(range(src[0], src[0] + len(src))):  # contiguous: pass the table itself
+                        ptr = ctypes.cast(table.ctypes.data + src[0] * table.itemsize, pointer(ctype))
+                        gather = None
+                    else:
+                        buf = np.zeros(len(src), DTYPE[kind])
+                        ptr = buf.ctypes.data_as(pointer(ctype))
+                        gather = (buf, table, np.asarray(src, dtype=np.intp))
+                        self.keep.append(buf)
+                    sets.append(Call(fn, comp, vrs, ctypes.c_size_t(len(entries)), ptr, gather, ii))
+                    self.keep.append(vrs)
+            self.reads.append(tuple(reads))
+            self.sets.append(tuple(sets))
+            self.steps.append((c_function(slave, "fmi2DoStep"), comp))
+
+    def compile_ops(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
+        """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order."""
+        calls: list[tuple[Any, ...]] = []
+        for op in ops:
+            if isinstance(op, Read):
+                calls.extend(tuple(c) for c in self.reads[op.instance])
+            elif isinstance(op, Set):
+                calls.extend(tuple(c) for c in self.sets[op.instance])
+            else:
+                raise ValueError(f"{op!r}: only Read and Set can be compiled into a sequence of calls")
+        return tuple(calls)
+
+    def compile_advance(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
+        """The steps of a plan's ``advance``, as plain tuples in `StepCall` field order.
+
+        The `Set` operations before a `Step` are the sets of that step, the `Read` operations after it its
+        post-step reads.
+        """
+        steps: list[StepCall] = []
+        pending: list[Op] = []
+        for op in ops:
+            if isinstance(op, Step):
+                fn, comp = self.steps[op.instance]
+                size = ctypes.c_double(op.ticks * self.base_step)
+                steps.append(StepCall(self.compile_ops(pending), fn, comp, size, op.ticks, op.instance, ()))
+                pending = []
+            elif isinstance(op, Read) and steps and not pending:
+                steps[-1] = steps[-1]._replace(post=steps[-1].post + self.compile_ops([op]))
+            elif isinstance(op, Set):
+                pending.append(op)
+            else:
+                raise ValueError(f"{op!r} in a plan's advance must follow a Step (a Read) or precede one (a Set)")
+        if pending:
+            raise ValueError(f"{pending!r} at the end of a plan's advance: sets must precede a Step")
+        return tuple(tuple(s) for s in steps)
+
+    def compile_tick(self, plan: TickPlan) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        """Phase A (the plan's ``sample``) and phase B (its ``advance``) of a tick, ready for the loop."""
+        return self.compile_ops(plan.sample), self.compile_advance(plan.advance)

@@ -1,0 +1,122 @@
+"""FMU log messages of one run: the fmi2 logger callbacks, the message list and failure messages.
+
+Messages with status warning or worse are kept as ``(instance, status, text)`` and passed to the caller's
+``on_message`` (default: the ``orchestration.fmu`` logger); status ok goes to that logger at debug level. A
+failure message quotes the messages the failing instance logged since the current tick (or call) began.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from fmpy import calloc, free
+from fmpy.fmi2 import (
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from .errors import StepFailed
+
+__all__ = ["STATUS_LABELS", "MessageCallback", "FmuLog", "status_label"]
+
+logger = logging.getLogger("orchestration.master")
+fmu_logger = logging.getLogger("orchestration.fmu")
+
+STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+"""fmi2Status values as lower-case labels, indexed by the status code."""
+
+MessageCallback = Callable[[str, str, str], None]
+"""``on_message(instance, status, text)``."""
+
+
+def status_label(status: int) -> str:
+    """The label of an fmi2Status code, ``"status <n>"`` for an unknown code."""
+    return STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else f"status {status}"
+
+
+class FmuLog:
+    """The log messages of the instances of one run.
+
+    Parameters
+    ----------
+    names : list of str
+        Instance names, in instance order.
+    on_message : callable, optional
+        Receives every message with status warning or worse.
+    """
+
+    def __init__(self, names: list[str], on_message: MessageCallback | None) -> None:
+        self.names = names
+        self.on_message = on_message
+        self.callbacks: list[Any] = []
+        """(Python function, fmi2CallbackFunctions) of each instance: they must outlive the instance."""
+        self.messages: list[tuple[str, str, str]] = []
+        self._message_seq: list[int] = []
+        self.seq = 0
+        """Number of messages received so far."""
+        self.mark = 0
+        """`seq` when the current tick (or call) began; `failure` quotes the messages after it."""
+        self._last: list[tuple[int, str] | None] = [None] * len(names)
+
+    def callbacks_for(self, ii: int) -> Any:
+        """fmi2CallbackFunctions for instance `ii` (kept alive by this object)."""
+        def log(env: Any, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
+            try:
+                self.receive(ii, status, message)
+            except Exception:  # never let an exception cross the C boundary
+                logger.exception("failed to handle a log message of instance %s", self.names[ii])
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(callbacks))  # formats the variadic message natively
+        except Exception as exc:
+            logger.warning("fmpy's logger proxy is unavailable, FMU messages are not formatted: %s", exc)
+        self.callbacks.append((log, callbacks))
+        return callbacks
+
+    def receive(self, ii: int, status: int, message: bytes | None) -> None:
+        """Handle one message of instance `ii`."""
+        text = (message or b"").decode("utf-8", errors="replace").strip()
+        label = status_label(status)
+        name = self.names[ii]
+        self.seq += 1
+        self._last[ii] = (self.seq, text)
+        if status == 0:
+            fmu_logger.debug("%s: %s", name, text)
+            return
+        self.messages.append((name, label, text))
+        self._message_seq.append(self.seq)
+        if self.on_message is None:
+            level = logging.WARNING if status in (1, 2) else logging.ERROR
+            fmu_logger.log(level, "%s: [%s] %s", name, label, text)
+        else:
+            try:
+                self.on_message(name, label, text)
+            except Exception:
+                logger.exception("on_message raised for a message of instance %s", name)
+
+    def recent(self, ii: int) -> str:
+        """Messages of instance `ii` since `mark`, as one line."""
+        name = self.names[ii]
+        texts = [
+            text for (inst, _, text), seq in zip(self.messages, self._message_seq) if inst == name and seq > self.mark
+        ]
+        if not texts and self._last[ii] is not None and self._last[ii][0] > self.mark:
+            texts = [self._last[ii][1]]
+        return " ".join("; ".join(t for t in texts if t).split())
+
+    def failure(self, ii: int, t: float, status: str, what: str) -> StepFailed:
+        """The `StepFailed` of instance `ii` at time `t`, quoting its recent messages."""
+        log = self.recent(ii)
+        message = f"instance {self.names[ii]} at t={t:.12g}: {what}" + (f", {log}" if log else "")
+        return StepFailed(instance=self.names[ii], time=t, status=status, message=message)

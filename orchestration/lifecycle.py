@@ -1,0 +1,143 @@
+"""The FMU instances of one run: extract, instantiate, set up, parameterize, initialize, terminate, free.
+
+FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): unloading a pythonfmu 0.7 library
+corrupts the heap of the importing process, which then aborts at exit ("corrupted double-linked list",
+PythonFMU issue #228). Instances are freed with fmi2FreeInstance only.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import fmpy
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+
+from .fmulog import STATUS_LABELS, FmuLog
+from .interrupts import CallFailed
+from .layout import Layout
+from .system import System
+
+__all__ = ["KEEP_LOADED", "Instances"]
+
+logger = logging.getLogger("orchestration.master")
+
+KEEP_LOADED = True
+"""FMU libraries stay loaded for good (see the module docstring)."""
+_LEAKED_CALLBACKS: list[Any] = []
+"""Logger callbacks of instances that could not be freed (see `Instances.teardown`)."""
+
+
+class Instances:
+    """The fmpy `FMU2Slave` objects of one run and the lifecycle state of each.
+
+    Parameters
+    ----------
+    system : System
+        The system (instance names, FMU files, time grid).
+    layout : Layout
+        Its validated layout (models, start values).
+    log : FmuLog
+        Receives the instances' log messages.
+    """
+
+    def __init__(self, system: System, layout: Layout, log: FmuLog) -> None:
+        self.system = system
+        self.layout = layout
+        self.grid = layout.grid
+        self.log = log
+        self.names = layout.names
+        n = len(self.names)
+        self.slaves: list[FMU2Slave | None] = [None] * n
+        self.state = ["new"] * n
+        """Per instance: new, instantiated, initialized, discard, error, fatal."""
+        self.unzip_root: str | None = None
+
+    def _call(self, ii: int, what: str, function: Callable[..., Any], *args: Any) -> Any:
+        """Call a (non-hot-loop) fmpy method, translating its failures to CallFailed."""
+        try:
+            return function(*args)
+        except FMICallException as exc:
+            label = STATUS_LABELS[exc.status] if 0 <= exc.status < len(STATUS_LABELS) else exc.status
+            raise CallFailed(ii, f"{what} returned {label}", exc.status, self.grid.start_time) from exc
+
+    def setup(self) -> None:
+        """Extract each distinct FMU once, instantiate, set up, parameterize and initialize every instance."""
+        layout, log = self.layout, self.log
+        self.unzip_root = tempfile.mkdtemp(prefix="orchestration-")
+        unzipped: dict[Path, str] = {}
+        for ii, (inst, model) in enumerate(zip(self.system.instances, layout.models)):
+            key = model.path.resolve()
+            if key not in unzipped:
+                target = Path(self.unzip_root) / f"{len(unzipped)}_{model.path.stem}"
+                unzipped[key] = str(fmpy.extract(str(model.path), unzipdir=str(target)))
+            log.mark = log.seq
+            try:
+                slave = FMU2Slave(
+                    guid=model.md.guid,
+                    unzipDirectory=unzipped[key],
+                    modelIdentifier=model.md.coSimulation.modelIdentifier,
+                    instanceName=inst.name,
+                )
+            except Exception as exc:  # fmpy raises plain Exception when the binary cannot be loaded
+                raise CallFailed(ii, f"cannot load the FMU binary ({exc})", 3, self.grid.start_time) from exc
+            try:
+                slave.instantiate(visible=False, callbacks=log.callbacks_for(ii), loggingOn=True)
+            except Exception as exc:  # fmpy raises plain Exception when fmi2Instantiate returns NULL
+                slave.freeLibrary()
+                raise CallFailed(ii, "fmi2Instantiate failed", 3, self.grid.start_time) from exc
+            self.slaves[ii] = slave
+            self.state[ii] = "instantiated"
+        setters = {"real": "setReal", "int": "setInteger", "bool": "setBoolean", "str": "setString"}
+        for ii, slave in enumerate(self.slaves):
+            log.mark = log.seq
+            self._call(ii, "setupExperiment", slave.setupExperiment, None, self.grid.start_time, self.grid.stop_time)
+            model = layout.models[ii]
+            for kind, name, value in layout.parameters[ii]:
+                vr = model.variables[name].valueReference
+                self._call(ii, f"setting parameter {name} = {value!r}", getattr(slave, setters[kind]), [vr], [value])
+        for ii, slave in enumerate(self.slaves):
+            log.mark = log.seq
+            self._call(ii, "enterInitializationMode", slave.enterInitializationMode)
+        for ii, slave in enumerate(self.slaves):
+            log.mark = log.seq
+            self._call(ii, "exitInitializationMode", slave.exitInitializationMode)
+            self.state[ii] = "initialized"
+
+    def teardown(self) -> None:
+        """Terminate every healthy instance, free the instantiated ones and remove the extracted files.
+
+        An instance that returned fmi2Fatal is not freed (FMI 2.0 forbids any further call to it) and its
+        library stays loaded. This also avoids a pythonfmu 0.7 bug: after a Python exception it has already
+        released its Python objects, and fmi2FreeInstance releases them a second time, which corrupts the
+        interpreter (a segmentation fault at a later garbage collection).
+        """
+        leaked = False
+        for ii, slave in enumerate(self.slaves):
+            if slave is None:
+                continue
+            if self.state[ii] in ("initialized", "discard"):
+                try:
+                    slave.terminate()
+                except Exception as exc:
+                    logger.warning("instance %s: fmi2Terminate failed: %s", self.names[ii], exc)
+            if self.state[ii] == "fatal":
+                logger.debug("instance %s returned fmi2Fatal: not freed", self.names[ii])
+                leaked = True
+            else:
+                try:
+                    slave.fmi2FreeInstance(slave.component)  # not freeInstance(): see KEEP_LOADED
+                except Exception as exc:
+                    logger.warning("instance %s: fmi2FreeInstance failed: %s", self.names[ii], exc)
+            self.slaves[ii] = None
+        if leaked:  # the unfreed instance keeps pointers to our logger callbacks: keep them alive for good
+            _LEAKED_CALLBACKS.extend(self.log.callbacks)
+        self.log.callbacks.clear()
+        if self.unzip_root is not None:
+            shutil.rmtree(self.unzip_root, ignore_errors=True)
+            self.unzip_root = None

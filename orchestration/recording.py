@@ -1,0 +1,58 @@
+"""The value tables of one run and the rows recorded from them.
+
+Every read output lands in a value table (one float64 table for Reals, one int32 table for Integers and
+Booleans, which are both C ints in FMI 2.0); inputs are set from them. A recorded row is a copy of the tables
+at an output point; `Recording.frame` turns the rows into the result's DataFrame (``time`` first).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .layout import DTYPE, FRAME_DTYPE, STORAGE, Layout
+
+__all__ = ["Recording"]
+
+
+class Recording:
+    """Value tables (``tables[storage]``) and the preallocated rows (``records[storage]``) of one run."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self.grid = layout.grid
+        self.tables = {
+            storage: np.zeros(sum(1 for kind, _ in layout.slots.values() if STORAGE[kind] == storage), dtype)
+            for storage, dtype in DTYPE.items()
+        }
+        self.records = {
+            storage: np.empty((self.grid.n_rows, table.size), table.dtype) for storage, table in self.tables.items()
+        }
+        self.rows = 0
+        """Rows recorded so far."""
+
+    def pairs(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(record buffer, value table) of each non-empty table: ``record[r] = table`` records row r."""
+        return [(self.records[s], table) for s, table in self.tables.items() if table.size]
+
+    def first_non_finite(self) -> tuple[int, str, float] | None:
+        """(instance, variable, value) of the first NaN or Inf in the Real table, None if all are finite."""
+        table = self.tables["real"]
+        bad = np.flatnonzero(~np.isfinite(table))
+        if not bad.size:
+            return None
+        slot = int(bad[0])
+        for (ii, name), (kind, s) in self.layout.slots.items():
+            if kind == "real" and s == slot:
+                return ii, name, float(table[slot])
+        raise AssertionError("non-finite slot without owner")  # pragma: no cover
+
+    def frame(self) -> pd.DataFrame:
+        """The recorded rows as a DataFrame (``time`` first)."""
+        r = self.rows
+        data: dict[str, Any] = {"time": self.grid.row_times(r)}
+        for name, kind, slot in self.layout.columns:
+            data[name] = self.records[STORAGE[kind]][:r, slot].astype(FRAME_DTYPE[kind])
+        return pd.DataFrame(data)
