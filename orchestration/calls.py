@@ -82,25 +82,46 @@ def c_function(slave: FMU2Slave, name: str) -> Any:
 class CallTable:
     """Per instance: the calls that read its outputs, set its inputs, and its doStep.
 
+    Build it with `CallTable.for_instances`; the constructor takes ready tables (tests give it stand-ins).
+
     Parameters
     ----------
-    slaves : list of FMU2Slave
-        The instantiated FMUs, in instance order.
-    layout : Layout
-        What each instance reads and sets, and where in the value tables.
-    tables : dict of str to numpy.ndarray
-        The value tables by storage (``"real"``, ``"int"``); the calls point into them.
+    reads, sets : list of tuple of Call
+        Per instance, its fmi2Get<Kind> and fmi2Set<Kind> calls (one per kind it reads or sets).
+    steps : list of (function, component)
+        Per instance, fmi2DoStep and its fmi2Component.
+    base_step : float
+        The tick length [s].
+    keep : list, optional
+        ctypes arrays and buffers the calls point into (kept alive with the table).
     """
 
-    def __init__(self, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> None:
+    def __init__(self, reads: list[tuple[Call, ...]], sets: list[tuple[Call, ...]],
+                 steps: list[tuple[Any, Any]], base_step: float, keep: list[Any] | None = None) -> None:
+        self.reads = reads
+        self.sets = sets
+        self.steps = steps
+        self.base_step = base_step
+        self.keep = keep if keep is not None else []
+
+    @classmethod
+    def for_instances(cls, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> CallTable:
+        """The call tables of instantiated FMUs.
+
+        Parameters
+        ----------
+        slaves : list of FMU2Slave
+            The instantiated FMUs, in instance order.
+        layout : Layout
+            What each instance reads and sets, and where in the value tables.
+        tables : dict of str to numpy.ndarray
+            The value tables by storage (``"real"``, ``"int"``); the calls point into them.
+        """
         pointer = ctypes.POINTER
-        self.base_step = layout.grid.base_step
-        self.keep: list[Any] = []
-        """ctypes arrays and gather buffers the calls point into."""
-        self.reads: list[tuple[Call, ...]] = []
-        self.sets: list[tuple[Call, ...]] = []
-        self.steps: list[tuple[Any, ctypes.c_void_p]] = []
-        """(fmi2DoStep, component) per instance."""
+        keep: list[Any] = []
+        all_reads: list[tuple[Call, ...]] = []
+        all_sets: list[tuple[Call, ...]] = []
+        steps: list[tuple[Any, ctypes.c_void_p]] = []
         for ii, slave in enumerate(slaves):
             comp = ctypes.c_void_p(slave.component)
             model = layout.models[ii]
@@ -115,7 +136,7 @@ class CallTable:
                     first = layout.slots[(ii, names[0])][1]
                     ptr = ctypes.cast(table.ctypes.data + first * table.itemsize, pointer(ctype))
                     reads.append(Call(fn, comp, vrs, ctypes.c_size_t(len(names)), ptr, None, ii))
-                    self.keep.append(vrs)
+                    keep.append(vrs)
                 entries = layout.inputs[ii][kind]
                 if entries:
                     fn = c_function(slave, f"fmi2Set{FMI_NAME[kind]}")
@@ -128,12 +149,13 @@ class CallTable:
                         buf = np.zeros(len(src), DTYPE[kind])
                         ptr = buf.ctypes.data_as(pointer(ctype))
                         gather = (buf, table, np.asarray(src, dtype=np.intp))
-                        self.keep.append(buf)
+                        keep.append(buf)
                     sets.append(Call(fn, comp, vrs, ctypes.c_size_t(len(entries)), ptr, gather, ii))
-                    self.keep.append(vrs)
-            self.reads.append(tuple(reads))
-            self.sets.append(tuple(sets))
-            self.steps.append((c_function(slave, "fmi2DoStep"), comp))
+                    keep.append(vrs)
+            all_reads.append(tuple(reads))
+            all_sets.append(tuple(sets))
+            steps.append((c_function(slave, "fmi2DoStep"), comp))
+        return cls(all_reads, all_sets, steps, layout.grid.base_step, keep)
 
     def compile_ops(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order."""

@@ -162,7 +162,7 @@ class _Runner:
     def setup(self) -> None:
         """Instantiate and initialize the instances, then build their call tables."""
         self.instances.setup()
-        self.calls = CallTable(self.instances.slaves, self.layout, self.recording.tables)
+        self.calls = CallTable.for_instances(self.instances.slaves, self.layout, self.recording.tables)
 
     def non_finite_failure(self, t: float) -> StepFailed:
         """The failure of the instance whose output in the value table is NaN or Inf at `t`."""

@@ -224,13 +224,16 @@ def _synthetic(order, h, k=300.0):
 @pytest.mark.parametrize("order, scheme, poly", [
     (("ctrl", "act", "plant"), "gauss_seidel", [1, -(1 - 0.3)]),            # no delay: z = 1 - k h
     (("ctrl", "plant", "act"), "gauss_seidel", [1, -1, 0.3]),               # act after plant: one tick
-    (("ctrl", "act", "plant"), "jacobi", [1, -1, 0, 0, 0, 0.3]),            # one tick per connection
+    (("ctrl", "act", "plant"), "jacobi", [1, -1, 0, 0.3]),                  # ctrl and act one tick each
 ])
 def test_lifted_model_reproduces_the_master_ordering(order, scheme, poly):
     """Hand-derived discrete poles of controller -> fast actuator -> integrator at k h = 0.3.
     Gauss-Seidel with the actuator listed first: the plant steps with the actuator output at
     t_k + h (z = 1 - k h); listed after the plant, it arrives one tick later
-    (z^2 - z + k h = 0); Jacobi: three one-tick delays (z^5 - z^4 + k h = 0)."""
+    (z^2 - z + k h = 0); Jacobi, as the master runs it (read every output at t_k, then set every
+    input, then step): the controller's output at t_k comes from x(t_{k-1}) and the actuator's
+    from its input at t_{k-1}, the plant's output goes on undelayed: x_{k+1} = x_k - k h x_{k-2}
+    (z^3 - z^2 + k h = 0)."""
     op = _synthetic(order, 1e-3)
     z = Sm.lift(op, None, scheme).poles()
     assert_allclose(np.sort_complex(z), np.sort_complex(np.roots(poly)), atol=1e-6)
