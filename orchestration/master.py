@@ -31,6 +31,12 @@ The ordering is `orchestration.schedule`'s (the one description of it, which the
 compiles too); the master compiles each tick's plan into ctypes calls (`orchestration.calls`). An algebraic
 loop (a cycle in the direct-feedthrough graph) is rejected. An output whose model structure entry
 has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0 prescribes.
+
+The run is split by role: `orchestration.layout` (model descriptions, validation, value-table layout),
+`orchestration.lifecycle` (instantiate, initialize, terminate, free), `orchestration.fmulog` (FMU log
+messages and failure messages), `orchestration.calls` (ctypes call tables, compiled plans),
+`orchestration.recording` (value tables, recorded rows, the frame), `orchestration.interrupts` (internal
+failure signals, Ctrl-C). This module runs the stepping loop (inlined for speed) and returns `CosimResult`.
 """
 
 from __future__ import annotations
@@ -143,8 +149,6 @@ class CosimResult:
         raise StepFailed(instance="", time=math.nan, status=self.status, message=self.message)
 
 
-
-
 class _Runner:
     """One run: its FMU log, instances, value tables and call tables, and the stepping loop."""
 
@@ -245,7 +249,7 @@ class _Runner:
                             phase_a, phase_b = plans[k % period] if plans is not None else plan_for(k)
                         else:
                             phase_a, phase_b = final_a, ()
-                        # phase A: gets (and sets of feedthrough / Jacobi instances), in plan order
+                        # phase A (the plan's sample): `calls.Call` tuples, in plan order
                         for fn, comp, vr, nv, ptr, gather, ii in phase_a:
                             if gather is not None:
                                 gather[0][:] = gather[1][gather[2]]
@@ -261,7 +265,7 @@ class _Runner:
                                 rec[r] = tab
                             r += 1
                             next_row += every
-                        # phase B: set inputs, then step
+                        # phase B (the plan's advance): `calls.StepCall` tuples: sets, doStep, post-step reads
                         for sets, fn, comp, size, nt, ii, post in phase_b:
                             for sfn, scomp, vr, nv, ptr, gather, _ in sets:
                                 if gather is not None:
