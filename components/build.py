@@ -2,8 +2,8 @@
 
 Each FMU bundles the shared packages `modelmath` (the math) and `fmukit` (wrapper support)
 under those single names, built from one source version for all FMUs. The build then patches
-each modelDescription.xml from the wrappers' `VARIABLES` tables (pythonfmu 0.7 writes none of
-this): `unit` attributes and <UnitDefinitions>, `initial` of outputs, explicit variability of
+each modelDescription.xml from the model's interface data, modelmath.interfaces.INTERFACES
+(the variables the wrapper registers; pythonfmu 0.7 writes none of this): `unit` attributes and <UnitDefinitions>, `initial` of outputs, explicit variability of
 Integer variables, <Outputs> with their real `dependencies`, <InitialUnknowns>, and the
 `version` attribute = the source version stamp (also written to resources/ssmr_source_version.txt),
 so a mix of FMUs built from different sources can be detected and refused.
@@ -80,11 +80,21 @@ def _model_class(model: str):
         sys.path.remove(str(COMPONENTS))
 
 
+def _interface(model: str):
+    """The interface data of one model (modelmath.interfaces), imported from these sources."""
+    sys.path.insert(0, str(COMPONENTS))
+    try:
+        return importlib.import_module("modelmath.interfaces").INTERFACES[model]
+    finally:
+        sys.path.remove(str(COMPONENTS))
+
+
 def _patch_description(xml: bytes, cls, version: str) -> bytes:
     root = ET.fromstring(xml)
     root.set("version", version)
-    spec = {v.name: v for v in cls.VARIABLES}
-    units = sorted({v.unit for v in cls.VARIABLES})
+    variables = _interface(cls.__name__).variables
+    spec = {v.name: v for v in variables}
+    units = sorted({v.unit for v in variables})
     unknown = [u for u in units if u not in _UNIT_BASE]
     if unknown:
         raise ValueError(f"{cls.__name__}: units {unknown} have no base-unit definition in build.py")
@@ -120,7 +130,7 @@ def _patch_description(xml: bytes, cls, version: str) -> bytes:
     structure = root.find("ModelStructure")
     for child in list(structure):
         structure.remove(child)
-    outputs = [v for v in cls.VARIABLES if v.causality == "output"]
+    outputs = [v for v in variables if v.causality == "output"]
     if outputs:
         out_node = ET.SubElement(structure, "Outputs")
         for v in outputs:

@@ -1,13 +1,15 @@
-"""Base class of the SSMR FMU wrappers."""
+"""Base class of the SSMR FMU wrappers: registers the variables of a modelmath interface."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from operator import attrgetter
+from typing import Any, Callable
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+from modelmath.interfaces import Interface, Var
 
 __all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]
 
@@ -15,29 +17,18 @@ SOURCE_VERSION_FILE = "ssmr_source_version.txt"
 """File in the FMU resources holding the source version stamp written by the build step."""
 
 
-@dataclass(frozen=True)
-class Var:
-    """One FMI variable: name, causality ("parameter" | "input" | "output"), start, unit,
-    description; `kind` "Real" or "Integer"; `depends` lists the inputs an output depends on
-    directly (empty = none, i.e. no direct feedthrough)."""
-
-    name: str
-    causality: str
-    start: float
-    unit: str
-    description: str
-    kind: str = "Real"
-    depends: tuple[str, ...] = ()
-    min: float | None = None
-    max: float | None = None
-
-
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
               "output": Fmi2Causality.output}
 
 
 class ModelSlave(Fmi2Slave):
-    """Common behaviour of the SSMR FMUs; subclasses define VARIABLES and the hooks.
+    """Common behaviour of the SSMR FMUs; subclasses set INTERFACE and define the hooks.
+
+    `INTERFACE` (a modelmath.interfaces.Interface) gives the variables (`VARIABLES`), the
+    description and the default experiment. Helpers for the hooks: `inputs()` (the inputs as a
+    tuple in interface order), `set_outputs(values)` (assign the outputs in interface order;
+    extra trailing values are ignored), `parameter_values()` and `params()` (the validated
+    params record, built by field name).
 
     Hooks: `initialize()` (read parameters, may raise modelmath.params.ParameterError),
     `evaluate()` (compute outputs from inputs and state at the current time; called lazily
@@ -45,9 +36,17 @@ class ModelSlave(Fmi2Slave):
     over [t, t + h] with inputs held).
     """
 
+    INTERFACE: Interface | None = None
     VARIABLES: tuple[Var, ...] = ()
     DESCRIPTION = ""
     DEFAULT_EXPERIMENT = (0.0, 10.0, 0.001)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.INTERFACE is not None:
+            cls.VARIABLES = cls.INTERFACE.variables
+            cls.DESCRIPTION = cls.INTERFACE.description
+            cls.DEFAULT_EXPERIMENT = cls.INTERFACE.default_experiment
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -62,12 +61,36 @@ class ModelSlave(Fmi2Slave):
         self._initialized = False
         self._in_init = False
         self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
+        self._outputs = tuple(v.name for v in self.VARIABLES if v.causality == "output")
+        self._parameters = tuple(v.name for v in self.VARIABLES if v.causality == "parameter")
+        if len(self._inputs) > 1:
+            self._input_getter = attrgetter(*self._inputs)
+        else:
+            self._input_getter = lambda obj, names=self._inputs: tuple(getattr(obj, n) for n in names)
         for v in self.VARIABLES:
             setattr(self, v.name, v.start)
             self.register_variable(self._make(v))
         # fast paths for get_real/set_real: value reference -> attribute name, per type
         self._real_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Real)}
         self._int_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Integer)}
+
+    # -- helpers for the hooks --------------------------------------------------------------
+    def inputs(self) -> tuple:
+        """The current inputs, in interface order."""
+        return self._input_getter(self)
+
+    def set_outputs(self, values) -> None:
+        """Assign the outputs from `values` in interface order (values beyond them are ignored)."""
+        self.__dict__.update(zip(self._outputs, values))
+
+    def parameter_values(self) -> dict[str, Any]:
+        """Parameter name -> current value."""
+        return {name: getattr(self, name) for name in self._parameters}
+
+    def params(self):
+        """The interface's params record from the current parameter values, validated
+        (raises modelmath.params.ParameterError)."""
+        return self.INTERFACE.params(self.parameter_values())
 
     # -- variable registration -------------------------------------------------------------
     def _make(self, v: Var):
