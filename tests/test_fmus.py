@@ -33,12 +33,13 @@ def test_validates_and_simulates_standalone(ssmr_fmu_dir, model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_units_dependencies_and_version_read_back(ssmr_fmu_dir, model):
-    """Units, descriptions and declared output dependencies are what the wrapper tables say."""
+    """Units, descriptions and declared output dependencies are what the interface data says."""
+    from modelmath.interfaces import INTERFACES
+
     path = ssmr_fmu_dir / f"{model}.fmu"
     md = fmpy.read_model_description(path)
     module = build_module()
-    cls = module._model_class(model)
-    spec = {v.name: v for v in cls.VARIABLES}
+    spec = {v.name: v for v in INTERFACES[model].variables}
     assert md.version == fmu_stamp(path) == module.source_version()
     for v in md.modelVariables:
         s = spec[v.name]

@@ -190,10 +190,6 @@ def drive_initial_state(start: Mapping[str, float], p: DriveParams) -> list[floa
 REFERENCE_STATES = ("theta_r",)
 
 
-def _theta_r_rate(t, x, u, p: ReferenceParams):
-    return rf.theta_r_rate(t, x, p.kind, p.x0)
-
-
 def reference_rhs(t: float, x: Sequence[float], u: Sequence[float], p: ReferenceParams) -> list[float]:
     """theta_r_dot = omega_r of (64) with S of (62); 0 for the set-point (kind 0)."""
     if p.kind == 0:
@@ -217,7 +213,7 @@ def reference_step(t: float, x: Sequence[float], u: Sequence[float], h: float, p
     """The wrapper's discretisation: RK4 of (64) over h, substeps <= 1 ms (kind 0: constant)."""
     if p.kind == 0:
         return list(x)
-    return rk4(_theta_r_rate, t, x, None, h, p, substeps_for(h, 1e-3))
+    return rk4(rf.theta_r_rate, t, x, p.kind, h, p.x0, substeps_for(h, 1e-3))
 
 
 def reference_initial_state(p: ReferenceParams, t0: float = 0.0) -> list[float]:

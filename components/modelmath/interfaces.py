@@ -231,6 +231,22 @@ REFERENCE = Interface(
     ReferenceParams,
 )
 
+def _tracking_inputs(Y_start: float = 0.0, velocity_note: str = "") -> tuple[Var, ...]:
+    """The controllers' first 12 inputs: measured pose and velocities, reference and its rates."""
+    return (Var("X", I, 0.0, "m", "measured X"),
+            Var("Y", I, Y_start, "m", "measured Y"),
+            Var("theta", I, 0.0, "rad", "measured heading"),
+            Var("v_x", I, 0.0, "m/s", "measured longitudinal velocity" + velocity_note),
+            Var("omega", I, 0.0, "rad/s", "measured angular velocity" + velocity_note),
+            Var("X_r", I, 0.0, "m", "reference X"),
+            Var("Y_r", I, 0.0, "m", "reference Y"),
+            Var("theta_r", I, 0.0, "rad", "reference heading"),
+            Var("v_r", I, 0.0, "m/s", "reference longitudinal velocity"),
+            Var("omega_r", I, 0.0, "rad/s", "reference angular velocity"),
+            Var("v_r_dot", I, 0.0, "m/s2", "reference longitudinal acceleration"),
+            Var("omega_r_dot", I, 0.0, "rad/s2", "reference angular acceleration"))
+
+
 _POSE = ("X", "Y", "theta")
 _REF = ("X_r", "Y_r", "theta_r", "v_r", "omega_r")
 _KIN_ALL = _POSE + ("v_x", "omega") + _REF + ("v_r_dot", "omega_r_dot")
@@ -239,18 +255,7 @@ KINEMATIC_CONTROLLER = Interface(
     "KinematicController", "SSMR kinematic controller (98)-(102), (109)", (0.0, 10.0, 0.001),
     (
         *parameter_vars(KinematicGains),
-        Var("X", I, 0.0, "m", "measured X"),
-        Var("Y", I, 1.0, "m", "measured Y"),
-        Var("theta", I, 0.0, "rad", "measured heading"),
-        Var("v_x", I, 0.0, "m/s", "measured longitudinal velocity (for u_d_dot)"),
-        Var("omega", I, 0.0, "rad/s", "measured angular velocity (for u_d_dot)"),
-        Var("X_r", I, 0.0, "m", "reference X"),
-        Var("Y_r", I, 0.0, "m", "reference Y"),
-        Var("theta_r", I, 0.0, "rad", "reference heading"),
-        Var("v_r", I, 0.0, "m/s", "reference longitudinal velocity"),
-        Var("omega_r", I, 0.0, "rad/s", "reference angular velocity"),
-        Var("v_r_dot", I, 0.0, "m/s2", "reference longitudinal acceleration"),
-        Var("omega_r_dot", I, 0.0, "rad/s2", "reference angular acceleration"),
+        *_tracking_inputs(Y_start=1.0, velocity_note=" (for u_d_dot)"),
         Var("v_d", O, 0.0, "m/s", "desired longitudinal velocity, eta_d = T u_d + Pi (96)", depends=_POSE + _REF),
         Var("omega_d", O, 0.0, "rad/s", "desired angular velocity (96)", depends=_POSE + _REF),
         Var("u_d1", O, 0.0, "rad/s", "desired transformed velocity u_d1 (113)", depends=_POSE + _REF),
@@ -281,18 +286,7 @@ DYNAMIC_CONTROLLER = Interface(
     "DynamicController", "SSMR robust dynamic controller (110)-(139)", (0.0, 1.0, 0.001),
     (
         *parameter_vars(DynamicGains),
-        Var("X", I, 0.0, "m", "measured X"),
-        Var("Y", I, 0.0, "m", "measured Y"),
-        Var("theta", I, 0.0, "rad", "measured heading"),
-        Var("v_x", I, 0.0, "m/s", "measured longitudinal velocity"),
-        Var("omega", I, 0.0, "rad/s", "measured angular velocity"),
-        Var("X_r", I, 0.0, "m", "reference X"),
-        Var("Y_r", I, 0.0, "m", "reference Y"),
-        Var("theta_r", I, 0.0, "rad", "reference heading"),
-        Var("v_r", I, 0.0, "m/s", "reference longitudinal velocity"),
-        Var("omega_r", I, 0.0, "rad/s", "reference angular velocity"),
-        Var("v_r_dot", I, 0.0, "m/s2", "reference longitudinal acceleration"),
-        Var("omega_r_dot", I, 0.0, "rad/s2", "reference angular acceleration"),
+        *_tracking_inputs(),
         Var("u_d1", I, 0.1, "rad/s", "desired transformed velocity u_d1"),
         Var("u_d2", I, 0.0, "m/s", "desired transformed velocity u_d2"),
         Var("u_d1_dot", I, 0.0, "rad/s2", "time derivative of u_d1"),

@@ -1,10 +1,12 @@
 """Each SSMR component as a `ct.nlsys` built from the modelmath functions, and the closed loops.
 
-One factory per FMU model identifier (`Plant`, `KinematicPlant`, `Drive`, `Reference`,
-`KinematicController`, `DynamicController`, `MotorController`). Every system has the FMU's
-input, output and parameter names (the VARIABLES tables of components/ssmr_*.py) and calls the
-same modelmath functions the wrapper calls in `evaluate`/`advance`; nothing is re-derived here.
-States are the wrapper's internal states:
+One system per FMU model identifier (`Plant`, `KinematicPlant`, `Drive`, `Reference`,
+`KinematicController`, `DynamicController`, `MotorController`). Names, start values, parameter
+defaults and output dependencies come from the interface data the FMUs are built from
+(modelmath.interfaces.INTERFACES, here as `SPECS`); the update and output functions are the
+component functions of modelmath.blocks that the wrappers call, wrapped with the parameter
+record built by field name (`Interface.params`). Nothing is re-derived here.
+States are the wrapper's internal states (names from modelmath.blocks):
 
 =====================  ==========================================================================
 model                  states
@@ -23,24 +25,29 @@ Time: the kinematic controller (delta_d(t) of (102)) and the reference are time-
 systems use the absolute time t, i.e. they start at t = 0 like the FMUs of `build_system`;
 linearizations freeze t at the operating point's time (`operating.OperatingPoint.t`).
 
-Continuous-time stand-ins for the sampled parts of the wrappers (the only places where a
-continuous system cannot be the wrapper itself):
+Continuous-time stand-ins for the sampled parts of the wrappers (the wrappers call the
+`*_step` functions of modelmath.blocks, their discretisations of the same continuous law; the
+systems here use the `*_rhs` functions):
 
-- Drive: the wrapper integrates (59) exactly over a step with the voltage held; here (59) is
-  the ODE, with the supply clip on u and the current limit as a rate that stops at +-i_max:
-  a rate pushing |i_a| outward is scaled by (i_max - |i_a|) / (I_LAYER i_max), clipped to
-  [0, 1], i.e. it fades over the last 0.1 % of i_max. A rate that switches off exactly at
-  i_max (the wrapper's exact step with its clip) makes the ODE discontinuous, and LSODA then
-  crawls through the sliding motion along the limit (paper-tracking-1, motor level: 3 s of
-  the start in 17 s, the fourth second not within 300 s; with the layer all 8 s in 25 s).
+- Drive: the wrapper integrates (59) exactly over a step with the voltage held
+  (`blocks.drive_step`); here (59) is the ODE (`blocks.drive_rhs`), with the supply clip on u
+  and the current limit as a rate that stops at +-i_max: a rate pushing |i_a| outward is
+  scaled by (i_max - |i_a|) / (I_LAYER i_max), clipped to [0, 1], i.e. it fades over the last
+  0.1 % of i_max. A rate that switches off exactly at i_max (the wrapper's exact step with its
+  clip) makes the ODE discontinuous, and LSODA then crawls through the sliding motion along the
+  limit (paper-tracking-1, motor level: 3 s of the start in 17 s, the fourth second not within
+  300 s; with the layer all 8 s in 25 s).
 - MotorController: discretization 0 ("zoh") makes the wrapper use the gain
-  zoh_gain(step_hint) in place of L_a, which realises (145) exactly at the sample points of a
-  zero-order-held voltage. Its continuous-time equivalent is (145) with L_a itself, so the
-  continuous analysis uses L_a (`continuous_motor=True`, default); `sampled.py` uses the
-  wrapper's own gain.
-- Plant: ROS2 with internal steps <= h_max in the wrapper; the ODE here.
+  zoh_gain(step_hint) in place of L_a (`blocks.motor_gain_L`), which realises (145) exactly at
+  the sample points of a zero-order-held voltage. Its continuous-time equivalent is (145) with
+  L_a itself, so the continuous analysis uses L_a (`continuous_motor=True`, default);
+  `sampled.py` uses the wrapper's own gain. The wrapper's filter step is exact for tau_d held.
+- Plant: ROS2 with internal steps <= h_max in the wrapper (`blocks.plant_step`); the ODE here.
+- Reference and KinematicController: RK4 of theta_r and of psi (substeps <= 1 ms) in the
+  wrappers; the ODEs here.
 - The outputs u_*_applied (Drive) and v_y (KinematicPlant) are held values of the last step in
-  the wrappers; here they are the instantaneous values (no loop uses them).
+  the wrappers (they pass the input held over the last step to the output function); here they
+  are the instantaneous values (no loop uses them).
 
 `ANALYSIS_REFERENCE` is not an FMU: the steady references (straight line, circle) of the
 operating points `straight:V` and `turn:R`, with the Reference FMU's outputs, using the
@@ -57,23 +64,25 @@ import control as ct
 import numpy as np
 from numpy.typing import NDArray
 
-from modelmath import drive as drv
+from modelmath import blocks as B
 from modelmath import dynamic_law as dl
-from modelmath import dynamics as dyn
-from modelmath import kinematic_law as kl
-from modelmath import motor_law as ml
 from modelmath import reference as rf
-from modelmath import transform as tr
-from modelmath.friction import friction_coefficients
-from modelmath.kinematics import icr_x, pose_rate, side_wheel_speeds
-from modelmath.params import DriveParams, DynamicGains, KinematicGains, MotorGains, PlantParams
+from modelmath.interfaces import INTERFACES, REFERENCE, Interface
+from modelmath.params import (DISCRETIZATIONS, PLANT_MODELS, DriveParams, DynamicGains,
+                              KinematicGains, KinematicPlantParams, MotorGains, PlantParams,
+                              ReferenceParams)
 
-__all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "component_system", "initial_state",
-           "label", "closed_loop", "closed_loop_inputs", "stack_states", "split_states", "Model", "model_of", "level_models", "evaluate_signals", "steady_reference_system",
-           "plant_params", "drive_params", "kinematic_gains", "dynamic_gains", "motor_gains"]
+__all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "STEADY_REFERENCE_PARAMETERS", "I_LAYER",
+           "component_system", "initial_state", "label", "closed_loop", "closed_loop_inputs",
+           "stack_states", "split_states", "Model", "model_of", "level_models", "evaluate_signals",
+           "steady_reference_system", "steady_path", "steady_heading_lag", "kinematic_signals",
+           "dynamic_signals", "plant_states", "motor_gain_L", "params_record",
+           "plant_params", "kinematic_plant_params", "drive_params", "reference_params",
+           "kinematic_gains", "dynamic_gains", "motor_gains"]
 
-PLANT_MODELS = {0: "constrained", 1: "free_body"}
-MOTOR_DISCRETIZATIONS = {0: "zoh", 1: "continuous"}
+MOTOR_DISCRETIZATIONS = DISCRETIZATIONS
+I_LAYER = B.I_LAYER
+"""Width of the continuous current limit's boundary layer, relative to i_max (modelmath.blocks)."""
 
 
 @dataclass(frozen=True)
@@ -90,236 +99,95 @@ class ComponentSpec:
     parameters: Mapping[str, float]
     depends: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
+    @classmethod
+    def of(cls, interface: Interface) -> "ComponentSpec":
+        """The spec of a modelmath interface (names, starts and dependencies as declared)."""
+        return cls(interface.model, dict(interface.input_starts), interface.output_names,
+                   dict(interface.parameter_starts), dict(interface.depends))
+
     @property
     def feedthrough_inputs(self) -> frozenset[str]:
         """Inputs some output depends on directly."""
         return frozenset(i for deps in self.depends.values() for i in deps)
 
 
-_POSE = ("X", "Y", "theta")
-_REF = ("X_r", "Y_r", "theta_r", "v_r", "omega_r")
-_KIN_ALL = _POSE + ("v_x", "omega") + _REF + ("v_r_dot", "omega_r_dot")
-_DYN_IN = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r",
-           "v_r_dot", "omega_r_dot", "u_d1", "u_d2", "u_d1_dot", "u_d2_dot", "z_d1", "z_d2")
-_DYN_UT = ("X", "Y", "theta", "v_x", "omega", "X_r", "Y_r", "theta_r", "v_r", "omega_r", "u_d1", "u_d2")
-_MOT_IN = ("tau_d_L", "tau_d_R", "coupling_L", "coupling_R", "i_L", "i_R", "omega_L", "omega_R")
-_REF_OUT = ("X_r", "Y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot", "X_r_dot", "Y_r_dot")
-
-SPECS: dict[str, ComponentSpec] = {
-    "Plant": ComponentSpec(
-        "Plant", {"tau_L": 0.05, "tau_R": 0.08},
-        ("X", "Y", "theta", "v_x", "v_y", "omega", "omega_L", "omega_R", "x_icr", "mu_l_now", "mu_s_now"),
-        {"model": 0, "X0": 0.0, "Y0": 0.0, "theta0": 0.0, "v_x0": 0.0, "omega0": 0.0, "a": 0.039,
-         "b": 0.039, "c": 0.034, "r": 0.0265, "m": 1.0, "I": 0.0036, "k_s": 1000.0, "x_icr0": -0.015,
-         "friction_map": 1, "mu_l": 0.5, "mu_s": 0.1, "friction_wavelength": 2.0, "h_max": 5e-4}),
-    "KinematicPlant": ComponentSpec(
-        "KinematicPlant", {"v": 0.2, "omega": 0.5}, ("X", "Y", "theta", "v_y"),
-        {"X0": 0.0, "Y0": 0.0, "theta0": 0.0, "x0": -0.015, "a": 0.039, "b": 0.039}),
-    "Drive": ComponentSpec(
-        "Drive", {"u_L": 6.0, "u_R": 6.0, "omega_L": 0.0, "omega_R": 0.0},
-        ("tau_L", "tau_R", "i_L", "i_R", "u_L_applied", "u_R_applied"),
-        {"L_a": 0.22e-3, "R_a": 3.9, "k_e": 8.52e-3, "k_i": 8.55e-3, "n": 12.0, "i_max": 1.2,
-         "u_max": 12.0, "i_L0": 0.0, "i_R0": 0.0}),
-    "Reference": ComponentSpec(
-        "Reference", {}, _REF_OUT,
-        {"kind": 1, "X_r0": 0.0, "Y_r0": 0.0, "theta_r0": 0.0, "x0": -0.015, "a": 0.039, "b": 0.039}),
-    "KinematicController": ComponentSpec(
-        "KinematicController",
-        {"X": 0.0, "Y": 1.0, "theta": 0.0, "v_x": 0.0, "omega": 0.0, "X_r": 0.0, "Y_r": 0.0,
-         "theta_r": 0.0, "v_r": 0.0, "omega_r": 0.0, "v_r_dot": 0.0, "omega_r_dot": 0.0},
-        ("v_d", "omega_d", "u_d1", "u_d2", "u_d1_dot", "u_d2_dot", "w", "z1", "z2", "z_d1", "z_d2",
-         "delta_d", "X_err", "Y_err", "theta_err", "V1"),
-        {"k1": 1.0, "k2": 1.0, "alpha1": 0.5, "eps1": 0.01, "delta_d0": 2.0, "phi": 0.0,
-         "x0": -0.015, "a": 0.039, "b": 0.039},
-        {"v_d": _POSE + _REF, "omega_d": _POSE + _REF, "u_d1": _POSE + _REF, "u_d2": _POSE + _REF,
-         "u_d1_dot": _KIN_ALL, "u_d2_dot": _KIN_ALL, "w": _POSE + _REF[:3], "z1": _POSE + _REF[:3],
-         "z2": _POSE + _REF[:3], "X_err": ("X", "X_r"), "Y_err": ("Y", "Y_r"),
-         "theta_err": ("theta", "theta_r"), "V1": _POSE + _REF[:3]}),
-    "DynamicController": ComponentSpec(
-        "DynamicController",
-        {"X": 0.0, "Y": 0.0, "theta": 0.0, "v_x": 0.0, "omega": 0.0, "X_r": 0.0, "Y_r": 0.0,
-         "theta_r": 0.0, "v_r": 0.0, "omega_r": 0.0, "v_r_dot": 0.0, "omega_r_dot": 0.0,
-         "u_d1": 0.1, "u_d2": 0.0, "u_d1_dot": 0.0, "u_d2_dot": 0.0, "z_d1": 0.0, "z_d2": 0.0},
-        ("tau_L", "tau_R", "tau_d_L", "tau_d_R", "coupling_L", "coupling_R", "u_tilde1", "u_tilde2"),
-        {"k3": 5.0, "eps2": 0.02, "rho": 2.0, "m0": 1.2, "I0": 0.0054, "mu_l0": 0.5, "mu_s0": 0.1,
-         "tau_max": 0.25, "k_s": 1000.0, "x0": -0.015, "a": 0.039, "b": 0.039, "c": 0.034,
-         "r": 0.0265},
-        {**{o: _DYN_IN for o in ("tau_L", "tau_R", "tau_d_L", "tau_d_R")},
-         **{o: _DYN_UT for o in ("coupling_L", "coupling_R", "u_tilde1", "u_tilde2")}}),
-    "MotorController": ComponentSpec(
-        "MotorController",
-        {"tau_d_L": 0.1, "tau_d_R": 0.1, "coupling_L": 0.0, "coupling_R": 0.0, "i_L": 0.0,
-         "i_R": 0.0, "omega_L": 0.0, "omega_R": 0.0},
-        ("u_L", "u_R", "u_L_demand", "u_R_demand", "tau_d_dot_L", "tau_d_dot_R"),
-        {"k4": 2.0, "tau_f": 0.002, "discretization": 0, "step_hint": 1e-4, "L_a": 0.22e-3,
-         "R_a": 3.9, "k_e": 8.52e-3, "k_i": 8.55e-3, "n": 12.0, "u_max": 12.0},
-        {"u_L": _MOT_IN, "u_R": _MOT_IN, "u_L_demand": _MOT_IN, "u_R_demand": _MOT_IN,
-         "tau_d_dot_L": ("tau_d_L",), "tau_d_dot_R": ("tau_d_R",)}),
-}
-"""FMU interfaces by model identifier (names and start values as in components/ssmr_*.py)."""
+SPECS: dict[str, ComponentSpec] = {model: ComponentSpec.of(i) for model, i in INTERFACES.items()}
+"""FMU interfaces by model identifier (from modelmath.interfaces, the data the FMUs are built from)."""
 
 ANALYSIS_REFERENCE = "SteadyReference"
 """Model name of the analysis-only steady reference (not an FMU), with the Reference outputs."""
 
 STEADY_REFERENCE_PARAMETERS = {"v": 0.2, "radius": math.inf, "heading": 0.0, "X_r0": 0.0, "Y_r0": 0.0,
-                               "x0": -0.015}
+                               "x0": ReferenceParams().x0}
 
 
 # ---------------------------------------------------------------------------------------------
-# parameter adapters: FMU parameter dicts -> modelmath dataclasses
+# parameter records: FMU parameter dicts -> modelmath records, by field name
 
-def _key(params: Mapping[str, Any]) -> tuple:
-    return tuple(sorted(params.items()))
-
-
-@lru_cache(maxsize=256)
-def _plant(key: tuple) -> PlantParams:
-    p = dict(key)
-    return PlantParams(p["a"], p["b"], p["c"], p["r"], p["m"], p["I"], p["k_s"], p["x_icr0"],
-                       p["mu_l"], p["mu_s"], int(p["friction_map"]), p["friction_wavelength"],
-                       PLANT_MODELS[int(p["model"])]).validate()
+@lru_cache(maxsize=1024)
+def _record(model: str, key: tuple):
+    return INTERFACES[model].params(dict(key))
 
 
-@lru_cache(maxsize=256)
-def _drive(key: tuple) -> DriveParams:
-    p = dict(key)
-    return DriveParams(p["L_a"], p["R_a"], p["k_e"], p["k_i"], p["n"], p["i_max"], p["u_max"]).validate()
-
-
-@lru_cache(maxsize=256)
-def _kin(key: tuple) -> KinematicGains:
-    p = dict(key)
-    return KinematicGains(p["k1"], p["k2"], p["alpha1"], p["eps1"], p["delta_d0"], p["phi"], p["x0"],
-                          p["a"], p["b"]).validate()
-
-
-@lru_cache(maxsize=256)
-def _dyn(key: tuple) -> DynamicGains:
-    p = dict(key)
-    return DynamicGains(p["k3"], p["eps2"], p["rho"], p["m0"], p["I0"], p["mu_l0"], p["mu_s0"],
-                        p["tau_max"], p["k_s"], p["x0"], p["a"], p["b"], p["c"], p["r"]).validate()
-
-
-@lru_cache(maxsize=256)
-def _motor(key: tuple) -> MotorGains:
-    p = dict(key)
-    drive = DriveParams(p["L_a"], p["R_a"], p["k_e"], p["k_i"], p["n"], 1.0, p["u_max"])
-    return MotorGains(p["k4"], p["tau_f"], MOTOR_DISCRETIZATIONS[int(p["discretization"])], drive).validate()
+def params_record(model: str, params: Mapping[str, Any]):
+    """The validated params record of `model` from FMU parameter values (missing ones take the
+    FMU defaults), built by field name (`modelmath.interfaces.Interface.params`); cached."""
+    return _record(model, tuple(sorted({**SPECS[model].parameters, **params}.items())))
 
 
 def plant_params(params: Mapping[str, Any]) -> PlantParams:
     """PlantParams from Plant FMU parameters (missing ones take the FMU defaults)."""
-    return _plant(_key({**SPECS["Plant"].parameters, **params}))
+    return params_record("Plant", params)
+
+
+def kinematic_plant_params(params: Mapping[str, Any]) -> KinematicPlantParams:
+    """KinematicPlantParams from KinematicPlant FMU parameters."""
+    return params_record("KinematicPlant", params)
 
 
 def drive_params(params: Mapping[str, Any]) -> DriveParams:
     """DriveParams from Drive FMU parameters."""
-    return _drive(_key({**SPECS["Drive"].parameters, **params}))
+    return params_record("Drive", params)
+
+
+def reference_params(params: Mapping[str, Any]) -> ReferenceParams:
+    """ReferenceParams from Reference FMU parameters."""
+    return params_record("Reference", params)
 
 
 def kinematic_gains(params: Mapping[str, Any]) -> KinematicGains:
     """KinematicGains from KinematicController FMU parameters."""
-    return _kin(_key({**SPECS["KinematicController"].parameters, **params}))
+    return params_record("KinematicController", params)
 
 
 def dynamic_gains(params: Mapping[str, Any]) -> DynamicGains:
     """DynamicGains from DynamicController FMU parameters."""
-    return _dyn(_key({**SPECS["DynamicController"].parameters, **params}))
+    return params_record("DynamicController", params)
 
 
 def motor_gains(params: Mapping[str, Any]) -> MotorGains:
     """MotorGains from MotorController FMU parameters."""
-    return _motor(_key({**SPECS["MotorController"].parameters, **params}))
+    return params_record("MotorController", params)
 
 
 def motor_gain_L(params: Mapping[str, Any], continuous: bool) -> float:
     """The inductance gain of (145): L_a (continuous) or the wrapper's zoh_gain(step_hint)."""
-    g = motor_gains(params)
     p = {**SPECS["MotorController"].parameters, **params}
-    if continuous or g.discretization == "continuous":
-        return g.drive.L_a
-    return ml.zoh_gain(float(p["step_hint"]), g.drive)
+    return B.motor_gain_L(motor_gains(params), float(p["step_hint"]), continuous)
 
 
 # ---------------------------------------------------------------------------------------------
-# component functions (the wrappers' evaluate/advance, continuous time)
+# component functions: modelmath.blocks with the record, as nlsys update/output functions
 
-def _plant_rhs(t, x, u, params):
-    p = plant_params(params)
-    f = dyn.constrained_rhs if p.model == "constrained" else dyn.free_body_rhs
-    return np.array(f(t, x, u, p))
+def _wrap(fn: Callable, model: str, **kwargs) -> Callable:
+    """An nlsys function (t, x, u, params dict) -> array calling fn(t, x, u, record, **kwargs)."""
+    n = len(SPECS[model].outputs) if fn.__name__.endswith("_outputs") else None
 
-
-def _plant_out(t, x, u, params):
-    p = plant_params(params)
-    X, Y, theta, v_x = x[0], x[1], x[2], x[3]
-    if p.model == "constrained":
-        omega = x[4]
-        v_y = -p.x_icr0 * omega
-        x_icr = p.x_icr0
-    else:
-        v_y, omega = x[4], x[5]
-        x_icr = icr_x(v_y, omega)
-    om_l, om_r = side_wheel_speeds(v_x, omega, p.c, p.r)
-    mu_l, mu_s = friction_coefficients(X, Y, p.friction_map, p.mu_l, p.mu_s, p.friction_wavelength)
-    return np.array([X, Y, theta, v_x, v_y, omega, om_l, om_r, x_icr, mu_l, mu_s])
-
-
-def _kplant_rhs(t, x, u, params):
-    p = {**SPECS["KinematicPlant"].parameters, **params}
-    return np.array(pose_rate(x[2], u[0], u[1], p["x0"]))
-
-
-def _kplant_out(t, x, u, params):
-    p = {**SPECS["KinematicPlant"].parameters, **params}
-    return np.array([x[0], x[1], x[2], -p["x0"] * u[1]])
-
-
-I_LAYER = 1e-3
-"""Width of the continuous current limit's boundary layer, relative to i_max."""
-
-
-def _drive_rhs_factory(limits: bool) -> Callable:
-    def rhs(t, x, u, params):
-        p = drive_params(params)
-        out = []
-        for s in range(2):
-            rate = drv.current_rate(x[s], drv.clip(u[s], p.u_max) if limits else u[s], u[2 + s], p)
-            if limits and rate * x[s] > 0.0:     # current-limited amplifier (module docstring)
-                rate *= min(1.0, max(0.0, (p.i_max - abs(x[s])) / (I_LAYER * p.i_max)))
-            out.append(rate)
-        return np.array(out)
-    return rhs
-
-
-def _drive_out_factory(limits: bool) -> Callable:
-    def out(t, x, u, params):
-        p = drive_params(params)
-        ua = (drv.clip(u[0], p.u_max), drv.clip(u[1], p.u_max)) if limits else (u[0], u[1])
-        return np.array([drv.torque(x[0], p), drv.torque(x[1], p), x[0], x[1], ua[0], ua[1]])
-    return out
-
-
-def _reference_values(t: float, theta_r: float, params) -> list[float]:
-    p = {**SPECS["Reference"].parameters, **params}
-    kind = int(p["kind"])
-    X, Y, xd, yd, xdd, ydd = rf.path(kind, t, (p["X_r0"], p["Y_r0"]))
-    if kind == 0:
-        return [X, Y, theta_r, 0.0, 0.0, 0.0, 0.0, xd, yd]
-    v_r, om_r = rf.velocities(theta_r, xd, yd, p["x0"])
-    v_dot, om_dot = rf.velocity_rates(theta_r, om_r, xd, yd, xdd, ydd, p["x0"])
-    return [X, Y, theta_r, v_r, om_r, v_dot, om_dot, xd, yd]
-
-
-def _reference_rhs(t, x, u, params):
-    p = {**SPECS["Reference"].parameters, **params}
-    if int(p["kind"]) == 0:
-        return np.zeros(1)
-    return np.array(rf.theta_r_rate(t, [x[0]], int(p["kind"]), p["x0"]))
-
-
-def _reference_out(t, x, u, params):
-    return np.array(_reference_values(t, x[0], params))
+    def sysfn(t, x, u, params):
+        y = fn(t, x, u, params_record(model, params), **kwargs)
+        return np.array(y[:n] if n is not None else y)
+    sysfn.__name__ = f"{model}.{fn.__name__}"
+    return sysfn
 
 
 def steady_path(t: float, params: Mapping[str, Any]) -> tuple[float, ...]:
@@ -361,95 +229,21 @@ def _steady_out(t, x, u, params):
 
 
 def kinematic_signals(t: float, psi: float, u: Sequence[float], params) -> dict[str, float]:
-    """Every signal of KinematicController.evaluate at t (plus g, Omega1, f, l, psi_dot)."""
+    """Every signal of the KinematicController's outputs at t (plus g, Omega1, f, l, psi_dot)."""
     k = kinematic_gains(params)
-    X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r, v_r_dot, om_r_dot = u
-    qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
-    w, z1, z2, l = tr.auxiliary(qt, theta, k.x0)
-    f = tr.drift_f(z1, z2, v_r, om_r, k.x0)
-    d = kl.delta_d(t, k)[0]
-    zd = (d * math.cos(psi), d * math.sin(psi))
-    terms = kl.law(t, w, (z1, z2), f, zd, k)
-    ud = terms.u_d
-    v_d, om_d = tr.eta_from_u(ud[0], ud[1], z1, l, v_r, om_r, k.x0)
-    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, k.x0)
-    f_dot = kl.drift_rate(z1, z2, um, v_r, om_r, v_r_dot, om_r_dot, k.x0)
-    ud_dot = kl.u_d_rate(t, w, (z1, z2), f, zd, um, f_dot, k)
-    return {"v_d": v_d, "omega_d": om_d, "u_d1": ud[0], "u_d2": ud[1], "u_d1_dot": ud_dot[0],
-            "u_d2_dot": ud_dot[1], "w": w, "z1": z1, "z2": z2, "z_d1": zd[0], "z_d2": zd[1],
-            "delta_d": d, "X_err": qt[0], "Y_err": qt[1], "theta_err": qt[2],
-            "V1": 0.5 * w * w + 0.5 * ((zd[0] - z1) ** 2 + (zd[1] - z2) ** 2),
-            "g": terms.g, "Omega1": terms.omega1, "f": f, "l": l,
-            "psi_dot": kl.phase_rate(t, w, f, k)}
-
-
-_KIN_OUT = SPECS["KinematicController"].outputs
-
-
-def _kin_rhs(t, x, u, params):
-    k = kinematic_gains(params)
-    X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r = u[:10]
-    qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
-    w, z1, z2, _ = tr.auxiliary(qt, theta, k.x0)
-    f = tr.drift_f(z1, z2, v_r, om_r, k.x0)
-    return np.array([kl.phase_rate(t, w, f, k)])
-
-
-def _kin_out(t, x, u, params):
-    s = kinematic_signals(t, x[0], u, params)
-    return np.array([s[name] for name in _KIN_OUT])
+    y = B.kinematic_outputs(t, (psi,), u, k)
+    s = dict(zip(SPECS["KinematicController"].outputs + B.KINEMATIC_EXTRAS, y))
+    s["psi_dot"] = B.kinematic_rhs(t, (psi,), u, k)[0]
+    return s
 
 
 def dynamic_signals(u: Sequence[float], params) -> dict[str, Any]:
-    """Every signal of DynamicController.evaluate (plus Y_d, tau_a and the matrices M2, B2)."""
+    """Every signal of the DynamicController's outputs (plus Y_d, l and tau_a of (131))."""
     g = dynamic_gains(params)
-    (X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r, v_r_dot, om_r_dot,
-     ud1, ud2, ud1_dot, ud2_dot, zd1, zd2) = u
-    qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
-    w, z1, z2, l = tr.auxiliary(qt, theta, g.x0)
-    kin = dl.transformed_state(v_x, omega, z1, z2, l, v_r, om_r, v_r_dot, om_r_dot, g.x0)
-    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, g.x0)
-    ut = (ud1 - um[0], ud2 - um[1])
-    Yd = dl.regressor(kin, (ud1, ud2), (ud1_dot, ud2_dot), g.x0, g.a, g.b, g.c, g.k_s)
-    zt = (zd1 - z1, zd2 - z2)
-    tau_d, coupling = dl.torque_law(w, (z1, z2), zt, Yd, g.theta0, ut, l, g.k3, g.rho, g.eps2, g.r, g.c)
-    return {"tau_L": drv.clip(tau_d[0], g.tau_max), "tau_R": drv.clip(tau_d[1], g.tau_max),
-            "tau_d_L": tau_d[0], "tau_d_R": tau_d[1], "coupling_L": coupling[0],
-            "coupling_R": coupling[1], "u_tilde1": ut[0], "u_tilde2": ut[1],
-            "Y_d": Yd, "l": l, "tau_a": dl.robust_term(Yd, ut, g.rho, g.eps2)}
-
-
-_DYN_OUT = SPECS["DynamicController"].outputs
-
-
-def _dyn_out_factory(limits: bool) -> Callable:
-    def out(t, x, u, params):
-        s = dynamic_signals(u, params)
-        if not limits:
-            s["tau_L"], s["tau_R"] = s["tau_d_L"], s["tau_d_R"]
-        return np.array([s[name] for name in _DYN_OUT])
-    return out
-
-
-def _motor_rhs(t, x, u, params):
-    g = motor_gains(params)
-    return np.array([(u[0] - x[0]) / g.tau_f, (u[1] - x[1]) / g.tau_f])
-
-
-def _motor_out_factory(continuous: bool, limits: bool = True) -> Callable:
-    def out(t, x, u, params):
-        g = motor_gains(params)
-        p = g.drive
-        gain = motor_gain_L(params, continuous)
-        tau_d = (u[0], u[1])
-        tdd = ((tau_d[0] - x[0]) / g.tau_f, (tau_d[1] - x[1]) / g.tau_f)
-        i_a = (u[4], u[5])
-        tau = (2 * p.k_i * p.n * i_a[0], 2 * p.k_i * p.n * i_a[1])
-        ut = ml.voltage_law(tdd, (tau_d[0] - tau[0], tau_d[1] - tau[1]), (u[2], u[3]), i_a,
-                            (u[6], u[7]), p, g.k4, gain)
-        uc = (drv.clip(ut[0], p.u_max), drv.clip(ut[1], p.u_max)) if limits else ut
-        return np.array([uc[0], uc[1], ut[0], ut[1], tdd[0], tdd[1]])
-    return out
+    y = B.dynamic_outputs(0.0, (), u, g)
+    s = dict(zip(SPECS["DynamicController"].outputs + B.DYNAMIC_EXTRAS, y))
+    s["tau_a"] = dl.robust_term(s["Y_d"], (s["u_tilde1"], s["u_tilde2"]), g.rho, g.eps2)
+    return s
 
 
 # ---------------------------------------------------------------------------------------------
@@ -457,8 +251,7 @@ def _motor_out_factory(continuous: bool, limits: bool = True) -> Callable:
 
 def plant_states(params: Mapping[str, Any]) -> tuple[str, ...]:
     """State names of the Plant system for its `model` parameter."""
-    model = int({**SPECS["Plant"].parameters, **params}["model"])
-    return dyn.CONSTRAINED_STATES if model == 0 else dyn.FREE_BODY_STATES
+    return B.plant_states(plant_params(params))
 
 
 def component_system(model: str, name: str, params: Mapping[str, Any] | None = None, *,
@@ -489,8 +282,8 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
     """
     if model == ANALYSIS_REFERENCE:
         full = {**STEADY_REFERENCE_PARAMETERS, **(params or {})}
-        return ct.nlsys(_steady_rhs, _steady_out, states=("theta_r",), inputs=(),
-                        outputs=_REF_OUT, params=full, name=name)
+        return ct.nlsys(_steady_rhs, _steady_out, states=B.REFERENCE_STATES, inputs=(),
+                        outputs=REFERENCE.output_names, params=full, name=name)
     if model not in SPECS:
         raise ValueError(f"unknown model {model!r}; valid: {', '.join(SPECS)}")
     spec = SPECS[model]
@@ -498,31 +291,36 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
     unknown = sorted(set(full) - set(spec.parameters))
     if unknown:
         raise ValueError(f"{name}: unknown parameter(s) {', '.join(unknown)} for {model}")
-    ins, outs = tuple(spec.inputs), spec.outputs
+    record = params_record(model, full)
+    io = dict(inputs=tuple(spec.inputs), outputs=spec.outputs, params=full, name=name)
     if model == "Plant":
-        plant_params(full)
-        return ct.nlsys(_plant_rhs, _plant_out, states=plant_states(full), inputs=ins,
-                        outputs=outs, params=full, name=name)
+        return ct.nlsys(_wrap(B.plant_rhs, model), _wrap(B.plant_outputs, model),
+                        states=B.plant_states(record), **io)
     if model == "KinematicPlant":
-        return ct.nlsys(_kplant_rhs, _kplant_out, states=("X", "Y", "theta"), inputs=ins,
-                        outputs=outs, params=full, name=name)
+        return ct.nlsys(_wrap(B.kinematic_plant_rhs, model), _wrap(B.kinematic_plant_outputs, model),
+                        states=B.KINEMATIC_PLANT_STATES, **io)
     if model == "Drive":
-        drive_params(full)
-        return ct.nlsys(_drive_rhs_factory(limits), _drive_out_factory(limits), states=("i_L", "i_R"),
-                        inputs=ins, outputs=outs, params=full, name=name)
+        return ct.nlsys(_wrap(B.drive_rhs, model, limits=limits), _wrap(B.drive_outputs, model, limits=limits),
+                        states=B.DRIVE_STATES, **io)
     if model == "Reference":
-        return ct.nlsys(_reference_rhs, _reference_out, states=("theta_r",), inputs=ins,
-                        outputs=outs, params=full, name=name)
+        return ct.nlsys(_wrap(B.reference_rhs, model), _wrap(B.reference_outputs, model),
+                        states=B.REFERENCE_STATES, **io)
     if model == "KinematicController":
-        kinematic_gains(full)
-        return ct.nlsys(_kin_rhs, _kin_out, states=("psi",), inputs=ins, outputs=outs,
-                        params=full, name=name)
+        return ct.nlsys(_wrap(B.kinematic_rhs, model), _wrap(B.kinematic_outputs, model),
+                        states=B.KINEMATIC_STATES, **io)
     if model == "DynamicController":
-        dynamic_gains(full)
-        return ct.nlsys(None, _dyn_out_factory(limits), inputs=ins, outputs=outs, params=full, name=name)
-    motor_gains(full)
-    return ct.nlsys(_motor_rhs, _motor_out_factory(continuous_motor, limits), states=("x_f_L", "x_f_R"),
-                    inputs=ins, outputs=outs, params=full, name=name)
+        return ct.nlsys(None, _wrap(B.dynamic_outputs, model, limits=limits), **io)
+    return ct.nlsys(_wrap(B.motor_rhs, model), _motor_out(continuous_motor, limits),
+                    states=B.MOTOR_STATES, **io)
+
+
+def _motor_out(continuous: bool, limits: bool) -> Callable:
+    n = len(SPECS["MotorController"].outputs)
+
+    def out(t, x, u, params):
+        y = B.motor_outputs(t, x, u, motor_gains(params), motor_gain_L(params, continuous), limits=limits)
+        return np.array(y[:n])
+    return out
 
 
 def steady_reference_system(name: str = "reference", **params: float) -> ct.NonlinearIOSystem:
@@ -533,31 +331,26 @@ def steady_reference_system(name: str = "reference", **params: float) -> ct.Nonl
 def initial_state(model: str, params: Mapping[str, Any], t0: float = 0.0) -> NDArray[np.float64]:
     """The state the wrapper starts from at time t0 (the motor's filter excepted: it starts at
     the first tau_d input, which `evaluate_signals` can supply; zeros here)."""
-    if model == "Plant":
-        p = {**SPECS["Plant"].parameters, **params}
-        q = [p["X0"], p["Y0"], p["theta0"]]
-        if int(p["model"]) == 0:
-            return np.array(q + [p["v_x0"], p["omega0"]], float)
-        return np.array(q + [p["v_x0"], -p["x_icr0"] * p["omega0"], p["omega0"]], float)
-    if model == "KinematicPlant":
-        p = {**SPECS["KinematicPlant"].parameters, **params}
-        return np.array([p["X0"], p["Y0"], p["theta0"]], float)
-    if model == "Drive":
-        p = {**SPECS["Drive"].parameters, **params}
-        d = drive_params(p)
-        return np.array([drv.clip(p["i_L0"], d.i_max), drv.clip(p["i_R0"], d.i_max)], float)
-    if model == "Reference":
-        p = {**SPECS["Reference"].parameters, **params}
-        kind = int(p["kind"])
-        return np.array([p["theta_r0"] if kind == 0 else rf.initial_heading(kind, t0)], float)
     if model == ANALYSIS_REFERENCE:
         p = {**STEADY_REFERENCE_PARAMETERS, **params}
         _, _, xd, yd, _, _ = steady_path(t0, p)
         return np.array([math.atan2(yd, xd) + steady_heading_lag(p)], float)
+    if model not in SPECS:
+        return np.zeros(0)
+    start = {**SPECS[model].parameters, **params}
+    record = params_record(model, start)
+    if model == "Plant":
+        return np.array(B.plant_initial_state(start, record), float)
+    if model == "KinematicPlant":
+        return np.array(B.kinematic_plant_initial_state(start, record), float)
+    if model == "Drive":
+        return np.array(B.drive_initial_state(start, record), float)
+    if model == "Reference":
+        return np.array(B.reference_initial_state(record, t0), float)
     if model == "KinematicController":
-        return np.array([float({**SPECS[model].parameters, **params}["phi"])])
+        return np.array(B.kinematic_initial_state(record), float)
     if model == "MotorController":
-        return np.zeros(2)
+        return np.zeros(len(B.MOTOR_STATES))
     return np.zeros(0)
 
 
@@ -584,7 +377,7 @@ class Model:
         if self.custom_spec is not None:
             return self.custom_spec
         if self.model == ANALYSIS_REFERENCE:
-            return ComponentSpec(ANALYSIS_REFERENCE, {}, _REF_OUT, STEADY_REFERENCE_PARAMETERS)
+            return ComponentSpec(ANALYSIS_REFERENCE, {}, REFERENCE.output_names, STEADY_REFERENCE_PARAMETERS)
         return SPECS[self.model]
 
     @property
