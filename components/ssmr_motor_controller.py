@@ -32,14 +32,16 @@ class MotorController(ModelSlave):
         self._xf = [0.0, 0.0]
         self._stepped = False
         self._set_step(float(self.step_hint))
+        self._u = self.inputs()
 
     def _set_step(self, h: float) -> None:
-        """Cache the gain of (145) for the step h."""
+        """Cache the gain of (145) and the filter decay for the step h."""
         self._h = h
         self._gain_L = blocks.motor_gain_L(self._g, h)
+        self._decay = blocks.motor_decay(h, self._g)
 
     def evaluate(self):
-        u = self.inputs()
+        u = self._u = self.inputs()      # do_step evaluates before advance: u is the held input
         if not self._stepped:       # until the first step the filter follows its input: tau_d_dot = 0
             self._xf = [u[0], u[1]]
         self.set_outputs(blocks.motor_outputs(self._time, self._xf, u, self._g, self._gain_L))
@@ -48,4 +50,4 @@ class MotorController(ModelSlave):
         self._stepped = True
         if h != self._h:
             self._set_step(h)
-        self._xf = blocks.motor_step(t, self._xf, self.inputs(), h, self._g)
+        self._xf = blocks.motor_step(self._xf, self._u, self._decay)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from operator import attrgetter
 from typing import Any, Callable
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -15,6 +14,25 @@ __all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]
 
 SOURCE_VERSION_FILE = "ssmr_source_version.txt"
 """File in the FMU resources holding the source version stamp written by the build step."""
+
+
+def _accessors(inputs: tuple[str, ...], outputs: tuple[str, ...]) -> tuple[Callable, Callable]:
+    """`inputs` and `set_outputs` for these names, generated once per class as
+    ``return (self.a, self.b, ...)`` and ``self.x, self.y, ... = values[:n]``: on the wrapper hot
+    path, plain attribute code is several times faster than getattr/setattr loops or attrgetter."""
+    for name in inputs + outputs:
+        if not name.isidentifier():
+            raise ValueError(f"variable name {name!r} is not a Python identifier")
+    get = "".join(f"self.{name}, " for name in inputs)
+    put = "".join(f"self.{name}, " for name in outputs)
+    code = (f"def inputs(self):\n    return ({get})\n"
+            f"def set_outputs(self, values):\n    {put or '_'} = values[:{len(outputs)}]\n")
+    namespace: dict = {}
+    exec(code, namespace)
+    namespace["inputs"].__doc__ = "The current inputs, in interface order."
+    namespace["set_outputs"].__doc__ = ("Assign the outputs from `values` in interface order (values "
+                                        "beyond them are ignored).")
+    return namespace["inputs"], namespace["set_outputs"]
 
 
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -47,6 +65,7 @@ class ModelSlave(Fmi2Slave):
             cls.VARIABLES = cls.INTERFACE.variables
             cls.DESCRIPTION = cls.INTERFACE.description
             cls.DEFAULT_EXPERIMENT = cls.INTERFACE.default_experiment
+            cls.inputs, cls.set_outputs = _accessors(cls.INTERFACE.input_names, cls.INTERFACE.output_names)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -63,10 +82,6 @@ class ModelSlave(Fmi2Slave):
         self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
         self._outputs = tuple(v.name for v in self.VARIABLES if v.causality == "output")
         self._parameters = tuple(v.name for v in self.VARIABLES if v.causality == "parameter")
-        if len(self._inputs) > 1:
-            self._input_getter = attrgetter(*self._inputs)
-        else:
-            self._input_getter = lambda obj, names=self._inputs: tuple(getattr(obj, n) for n in names)
         for v in self.VARIABLES:
             setattr(self, v.name, v.start)
             self.register_variable(self._make(v))
@@ -76,12 +91,14 @@ class ModelSlave(Fmi2Slave):
 
     # -- helpers for the hooks --------------------------------------------------------------
     def inputs(self) -> tuple:
-        """The current inputs, in interface order."""
-        return self._input_getter(self)
+        """The current inputs, in interface order (generated per subclass by `_accessors`)."""
+        return tuple(getattr(self, name) for name in self._inputs)
 
     def set_outputs(self, values) -> None:
-        """Assign the outputs from `values` in interface order (values beyond them are ignored)."""
-        self.__dict__.update(zip(self._outputs, values))
+        """Assign the outputs from `values` in interface order (values beyond them are ignored;
+        generated per subclass by `_accessors`)."""
+        for name, value in zip(self._outputs, values):
+            setattr(self, name, value)
 
     def parameter_values(self) -> dict[str, Any]:
         """Parameter name -> current value."""
@@ -195,8 +212,9 @@ class ModelSlave(Fmi2Slave):
         try:
             if self._dirty:
                 self.evaluate()
-            self.advance(float(current_time), float(step_size))
-            self._time = float(current_time) + float(step_size)
+            t, h = float(current_time), float(step_size)
+            self.advance(t, h)
+            self._time = t + h
             self._dirty = True
         except Exception as exc:  # keep the process alive: discard, with the cause logged
             self._failed = f"{self.instance_name}: step at t = {current_time:.9g} s failed: {exc!r}"
@@ -206,10 +224,7 @@ class ModelSlave(Fmi2Slave):
 
     def _bad_input(self) -> str | None:
         """Name of the first non-finite input, or None (one sum first: cheap when all are fine)."""
-        total = 0.0
-        for name in self._inputs:
-            total += getattr(self, name)
-        if math.isfinite(total):
+        if math.isfinite(sum(self.inputs())):
             return None
         for name in self._inputs:
             if not math.isfinite(getattr(self, name)):

@@ -48,7 +48,7 @@ __all__ = [
     "KINEMATIC_STATES", "KINEMATIC_EXTRAS", "kinematic_rhs", "kinematic_outputs", "kinematic_held",
     "kinematic_step", "kinematic_initial_state",
     "DYNAMIC_EXTRAS", "dynamic_outputs",
-    "MOTOR_STATES", "motor_rhs", "motor_outputs", "motor_step", "motor_gain_L",
+    "MOTOR_STATES", "motor_rhs", "motor_outputs", "motor_step", "motor_decay", "motor_gain_L",
 ]
 
 
@@ -345,7 +345,12 @@ def motor_outputs(t: float, x: Sequence[float], u: Sequence[float], g: MotorGain
     return (uc[0], uc[1], ut[0], ut[1], tdd[0], tdd[1])
 
 
-def motor_step(t: float, x: Sequence[float], u: Sequence[float], h: float, g: MotorGains) -> list[float]:
-    """The wrapper's discretisation: the filter integrated exactly over h with tau_d held."""
-    e = math.exp(-h / g.tau_f)
-    return [u[0] + (x[0] - u[0]) * e, u[1] + (x[1] - u[1]) * e]
+def motor_decay(h: float, g: MotorGains) -> float:
+    """exp(-h / tau_f): the filter's exact decay over a step h (`motor_step`)."""
+    return math.exp(-h / g.tau_f)
+
+
+def motor_step(x: Sequence[float], u: Sequence[float], decay: float) -> list[float]:
+    """The wrapper's discretisation of `motor_rhs`: the filter integrated exactly over a step
+    with tau_d = u[0:2] held, x_f(h) = tau_d + (x_f - tau_d) decay, decay = `motor_decay(h, g)`."""
+    return [u[0] + (x[0] - u[0]) * decay, u[1] + (x[1] - u[1]) * decay]
