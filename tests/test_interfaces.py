@@ -39,6 +39,9 @@ def test_built_fmu_has_the_interface(ssmr_fmu_dir, model):
         assert mv.description == f"[{v.unit}] {v.description}"
         if v.kind == "Real":
             assert mv.unit == v.unit, v.name
+        for bound in ("min", "max"):
+            declared = getattr(v, bound)
+            assert getattr(mv, bound) == (None if declared is None else str(declared)), (v.name, bound)
         if v.causality == "output":
             assert mv.initial == "calculated" and mv.start is None
         else:

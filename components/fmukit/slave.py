@@ -139,12 +139,16 @@ class ModelSlave(Fmi2Slave):
         return getter
 
     def get_real(self, vrs):
-        """fmi2GetReal: outputs are (re)computed once if an input changed since the last evaluation."""
+        """fmi2GetReal: outputs are (re)computed once if an input changed since the last evaluation.
+
+        Values are returned as stored (Python or numpy floats, or ints for Real parameters given
+        as ints): pythonfmu's C side converts each list item with PyFloat_AsDouble, so no float()
+        per value on this hot path."""
         if self._dirty:
             self._evaluate_guarded()
         names = self._real_names
         try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
+            return [getattr(self, names[vr]) for vr in vrs]
         except KeyError as exc:
             raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
 

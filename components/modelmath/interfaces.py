@@ -49,7 +49,7 @@ def parameter_vars(record: type, exclude: tuple[str, ...] = (), prefix: str = ""
 
     Unit and description come from the field metadata (`modelmath.params.param`); an `encoding`
     field becomes an Integer whose start is the code of the default, an integer field an
-    Integer. A nested record (metadata ``flatten``) contributes its own fields, without those
+    Integer; both with min/max = the smallest and largest code of their encoding or choices. A nested record (metadata ``flatten``) contributes its own fields, without those
     it excludes, with its description prefix.
     """
     out: list[Var] = []
@@ -62,6 +62,7 @@ def parameter_vars(record: type, exclude: tuple[str, ...] = (), prefix: str = ""
             continue
         if "unit" not in meta:
             raise ValueError(f"{record.__name__}.{f.name} has no unit: declare it with params.param(...)")
+        codes = meta.get("encoding") or meta.get("choices")
         if "encoding" in meta:
             start = next(code for code, value in meta["encoding"].items() if value == f.default)
             kind = "Integer"
@@ -69,7 +70,8 @@ def parameter_vars(record: type, exclude: tuple[str, ...] = (), prefix: str = ""
             start, kind = f.default, "Integer"
         else:
             start, kind = f.default, "Real"
-        out.append(Var(f.name, P, start, meta["unit"], prefix + meta["description"], kind=kind))
+        out.append(Var(f.name, P, start, meta["unit"], prefix + meta["description"], kind=kind,
+                       min=min(codes) if codes else None, max=max(codes) if codes else None))
     return tuple(out)
 
 

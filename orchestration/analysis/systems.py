@@ -68,9 +68,8 @@ from modelmath import blocks as B
 from modelmath import dynamic_law as dl
 from modelmath import reference as rf
 from modelmath.interfaces import INTERFACES, REFERENCE, Interface
-from modelmath.params import (DISCRETIZATIONS, PLANT_MODELS, DriveParams, DynamicGains,
-                              KinematicGains, KinematicPlantParams, MotorGains, PlantParams,
-                              ReferenceParams)
+from modelmath.params import (DriveParams, DynamicGains, KinematicGains, KinematicPlantParams,
+                              MotorGains, PlantParams, ReferenceParams)
 
 __all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "STEADY_REFERENCE_PARAMETERS", "I_LAYER",
            "component_system", "initial_state", "label", "closed_loop", "closed_loop_inputs",
@@ -80,7 +79,6 @@ __all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "STEADY_REFERENCE_PAR
            "plant_params", "kinematic_plant_params", "drive_params", "reference_params",
            "kinematic_gains", "dynamic_gains", "motor_gains"]
 
-MOTOR_DISCRETIZATIONS = DISCRETIZATIONS
 I_LAYER = B.I_LAYER
 """Width of the continuous current limit's boundary layer, relative to i_max (modelmath.blocks)."""
 
