@@ -1,13 +1,14 @@
-"""Base class of the SSMR FMU wrappers."""
+"""Base class of the SSMR FMU wrappers: registers the variables of a modelmath interface."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+from modelmath.interfaces import Interface, Var
 
 __all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]
 
@@ -15,21 +16,23 @@ SOURCE_VERSION_FILE = "ssmr_source_version.txt"
 """File in the FMU resources holding the source version stamp written by the build step."""
 
 
-@dataclass(frozen=True)
-class Var:
-    """One FMI variable: name, causality ("parameter" | "input" | "output"), start, unit,
-    description; `kind` "Real" or "Integer"; `depends` lists the inputs an output depends on
-    directly (empty = none, i.e. no direct feedthrough)."""
-
-    name: str
-    causality: str
-    start: float
-    unit: str
-    description: str
-    kind: str = "Real"
-    depends: tuple[str, ...] = ()
-    min: float | None = None
-    max: float | None = None
+def _accessors(inputs: tuple[str, ...], outputs: tuple[str, ...]) -> tuple[Callable, Callable]:
+    """`inputs` and `set_outputs` for these names, generated once per class as
+    ``return (self.a, self.b, ...)`` and ``self.x, self.y, ... = values[:n]``: on the wrapper hot
+    path, plain attribute code is several times faster than getattr/setattr loops or attrgetter."""
+    for name in inputs + outputs:
+        if not name.isidentifier():
+            raise ValueError(f"variable name {name!r} is not a Python identifier")
+    get = "".join(f"self.{name}, " for name in inputs)
+    put = "".join(f"self.{name}, " for name in outputs)
+    code = (f"def inputs(self):\n    return ({get})\n"
+            f"def set_outputs(self, values):\n    {put or '_'} = values[:{len(outputs)}]\n")
+    namespace: dict = {}
+    exec(code, namespace)
+    namespace["inputs"].__doc__ = "The current inputs, in interface order."
+    namespace["set_outputs"].__doc__ = ("Assign the outputs from `values` in interface order (values "
+                                        "beyond them are ignored).")
+    return namespace["inputs"], namespace["set_outputs"]
 
 
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -37,7 +40,13 @@ _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input
 
 
 class ModelSlave(Fmi2Slave):
-    """Common behaviour of the SSMR FMUs; subclasses define VARIABLES and the hooks.
+    """Common behaviour of the SSMR FMUs; subclasses set INTERFACE and define the hooks.
+
+    `INTERFACE` (a modelmath.interfaces.Interface) gives the variables (`VARIABLES`), the
+    description and the default experiment. Helpers for the hooks: `inputs()` (the inputs as a
+    tuple in interface order), `set_outputs(values)` (assign the outputs in interface order;
+    extra trailing values are ignored), `parameter_values()` and `params()` (the validated
+    params record, built by field name).
 
     Hooks: `initialize()` (read parameters, may raise modelmath.params.ParameterError),
     `evaluate()` (compute outputs from inputs and state at the current time; called lazily
@@ -45,9 +54,18 @@ class ModelSlave(Fmi2Slave):
     over [t, t + h] with inputs held).
     """
 
+    INTERFACE: Interface | None = None
     VARIABLES: tuple[Var, ...] = ()
     DESCRIPTION = ""
     DEFAULT_EXPERIMENT = (0.0, 10.0, 0.001)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.INTERFACE is not None:
+            cls.VARIABLES = cls.INTERFACE.variables
+            cls.DESCRIPTION = cls.INTERFACE.description
+            cls.DEFAULT_EXPERIMENT = cls.INTERFACE.default_experiment
+            cls.inputs, cls.set_outputs = _accessors(cls.INTERFACE.input_names, cls.INTERFACE.output_names)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -62,12 +80,34 @@ class ModelSlave(Fmi2Slave):
         self._initialized = False
         self._in_init = False
         self._inputs = tuple(v.name for v in self.VARIABLES if v.causality == "input")
+        self._outputs = tuple(v.name for v in self.VARIABLES if v.causality == "output")
+        self._parameters = tuple(v.name for v in self.VARIABLES if v.causality == "parameter")
         for v in self.VARIABLES:
             setattr(self, v.name, v.start)
             self.register_variable(self._make(v))
         # fast paths for get_real/set_real: value reference -> attribute name, per type
         self._real_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Real)}
         self._int_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Integer)}
+
+    # -- helpers for the hooks --------------------------------------------------------------
+    def inputs(self) -> tuple:
+        """The current inputs, in interface order (generated per subclass by `_accessors`)."""
+        return tuple(getattr(self, name) for name in self._inputs)
+
+    def set_outputs(self, values) -> None:
+        """Assign the outputs from `values` in interface order (values beyond them are ignored;
+        generated per subclass by `_accessors`)."""
+        for name, value in zip(self._outputs, values):
+            setattr(self, name, value)
+
+    def parameter_values(self) -> dict[str, Any]:
+        """Parameter name -> current value."""
+        return {name: getattr(self, name) for name in self._parameters}
+
+    def params(self):
+        """The interface's params record from the current parameter values, validated
+        (raises modelmath.params.ParameterError)."""
+        return self.INTERFACE.params(self.parameter_values())
 
     # -- variable registration -------------------------------------------------------------
     def _make(self, v: Var):
@@ -99,12 +139,16 @@ class ModelSlave(Fmi2Slave):
         return getter
 
     def get_real(self, vrs):
-        """fmi2GetReal: outputs are (re)computed once if an input changed since the last evaluation."""
+        """fmi2GetReal: outputs are (re)computed once if an input changed since the last evaluation.
+
+        Values are returned as stored (Python or numpy floats, or ints for Real parameters given
+        as ints): pythonfmu's C side converts each list item with PyFloat_AsDouble, so no float()
+        per value on this hot path."""
         if self._dirty:
             self._evaluate_guarded()
         names = self._real_names
         try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
+            return [getattr(self, names[vr]) for vr in vrs]
         except KeyError as exc:
             raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
 
@@ -172,8 +216,9 @@ class ModelSlave(Fmi2Slave):
         try:
             if self._dirty:
                 self.evaluate()
-            self.advance(float(current_time), float(step_size))
-            self._time = float(current_time) + float(step_size)
+            t, h = float(current_time), float(step_size)
+            self.advance(t, h)
+            self._time = t + h
             self._dirty = True
         except Exception as exc:  # keep the process alive: discard, with the cause logged
             self._failed = f"{self.instance_name}: step at t = {current_time:.9g} s failed: {exc!r}"
@@ -183,10 +228,7 @@ class ModelSlave(Fmi2Slave):
 
     def _bad_input(self) -> str | None:
         """Name of the first non-finite input, or None (one sum first: cheap when all are fine)."""
-        total = 0.0
-        for name in self._inputs:
-            total += getattr(self, name)
-        if math.isfinite(total):
+        if math.isfinite(sum(self.inputs())):
             return None
         for name in self._inputs:
             if not math.isfinite(getattr(self, name)):
