@@ -60,7 +60,7 @@ class Loop:
 
 def level_loops(connections) -> list[Loop]:
     """The loops present in a level, found from its connections."""
-    pairs = S._pairs(connections)
+    pairs = S.connection_pairs(connections)
     by_target = {t: s for s, t in pairs}
     loops = []
 

@@ -55,7 +55,7 @@ from . import systems as S
 
 __all__ = ["OperatingPoint", "parse_at", "icr_mismatch_effect", "ideal_transient_points", "operating_point", "standstill_point", "steady_point",
            "reference_point", "csv_point", "start_point", "linearize", "linear_components",
-           "linear_closed_loop", "oscillator_phase"]
+           "linear_closed_loop", "oscillator_phase", "with_states"]
 
 
 @dataclass
@@ -209,8 +209,9 @@ def _notes(op: OperatingPoint) -> dict[str, float]:
     return notes
 
 
-def _with_states(models, connections, t, states, name, kind, **notes) -> OperatingPoint:
-    op = OperatingPoint(name, kind, float(t), list(models), tuple(S._pairs(connections)),
+def with_states(models, connections, t, states, name, kind, **notes) -> OperatingPoint:
+    """An OperatingPoint of `models` at time t with the given per-instance states (`notes` go to .notes)."""
+    op = OperatingPoint(name, kind, float(t), list(models), tuple(S.connection_pairs(connections)),
                         {k: np.asarray(v, float) for k, v in states.items()})
     op.notes.update(notes)
     return op.refresh()
@@ -396,7 +397,7 @@ def standstill_point(system, info, t: float | None = None, psi: float | None = N
                          "use reference:T, straight:V or turn:R for a tracking scenario")
     psi = float(S.kinematic_gains(kin.params).phi if psi is None else psi)
     states = _explicit_tracking_state(models, system.connections, t, psi)
-    op = _with_states(models, system.connections, t, states, f"standstill@{t:g}", "standstill")
+    op = with_states(models, system.connections, t, states, f"standstill@{t:g}", "standstill")
     _settle_motor_filter(op)
     fixed = [_state_index(models, kin.name, "psi")]
     if ref is not None:
@@ -420,7 +421,7 @@ def steady_point(system, info, v: float = 0.2, radius: float = math.inf, t: floa
     kind = "straight" if not math.isfinite(radius) else "turn"
     name = f"straight:{v:g}@{t:g}" if kind == "straight" else f"turn:{radius:g},{v:g}@{t:g}"
     states = _explicit_tracking_state(models, system.connections, t)
-    op = _with_states(models, system.connections, t, states, name, kind)
+    op = with_states(models, system.connections, t, states, name, kind)
     _settle_motor_filter(op)
     motion, _ = _rigid_motion(models, ref_params, t)
     fixed = [_state_index(models, ref_inst, "theta_r")]
@@ -448,7 +449,7 @@ def reference_point(system, info, t: float, continuous_motor: bool = True, limit
         th = [rf.initial_heading(int(p["kind"]), 0.0)]
         ref_state = rk4(rf.theta_r_rate, 0.0, th, int(p["kind"]), t, p["x0"], substeps_for(t, 1e-3))
     states = _explicit_tracking_state(models, system.connections, t, ref_state=ref_state)
-    op = _with_states(models, system.connections, t, states, f"reference:{t:g}", "reference")
+    op = with_states(models, system.connections, t, states, f"reference:{t:g}", "reference")
     _settle_motor_filter(op)
     return op
 
@@ -465,7 +466,7 @@ def start_point(system, info, t: float = 0.0, moving: bool = True,
     """
     models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
     states = {m.name: S.initial_state(m.model, m.params, 0.0) for m in models}
-    op = _with_states(models, system.connections, t, states, "start" if moving else "rest", "start")
+    op = with_states(models, system.connections, t, states, "start" if moving else "rest", "start")
     if moving:
         kin, plant = _kin_model(models), _plant_model(models)
         if kin is not None and plant is not None and plant.model == "Plant":
@@ -494,7 +495,7 @@ def csv_point(system, info, source: str | Path | pd.DataFrame, t: float,
     models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
     row = frame.iloc[int(np.argmin(np.abs(frame["time"].to_numpy() - t)))]
     t_row = float(row["time"])
-    pairs = S._pairs(system.connections)
+    pairs = S.connection_pairs(system.connections)
 
     def col(port):
         if port not in row.index:
@@ -521,7 +522,7 @@ def csv_point(system, info, source: str | Path | pd.DataFrame, t: float,
         else:
             states[m.name] = np.zeros(m.system.nstates)
     name = f"csv:{Path(str(source)).name if not isinstance(source, pd.DataFrame) else 'frame'}@{t_row:g}"
-    return _with_states(models, system.connections, t_row, states, name, "csv")
+    return with_states(models, system.connections, t_row, states, name, "csv")
 
 
 def operating_point(system, info, at: str = "auto", *, continuous_motor: bool = True,
@@ -642,7 +643,7 @@ def ideal_transient_points(system, info, times: Sequence[float], *, continuous_m
     sub = [m for m in (ref, kin) if m is not None]
     kmodels = sub + [S.Model(plant.name, "KinematicPlant", dict(kp.params), kp, plant.step)]
     pairs = []
-    for s, t in S._pairs(system.connections):
+    for s, t in S.connection_pairs(system.connections):
         si, ti = s.split(".")[0], t.split(".")[0]
         if {si, ti} <= {m.name for m in sub}:
             pairs.append((s, t))
@@ -667,7 +668,7 @@ def ideal_transient_points(system, info, times: Sequence[float], *, continuous_m
             states[ref.name] = ks[ref.name]
         states[kin.name] = ks[kin.name]
         states[plant.name][:3] = ks[plant.name]
-        op = _with_states(models, system.connections, t, states, f"transient@{t:g}", "transient")
+        op = with_states(models, system.connections, t, states, f"transient@{t:g}", "transient")
         if plant.model == "Plant":
             for _ in range(4):
                 ksig = dict(zip(kin.outputs, op.outputs[kin.name]))

@@ -61,7 +61,7 @@ from .operating import OperatingPoint, linear_closed_loop, linear_components, li
 
 __all__ = ["RATE_MARGIN", "ZETA_MIN", "ARG_MIN", "DEFAULT_POINTS", "default_points", "reference_extremes", "Lifted", "lift", "check", "SampledCheck", "rates_of",
            "with_rates", "slowest_rates", "uniform_rate_limit", "slowest_passing", "predict_unstable",
-           "sampled_loop_response"]
+           "sampled_loop_response", "continuous_poles", "rates_text"]
 
 RATE_MARGIN = 1.25
 """The rates must keep every loop stable when all are divided by this factor."""
@@ -323,7 +323,8 @@ class SampledCheck:
                 f"least zeta_d of ringing poles {self.worst_zeta:.3f}" + (f" ({self.reason})" if self.reason else ""))
 
 
-def _continuous_poles(op, components):
+def continuous_poles(op, components):
+    """Poles of the continuous-time closed loop linearized at `op` (`components`: linearized instances)."""
     lin = linear_closed_loop(op, components=components)
     return np.linalg.eigvals(np.asarray(lin.A)) if lin.nstates else np.zeros(0, complex)
 
@@ -337,7 +338,7 @@ def check(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: 
     lifted = lift(op, rates, scheme, components=comps, method=method, cache=cache)
     z = lifted.poles()
     T = lifted.period
-    s_c = _continuous_poles(op, comps) if continuous is None else continuous
+    s_c = continuous_poles(op, comps) if continuous is None else continuous
     n_c = int(np.sum(s_c.real > 1e-9 * np.maximum(1.0, np.abs(s_c))))
     n_d = int(np.sum(np.abs(z) > 1.0 + 1e-9))
     # pair discrete poles with the continuous ones mapped to exp(s T) (assignment on |z - exp(sT)|)
@@ -385,7 +386,7 @@ def uniform_rate_limit(ops: Sequence[OperatingPoint], lo: float = 20.0, hi: floa
     """Slowest common rate (all instances equal) that passes `criterion` ("ok" or "stable") at
     every point, by bisection on log(rate) (nan if even `hi` fails; `lo` if `lo` passes)."""
     comps = list(components) if components is not None else [linear_components(op) for op in ops]
-    conts = [_continuous_poles(op, c) for op, c in zip(ops, comps)]
+    conts = [continuous_poles(op, c) for op, c in zip(ops, comps)]
     caches = [dict() for _ in ops]
 
     def passes(f):
@@ -427,7 +428,7 @@ def slowest_rates(ops: Sequence[OperatingPoint], base_rates: Mapping[str, float]
     first_failing_hz (the next slower candidate) and why it fails.
     """
     comps = list(components) if components is not None else [linear_components(op) for op in ops]
-    conts = [_continuous_poles(op, c) for op, c in zip(ops, comps)]
+    conts = [continuous_poles(op, c) for op, c in zip(ops, comps)]
     caches = [dict() for _ in ops]
     fastest = max(base_rates.values())
     rows = []
@@ -576,13 +577,14 @@ def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
                     f"stable, but without the {RATE_MARGIN:g}x rate margin")
             fast = res.poles.iloc[0]
             messages.append(
-                f"rates {_rates_text(rates)} at {op.name}: {what} (max|z| = {res.rho:.3f} over "
+                f"rates {rates_text(rates)} at {op.name}: {what} (max|z| = {res.rho:.3f} over "
                 f"{res.period * 1e3:.3g} ms; worst mode pairs with s = {fast.s_c_real:.4g}{fast.s_c_imag:+.4g}j "
                 "1/s); `ssmr-cosim analyze` gives the slowest safe rates")
     return messages
 
 
-def _rates_text(rates: Mapping[str, float]) -> str:
+def rates_text(rates: Mapping[str, float]) -> str:
+    """Rates as a short text: "all F Hz" for one common rate, else "inst F Hz, ..."."""
     values = set(rates.values())
     if len(values) == 1:
         return f"all {next(iter(values)):g} Hz"

@@ -71,7 +71,7 @@ from modelmath.interfaces import INTERFACES, REFERENCE, Interface
 from modelmath.params import (DriveParams, DynamicGains, KinematicGains, KinematicPlantParams,
                               MotorGains, PlantParams, ReferenceParams)
 
-__all__ = ["ComponentSpec", "SPECS", "ANALYSIS_REFERENCE", "STEADY_REFERENCE_PARAMETERS", "I_LAYER",
+__all__ = ["ComponentSpec", "connection_pairs", "SPECS", "ANALYSIS_REFERENCE", "STEADY_REFERENCE_PARAMETERS", "I_LAYER",
            "component_system", "initial_state", "label", "closed_loop", "closed_loop_inputs",
            "stack_states", "split_states", "Model", "model_of", "level_models", "evaluate_signals",
            "steady_reference_system", "steady_path", "steady_heading_lag", "kinematic_signals",
@@ -428,7 +428,8 @@ def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = Tr
     return models
 
 
-def _pairs(connections) -> list[tuple[str, str]]:
+def connection_pairs(connections) -> list[tuple[str, str]]:
+    """(source, target) port pairs of Connection objects or of (source, target) tuples."""
     return [(c.source, c.target) if hasattr(c, "source") else (c[0], c[1]) for c in connections]
 
 
@@ -464,7 +465,7 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
         then the break outputs; inputs: the unconnected instance inputs (held at their FMU start
         values by `closed_loop_inputs`), then the break and injection inputs.
     """
-    pairs = _pairs(connections)
+    pairs = connection_pairs(connections)
     opened = {tuple(p) for p in open_at}
     missing = sorted(f"{s} -> {t}" for s, t in opened | {tuple(p) for p in inject_at}
                      if (s, t) not in set(pairs))
@@ -519,7 +520,7 @@ def evaluate_signals(models: Sequence[Model], connections, t: float,
     -------
     (inputs, outputs) : dict instance -> array, in each system's input/output order
     """
-    pairs = _pairs(connections)
+    pairs = connection_pairs(connections)
     index = {m.name: m for m in models}
     inputs = {m.name: np.array([m.spec.inputs[i] for i in m.inputs], float) for m in models}
     outputs: dict[str, NDArray] = {}

@@ -52,8 +52,8 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from . import systems as S
-from .operating import OperatingPoint, _with_states, linear_components
-from .sampled import ARG_MIN, _continuous_poles, lift, slowest_passing
+from .operating import OperatingPoint, with_states, linear_components
+from .sampled import ARG_MIN, continuous_poles, lift, slowest_passing
 
 __all__ = ["GROWTH_MAX", "DEFAULT_WINDOW", "DEFAULT_DT", "CACHE_DIR", "Trajectory", "trajectory",
            "is_cached", "points", "prepare", "TransientCheck", "check", "rate_limit", "StartVerdicts", "start_check",
@@ -108,7 +108,7 @@ def _cache_path(system, info, window: float, dt: float, rtol: float, cache_dir) 
         cache_dir = None
     window = min(float(window), float(system.stop_time))
     models = S.level_models(system, info, limits=True)
-    pairs = tuple(S._pairs(system.connections))
+    pairs = tuple(S.connection_pairs(system.connections))
     path = (Path(cache_dir) / f"transient-{_key(models, pairs, window, dt, rtol)}.npz"
             if cache_dir is not None else None)
     return models, pairs, window, path
@@ -173,7 +173,7 @@ def points(traj: Trajectory, skip_first: bool = True) -> list[OperatingPoint]:
         if skip_first and k == 0:
             continue
         st = S.split_states(traj.models, traj.states[:, k])
-        out.append(_with_states(traj.models, traj.connections, float(t), st, f"transient:{t:g}", "transient"))
+        out.append(with_states(traj.models, traj.connections, float(t), st, f"transient:{t:g}", "transient"))
     return out
 
 
@@ -211,7 +211,7 @@ class _Prepared:
         self.comps = [linear_components(op) for op in self.ops]
         self.growth_c = []
         for op, c in zip(self.ops, self.comps):
-            s_c = _continuous_poles(op, c)
+            s_c = continuous_poles(op, c)
             self.growth_c.append(max(0.0, float(np.max(s_c.real))) if s_c.size else 0.0)
         self.caches = [dict() for _ in self.ops]
         ts = np.array([op.t for op in self.ops])
@@ -348,7 +348,7 @@ def start_messages(system, info, compute: bool | None = None, *, window: float =
     level), False never checks, None (default) checks only when it is cached (a run of
     ``ssmr-cosim analyze`` caches it) and otherwise says how to get it checked.
     """
-    from .sampled import RATE_MARGIN, _rates_text
+    from .sampled import RATE_MARGIN, rates_text
     if compute is False:
         return []
     if compute is None and not is_cached(system, info, window, dt, cache_dir=cache_dir):
@@ -360,10 +360,10 @@ def start_messages(system, info, compute: bool | None = None, *, window: float =
         slow = verdicts.verdict({k: v / RATE_MARGIN for k, v in res.rates.items()})
         if slow.linear:
             return []
-        return [f"rates {_rates_text(res.rates)}: the start stays linear, but not with every rate divided by "
+        return [f"rates {rates_text(res.rates)}: the start stays linear, but not with every rate divided by "
                 f"{RATE_MARGIN:g} (growth {slow.growth:.3g} e-folds then); the frozen-time boundary is "
                 "optimistic by 5-30 % in the runs (docs/analysis.md 3.2)"]
-    return [f"rates {_rates_text(res.rates)}: the start leaves the small-signal regime (frozen-time growth "
+    return [f"rates {rates_text(res.rates)}: the start leaves the small-signal regime (frozen-time growth "
             f"{res.growth:.3g} e-folds along the continuous-time start, peak max|z| = {res.peak_rho:.3g} at "
             f"t = {res.t_peak:.3g} s). The voltage chatters step to step there; the run may recover or lock "
             "into the chattering (docs/analysis.md 3.2); `ssmr-cosim analyze` gives the rate from which the "
