@@ -209,6 +209,23 @@ def cmd_export_ssp(args) -> int:
     return EXIT_OK
 
 
+def cmd_export_fmu(args) -> int:
+    from .container import export_container
+    from .errors import ConfigError
+    options = _run_options(args)
+    if options.scheme == "jacobi":
+        raise ConfigError("--jacobi: the container FMU has one coupling of its own (feedthrough resolved at each "
+                          "step, as Gauss-Seidel; docs/interop.md section 7); drop --jacobi")
+    resolved = resolve_run(args.scenario, options)
+    export = export_container(resolved.system, args.out, resolved.info, requested_rates=options.rates)
+    for line in export.notes():
+        print(f"note: {line}", file=sys.stderr)
+    print(f"FMU: {export.path} (container of {len(resolved.system.instances)} FMUs: {export.n_parameters} "
+          f"parameters, {export.n_inputs} inputs, {export.n_outputs} outputs; stop time "
+          f"{resolved.system.stop_time:g} s; run it with: fmpy simulate {export.path})")
+    return EXIT_OK
+
+
 def cmd_analyze(args) -> int:
     from .analysis.cli import run_analyze
     resolved = resolve_run(args.scenario, _run_options(args))
@@ -330,6 +347,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--worker-threads", type=int, default=None, metavar="N",
                    help="numWorkerThreads of libcosim's algorithm (0: step in the calling thread)")
     p.set_defaults(func=cmd_export_ssp)
+
+    p = sub.add_parser("export-fmu", parents=[_run_parent()],
+                       help="write a scenario (or system file) as one FMI 2.0 container FMU (fmpy simulate runs it)")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario name, scenario .toml or system .toml file")
+    p.add_argument("out", metavar="OUT.fmu", type=Path, help="container FMU to write")
+    p.set_defaults(func=cmd_export_fmu)
     return parser
 
 
