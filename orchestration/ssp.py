@@ -8,7 +8,10 @@ the system. The SSD (SSP 1.0, namespaces ``ssd``/``ssc``/``ssv``) has
   description order, then the parameters the system sets (``kind="parameter"``), each typed ``ssc:Real`` (with
   its ``unit``), ``ssc:Integer``, ``ssc:Boolean`` or ``ssc:String``;
 - the parameter values as an ``ssd:ParameterBindings`` with an inline ``ssv:ParameterSet`` (SSV 1.0) whose
-  names are the FMU variable names (relative to the component, as SSP prescribes);
+  names are the FMU variable names (relative to the component, as SSP prescribes). Every component's set has
+  the same name, `PARAMETER_SET_NAME`: libcosim applies every binding whatever its name, Ecos collects the
+  components' sets by name and applies the one named at initialization, so one name makes both apply every
+  parameter (Ecos reads no system-level ``ssd:ParameterBindings``; docs/interop.md section 3);
 - the step of each instance as the Open Simulation Platform annotation read by libcosim's SSP parser
   (``ssc:Annotation type="com.opensimulationplatform"`` holding ``<osp:StepSizeHint value="..."/>``);
 - ``ssd:Connections`` (``startElement``/``startConnector`` -> ``endElement``/``endConnector``);
@@ -50,6 +53,7 @@ __all__ = [
     "SSMR_NS",
     "OSP_ANNOTATION_TYPE",
     "SSMR_ANNOTATION_TYPE",
+    "PARAMETER_SET_NAME",
     "export_ssp",
 ]
 
@@ -64,6 +68,8 @@ SSMR_NS = "urn:ssmr-cosim:ssp"
 """Namespace of this project's own annotation (scheme, output interval, scenario)."""
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
 SSMR_ANNOTATION_TYPE = "org.ssmr-cosim"
+PARAMETER_SET_NAME = "parameters"
+"""The name of every component's inline ssv:ParameterSet (Ecos: ``sim.init(parameter_set=PARAMETER_SET_NAME)``)."""
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 SSD_NAME = "SystemStructure.ssd"
 
@@ -236,7 +242,7 @@ def _component(elements: etree._Element, inst: Any, md: ModelDescription, source
         bindings = etree.SubElement(component, _q(SSD_NS, "ParameterBindings"))
         binding = etree.SubElement(bindings, _q(SSD_NS, "ParameterBinding"))
         values = etree.SubElement(binding, _q(SSD_NS, "ParameterValues"))
-        pset = etree.SubElement(values, _q(SSV_NS, "ParameterSet"), version="1.0", name=f"{inst.name}-parameters")
+        pset = etree.SubElement(values, _q(SSV_NS, "ParameterSet"), version="1.0", name=PARAMETER_SET_NAME)
         params = etree.SubElement(pset, _q(SSV_NS, "Parameters"))
         for name, value in inst.parameters.items():
             parameter = etree.SubElement(params, _q(SSV_NS, "Parameter"), name=name)

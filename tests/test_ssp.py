@@ -15,6 +15,7 @@ from orchestration.cli import main
 from orchestration.errors import EXIT_OK, EXIT_USAGE, ConfigError
 from orchestration.scenarios import build_system, load_scenario
 from orchestration.ssp import (
+    PARAMETER_SET_NAME,
     OSP_NS,
     SSC_NS,
     SSD_NS,
@@ -91,6 +92,20 @@ def test_ssd_is_valid_ssp_1_0(exported: dict, level: str) -> None:
     assert len(algorithms) == 1
     for element in hints + algorithms:
         _assert_valid(osp, element, etree.QName(element).localname)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_every_parameter_set_has_the_one_name(exported: dict, level: str) -> None:
+    """One name for every component's set: Ecos applies only the sets of the name given at initialization
+    (tests/test_ecos.py), libcosim applies every binding (tests/test_libcosim.py). Integer stays Integer."""
+    system, ssp = exported[level]
+    root = _ssd(ssp)
+    for comp, inst in zip(root.findall("ssd:System/ssd:Elements/ssd:Component", NS), system.instances):
+        sets = comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet", NS)
+        assert [s.get("name") for s in sets] == ([PARAMETER_SET_NAME] if inst.parameters else [])
+    assert root.find("ssd:System/ssd:ParameterBindings", NS) is None   # Ecos reads none at system level
+    kind = root.find("ssd:System/ssd:Elements/ssd:Component[@name='reference']//ssv:Parameter[@name='kind']", NS)
+    assert etree.QName(kind[0]).localname == "Integer"
 
 
 @pytest.mark.parametrize("level", LEVELS)
