@@ -113,7 +113,7 @@ def level_runs(ssmr_fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> 
         resolved = resolve_run(SCENARIO, RunOptions(level=level, stop_time=stop, fmu_dir=ssmr_fmu_dir))
         step = container_step(resolved.system)
         system = single_rate(resolved.system, step)
-        runs[level] = {"stderr": proc.stderr, "step": step, "resolved": resolved,
+        runs[level] = {"stderr": proc.stderr, "step": step, "resolved": resolved, "fmu": fmu,
                        "container": fmpy_simulate(fmu, out / f"{level}.csv"),
                        "frames": {s: run_system(dataclasses.replace(system, scheme=s)).check().frame
                                   for s in ("gauss_seidel", "jacobi")}}
@@ -163,6 +163,14 @@ def test_container_applies_set_values(ssmr_fmu_dir: Path, tmp_path: Path) -> Non
 def test_container_at_motor_level(level_runs: dict, scheme: str) -> None:
     run = level_runs["motor"]
     _assert_same(run["frames"][scheme], run["container"])
+
+
+def test_fmpy_start_values_override_the_parameters(level_runs: dict, tmp_path: Path) -> None:
+    """`fmpy simulate --start-values` sets a container parameter in its component (after the exported value)."""
+    container = fmpy_simulate(level_runs["kinematic"]["fmu"], tmp_path / "sv.csv", "--stop-time", "0.05",
+                              "--start-values", "plant.Y0", "0.5", "reference.kind", "2")
+    assert container.loc[0, "plant.Y"] == 0.5
+    assert container["reference.v_r"].abs().max() > 0
 
 
 # --- 3. refusals -----------------------------------------------------------------------------------------------
