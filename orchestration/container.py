@@ -139,7 +139,16 @@ def container_step(system: System, requested_rates: Mapping[str, float] | None =
 def feedthrough_instances(models: Mapping[str, ModelDescription]) -> set[str]:
     """The instances with an output that depends directly on an input (FMI 2.0 ``<ModelStructure>``).
 
-    An output without a ``dependencies`` attribute depends on every input (FMI 2.0, section 2.2.8).
+    Parameters
+    ----------
+    models : mapping of str to fmpy ModelDescription
+        Instance name -> the model description of its FMU.
+
+    Returns
+    -------
+    set of str
+        The names of the instances with direct feedthrough. An output without a ``dependencies`` attribute
+        depends on every input (FMI 2.0, section 2.2.8), as in this master.
     """
     result = set()
     for name, md in models.items():
@@ -175,7 +184,7 @@ def _ordered_connections(system: System, feedthrough: set[str]) -> list[tuple[st
 
 
 def _copy_variable(var: ModelVariable, name: str, causality: str, start: str | None) -> ModelVariable:
-    unit = var.unit or getattr(var.declaredType, "unit", None) if var.type == "Real" else None
+    unit = (var.unit or getattr(var.declaredType, "unit", None)) if var.type == "Real" else None
     return ModelVariable(name=name, type="Integer" if var.type == "Enumeration" else var.type,
                          causality=causality, description=var.description,
                          variability=var.variability if causality != "output" else (var.variability or "continuous"),
@@ -332,5 +341,18 @@ def export_container(system: System, out: str | Path, info: Mapping[str, object]
 
 
 def single_rate(system: System, step: float) -> System:
-    """`system` with every instance at `step` (what the container runs), for comparing with this master."""
+    """`system` with every instance at `step`: what the container runs, for comparing with this master.
+
+    Parameters
+    ----------
+    system : System
+        The resolved system.
+    step : float
+        The one communication step [s] (`container_step`).
+
+    Returns
+    -------
+    System
+        A copy with every instance's step set to `step` and the base step derived again.
+    """
     return replace(system, instances=tuple(replace(i, step=step) for i in system.instances), base_step=None)
