@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError
+from .schedule import SCHEMES
 
 __all__ = [
     "Instance",
@@ -52,7 +53,6 @@ __all__ = [
     "tick_time",
 ]
 
-SCHEMES = ("gauss_seidel", "jacobi")
 RELATIVE_TOLERANCE = 1e-9
 """Relative tolerance of the "integer multiple of the base step" checks."""
 
