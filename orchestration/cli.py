@@ -9,6 +9,7 @@ Exit codes follow `orchestration.errors`: 0 success, 1 the work ran and failed, 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -16,7 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, CosimError, Interrupted, exit_code
+from .errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
+                     exit_code)
+from .master import DEFAULT_MAX_TICKS
 from .runspec import ResolvedRun, RunOptions, resolve_run
 from .scenarios import LEVELS
 
@@ -63,7 +66,29 @@ def _run_options(args: argparse.Namespace) -> RunOptions:
     return RunOptions(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
                       rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
                       output_interval=args.output_interval, scheme="jacobi" if args.jacobi else None,
-                      fmu_dir=args.fmu_dir, build=not args.no_build)
+                      fmu_dir=args.fmu_dir, build=not args.no_build, max_ticks=args.max_ticks)
+
+
+def _inputs(resolved: ResolvedRun) -> list[Path]:
+    """The files a resolved run reads: its scenario or system file and its FMUs (never to be overwritten)."""
+    files = [Path(resolved.info[key]) for key in ("scenario_file", "system_file") if resolved.info.get(key)]
+    return files + [inst.fmu for inst in resolved.system.instances]
+
+
+def _check_outputs(outputs, inputs=()) -> None:
+    """Check every output path of a command before it starts (`results.check_outputs`)."""
+    from .results import check_outputs
+    check_outputs(outputs, inputs)
+
+
+def _folder_outputs(folder: Path, role: str, names) -> list[tuple[str, Path]]:
+    """(role, path) of the files a command writes into `folder` (checked like any output)."""
+    return [(role, Path(folder) / name) for name in names]
+
+
+def _rescued(requested: Path, reason: str, written: Path) -> None:
+    print(f"warning: could not write {requested} ({reason}); the result was written to {written} instead",
+          file=sys.stderr)
 
 
 def _default_out(resolved: ResolvedRun) -> Path:
@@ -94,25 +119,30 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
             print(f"warning: {msg}", file=sys.stderr)
 
 
-def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool):
-    """Pre-check, run and write CSV, sidecar and figures of a resolved run."""
+def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
+    """Check the outputs, pre-check, run and write CSV, sidecar and figures of a resolved run."""
     from .master import run_system
-    from .results import write_result
+    from .results import sidecar_path, write_result
     system, name, lv = resolved.system, resolved.name, resolved.level
+    _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
     _precheck(resolved, quiet)
     if not quiet:
         print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "
               + ", ".join(f"{i.name} {1 / i.step:g} Hz" for i in system.instances), file=sys.stderr)
-    result = run_system(system, progress=not quiet and sys.stderr.isatty(), on_message=_print_message)
+    result = run_system(system, progress=not quiet and sys.stderr.isatty(), on_message=_print_message,
+                        max_ticks=max_ticks)
     info = dict(resolved.info)
     info["command"] = " ".join(sys.argv)
     info["scheme"] = system.scheme
-    csv, sidecar = write_result(result, out, info)
+    csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
     figures = []
     if plot and len(result.frame) > 1:
         from .plots import plot_result
-        figures = plot_result(result.frame, out.parent, out.stem, resolved.paper.get("settling_time"),
-                              f"{name} ({lv}): ")
+        try:
+            figures = plot_result(result.frame, csv.parent, csv.stem, resolved.paper.get("settling_time"),
+                                  f"{name} ({lv}): ")
+        except OSError as exc:  # the result is written: a figure that cannot be is a warning
+            print(f"warning: figures not written: {exc}", file=sys.stderr)
     return result, csv, sidecar, figures
 
 
@@ -122,8 +152,9 @@ def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
             print(f"ok: {result.steps and sum(result.steps.values())} FMU steps in {result.wall_seconds:.1f} s "
                   f"(FMU calls {result.fmu_seconds:.1f} s)")
     else:
-        print(f"run failed ({result.status}): {result.message}", file=sys.stderr)
-        print(f"the {len(result.frame)} rows computed before the failure are kept", file=sys.stderr)
+        print(f"run {'stopped' if result.status == 'interrupted' else 'failed'} ({result.status}): "
+              f"{result.message}", file=sys.stderr)
+        print(f"the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
     print(f"CSV: {csv}\nsidecar: {sidecar}")
     if figures:
         print("figures: " + ", ".join(str(f) for f in figures))
@@ -135,20 +166,26 @@ def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
 def cmd_run(args) -> int:
     resolved = resolve_run(args.scenario, _run_options(args))
     out = Path(args.out) if args.out else _default_out(resolved)
-    result, csv, sidecar, figures = _run_one(resolved, out, quiet=args.quiet, plot=not args.no_plot)
+    result, csv, sidecar, figures = _run_one(resolved, out, quiet=args.quiet, plot=not args.no_plot,
+                                             max_ticks=args.max_ticks)
     return _report(result, csv, sidecar, figures, args.quiet)
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_result
+    from .plots import FIGURES, check_plottable, plot_result
     from .results import read_result
     csv = Path(args.result)
+    out = Path(args.out_dir) if args.out_dir else csv.parent
+    _check_outputs(_folder_outputs(out, "figure", [f"{csv.stem}_{f}.png" for f in FIGURES]), [csv])
     frame = read_result(csv)
+    check_plottable(frame, csv)
     settling = None
     side = csv.with_suffix(".json")
-    if side.exists():
-        settling = json.loads(side.read_text()).get("paper", {}).get("settling_time")
-    out = Path(args.out_dir) if args.out_dir else csv.parent
+    if side.is_file():
+        try:
+            settling = json.loads(side.read_text()).get("paper", {}).get("settling_time")
+        except (OSError, ValueError, AttributeError) as exc:
+            print(f"warning: sidecar {side} not used ({exc})", file=sys.stderr)
     for f in plot_result(frame, out, csv.stem, settling, f"{csv.stem}: "):
         print(f)
     return EXIT_OK
@@ -156,13 +193,16 @@ def cmd_plot(args) -> int:
 
 def cmd_paper(args) -> int:
     from .paper import PAPER_SCENARIOS, measure, table_markdown
+    from .results import atomic_write
     out_dir = Path(args.out_dir)
     options = _run_options(args)
+    names = [f"{n}.{ext}" for n in PAPER_SCENARIOS for ext in ("csv", "json")] + ["paper_table.md"]
+    _check_outputs(_folder_outputs(out_dir, "output", names))
     checks, code = [], EXIT_OK
     for name in PAPER_SCENARIOS:
         resolved = resolve_run(name, options)
         result, csv, sidecar, figures = _run_one(resolved, out_dir / f"{name}.csv", quiet=args.quiet,
-                                                 plot=not args.no_plot)
+                                                 plot=not args.no_plot, max_ticks=args.max_ticks)
         rc = _report(result, csv, sidecar, figures, args.quiet)
         if rc == EXIT_INTERRUPTED:
             return rc
@@ -173,10 +213,7 @@ def cmd_paper(args) -> int:
     text = "# Section 4 of the paper: measured against its bounds\n\n" + table
     if analysis.exists():
         text += "\n" + analysis.read_text()
-    path = out_dir / "paper_table.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    path = atomic_write(out_dir / "paper_table.md", lambda f: f.write(text))
     print(table)
     print(f"table: {path}")
     if not all(c.all_passed for c in checks):   # a bound missed is a comparison that does not pass
@@ -186,6 +223,8 @@ def cmd_paper(args) -> int:
 
 def cmd_compare(args) -> int:
     from .compare import run_compare_command
+    if args.plot is not None:
+        _check_outputs([("--plot", args.plot)], [args.reference, args.actual])
     return run_compare_command(args.reference, args.actual, method=args.method, signals=args.signals,
                                tol=args.tol, plot=args.plot)
 
@@ -202,6 +241,7 @@ def cmd_reference(args) -> int:
 def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
     resolved = resolve_run(args.scenario, _run_options(args))
+    _check_outputs([("SSP package", args.out)], _inputs(resolved))
     system = resolved.system
     out = export_ssp(system, args.out, resolved.info, worker_threads=args.worker_threads)
     print(f"SSP: {out} ({len(system.instances)} components, {len(system.connections)} connections, "
@@ -210,8 +250,12 @@ def cmd_export_ssp(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .analysis.cli import run_analyze
+    from .analysis.cli import RESULTS_DIR, run_analyze
     resolved = resolve_run(args.scenario, _run_options(args))
+    out_dir = args.out_dir or RESULTS_DIR / resolved.name
+    _check_outputs(_folder_outputs(out_dir, "output", [f"{resolved.level}_report.md"]), _inputs(resolved))
+    if args.start_window is not None and not (args.start_window > 0 and args.start_window < float("inf")):
+        raise ConfigError(f"--start-window {args.start_window:g}: expected a length in seconds > 0, e.g. 8")
     return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
                        rate_limits=not args.no_rates, start=not args.no_start, start_window=args.start_window,
                        quiet=args.quiet)
@@ -239,7 +283,20 @@ def _run_parent() -> argparse.ArgumentParser:
     g.add_argument("--output-interval", type=float, help="output interval [s]")
     g.add_argument("--jacobi", action="store_true", help="Jacobi coupling instead of Gauss-Seidel")
     g.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
+    g.add_argument("--max-ticks", type=_positive_int, default=DEFAULT_MAX_TICKS, metavar="N",
+                   help=f"refuse a run estimated above N master ticks or FMU-internal steps "
+                        f"(default {DEFAULT_MAX_TICKS:.0e})")
     return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(float(text))
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"expected a whole number > 0, found {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number > 0, found {text!r}")
+    return value
 
 
 def _output_parent() -> argparse.ArgumentParser:
@@ -342,14 +399,69 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    with _signals_interrupt():
+        try:
+            return args.func(args)
+        except (KeyboardInterrupt, Interrupted) as exc:
+            print(f"interrupted{f' ({exc})' if str(exc) else ''}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except CosimError as exc:
+            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return exit_code(exc)
+        except Exception as exc:  # a bug: one line here, the traceback in a file
+            return _internal_error(exc, argv)
+
+
+@contextlib.contextmanager
+def _signals_interrupt():
+    """SIGTERM and SIGHUP raise KeyboardInterrupt, as Ctrl-C does, for the duration of a command.
+
+    A run installs its own flag for all three (`interrupts.stop_flag`); elsewhere (resolving, writing,
+    plotting) the command stops as on Ctrl-C: atomic writes leave the earlier files intact.
+    """
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            sig = getattr(signal, name)
+            previous[sig] = signal.signal(sig, handler)
     try:
-        return args.func(args)
-    except (KeyboardInterrupt, Interrupted) as exc:
-        print("interrupted", file=sys.stderr)
-        return exit_code(exc)
-    except CosimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exit_code(exc)
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+
+
+def _internal_error(exc: BaseException, argv) -> int:
+    """Write the traceback of an unexpected error to a file; print one line naming it and the file."""
+    import tempfile
+    import traceback
+    text = "".join(traceback.format_exception(exc))
+    command = " ".join(sys.argv[:1] + list(argv if argv is not None else sys.argv[1:]))
+    where = None
+    for folder in (RESULTS, Path(tempfile.gettempdir())):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, name = tempfile.mkstemp(dir=folder, prefix="ssmr-cosim-crash-", suffix=".txt")
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(f"command: {command}\n\n{text}")
+            where = name
+            break
+        except OSError:
+            continue
+    cause = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+    print(f"internal error: {cause}; " + (f"the full traceback is in {where}" if where else
+                                          "the traceback could not be written") +
+          " (please report it)", file=sys.stderr)
+    return EXIT_FAILED
 
 
 def console_main() -> None:

@@ -30,6 +30,7 @@ import logging
 import math
 import sys
 import warnings
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -236,8 +237,8 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     try:
         with _open_text(path) as file:
             first = file.readline()
-    except OSError as exc:
-        raise CompareError(f"cannot read {source}: {exc.strerror or exc}") from exc
+    except (OSError, EOFError, zlib.error) as exc:
+        raise CompareError(f"cannot read {source}: {getattr(exc, 'strerror', None) or exc}") from exc
     except UnicodeDecodeError as exc:
         raise CompareError(f"{source} is not a UTF-8 text file: {exc.reason}") from exc
     if not first.strip():
@@ -265,6 +266,9 @@ def read_csv_result(path: str | PathLike[str]) -> pd.DataFrame:
     except (pd.errors.ParserError, ValueError) as exc:
         message = " ".join(str(exc).split())
         raise CompareError(f"{source} is not a well-formed CSV file: {message}") from exc
+    except (EOFError, OSError, zlib.error) as exc:  # a truncated or corrupt .gz shows only past its header
+        message = " ".join(str(exc).split())
+        raise CompareError(f"cannot read {source}: corrupt or truncated file ({message})") from exc
     frame.columns = names
     return _validate_frame(frame, source)
 

@@ -8,6 +8,7 @@ failure message quotes the messages the failing instance logged since the curren
 from __future__ import annotations
 
 import ctypes
+import itertools
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -62,27 +63,44 @@ class FmuLog:
         self.mark = 0
         """`seq` when the current tick (or call) began; `failure` quotes the messages after it."""
         self._last: list[tuple[int, str] | None] = [None] * len(names)
+        self._index = {name: ii for ii, name in enumerate(names)}
+        self._keys: list[int] = []
 
     def callbacks_for(self, ii: int) -> Any:
-        """fmi2CallbackFunctions for instance `ii` (kept alive by this object)."""
-        def log(env: Any, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
-            try:
-                self.receive(ii, status, message)
-            except Exception:  # never let an exception cross the C boundary
-                logger.exception("failed to handle a log message of instance %s", self.names[ii])
+        """fmi2CallbackFunctions for instance `ii` (kept alive by this object).
 
+        fmpy's logger proxy (which formats the variadic message natively) keeps one process-wide pointer to the
+        Python logger it was last given, so a callback per instance would tag every message with the
+        instance instantiated last. All instances therefore share one process-wide logger, `_DISPATCH`,
+        and each instance's ``componentEnvironment`` is its own key into `_ROUTES`, which names the run's
+        `FmuLog` and the instance (the instance-name argument is the fallback).
+        """
+        key = next(_KEYS)
+        _ROUTES[key] = (self, ii)
+        self._keys.append(key)
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(ctypes.byref(callbacks))  # formats the variadic message natively
-        except Exception as exc:
-            logger.warning("fmpy's logger proxy is unavailable, FMU messages are not formatted: %s", exc)
-        self.callbacks.append((log, callbacks))
+        callbacks.logger = _DISPATCH
+        callbacks.allocateMemory = _ALLOCATE
+        callbacks.freeMemory = _FREE
+        callbacks.componentEnvironment = ctypes.c_void_p(key)
+        if _PROXY is not None:
+            _PROXY(ctypes.byref(callbacks))
+        self.callbacks.append((key, callbacks))
         return callbacks
+
+    def release(self) -> None:
+        """Stop routing this run's messages (an unfreed instance that logs later is ignored, never a crash)."""
+        for key in self._keys:
+            _ROUTES.pop(key, None)
+        self._keys.clear()
+
+    def route(self, instance_name: bytes | None, fallback: int) -> int:
+        """Index of the instance called `instance_name`, else `fallback`."""
+        if instance_name:
+            name = instance_name.decode("utf-8", errors="replace")
+            if name in self._index:
+                return self._index[name]
+        return fallback
 
     def receive(self, ii: int, status: int, message: bytes | None) -> None:
         """Handle one message of instance `ii`."""
@@ -115,8 +133,46 @@ class FmuLog:
             texts = [self._last[ii][1]]
         return " ".join("; ".join(t for t in texts if t).split())
 
+    def last_error(self, ii: int) -> str | None:
+        """The last message of status error or fatal (else discard) instance `ii` logged, if any."""
+        name = self.names[ii]
+        for wanted in (("error", "fatal"), ("discard",)):
+            for inst, label, text in reversed(self.messages):
+                if inst == name and label in wanted and text:
+                    return text
+        return None
+
     def failure(self, ii: int, t: float, status: str, what: str) -> StepFailed:
         """The `StepFailed` of instance `ii` at time `t`, quoting its recent messages."""
         log = self.recent(ii)
+        if not log and status != "nan":
+            log = self.last_error(ii) or ""
         message = f"instance {self.names[ii]} at t={t:.12g}: {what}" + (f", {log}" if log else "")
         return StepFailed(instance=self.names[ii], time=t, status=status, message=message)
+
+
+_ROUTES: dict[int, tuple[FmuLog, int]] = {}
+"""componentEnvironment key -> (FmuLog, instance index) of the live instances of every run."""
+_KEYS = itertools.count(1)
+
+
+def _dispatch(env: Any, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
+    """The one process-wide fmi2 logger: route a message to its run's `FmuLog` (never raises into C)."""
+    try:
+        route = _ROUTES.get(env or 0)
+        if route is None:
+            return
+        log, ii = route
+        log.receive(log.route(instance_name, ii), status, message)
+    except Exception:  # never let an exception cross the C boundary
+        logger.exception("failed to handle an FMU log message")
+
+
+_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+_ALLOCATE = fmi2CallbackAllocateMemoryTYPE(calloc)
+_FREE = fmi2CallbackFreeMemoryTYPE(free)
+try:
+    from fmpy.logging import addLoggerProxy as _PROXY  # formats the variadic message natively
+except Exception as _exc:  # pragma: no cover - no proxy binary for this platform
+    logger.warning("fmpy's logger proxy is unavailable, FMU messages are not formatted: %s", _exc)
+    _PROXY = None

@@ -1,4 +1,4 @@
-"""How a run stops early: the master's internal failure signals and the Ctrl-C flag.
+"""How a run stops early: the master's internal failure signals and the stop flag (Ctrl-C, SIGTERM, SIGHUP).
 
 The stepping loop raises `CallFailed`, `NonFinite` or `UserInterrupt`; `orchestration.master.run_system`
 turns them into the public `orchestration.errors.StepFailed` / `Interrupted` carried by the result. They
@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-__all__ = ["CallFailed", "NonFinite", "UserInterrupt", "sigint_flag"]
+__all__ = ["CallFailed", "NonFinite", "UserInterrupt", "STOP_SIGNALS", "stop_flag", "sigint_flag", "interrupt_message"]
 
 
 class CallFailed(Exception):
@@ -40,31 +40,53 @@ class UserInterrupt(Exception):
         self.time = time
 
 
-@contextmanager
-def sigint_flag() -> Iterator[list[bool]]:
-    """Turn the first Ctrl-C into a flag, checked between chunks of ticks.
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+"""The signals that stop a run cleanly: Ctrl-C, kill's default and a closed terminal."""
 
-    The FMUs of pythonfmu run Python code in this interpreter, so a KeyboardInterrupt raised inside an FMU
-    callback would surface as an FMU error. The first Ctrl-C only sets the flag (and restores the previous
-    handler, so a second Ctrl-C raises KeyboardInterrupt). Outside the main thread nothing is installed.
+
+@contextmanager
+def stop_flag() -> Iterator[list[Any]]:
+    """Turn the first SIGINT, SIGTERM or SIGHUP into a flag, checked between FMU calls and chunks of ticks.
+
+    The FMUs of pythonfmu run Python code in this interpreter, so an exception raised by a signal handler
+    inside an FMU callback would surface as an FMU error (or worse, inside fmi2Instantiate). The handler only
+    sets the flag, so the run stops at the next check: between set-up calls, or after the current chunk of
+    ticks. It then restores the previous handlers, so a second signal acts as it would without the run (a
+    second Ctrl-C raises KeyboardInterrupt). Outside the main thread nothing is installed.
 
     Yields
     ------
-    list of bool
-        A one-element list, ``[True]`` once Ctrl-C was pressed.
+    list
+        A one-element list: False, or the name of the signal (``"SIGTERM"``) once one arrived.
     """
-    flag = [False]
+    flag: list[Any] = [False]
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
-    previous = signal.getsignal(signal.SIGINT)
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
     def handler(signum: int, frame: Any) -> None:
-        flag[0] = True
-        signal.signal(signal.SIGINT, previous)
+        flag[0] = signal.Signals(signum).name
+        restore()
 
-    signal.signal(signal.SIGINT, handler)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, handler)
     try:
         yield flag
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore()
+
+
+sigint_flag = stop_flag
+"""The former name of `stop_flag`."""
+
+
+def interrupt_message(flag: list[Any], time: float) -> str:
+    """``interrupted by Ctrl-C (SIGINT) at t=...`` (the signal the flag holds)."""
+    name = flag[0] if isinstance(flag[0], str) else "SIGINT"
+    what = "Ctrl-C (SIGINT)" if name == "SIGINT" else name
+    return f"interrupted by {what} at t={time:.12g}"

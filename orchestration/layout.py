@@ -9,6 +9,8 @@ prescribes.
 
 from __future__ import annotations
 
+import math
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,9 +22,10 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from .errors import ConfigError
 from .schedule import Schedule, build_schedule
 from .system import System, TimeGrid, split_port
+from .validation import nearest
 
 __all__ = ["KINDS", "KIND_OF_TYPE", "STORAGE", "DTYPE", "FRAME_DTYPE", "FMI_NAME", "Model", "Layout",
-           "read_model", "compile_layout"]
+           "read_model", "check_archive", "compile_layout"]
 
 KINDS = ("real", "int", "bool")
 """Kinds of connectable variables."""
@@ -75,6 +78,7 @@ def read_model(path: Path, instance: str) -> Model:
             f"instance {instance!r}: {path} must be an FMI 2.0 co-simulation FMU "
             f"(fmiVersion {md.fmiVersion!r}, co-simulation {'yes' if md.coSimulation else 'no'})"
         )
+    check_archive(path, md, instance)
     variables = {v.name: v for v in md.modelVariables}
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     feedthrough: set[str] = set()
@@ -85,6 +89,41 @@ def read_model(path: Path, instance: str) -> Model:
             feedthrough.update(d.name for d in unknown.dependencies if d.causality == "input")
     order = {v.name: i for i, v in enumerate(md.modelVariables)}
     return Model(path=path, md=md, variables=variables, order=order, feedthrough=frozenset(feedthrough))
+
+
+def check_archive(path: Path, md: ModelDescription, instance: str) -> None:
+    """Check, without loading it, that the FMU archive `path` can be loaded on this platform.
+
+    The co-simulation binary ``binaries/<platform>/<modelIdentifier><ext>`` must be present; an FMU made by
+    PythonFMU also needs ``resources/slavemodule.txt`` and the script it names (``resources/<name>.py``):
+    without them fmi2Instantiate crashes the process instead of failing.
+
+    Raises
+    ------
+    ConfigError
+        Naming the instance, the FMU and the missing part.
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            slave = zf.read("resources/slavemodule.txt") if "resources/slavemodule.txt" in names else None
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"instance {instance!r}: {path} is not a readable FMU archive: {exc}") from exc
+    ident = md.coSimulation.modelIdentifier
+    binary = f"binaries/{fmpy.platform}/{ident}{fmpy.sharedLibraryExtension}"
+    if binary not in names:
+        platforms = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        raise ConfigError(f"instance {instance!r}: {path} has no binary for this platform ({binary} is missing; "
+                          f"binaries for: {', '.join(platforms) or 'none'}); rebuild the FMU on this platform")
+    if (md.generationTool or "").startswith("PythonFMU"):
+        if slave is None:
+            raise ConfigError(f"instance {instance!r}: {path} is a PythonFMU FMU without "
+                              "resources/slavemodule.txt (the name of its Python script); rebuild the FMU")
+        module = slave.decode("utf-8", errors="replace").strip()
+        if f"resources/{module}.py" not in names:
+            raise ConfigError(f"instance {instance!r}: {path} is a PythonFMU FMU whose script "
+                              f"resources/{module}.py (named by resources/slavemodule.txt) is missing; rebuild "
+                              "the FMU")
 
 
 def _unit(var: ModelVariable) -> str | None:
@@ -125,6 +164,14 @@ def _parameter_value(port: str, var: ModelVariable, value: Any) -> float | int |
     if kind == "real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         value = float(value) if ok else value
+        start = var.start
+        try:
+            start_finite = start is None or math.isfinite(float(start))
+        except ValueError:
+            start_finite = True
+        if ok and not math.isfinite(value) and start_finite:
+            raise ConfigError(f"parameter {port} = {value!r}: expected a finite number (its FMU's start value is "
+                              f"{start})")
     elif kind == "int":
         if isinstance(value, float) and value.is_integer():
             value = int(value)
@@ -181,8 +228,10 @@ def _check_parameters(system: System, models: list[Model]) -> list[list[tuple[st
         entries = []
         for key, value in inst.parameters.items():
             if key not in settable:
+                guess = nearest(key, settable)
                 raise ConfigError(
-                    f"unknown parameter {inst.name}.{key} (parameters of {inst.name!r}: {_list(settable)})"
+                    f"unknown parameter {inst.name}.{key}" + (f" (did you mean {guess!r}?)" if guess else "")
+                    + f"; parameters of {inst.name!r}: {_list(settable)}"
                 )
             var = model.variables[key]
             entries.append((KIND_OF_TYPE.get(var.type, "str"), key, _parameter_value(f"{inst.name}.{key}", var, value)))

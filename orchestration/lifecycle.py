@@ -19,7 +19,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from .fmulog import STATUS_LABELS, FmuLog
-from .interrupts import CallFailed
+from .interrupts import CallFailed, UserInterrupt
 from .layout import Layout
 from .system import System
 
@@ -57,9 +57,16 @@ class Instances:
         self.state = ["new"] * n
         """Per instance: new, instantiated, initialized, discard, error, fatal."""
         self.unzip_root: str | None = None
+        self.stop: list[Any] = [False]
+        """The run's stop flag (`interrupts.stop_flag`), checked between set-up calls."""
+
+    def _check_stop(self) -> None:
+        if self.stop[0]:
+            raise UserInterrupt(self.grid.start_time)
 
     def _call(self, ii: int, what: str, function: Callable[..., Any], *args: Any) -> Any:
-        """Call a (non-hot-loop) fmpy method, translating its failures to CallFailed."""
+        """Call a (non-hot-loop) fmpy method, translating its failures to CallFailed; check the stop flag."""
+        self._check_stop()
         try:
             return function(*args)
         except FMICallException as exc:
@@ -72,6 +79,7 @@ class Instances:
         self.unzip_root = tempfile.mkdtemp(prefix="orchestration-")
         unzipped: dict[Path, str] = {}
         for ii, (inst, model) in enumerate(zip(self.system.instances, layout.models)):
+            self._check_stop()
             key = model.path.resolve()
             if key not in unzipped:
                 target = Path(self.unzip_root) / f"{len(unzipped)}_{model.path.stem}"
@@ -93,6 +101,7 @@ class Instances:
                 raise CallFailed(ii, "fmi2Instantiate failed", 3, self.grid.start_time) from exc
             self.slaves[ii] = slave
             self.state[ii] = "instantiated"
+        self._check_stop()
         setters = {"real": "setReal", "int": "setInteger", "bool": "setBoolean", "str": "setString"}
         for ii, slave in enumerate(self.slaves):
             log.mark = log.seq
@@ -108,6 +117,7 @@ class Instances:
             log.mark = log.seq
             self._call(ii, "exitInitializationMode", slave.exitInitializationMode)
             self.state[ii] = "initialized"
+        self._check_stop()
 
     def teardown(self) -> None:
         """Terminate every healthy instance, free the instantiated ones and remove the extracted files.
@@ -138,6 +148,7 @@ class Instances:
         if leaked:  # the unfreed instance keeps pointers to our logger callbacks: keep them alive for good
             _LEAKED_CALLBACKS.extend(self.log.callbacks)
         self.log.callbacks.clear()
+        self.log.release()
         if self.unzip_root is not None:
             shutil.rmtree(self.unzip_root, ignore_errors=True)
             self.unzip_root = None

@@ -41,6 +41,7 @@ failure signals, Ctrl-C). This module runs the stepping loop (inlined for speed)
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import math
@@ -53,15 +54,16 @@ import pandas as pd
 from fmpy.fmi2 import fmi2True
 
 from .calls import CallTable
-from .errors import Interrupted, StepFailed
+from .errors import ConfigError, Interrupted, StepFailed
 from .fmulog import STATUS_LABELS, FmuLog, MessageCallback
-from .interrupts import CallFailed, NonFinite, UserInterrupt, sigint_flag
+from .interrupts import CallFailed, NonFinite, UserInterrupt, interrupt_message, stop_flag
 from .layout import Layout, compile_layout
 from .lifecycle import Instances
 from .recording import Recording
 from .system import System
 
-__all__ = ["CosimResult", "run_system", "STATUS_LABELS", "MessageCallback"]
+__all__ = ["CosimResult", "run_system", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
+           "estimate_work", "check_work"]
 
 logger = logging.getLogger(__name__)
 
@@ -214,7 +216,7 @@ class _Runner:
             from tqdm import tqdm
 
             bar = tqdm(total=grid.stop_time - grid.start_time, unit="s", unit_scale=False, leave=False,
-                       bar_format="{l_bar}{bar}| {n:.4g}/{total:.4g} s [{elapsed}<{remaining}]")
+                       bar_format="{l_bar}{bar}| {n:.4g}/{total:.4g} s [{elapsed}, ETA {remaining}]")
         shown_tick = 0
         last_shown = pc()
         fmu = 0.0
@@ -223,8 +225,7 @@ class _Runner:
         r = 0
         t_c = ctypes.c_double(t0)  # doStep's currentCommunicationPoint, updated in place
         true_c = ctypes.c_int(fmi2True)  # noSetFMUStatePriorToCurrentPoint
-        with sigint_flag() as interrupted:
-            self.interrupted = interrupted
+        with contextlib.nullcontext(self.interrupted) as interrupted:  # the stop flag is run_system's
             try:
                 # initial values (used by Jacobi at tick 0 and checked for NaN)
                 for fn, comp, vr, nv, ptr, gather, ii in initial:
@@ -302,13 +303,74 @@ class _Runner:
                         shown = min(k_end, K)
                         bar.update((shown - shown_tick) * h)
                         shown_tick, last_shown = shown, pc()
-            except KeyboardInterrupt:
+            except KeyboardInterrupt:  # a second Ctrl-C while the loop was in Python code
+                interrupted[0] = interrupted[0] or "SIGINT"
                 raise UserInterrupt(t) from None
             finally:
                 self.fmu_seconds_loop = fmu
                 recording.rows = r
                 if bar is not None:
                     bar.close()
+
+
+DEFAULT_MAX_TICKS = 50_000_000
+"""The command line's work limit (`estimate_work`): at ~20 us a tick about a quarter of an hour."""
+
+
+@dataclass(frozen=True)
+class WorkEstimate:
+    """The work of a run, estimated before it starts.
+
+    Parameters
+    ----------
+    ticks : int
+        Master ticks (base steps from start to stop).
+    internal_steps : dict of str to int
+        Per instance whose FMU has an ``h_max`` parameter (the convention for its largest internal step):
+        internal integration steps over the run, ``steps * ceil(step / h_max)``.
+    """
+
+    ticks: int
+    internal_steps: dict[str, int]
+
+    @property
+    def total(self) -> int:
+        """The larger of the master ticks and any instance's internal steps."""
+        return max([self.ticks, *self.internal_steps.values()])
+
+
+def estimate_work(layout: Layout, system: System) -> WorkEstimate:
+    """Estimate the ticks and FMU-internal steps of a run from its layout (no FMU is loaded)."""
+    grid = layout.grid
+    internal = {}
+    for inst, model, nt in zip(system.instances, layout.models, grid.instance_ticks):
+        var = model.variables.get("h_max")
+        if var is None or var.causality != "parameter":
+            continue
+        value = inst.parameters.get("h_max", var.start)
+        try:
+            h_max = float(value)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(h_max) and h_max > 0:
+            n_steps = -(-grid.n_ticks // nt)
+            internal[inst.name] = n_steps * max(1, math.ceil(inst.step / h_max - 1e-9))
+    return WorkEstimate(grid.n_ticks, internal)
+
+
+def check_work(layout: Layout, system: System, max_ticks: int) -> WorkEstimate:
+    """Refuse a run whose `estimate_work` exceeds `max_ticks` (ConfigError naming ``--max-ticks``)."""
+    work = estimate_work(layout, system)
+    if work.total > max_ticks:
+        grid = layout.grid
+        parts = [f"{work.ticks:.3g} master ticks (base step {grid.base_step:g} s over "
+                 f"{grid.stop_time - grid.start_time:g} s)"]
+        parts += [f"{n:.3g} internal steps of {name} (h_max {system.instance(name).parameters.get('h_max', '')})"
+                  for name, n in work.internal_steps.items() if n > max_ticks]
+        raise ConfigError(f"the run would take {' and '.join(parts)}, above the limit of {max_ticks:.3g}; "
+                          f"check the rates, steps and h_max, or lift the limit with --max-ticks "
+                          f"{int(work.total * 1.01) + 1}")
+    return work
 
 
 def _fmu_metadata(layout: Layout) -> dict[str, dict[str, str | None]]:
@@ -329,6 +391,7 @@ def run_system(
     *,
     progress: bool = False,
     on_message: MessageCallback | None = None,
+    max_ticks: int | None = None,
 ) -> CosimResult:
     """Co-simulate `system` from start to stop time.
 
@@ -342,6 +405,9 @@ def run_system(
         ``on_message(instance, status, text)`` for each FMU log message with status warning or worse. By
         default they go to the ``orchestration.fmu`` logger. Messages with status ok go to that logger at debug
         level only.
+    max_ticks : int, optional
+        Refuse, before any FMU is loaded, a run whose `estimate_work` exceeds this (None: no limit; the
+        command line's default is `DEFAULT_MAX_TICKS`, lifted by ``--max-ticks``).
 
     Returns
     -------
@@ -355,11 +421,22 @@ def run_system(
     ConfigError
         If the system does not match its FMUs: unknown instance, variable or parameter (the message lists the
         valid names), a connection from a non-output or to a non-input, mismatched types or units, an input
-        connected twice, or an algebraic loop (the message names its instances).
+        connected twice, or an algebraic loop (the message names its instances); or if the work exceeds
+        `max_ticks`.
     """
     started = time.perf_counter()
     layout = compile_layout(system)
+    if max_ticks is not None:
+        check_work(layout, system, max_ticks)
+    with stop_flag() as flag:
+        return _run(system, layout, on_message, progress, flag, started)
+
+
+def _run(system: System, layout: Layout, on_message: MessageCallback | None, progress: bool, flag: list[Any],
+         started: float) -> CosimResult:
+    """`run_system` with its layout compiled and the stop flag installed."""
     runner = _Runner(system, layout, on_message)
+    runner.interrupted = runner.instances.stop = flag
     error: StepFailed | Interrupted | None = None
     loop_seconds = 0.0
     try:
@@ -375,14 +452,17 @@ def run_system(
             label = label if label in ("discard", "error", "fatal") else "error"
             if runner.instances.state[exc.instance] != "new":
                 runner.instances.state[exc.instance] = label
-            if runner.interrupted[0]:  # Ctrl-C inside an FMU's Python code surfaces as an FMU failure
-                error = Interrupted(f"interrupted by the user at t={exc.time:.12g}")
+            if flag[0]:  # a signal inside an FMU's Python code surfaces as an FMU failure
+                error = Interrupted(interrupt_message(flag, exc.time))
             else:
                 error = runner.log.failure(exc.instance, exc.time, label, exc.what)
         except NonFinite as exc:
             error = runner.non_finite_failure(exc.time)
         except UserInterrupt as exc:
-            error = Interrupted(f"interrupted by the user at t={exc.time:.12g}")
+            error = Interrupted(interrupt_message(flag, exc.time))
+        except KeyboardInterrupt:  # a second Ctrl-C during set-up
+            flag[0] = flag[0] or "SIGINT"
+            error = Interrupted(interrupt_message(flag, layout.grid.start_time))
     finally:
         runner.instances.teardown()
     frame = runner.recording.frame()

@@ -7,7 +7,43 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["plot_result"]
+__all__ = ["plot_result", "check_plottable", "FIGURES", "KNOWN_SIGNALS"]
+
+FIGURES = ("path", "errors", "velocities", "actuation", "z", "friction")
+"""The figures `plot_result` can write (``<name>_<figure>.png``)."""
+KNOWN_SIGNALS = frozenset({
+    "plant.X", "plant.Y", "plant.theta", "reference.X_r", "reference.Y_r", "kinematic.X_err", "kinematic.Y_err",
+    "kinematic.theta_err", "plant.v_x", "plant.omega", "kinematic.v_d", "kinematic.omega_d", "reference.v_r",
+    "reference.omega_r", "drive.tau_L", "drive.tau_R", "dynamic.tau_L", "dynamic.tau_R", "motor.u_L",
+    "motor.u_R", "drive.i_L", "drive.i_R", "kinematic.z1", "kinematic.z2", "kinematic.z_d1", "kinematic.z_d2",
+    "plant.mu_l_now", "plant.mu_s_now"})
+"""The columns the figures use."""
+
+
+def check_plottable(frame: pd.DataFrame, source: Path | str) -> None:
+    """Refuse a frame `plot_result` cannot draw, naming the cause.
+
+    Raises
+    ------
+    ConfigError
+        If it has no rows, no known signal (`KNOWN_SIGNALS`), or a non-numeric cell in the time column or a
+        known signal (the message names the column, the data row and the value).
+    """
+    from .errors import ConfigError
+    if len(frame) == 0:
+        raise ConfigError(f"{source} has no data rows: nothing to plot")
+    known = [c for c in frame.columns if c in KNOWN_SIGNALS]
+    if not known:
+        shown = ", ".join(map(str, list(frame.columns)[1:8])) + (" ..." if len(frame.columns) > 8 else "")
+        raise ConfigError(f"{source} has no signal the figures know (e.g. plant.X, plant.Y, kinematic.X_err, "
+                          f"motor.u_L); its columns: {shown or 'only time'}")
+    for column in ["time", *known]:
+        values = pd.to_numeric(frame[column], errors="coerce")
+        bad = values.isna() & frame[column].notna()
+        if bad.any():
+            k = int(bad.to_numpy().argmax())
+            raise ConfigError(f"{source}: column {column!r} has the non-numeric value {frame[column].iloc[k]!r} "
+                              f"at data row {k + 1}; expected numbers")
 
 
 def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.5), **kw):
@@ -18,10 +54,8 @@ def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.5), **kw):
 
 
 def _save(fig, path: Path) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
-    return path
+    from .results import atomic_write
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=120, format="png"), binary=True)
 
 
 def _col(frame: pd.DataFrame, *names: str):

@@ -1,18 +1,23 @@
 """Result files: a full-precision CSV of the recorded frame plus a JSON sidecar describing the run.
 
 Both files are written atomically (a temporary file in the same folder, then `os.replace`), so an existing
-result is never left half-overwritten.
+result is never left half-overwritten; a killed write's stale temporary file is removed by the next write to
+the same place. Files get the mode the umask gives. `check_outputs` checks every output path of a command
+before it starts (writable, not an input, no two outputs the same file); a write that still fails after a run
+goes to `fallback_path`.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import logging
 import math
 import os
 import platform
 import tempfile
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Iterable, Mapping
 from importlib import metadata
 from os import PathLike
 from pathlib import Path
@@ -23,7 +28,8 @@ import pandas as pd
 from .errors import ConfigError
 from .master import CosimResult
 
-__all__ = ["write_result", "read_result", "sidecar_path", "package_versions"]
+__all__ = ["write_result", "read_result", "sidecar_path", "package_versions", "atomic_write", "check_outputs",
+           "clean_stale_temporaries", "fallback_path"]
 
 logger = logging.getLogger(__name__)
 
@@ -52,11 +58,77 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _atomic_write(path: Path, write: Any) -> Path:
-    """Write through `write(file)` into a temporary file next to `path`; return the temporary path."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as file:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def clean_stale_temporaries(path: str | PathLike[str]) -> list[Path]:
+    """Remove the temporary files a killed write to `path` left behind; return them.
+
+    A temporary file of `atomic_write` is ``.<name>.<pid>.<random>.tmp`` beside `path`; it is stale when
+    process ``<pid>`` no longer exists (a live writer's files are left alone).
+    """
+    path = Path(path)
+    removed = []
+    try:
+        candidates = list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
+    except OSError:
+        return removed
+    for tmp in candidates:
+        middle = tmp.name[len(path.name) + 2:-len(".tmp")]
+        pid = middle.split(".", 1)[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            try:
+                tmp.unlink()
+                removed.append(tmp)
+            except OSError:
+                pass
+    return removed
+
+
+def atomic_write(path: str | PathLike[str], write: Any, binary: bool = False) -> Path:
+    """Write `path` atomically through ``write(file)``: a temporary file beside it, fsync, then `os.replace`.
+
+    The file gets the mode of a file created under the current umask (``0o666 & ~umask``), not mkstemp's
+    0600. Stale temporary files of an earlier killed write to `path` are removed first
+    (`clean_stale_temporaries`). If anything fails, `path` is untouched and the temporary file is removed.
+
+    Returns
+    -------
+    pathlib.Path
+        `path`.
+    """
+    path = Path(path)
+    tmp = _write_temporary(path, write, binary)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _write_temporary(path: Path, write: Any, binary: bool = False) -> Path:
+    """Write through `write(file)` into a temporary file next to `path`; return the temporary path."""
+    clean_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8", newline="")) as file:
             write(file)
             file.flush()
             os.fsync(file.fileno())
@@ -66,10 +138,83 @@ def _atomic_write(path: Path, write: Any) -> Path:
     return Path(tmp)
 
 
+def _writable_folder(folder: Path, role: str, path: Path) -> None:
+    """Refuse `path` unless its folder exists as a writable folder or can be created."""
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{role} {path}: cannot create its folder: {probe} is a file, not a folder")
+    try:  # a real write tells more than os.access (root, read-only mounts, ACLs)
+        fd, name = tempfile.mkstemp(dir=probe, prefix=".ssmr-cosim-probe.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        what = "folder" if probe == folder else f"folder {folder} (its existing parent {probe})"
+        raise ConfigError(f"{role} {path}: the {what} is not writable ({exc.strerror or exc}); "
+                          "choose another path") from None
+
+
+def check_outputs(outputs: Iterable[tuple[str, str | PathLike[str]]],
+                  inputs: Iterable[str | PathLike[str]] = ()) -> None:
+    """Check, before any work, that every output of a command can be written and harms nothing.
+
+    Parameters
+    ----------
+    outputs : iterable of (role, path)
+        What the command will write, e.g. ``("CSV", "results/x.csv")``, ``("sidecar", "results/x.json")``.
+    inputs : iterable of path-like
+        The files the command reads (a scenario or system file, a result CSV): none may be overwritten.
+
+    Raises
+    ------
+    ConfigError
+        If an output is a folder, cannot be created (a parent is a file) or written (read-only folder or
+        file), is an input of the command, or is the same file as another output.
+    """
+    seen: dict[Path, str] = {}
+    resolved_inputs = {}
+    for item in inputs:
+        if item is None:
+            continue
+        try:
+            resolved_inputs[Path(item).resolve()] = Path(item)
+        except OSError:
+            pass
+    for role, raw in outputs:
+        path = Path(raw)
+        if path.is_dir():
+            raise ConfigError(f"{role} {path} is a folder; give a file path (e.g. {path / 'result'}"
+                              f"{path.suffix or '.csv'})")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise ConfigError(f"{role} {path}: the file exists and is not writable")
+        _writable_folder(path.parent, role, path)
+        key = path.resolve()
+        if key in resolved_inputs:
+            raise ConfigError(f"{role} {path} is an input of this command ({resolved_inputs[key]}); writing it "
+                              "would destroy the input: choose another output path")
+        if key in seen:
+            raise ConfigError(f"{role} {path} is the same file as the {seen[key]}; choose another path "
+                              "(a result CSV's sidecar is the same name with .json)")
+        seen[key] = f"{role} {path}"
+
+
+def fallback_path(path: str | PathLike[str]) -> Path:
+    """Where a result goes when `path` cannot be written after a run: $TMPDIR/ssmr-cosim-rescued/."""
+    path = Path(path)
+    folder = Path(tempfile.gettempdir()) / "ssmr-cosim-rescued"
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return folder / f"{path.stem}-{stamp}-{os.getpid()}{path.suffix or '.csv'}"
+
+
 def write_result(
     result: CosimResult,
     csv_path: str | PathLike[str],
     sidecar: Mapping[str, Any] | None = None,
+    on_fallback: Callable[[Path, str, Path], None] | None = None,
 ) -> tuple[Path, Path]:
     """Write the recorded frame as CSV and the run's description as a JSON sidecar.
 
@@ -82,6 +227,10 @@ def write_result(
     sidecar : mapping, optional
         Extra entries for the JSON sidecar, e.g. the scenario and the command line. Keys that clash with the
         entries written here are overridden by them.
+    on_fallback : callable, optional
+        If given, a write that fails (OSError: the folder vanished or became read-only, the disk is full) is
+        written to `fallback_path` instead and ``on_fallback(requested, reason, written)`` is called; without
+        it the OSError propagates. Either way an existing result at `csv_path` is left intact.
 
     Returns
     -------
@@ -90,7 +239,6 @@ def write_result(
     """
     csv_path = Path(csv_path)
     json_path = sidecar_path(csv_path)
-    csv_path.parent.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = dict(sidecar or {})
     ours = {
         "csv": csv_path.name,
@@ -115,15 +263,40 @@ def write_result(
     info.update(ours)
     text = json.dumps(info, indent=2, default=str)
 
-    tmp_csv = _atomic_write(csv_path, lambda f: result.frame.to_csv(f, index=False, float_format="%.17g"))
     try:
-        tmp_json = _atomic_write(json_path, lambda f: f.write(text + "\n"))
+        return _write_pair(result, csv_path, json_path, text)
+    except OSError as exc:
+        if on_fallback is None:
+            raise
+        rescued = fallback_path(csv_path)
+        info["csv"] = rescued.name
+        info["write_error"] = f"{csv_path}: {exc.strerror or exc}"
+        pair = _write_pair(result, rescued, sidecar_path(rescued), json.dumps(info, indent=2, default=str))
+        on_fallback(csv_path, str(exc.strerror or exc), pair[0])
+        return pair
+
+
+def _write_pair(result: CosimResult, csv_path: Path, json_path: Path, text: str) -> tuple[Path, Path]:
+    """Write the CSV and the sidecar through temporary files, then replace both."""
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp_csv = _write_temporary(csv_path, lambda f: _write_frame(result.frame, f))
+    try:
+        tmp_json = _write_temporary(json_path, lambda f: f.write(text + "\n"))
     except BaseException:
         tmp_csv.unlink(missing_ok=True)
         raise
-    os.replace(tmp_csv, csv_path)
-    os.replace(tmp_json, json_path)
+    try:
+        os.replace(tmp_csv, csv_path)
+        os.replace(tmp_json, json_path)
+    finally:
+        tmp_csv.unlink(missing_ok=True)
+        tmp_json.unlink(missing_ok=True)
     return csv_path, json_path
+
+
+def _write_frame(frame: pd.DataFrame, file: Any) -> None:
+    """The CSV text of a result frame (full precision)."""
+    frame.to_csv(file, index=False, float_format="%.17g")
 
 
 def read_result(csv_path: str | PathLike[str]) -> pd.DataFrame:

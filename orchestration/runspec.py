@@ -35,8 +35,10 @@ from typing import Any
 
 from .errors import ConfigError
 from .fmus import check_same_stamp
+from .master import DEFAULT_MAX_TICKS
 from .scenarios import LEVELS, Scenario, build_system, list_scenarios, load_scenario
 from .system import SCHEMES, System, load_system
+from .validation import nearest
 
 __all__ = ["RunOptions", "ResolvedRun", "is_system_file", "resolve_run", "SYSTEM_LEVEL"]
 
@@ -76,6 +78,9 @@ class RunOptions:
         The FMUs of a system file are never built, so False is what a system file always gets.
     outputs : tuple of str, optional
         ``"instance.variable"`` to record; None keeps the file's (a scenario records every output).
+    max_ticks : int, optional
+        ``--max-ticks``: `resolve_run` refuses a run whose estimated work (`master.estimate_work`: master ticks,
+        FMU-internal steps) exceeds it, before anything runs; None: no limit.
 
     Raises
     ------
@@ -93,8 +98,12 @@ class RunOptions:
     fmu_dir: Path | None = None
     build: bool = True
     outputs: tuple[str, ...] | None = None
+    max_ticks: int | None = DEFAULT_MAX_TICKS
 
     def __post_init__(self) -> None:
+        if self.max_ticks is not None and (isinstance(self.max_ticks, bool) or not isinstance(self.max_ticks, int)
+                                           or self.max_ticks <= 0):
+            raise ConfigError(f"--max-ticks {self.max_ticks!r}: expected a whole number > 0, e.g. --max-ticks 1e8")
         if self.level is not None and self.level not in LEVELS:
             raise ConfigError(f"--level {self.level!r}: unknown level; valid levels: {', '.join(LEVELS)}")
         if self.scheme is not None and self.scheme not in SCHEMES:
@@ -178,8 +187,18 @@ def resolve_run(source: str | Path, options: RunOptions = RunOptions()) -> Resol
     ------
     ConfigError
         For an unknown scenario or level, a bad file, an override that does not apply (naming the flag, the value
-        and what would be right), or FMUs built from different sources.
+        and what would be right), FMUs built from different sources, a system its FMUs refuse
+        (`layout.compile_layout`), or work above ``options.max_ticks``.
     """
+    resolved = _resolve(source, options)
+    if options.max_ticks is not None:
+        from .layout import compile_layout
+        from .master import check_work
+        check_work(compile_layout(resolved.system), resolved.system, options.max_ticks)
+    return resolved
+
+
+def _resolve(source: str | Path, options: RunOptions) -> ResolvedRun:
     if is_system_file(source):
         return _resolve_system_file(Path(source), options)
     scenario = load_scenario(source)
@@ -215,8 +234,10 @@ def _check_set_names(system: System, sets, variables: Mapping[str, tuple[str, Ma
             continue
         settable = sorted(n for n, c in variables[inst][1].items() if c in ("parameter", "input"))
         if param not in settable:
+            guess = nearest(param, settable)
             raise ConfigError(f"--set {inst}.{param}={value}: the FMU of instance {inst!r} "
-                              f"({system.instance(inst).fmu.name}) has no parameter {param!r}; "
+                              f"({system.instance(inst).fmu.name}) has no parameter {param!r}"
+                              + (f" (did you mean {guess!r}?)" if guess else "") + "; "
                               f"parameters: {', '.join(settable) or 'none'}")
 
 

@@ -17,15 +17,14 @@ from typing import Any, Mapping
 
 from .errors import ConfigError
 from .fmus import ensure_fmus
-from .system import Connection, Instance, System
+from .system import SCHEMES, Connection, Instance, System
+from .validation import Choice, Number, Numbers, Scalar, Table, Tables, Text, check_file, nearest
 
 __all__ = ["SCENARIO_DIR", "LEVELS", "Scenario", "Level", "list_scenarios", "load_scenario",
            "load_level", "build_system", "parse_assignment", "parse_rate"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 LEVELS = ("kinematic", "dynamic", "motor")
-_SCENARIO_KEYS = {"name", "description", "level", "stop_time", "output_interval", "x0", "q0",
-                  "q_tilde0", "parameters", "rates", "paper", "scheme"}
 _X0_TARGETS = {"Reference": "x0", "KinematicController": "x0", "DynamicController": "x0",
                "Plant": "x_icr0", "KinematicPlant": "x0"}
 
@@ -95,44 +94,52 @@ def _all_instances() -> set[str]:
     return {inst for lv in LEVELS for inst in load_level(lv).instances}
 
 
+def _scenario_schema() -> Table:
+    """The typed schema of a scenario file (`orchestration.validation`)."""
+    instances = tuple(sorted(_all_instances()))
+    seconds = Number(positive=True, what="a time in seconds > 0")
+    bound = Number(positive=True, what="a bound > 0")
+    return Table({
+        "name": Text(), "description": Text(), "level": Choice(LEVELS),
+        "stop_time": seconds, "output_interval": seconds,
+        "x0": Number(what="a finite ICR coordinate in m"),
+        "q0": Numbers(3, "[X, Y, theta]"), "q_tilde0": Numbers(3, "[X, Y, theta]"),
+        "parameters": Tables(Tables(Scalar(), "a table of parameter = value"),
+                             "a table of [parameters.<instance>] tables", keys=instances),
+        "rates": Tables(Number(positive=True, what="a rate in Hz > 0"), "a table of instance = rate in Hz",
+                        keys=instances),
+        "paper": Table({"figure": Text(), "settling_time": seconds, "X_err": bound, "Y_err": bound,
+                        "theta_err": bound}),
+        "scheme": Choice(SCHEMES),
+    })
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a shipped scenario by name, or a scenario file by path."""
     path = Path(name_or_path)
     if not path.suffix:
         path = SCENARIO_DIR / f"{name_or_path}.toml"
         if not path.exists():
-            raise ConfigError(f"unknown scenario {str(name_or_path)!r}; shipped scenarios: "
-                              f"{', '.join(list_scenarios())} (or give a path to a .toml file)")
+            guess = nearest(str(name_or_path), list_scenarios())
+            raise ConfigError(f"unknown scenario {str(name_or_path)!r}"
+                              + (f" (did you mean {guess!r}?)" if guess else "")
+                              + f"; shipped scenarios: {', '.join(list_scenarios())} (or give a path to a "
+                              ".toml file)")
     elif not path.exists():
         raise ConfigError(f"scenario file {path} does not exist")
-    data = _read_toml(path)
-    unknown = sorted(set(data) - _SCENARIO_KEYS)
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}; valid keys: "
-                          f"{', '.join(sorted(_SCENARIO_KEYS))}")
-    valid = _all_instances()
-    for section in ("parameters", "rates"):
-        bad = sorted(set(data.get(section, {})) - valid)
-        if bad:
-            raise ConfigError(f"{path}: [{section}] names unknown instance(s) {', '.join(bad)}; "
-                              f"valid instances: {', '.join(sorted(valid))}")
+    elif not path.is_file():
+        raise ConfigError(f"scenario file {path} is not a file")
+    data = check_file(path, _read_toml(path), _scenario_schema(), "scenario")
     if "q0" in data and "q_tilde0" in data:
         raise ConfigError(f"{path}: give either q0 or q_tilde0, not both")
-    for key in ("q0", "q_tilde0"):
-        if key in data and (len(data[key]) != 3 or not all(isinstance(v, (int, float)) for v in data[key])):
-            raise ConfigError(f"{path}: {key} must be three numbers [X, Y, theta], got {data[key]!r}")
     level = data.get("level", "motor")
-    if level not in LEVELS:
-        raise ConfigError(f"{path}: unknown level {level!r}; valid levels: {', '.join(LEVELS)}")
     return Scenario(
         name=data.get("name", path.stem), path=path, description=data.get("description", ""),
         level=level, stop_time=float(data.get("stop_time", 40.0)),
         output_interval=float(data.get("output_interval", 0.01)),
-        x0=float(data["x0"]) if "x0" in data else None,
-        q0=tuple(map(float, data["q0"])) if "q0" in data else None,
-        q_tilde0=tuple(map(float, data["q_tilde0"])) if "q_tilde0" in data else None,
+        x0=data.get("x0"), q0=data.get("q0"), q_tilde0=data.get("q_tilde0"),
         parameters={k: dict(v) for k, v in data.get("parameters", {}).items()},
-        rates={k: float(v) for k, v in data.get("rates", {}).items()},
+        rates=dict(data.get("rates", {})),
         paper=dict(data.get("paper", {})), scheme=data.get("scheme", "gauss_seidel"))
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError
+from .validation import unknown_key_message
 
 __all__ = [
     "Instance",
@@ -392,18 +393,18 @@ _CONNECTION_KEYS = ("source", "target")
 
 
 def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
-    unknown = [key for key in table if key not in allowed]
-    if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {where} (valid: {', '.join(allowed)})")
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(f"{where}: {unknown_key_message(key, allowed)}")
 
 
 def _instance_from_toml(name: str, table: Any, folder: Path) -> Instance:
     where = f"[instances.{name}]"
     if not isinstance(table, Mapping):
-        raise ConfigError(f"{where} must be a table")
+        raise ConfigError(f"{where}: expected a table with fmu and step (or rate), found {table!r}")
     _check_keys(table, _INSTANCE_KEYS, where)
     if "fmu" not in table or not isinstance(table["fmu"], str):
-        raise ConfigError(f"{where} needs fmu = \"path/to/file.fmu\"")
+        raise ConfigError(f"{where} fmu: expected a string path to a .fmu file, found {table.get('fmu')!r}")
     if ("step" in table) == ("rate" in table):
         raise ConfigError(f"{where} needs exactly one of step [s] or rate [Hz]")
     if "step" in table:
@@ -412,7 +413,8 @@ def _instance_from_toml(name: str, table: Any, folder: Path) -> Instance:
         step = 1.0 / _check_time(table["rate"], f"{where} rate", positive=True)
     parameters = table.get("parameters", {})
     if not isinstance(parameters, Mapping):
-        raise ConfigError(f"[instances.{name}.parameters] must be a table")
+        raise ConfigError(f"[instances.{name}.parameters]: expected a table of parameter = value, "
+                          f"found {parameters!r}")
     fmu = Path(table["fmu"]).expanduser()
     if not fmu.is_absolute():
         fmu = folder / fmu
@@ -447,6 +449,9 @@ def load_system(path: str | PathLike[str]) -> System:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    if not data:
+        raise ConfigError(f"{path}: the file is empty (or holds only comments); a system file needs at least "
+                          "one [instances.<name>] table with fmu and step")
     try:
         _check_keys(data, _TOP_KEYS, "the top level")
         instances_table = data.get("instances")

@@ -70,7 +70,14 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
     from .report import (analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, start_frame,
                          summary_lines)
 
+    from .operating import check_at
+
     system, info, name = resolved.system, resolved.info, resolved.name
+    for point in list(at) or ["auto"]:
+        try:
+            check_at(point, system, info)
+        except ValueError as exc:
+            raise ConfigError(f"analyze: {exc}") from None
     try:
         an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
                               start=start, start_window=start_window)

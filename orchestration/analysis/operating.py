@@ -53,7 +53,8 @@ from modelmath import transform as tr
 
 from . import systems as S
 
-__all__ = ["OperatingPoint", "parse_at", "icr_mismatch_effect", "ideal_transient_points", "operating_point", "standstill_point", "steady_point",
+__all__ = ["OperatingPoint", "parse_at", "check_at", "reachable_speed", "icr_mismatch_effect",
+           "ideal_transient_points", "operating_point", "standstill_point", "steady_point",
            "reference_point", "csv_point", "start_point", "linearize", "linear_components",
            "linear_closed_loop", "oscillator_phase"]
 
@@ -115,12 +116,37 @@ class OperatingPoint:
         return self
 
 
+def _number(text: str, what: str, whole: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"--at {whole!r}: {what} {text.strip()!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"--at {whole!r}: {what} must be a finite number, found {text.strip()!r}")
+    return value
+
+
+def _time(text: str, whole: str) -> float:
+    t = _number(text, "the time T", whole)
+    if t < 0:
+        raise ValueError(f"--at {whole!r}: the time T = {t:g} s is negative; expected T >= 0 s")
+    return t
+
+
 def parse_at(text: str) -> tuple[str, dict[str, Any]]:
     """Parse an `--at` value into (kind, arguments).
 
+    Numbers must be finite and times >= 0; `check_at` adds the checks that need the system.
+
     >>> parse_at("turn:0.5,0.1@30")
     ('turn', {'radius': 0.5, 'v': 0.1, 't': 30.0})
+
+    Raises
+    ------
+    ValueError
+        Naming the `--at` text and what is wrong.
     """
+    whole = text
     text = text.strip()
     kind, _, rest = text.partition(":")
     args: dict[str, Any] = {}
@@ -128,14 +154,14 @@ def parse_at(text: str) -> tuple[str, dict[str, Any]]:
         path, at, t = rest.rpartition("@")
         if not at or not path:
             raise ValueError(f"--at {text!r}: expected csv:FILE@T")
-        return "csv", {"path": path, "t": float(t)}
+        return "csv", {"path": path, "t": _time(t, whole)}
     if "@" in kind:
         kind, _, t = kind.partition("@")
-        args["t"] = float(t)
+        args["t"] = _time(t, whole)
     if "@" in rest:
         rest, _, t = rest.partition("@")
-        args["t"] = float(t)
-    values = [float(v) for v in rest.split(",") if v.strip()] if rest else []
+        args["t"] = _time(t, whole)
+    values = [_number(v, "the value", whole) for v in rest.split(",") if v.strip()] if rest else []
     if kind == "straight":
         args["v"] = values[0] if values else 0.2
     elif kind == "turn":
@@ -145,6 +171,8 @@ def parse_at(text: str) -> tuple[str, dict[str, Any]]:
         args["v"] = values[1] if len(values) > 1 else 0.2
     elif kind == "reference":
         if values:
+            if values[0] < 0:
+                raise ValueError(f"--at {text!r}: the time T = {values[0]:g} s is negative; expected T >= 0 s")
             args["t"] = values[0]
     elif kind in ("standstill", "start", "rest", "auto"):
         pass
@@ -152,6 +180,62 @@ def parse_at(text: str) -> tuple[str, dict[str, Any]]:
         raise ValueError(f"--at {text!r}: unknown operating point; use standstill, straight:V, "
                          "turn:R[,V], reference:T, csv:FILE@T or start")
     return kind, args
+
+
+def reachable_speed(system, info) -> tuple[float, str]:
+    """The largest wheel rim speed the drive can reach [m/s], and what limits it.
+
+    The free-running wheel speed of (59) at the supply limit, u_max / (2 k_e n), times the wheel radius r;
+    the drive of the system's Drive instance, else Table 1's (the robot has that drive at every level).
+    """
+    drive = next((i for i in system.instances if S.model_of(i, info) == "Drive"), None)
+    dp = S.drive_params(dict(drive.parameters) if drive is not None else {})
+    plant = next((i for i in system.instances if S.model_of(i, info) == "Plant"), None)
+    pp = S.plant_params(dict(plant.parameters) if plant is not None else {})
+    from modelmath import drive as drv
+    speed = pp.r * drv.free_running_speed(dp.u_max, dp)
+    return speed, f"the {dp.u_max:g} V drive (free-running wheel speed x r = {speed:.3g} m/s)"
+
+
+def check_at(text: str, system, info) -> None:
+    """Refuse an `--at` point outside the analysis' domain or beyond the actuator limits.
+
+    ``turn:R``: |R| must exceed |x0| (the ICR offset; asin(x0 / R) of the analysis reference);
+    ``straight:V`` and ``turn:R,V``: the wheels' rim speed |V| (1 + c / |R|) must be within
+    `reachable_speed`; ``csv:FILE@T``: the file must exist and be a readable result with a ``time`` column.
+
+    Raises
+    ------
+    ValueError
+        Naming the point, the limit and the value.
+    """
+    kind, args = parse_at(text)
+    if kind not in ("straight", "turn", "csv"):
+        return
+    if kind == "csv":
+        from ..compare import read_csv_result
+        path = Path(args["path"])
+        if not path.is_file():
+            raise ValueError(f"--at {text!r}: the CSV {path} does not exist")
+        try:
+            read_csv_result(path)
+        except Exception as exc:
+            raise ValueError(f"--at {text!r}: {exc}") from None
+        return
+    kin = next((i for i in system.instances if S.model_of(i, info) == "KinematicController"), None)
+    x0 = float(kin.parameters.get("x0", -0.015)) if kin is not None else -0.015
+    plant = next((i for i in system.instances if S.model_of(i, info) == "Plant"), None)
+    c = S.plant_params(dict(plant.parameters) if plant is not None else {}).c
+    v = args["v"]
+    radius = args.get("radius", math.inf)
+    if kind == "turn" and not abs(radius) > abs(x0):
+        raise ValueError(f"--at {text!r}: the radius R = {radius:g} m must exceed |x0| = {abs(x0):g} m in "
+                         "magnitude (a circle about a point inside the ICR offset has no steady motion)")
+    rim = abs(v) * (1.0 + (c / abs(radius) if math.isfinite(radius) else 0.0))
+    limit, what = reachable_speed(system, info)
+    if rim > limit:
+        raise ValueError(f"--at {text!r}: the wheels would need {rim:.3g} m/s, beyond {what}; "
+                         f"choose |V| <= {limit / (rim / abs(v)):.3g} m/s")
 
 
 # ---------------------------------------------------------------------------------------------
