@@ -86,7 +86,7 @@ sigint_flag = stop_flag
 
 
 def interrupt_message(flag: list[Any], time: float) -> str:
-    """``interrupted by Ctrl-C (SIGINT) at t=...`` (the signal the flag holds)."""
+    """``interrupted by the user at t=...`` (Ctrl-C), ``interrupted by SIGTERM at t=...`` (another signal)."""
     name = flag[0] if isinstance(flag[0], str) else "SIGINT"
-    what = "Ctrl-C (SIGINT)" if name == "SIGINT" else name
+    what = "the user" if name == "SIGINT" else name
     return f"interrupted by {what} at t={time:.12g}"

@@ -230,8 +230,8 @@ def _check_parameters(system: System, models: list[Model]) -> list[list[tuple[st
             if key not in settable:
                 guess = nearest(key, settable)
                 raise ConfigError(
-                    f"unknown parameter {inst.name}.{key}" + (f" (did you mean {guess!r}?)" if guess else "")
-                    + f"; parameters of {inst.name!r}: {_list(settable)}"
+                    f"unknown parameter {inst.name}.{key} (parameters of {inst.name!r}: {_list(settable)})"
+                    + (f"; did you mean {guess!r}?" if guess else "")
                 )
             var = model.variables[key]
             entries.append((KIND_OF_TYPE.get(var.type, "str"), key, _parameter_value(f"{inst.name}.{key}", var, value)))

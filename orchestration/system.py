@@ -395,7 +395,7 @@ _CONNECTION_KEYS = ("source", "target")
 def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
     for key in table:
         if key not in allowed:
-            raise ConfigError(f"{where}: {unknown_key_message(key, allowed)}")
+            raise ConfigError(f"{unknown_key_message(key, allowed)} in {where}")
 
 
 def _instance_from_toml(name: str, table: Any, folder: Path) -> Instance:
@@ -403,8 +403,10 @@ def _instance_from_toml(name: str, table: Any, folder: Path) -> Instance:
     if not isinstance(table, Mapping):
         raise ConfigError(f"{where}: expected a table with fmu and step (or rate), found {table!r}")
     _check_keys(table, _INSTANCE_KEYS, where)
-    if "fmu" not in table or not isinstance(table["fmu"], str):
-        raise ConfigError(f"{where} fmu: expected a string path to a .fmu file, found {table.get('fmu')!r}")
+    if "fmu" not in table:
+        raise ConfigError(f"{where} needs fmu = \"path/to/file.fmu\"")
+    if not isinstance(table["fmu"], str):
+        raise ConfigError(f"{where} fmu: expected a string path to a .fmu file, found {table['fmu']!r}")
     if ("step" in table) == ("rate" in table):
         raise ConfigError(f"{where} needs exactly one of step [s] or rate [Hz]")
     if "step" in table:

@@ -28,11 +28,11 @@ def nearest(name: str, known: Iterable[str]) -> str | None:
 
 
 def unknown_key_message(key: str, known: Iterable[str], what: str = "key") -> str:
-    """``unknown key 'stop_tme' (did you mean 'stop_time'?); valid keys: ...``."""
-    known = sorted(known)
+    """``unknown key(s) 'stop_tme' (did you mean 'stop_time'?); valid: ...`` (`known` in its order)."""
+    known = list(known)
     guess = nearest(key, known)
     hint = f" (did you mean {guess!r}?)" if guess else ""
-    return f"unknown {what} {key!r}{hint}; valid {what}s: {', '.join(known) or 'none'}"
+    return f"unknown {what}(s) {key!r}{hint}; valid: {', '.join(known) or 'none'}"
 
 
 def _found(value: Any) -> str:
