@@ -211,20 +211,20 @@ def _resolve(source: str | Path, options: RunOptions) -> ResolvedRun:
     return ResolvedRun(system, info, scenario.name, info["level"], scenario, MappingProxyType(dict(scenario.paper)))
 
 
-def _model_variables(fmu: Path) -> tuple[str, dict[str, str]]:
+def _model_variables(fmu: Path, instance: str) -> tuple[str, dict[str, str]]:
     """(model identifier, {variable: causality}) of an FMU's modelDescription."""
     import fmpy
     try:
         md = fmpy.read_model_description(str(fmu), validate=False)
     except Exception as exc:  # zip or XML problems
-        raise ConfigError(f"cannot read the model description of {fmu}: {exc}") from exc
+        raise ConfigError(f"instance {instance!r}: cannot read the model description of {fmu}: {exc}") from exc
     ident = md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName
     return ident, {v.name: v.causality for v in md.modelVariables}
 
 
 def _variables(system: System) -> dict[str, tuple[str, dict[str, str]]]:
     """Per instance whose FMU file exists: (model identifier, {variable: causality})."""
-    return {inst.name: _model_variables(inst.fmu) for inst in system.instances if inst.fmu.is_file()}
+    return {inst.name: _model_variables(inst.fmu, inst.name) for inst in system.instances if inst.fmu.is_file()}
 
 
 def _check_set_names(system: System, sets, variables: Mapping[str, tuple[str, Mapping[str, str]]]) -> None:
