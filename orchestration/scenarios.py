@@ -183,6 +183,8 @@ def _reference_start(fmu: Path, params: Mapping[str, Any]) -> tuple[float, float
     system = System(instances=(Instance("reference", fmu, 1e-3, params),), stop_time=1e-3,
                     output_interval=1e-3)
     result = run_system(system)
+    if result.status == "interrupted":
+        raise result.error
     if not result.success:
         raise ConfigError(f"cannot evaluate the reference at t = 0: {result.message}")
     row = result.frame.iloc[0]

@@ -594,16 +594,15 @@ def _wait_for(proc, path: Path, timeout: float = 60.0) -> None:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_a_signal_mid_run_keeps_the_rows_and_the_sidecar(tmp_path, ssmr_fmu_dir, sig):
-    marker = tmp_path / "looping"
-    prelude = ("import orchestration.recording as r\n"
-               "orig = r.Recording.__init__\n"
-               f"def init(self, *a, **k):\n    orig(self, *a, **k)\n    open({str(marker)!r}, 'w').close()\n"
-               "r.Recording.__init__ = init\n")
-    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *LONG, "--out", "sig.csv"], prelude)
-    _wait_for(proc, marker)
+    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *LONG, "--out", "sig.csv"])
+    seen = []
+    while not seen or not seen[-1].startswith("running "):   # the main run starts after this line
+        seen.append(proc.stderr.readline())
+        assert seen[-1] or proc.poll() is None, "".join(seen)
     time.sleep(1.0)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
+    err = "".join(seen) + err
     assert_clean(proc.returncode, 130, out + err, ("run stopped (interrupted)", "rows computed"))
     side = json.loads((tmp_path / "sig.json").read_text())
     assert side["status"] == "interrupted" and side["rows"] > 10
@@ -620,7 +619,7 @@ def test_a_signal_during_fmu_set_up_ends_cleanly_as_interrupted(tmp_path, ssmr_f
                f"def slow(*a, **k):\n    open({str(marker)!r}, 'w').close()\n    time.sleep(1.5)\n"
                "    return orig(*a, **k)\n"
                "fmpy.extract = slow\n")
-    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "setup.csv"], prelude)
+    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-regulation-1", *KIN, "--out", "setup.csv"], prelude)
     _wait_for(proc, marker)
     time.sleep(0.3)
     proc.send_signal(sig)
@@ -629,6 +628,22 @@ def test_a_signal_during_fmu_set_up_ends_cleanly_as_interrupted(tmp_path, ssmr_f
     side = json.loads((tmp_path / "setup.json").read_text())
     assert side["status"] == "interrupted" and side["rows"] == 0
     assert not list((tmp_path / "tmp").glob("orchestration-*"))
+
+
+def test_a_signal_before_the_main_run_exits_as_interrupted(tmp_path, ssmr_fmu_dir):
+    """paper-tracking-2 evaluates its reference at t = 0 (a short run) while it is resolved."""
+    marker = tmp_path / "extracting"
+    prelude = ("import time, fmpy\n"
+               "orig = fmpy.extract\n"
+               f"def slow(*a, **k):\n    open({str(marker)!r}, 'w').close()\n    time.sleep(1.5)\n"
+               "    return orig(*a, **k)\n"
+               "fmpy.extract = slow\n")
+    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "early.csv"], prelude)
+    _wait_for(proc, marker)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert_clean(proc.returncode, 130, out + err, ("interrupted", "SIGTERM"))
+    assert not (tmp_path / "early.csv").exists() and not list((tmp_path / "tmp").glob("orchestration-*"))
 
 
 def test_sigkill_while_writing_keeps_the_earlier_result_and_the_next_write_cleans_up(tmp_path, ssmr_fmu_dir):
