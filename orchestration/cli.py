@@ -134,7 +134,12 @@ def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_t
     info = dict(resolved.info)
     info["command"] = " ".join(sys.argv)
     info["scheme"] = system.scheme
-    csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
+    from .interrupts import stop_flag
+    with stop_flag() as late:   # a signal while the result is written: written first, then interrupted
+        csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
+    if late[0]:
+        print(f"CSV: {csv}\nsidecar: {sidecar}")
+        raise KeyboardInterrupt(late[0])
     figures = []
     if plot and len(result.frame) > 1:
         from .plots import plot_result

@@ -2,7 +2,8 @@
 
 The stepping loop raises `CallFailed`, `NonFinite` or `UserInterrupt`; `orchestration.master.run_system`
 turns them into the public `orchestration.errors.StepFailed` / `Interrupted` carried by the result. They
-never leave the master.
+never leave the master. `stop_flag` also guards the command line's writing of a result (a signal then takes
+effect once the files are written).
 """
 
 from __future__ import annotations

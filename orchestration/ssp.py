@@ -29,7 +29,6 @@ import datetime as _dt
 import logging
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -40,6 +39,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from lxml import etree
 
 from .errors import ConfigError
+from .results import atomic_write
 from .system import System, split_port
 
 __all__ = [
@@ -353,17 +353,14 @@ def export_ssp(system: System, out: str | os.PathLike[str], info: Mapping[str, A
     root = _ssd(system, models, sources, info, name, worker_threads)
     xml = etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with zipfile.ZipFile(tmp, "w") as zf:
+
+    def write(file) -> None:
+        with zipfile.ZipFile(file, "w") as zf:
             zf.writestr(zipfile.ZipInfo(SSD_NAME, date_time=(1980, 1, 1, 0, 0, 0)), xml,
                         compress_type=zipfile.ZIP_DEFLATED)
             for key, entry in sources.items():
                 zf.write(key, entry, compress_type=zipfile.ZIP_STORED)  # FMUs are zips already
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(out, write, binary=True)  # the umask's mode; a killed write's temporary is cleaned next time
     logger.info("wrote %s: %d components, %d connections", out, len(system.instances), len(system.connections))
     return out

@@ -46,7 +46,12 @@ def _found(value: Any) -> str:
 class Spec:
     """A value's expected type: `check` returns the value or raises ConfigError (``key: expected ...``)."""
 
-    expected = "a value"
+    what = "a value"
+
+    @property
+    def expected(self) -> str:
+        """What the value must be, for the message."""
+        return self.what
 
     def check(self, value: Any, key: str) -> Any:
         raise NotImplementedError
@@ -80,7 +85,7 @@ class Number(Spec):
 class Text(Spec):
     """A string."""
 
-    expected = "a string"
+    what = "a string"
 
     def check(self, value: Any, key: str) -> str:
         if not isinstance(value, str):
@@ -128,7 +133,7 @@ class Numbers(Spec):
 class Scalar(Spec):
     """A parameter value: a number (finite), a boolean or a string."""
 
-    expected = "a finite number, a boolean or a string"
+    what = "a finite number, a boolean or a string"
 
     def check(self, value: Any, key: str) -> Any:
         if isinstance(value, (bool, str)) or (_is_number(value) and math.isfinite(value)):
@@ -143,10 +148,6 @@ class Table(Spec):
     fields: Mapping[str, Spec]
     required: tuple[str, ...] = ()
     what: str = "a table"
-
-    @property
-    def expected(self) -> str:
-        return self.what
 
     def check(self, value: Any, key: str) -> dict:
         if not isinstance(value, Mapping):
@@ -172,10 +173,6 @@ class Tables(Spec):
     what: str = "a table"
     keys: tuple[str, ...] | None = None
 
-    @property
-    def expected(self) -> str:
-        return self.what
-
     def check(self, value: Any, key: str) -> dict:
         if not isinstance(value, Mapping):
             raise self.fail(value, key)
@@ -192,10 +189,6 @@ class Records(Spec):
 
     of: Spec
     what: str = "an array of tables"
-
-    @property
-    def expected(self) -> str:
-        return self.what
 
     def check(self, value: Any, key: str) -> list:
         if not isinstance(value, list):

@@ -611,14 +611,19 @@ def test_a_signal_mid_run_keeps_the_rows_and_the_sidecar(tmp_path, ssmr_fmu_dir,
     assert not list((tmp_path / "tmp").glob("orchestration-*")), "unzipped FMU folders left behind"
 
 
+def _slow_extract(marker: Path) -> str:
+    """Prelude: fmpy.extract touches `marker`, then takes 1.5 s (a window inside the FMU set-up)."""
+    return ("import time, fmpy\n"
+            "orig = fmpy.extract\n"
+            f"def slow(*a, **k):\n    open({str(marker)!r}, 'w').close()\n    time.sleep(1.5)\n"
+            "    return orig(*a, **k)\n"
+            "fmpy.extract = slow\n")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_fmu_set_up_ends_cleanly_as_interrupted(tmp_path, ssmr_fmu_dir, sig):
     marker = tmp_path / "extracting"
-    prelude = ("import time, fmpy\n"
-               "orig = fmpy.extract\n"
-               f"def slow(*a, **k):\n    open({str(marker)!r}, 'w').close()\n    time.sleep(1.5)\n"
-               "    return orig(*a, **k)\n"
-               "fmpy.extract = slow\n")
+    prelude = _slow_extract(marker)
     proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-regulation-1", *KIN, "--out", "setup.csv"], prelude)
     _wait_for(proc, marker)
     time.sleep(0.3)
@@ -633,11 +638,7 @@ def test_a_signal_during_fmu_set_up_ends_cleanly_as_interrupted(tmp_path, ssmr_f
 def test_a_signal_before_the_main_run_exits_as_interrupted(tmp_path, ssmr_fmu_dir):
     """paper-tracking-2 evaluates its reference at t = 0 (a short run) while it is resolved."""
     marker = tmp_path / "extracting"
-    prelude = ("import time, fmpy\n"
-               "orig = fmpy.extract\n"
-               f"def slow(*a, **k):\n    open({str(marker)!r}, 'w').close()\n    time.sleep(1.5)\n"
-               "    return orig(*a, **k)\n"
-               "fmpy.extract = slow\n")
+    prelude = _slow_extract(marker)
     proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "early.csv"], prelude)
     _wait_for(proc, marker)
     proc.send_signal(signal.SIGTERM)
@@ -668,6 +669,23 @@ def test_sigkill_while_writing_keeps_the_earlier_result_and_the_next_write_clean
     assert again.wait(timeout=120) == 0
     assert sorted(p.name for p in out.parent.iterdir()) == ["x.csv", "x.json"]   # no stray temporary file
     assert out.read_bytes() == earlier["x.csv"]
+
+
+def test_a_signal_while_the_result_is_written_takes_effect_after_the_write(tmp_path, ssmr_fmu_dir):
+    marker = tmp_path / "writing"
+    prelude = ("import time, orchestration.results as r\n"
+               "orig = r._write_frame\n"
+               f"def slow(frame, f):\n    orig(frame, f)\n    open({str(marker)!r}, 'w').close()\n"
+               "    time.sleep(1.5)\n"
+               "r._write_frame = slow\n")
+    proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "w.csv"], prelude)
+    _wait_for(proc, marker)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert_clean(proc.returncode, 130, out + err, ("interrupted (SIGTERM)", "CSV: w.csv"))
+    side = json.loads((tmp_path / "w.json").read_text())
+    assert side["status"] == "ok" and len((tmp_path / "w.csv").read_text().splitlines()) == side["rows"] + 1
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("w.", ".w."))) == ["w.csv", "w.json"]
 
 
 def test_an_internal_error_prints_one_line_and_where_the_traceback_is(tmp_path, ssmr_fmu_dir):
