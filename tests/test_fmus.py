@@ -193,6 +193,10 @@ def test_two_instances_do_not_share_state(ssmr_fmu_dir, model):
     ("KinematicController", "eps1", 0.0, "parameter eps1"),
     ("Drive", "L_a", -1e-3, "parameter L_a"),
     ("Plant", "x_icr0", -0.05, "(-a, b)"),
+    ("Plant", "Y0", float("nan"), "parameter Y0"),        # FMU-only parameters (initial states,
+    ("Plant", "h_max", float("inf"), "parameter h_max"),  # integrator bound) name themselves too
+    ("KinematicPlant", "theta0", float("-inf"), "parameter theta0"),
+    ("MotorController", "step_hint", float("nan"), "parameter step_hint"),
 ])
 def test_invalid_parameter_rejected_at_initialization(ssmr_fmu_dir, model, param, value, needle):
     """An invalid parameter is logged with status error at exitInitializationMode, naming it and

@@ -9,6 +9,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from modelmath.interfaces import Interface, Var
+from modelmath.params import ParameterError
 
 __all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]
 
@@ -193,12 +194,22 @@ class ModelSlave(Fmi2Slave):
         second time and corrupts the importing interpreter (a crash at a later garbage collection).
         """
         try:
+            self._check_real_parameters()
             self.initialize()
         except Exception as exc:
             self._failed = f"{self.instance_name}: initialization rejected: {exc}"
             self.log(self._failed, Fmi2Status.error)
         self._initialized = True
         self._dirty = True
+
+    def _check_real_parameters(self) -> None:
+        """Reject a non-finite Real parameter (NaN, +-inf) by name, the FMU-only ones (initial
+        states, h_max, step_hint) included; the records' own `validate` checks their domains."""
+        for v in self.VARIABLES:
+            if v.causality == "parameter" and v.kind == "Real":
+                value = getattr(self, v.name)
+                if not math.isfinite(value):
+                    raise ParameterError(v.name, value, "a finite number")
 
     def do_step(self, current_time, step_size):
         if self._failed:
