@@ -365,7 +365,9 @@ def check_work(layout: Layout, system: System, max_ticks: int) -> WorkEstimate:
         grid = layout.grid
         parts = [f"{work.ticks:.3g} master ticks (base step {grid.base_step:g} s over "
                  f"{grid.stop_time - grid.start_time:g} s)"]
-        parts += [f"{n:.3g} internal steps of {name} (h_max {system.instance(name).parameters.get('h_max', '')})"
+        starts = {inst.name: model.variables["h_max"].start for inst, model in zip(system.instances, layout.models)
+                  if "h_max" in model.variables}
+        parts += [f"{n:.3g} internal steps of {name} (h_max {system.instance(name).parameters.get('h_max', starts[name])} s)"
                   for name, n in work.internal_steps.items() if n > max_ticks]
         raise ConfigError(f"the run would take {' and '.join(parts)}, above the limit of {max_ticks:.3g}; "
                           f"check the rates, steps and h_max, or lift the limit with --max-ticks "

@@ -236,9 +236,9 @@ def _check_set_names(system: System, sets, variables: Mapping[str, tuple[str, Ma
         if param not in settable:
             guess = nearest(param, settable)
             raise ConfigError(f"--set {inst}.{param}={value}: the FMU of instance {inst!r} "
-                              f"({system.instance(inst).fmu.name}) has no parameter {param!r}"
+                              f"({system.instance(inst).fmu.name}) has no parameter or input {param!r}"
                               + (f" (did you mean {guess!r}?)" if guess else "") + "; "
-                              f"parameters: {', '.join(settable) or 'none'}")
+                              f"parameters and inputs: {', '.join(settable) or 'none'}")
 
 
 def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:

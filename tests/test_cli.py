@@ -156,7 +156,7 @@ def test_run_system_file_rate(system_file, tmp_path):
 @pytest.mark.parametrize("flags,needle", [
     (["--level", "motor"], "--level motor: a system file has no levels"),
     (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
-    (["--set", "kinematic.k9=1"], "has no parameter 'k9'; parameters:"),
+    (["--set", "kinematic.k9=1"], "has no parameter or input 'k9'; parameters and inputs:"),
     (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
     (["--stop-time", "-1"], "--stop-time -1.0: expected a finite time in seconds > 0"),
 ])
