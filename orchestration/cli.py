@@ -1,4 +1,4 @@
-"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, export-ssp.
+"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, sweep, export-ssp.
 
 All argument parsing of the project is here; the library functions behind the commands take typed arguments
 (`runspec.RunOptions` for the shared run options). A run (`run`, `paper`, `analyze`, `export-ssp`, `bench`,
@@ -223,6 +223,31 @@ def cmd_bench(args) -> int:
                      fmu_dir=args.fmu_dir)
 
 
+def cmd_sweep(args) -> int:
+    from .sweep.engine import run_sweep
+    from .sweep.study import load_study
+    study = load_study(args.study)
+    out = Path(args.out) if args.out else RESULTS / "sweeps" / study.name
+    if not args.quiet:
+        print(f"sweep {study.name}: {study.n_runs} runs -> {out}", file=sys.stderr)
+    summary = run_sweep(study, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                        keep_runs=args.keep_runs, progress=not args.quiet and sys.stderr.isatty(),
+                        plot=not args.no_plot, quiet=args.quiet, fmu_dir=args.fmu_dir, build=not args.no_build)
+    counts = ", ".join(f"{n} {status}" for status, n in sorted(summary.statuses.items()))
+    print(f"{summary.n_run} runs now, {summary.n_skipped} kept from runs.csv ({counts})")
+    if summary.n_run and summary.wall_seconds > 0:
+        print(f"{summary.n_run} runs in {summary.wall_seconds:.1f} s on {summary.n_workers} workers; the runs took "
+              f"{summary.run_seconds:.1f} s back to back: speed-up {summary.run_seconds / summary.wall_seconds:.2f} "
+              f"against one worker running them in turn")
+    print(f"runs: {summary.csv}\nsidecar: {summary.sidecar}")
+    if summary.figures:
+        print("figures: " + ", ".join(str(f) for f in summary.figures))
+    if summary.interrupted:
+        print("interrupted: the finished rows are kept; --resume runs the rest", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if all(s == "ok" for s in summary.statuses) else EXIT_FAILED
+
+
 def _run_parent() -> argparse.ArgumentParser:
     """The run options shared by run, paper, analyze and export-ssp (`RunOptions`).
 
@@ -322,6 +347,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", default="kinematic,dynamic,motor")
     p.add_argument("--libcosim", action="store_true", help="also run the motor level in libcosim, side by side")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("sweep", parents=[_output_parent()],
+                       help="run a study (parameter, rate, coupling grid) on Dask workers and write runs.csv")
+    p.add_argument("study", metavar="STUDY.toml", help="study file, or a shipped study name")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="process workers of the local cluster (default: the cores), one thread each")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use the existing Dask cluster at tcp://host:port instead of a local one")
+    p.add_argument("--out", type=Path, help="output folder (default results/sweeps/<study name>)")
+    p.add_argument("--resume", action="store_true", help="run only the runs missing from DIR/runs.csv")
+    p.add_argument("--keep-runs", action="store_true", help="write each run's CSV and sidecar to DIR/runs/")
+    p.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("export-ssp", parents=[_run_parent()],
                        help="write a scenario (or system file) as an SSP 1.0 package for other tools")
