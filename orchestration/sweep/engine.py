@@ -15,6 +15,8 @@ worker on another machine needs the installed package but neither the client's f
 Isolation. A run that fails (discard, error, fatal, NaN) or raises is a row with its status; a worker process
 that dies loses only its run, which the scheduler retries on another worker (``allowed-failures``: 1 on the
 local cluster, the cluster's own setting on an existing one), and then it is a row with status ``crashed``.
+The local scheduler gives each worker one run at a time (``worker-saturation`` 1.0), so a dying worker takes
+no queued run with it (an existing cluster should be started with the same two settings, see docs/sweep.md).
 Ctrl-C cancels what is queued and keeps the finished rows. ``resume`` skips the runs already in ``runs.csv``,
 identified by `run_hash` of the resolved run.
 
@@ -433,8 +435,9 @@ def _start_cluster(workers: int | None, scheduler: str | None, quiet: bool):
     n = workers if workers is not None else max(1, len(os.sched_getaffinity(0)))
     logging.getLogger("distributed").setLevel(logging.CRITICAL if quiet else logging.WARNING)
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.worker.daemon": False}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.CRITICAL if quiet else logging.ERROR)
         client = Client(cluster)
     return client, cluster, n
