@@ -4,6 +4,8 @@
   of the stepping loop spent outside FMU calls (the master's overhead).
 - `fmu_step_costs`: microseconds per communication step of each FMU alone (set its connected
   inputs, doStep, read its outputs), with inputs taken from a recorded motor-level run.
+- `sweep_speedup`: the wall time of one 16-run sweep study on 1 and on 2 local Dask workers
+  (`ssmr-cosim bench --sweep`).
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["run_bench", "fmu_step_costs"]
+__all__ = ["run_bench", "fmu_step_costs", "sweep_speedup"]
 
 
 def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_dir=None) -> dict[str, float]:
@@ -105,3 +107,38 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
                            "--stop-time", repr(stop_time), "--repeat", "2"]).returncode:
             code = EXIT_FAILED
     return code
+
+
+def sweep_speedup(scenario: str = "paper-tracking-2", stop_time: float = 2.0, level: str = "motor",
+                  n_runs: int = 16, workers: Sequence[int] = (1, 2), fmu_dir: Path | None = None,
+                  out_dir: Path | None = None) -> dict[int, float]:
+    """Print and return the wall time of one sweep study on each number of local workers, and the speed-up.
+
+    The study varies ``kinematic.k1`` over `n_runs` values in [0.5, 1.5] (`orchestration.sweep`); the wall time
+    is from the first submission to the last row (the cluster's start-up is not counted).
+
+    Returns
+    -------
+    dict of int to float
+        Workers -> wall seconds.
+    """
+    import tempfile
+    from .sweep.engine import run_sweep
+    from .sweep.study import parse_study
+    study = parse_study({"name": f"bench-{n_runs}", "scenario": scenario, "level": level, "stop_time": stop_time,
+                         "axes": {"kinematic.k1": {"start": 0.5, "stop": 1.5, "num": n_runs}},
+                         "metrics": {"names": ["late_error"]}})
+    walls: dict[int, float] = {}
+    with tempfile.TemporaryDirectory(prefix="ssmr-bench-sweep-") as tmp:
+        root = Path(out_dir) if out_dir is not None else Path(tmp)
+        for n in workers:
+            summary = run_sweep(study, root / f"workers-{n}", workers=n, progress=False, plot=False, quiet=True,
+                                fmu_dir=fmu_dir)
+            walls[n] = summary.wall_seconds
+            print(f"sweep of {n_runs} runs ({scenario}, {level}, {stop_time:g} s each) on {n} worker(s): "
+                  f"{summary.wall_seconds:.2f} s ({summary.statuses})", flush=True)
+    base = walls[min(walls)]
+    for n, wall in walls.items():
+        if n != min(walls):
+            print(f"speed-up on {n} workers against {min(walls)}: {base / wall:.2f}x")
+    return walls

@@ -219,6 +219,10 @@ def cmd_analyze(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
+    if args.sweep:
+        from .bench import sweep_speedup
+        sweep_speedup(args.scenario, args.stop_time, args.levels.split(",")[-1], fmu_dir=args.fmu_dir)
+        return EXIT_OK
     return run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=args.libcosim,
                      fmu_dir=args.fmu_dir)
 
@@ -346,6 +350,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=2.0)
     p.add_argument("--levels", default="kinematic,dynamic,motor")
     p.add_argument("--libcosim", action="store_true", help="also run the motor level in libcosim, side by side")
+    p.add_argument("--sweep", action="store_true",
+                   help="instead: a 16-run sweep study on 1 and 2 local Dask workers, and the speed-up "
+                        "(at the last of --levels)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("sweep", parents=[_output_parent()],

@@ -258,3 +258,33 @@ def test_minimal_study_on_an_external_cluster(tmp_path, ssmr_fmu_dir, external_c
         {k: v for k, v in r.items() if k not in skip} for r in rows]
     assert main(["sweep", str(study), "--scheduler", external_cluster, "--workers", "2", "--out",
                  str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir):
+    """SIGINT to the whole process group (as Ctrl-C in a terminal) after two rows: exit 130, the finished rows
+    are in runs.csv, no worker process is left; --resume then runs exactly the rest."""
+    import signal
+    study = _write(tmp_path, MINIMAL.replace("stop_time = 2.0", "stop_time = 20.0").replace(
+        '"rate.kinematic" = [500, 1000]', '"kinematic.k1" = [0.5, 0.6, 0.7, 0.8]'))
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PROJECT), str(PROJECT / "components"),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "sweep",
+                             str(study), "--workers", "2", "--out", str(out), "--no-plot"], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(read_runs(out / "runs.csv") if (out / "runs.csv").exists() else []) < 2:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr and "Traceback" not in stderr
+    done = read_runs(out / "runs.csv")
+    assert 2 <= len(done) < 8 and all(r["status"] == "ok" for r in done)
+    time.sleep(1.0)
+    ps = subprocess.run(["ps", "-o", "pid=,stat=,args=", "-g", str(proc.pid)], capture_output=True, text=True)
+    left = [line for line in ps.stdout.splitlines() if "Z" not in line.split()[1]]   # exited, not yet reaped
+    assert left == []       # no process of the group is left running (the workers are gone too)
+    summary = run_sweep(load_study(study), out, workers=2, resume=True, progress=False, plot=False, quiet=True,
+                        fmu_dir=ssmr_fmu_dir)
+    assert summary.n_skipped == len(done) and summary.n_run == 8 - len(done) and summary.statuses == {"ok": 8}

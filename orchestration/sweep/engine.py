@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -437,10 +438,22 @@ def _start_cluster(workers: int | None, scheduler: str | None, quiet: bool):
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                           "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.worker.daemon": False}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.CRITICAL if quiet else logging.ERROR)
+        # the worker processes start with SIGINT ignored (the disposition survives their spawn): Ctrl-C in the
+        # terminal reaches the whole process group, and the client alone stops the sweep and closes them
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        try:
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   silence_logs=logging.CRITICAL if quiet else logging.ERROR)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         client = Client(cluster)
     return client, cluster, n
+
+
+def _main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
 
 
 def _check_workers(client: Any, scheduler: str | None) -> dict[str, Any]:
