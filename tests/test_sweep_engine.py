@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from conftest import build_fmu_fresh
+from test_sweep_study import MINIMAL
 from orchestration.cli import main
 from orchestration.errors import EXIT_FAILED, EXIT_OK, ConfigError
 from orchestration.sweep.engine import read_runs, run_sweep
@@ -23,14 +24,6 @@ from orchestration.sweep.study import load_study
 
 pytestmark = pytest.mark.fmu
 
-MINIMAL = """\
-scenario = "paper-regulation-1"
-level = "kinematic"
-stop_time = 2.0
-[axes]
-"kinematic.phi" = [0.0, 1.0]
-"rate.kinematic" = [500, 1000]
-"""
 PROJECT = Path(__file__).resolve().parents[1]
 
 

@@ -99,7 +99,8 @@ def _signals(ax: Any, traces, signal: str, axes: list[str], where: dict[str, Any
     ax.legend(fontsize=6, loc="best")
 
 
-def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, ...]) -> None:
+def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, ...],
+            bound: float | None = None) -> None:
     scale, unit = _SCALE.get(metric, (1.0, ""))
     first = axes[0]
     groups: dict[str, list[dict[str, str]]] = {}
@@ -111,10 +112,12 @@ def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, .
         x = [p[0] for p in pts]
         y = [p[1] * scale if isinstance(p[1], float) else math.nan for p in pts]
         ax.plot(x, y, "o-", ms=3, lw=1.0, label=_label(axes[1], key) if len(axes) > 1 else None)
+    if bound is not None:
+        ax.axhline(bound * scale, color="k", ls="--", lw=0.8, label="bound")
     ax.set_xlabel(first)
     ax.set_ylabel(f"{metric} [{unit}]" if unit else metric)
     ax.grid(True, alpha=0.3)
-    if len(axes) > 1:
+    if len(axes) > 1 or bound is not None:
         ax.legend(fontsize=6, loc="best")
 
 
@@ -123,11 +126,22 @@ def _defaults(study: Study, rows: list[dict[str, str]]) -> list[FigureSpec]:
     specs = [FigureSpec("paths", (names[0],), {})]
     numeric = [n for n in names if all(isinstance(_number(r[n]), float) for r in rows)]
     if numeric:
-        others = [n for n in numeric if n != numeric[0]][:1]
+        zipped = next(tuple(ax.name for ax in f) for f in study.factors if numeric[0] in (ax.name for ax in f))
+        others = [n for n in numeric if n not in zipped][:1]      # from another factor than the first
         for metric in _DEFAULT_METRICS:
             if any(r.get(metric) for r in rows):
                 specs.append(FigureSpec("metric", (numeric[0], *others), {}, metric=metric))
     return specs
+
+
+def _bounds(out_dir: Path) -> dict[str, float]:
+    """The bounds of the study's first run (runs.json), if it has any: drawn on the late-error figures."""
+    import json
+    try:
+        runs = json.loads((out_dir / "runs.json").read_text())["runs"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    return dict(runs[0].get("bounds") or {}) if runs else {}
 
 
 def _slug(text: str) -> str:
@@ -154,6 +168,7 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
         return []
     specs = list(study.figures) or _defaults(study, rows)
     axes_names = [ax.name for ax in study.axes]
+    bounds = _bounds(out_dir)
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
     written = []
@@ -169,7 +184,8 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
             _signals(ax, _traces(out_dir, selected), spec.signal, axes_names, spec.where)
             title, stem = f"{spec.signal} against time", f"{spec.signal}"
         else:
-            _metric(ax, selected, spec.metric, spec.axes)
+            key = spec.metric[len("late_"):] if spec.metric.startswith("late_") else None
+            _metric(ax, selected, spec.metric, spec.axes, bounds.get(key) if key else None)
             title, stem = f"{spec.metric} against {' and '.join(spec.axes)}", f"{spec.metric}-{_slug(spec.axes[0])}"
         ax.set_title(f"{study.name}: {title}" + (f"\n({where})" if where else ""), fontsize=9)
         path = fig_dir / f"{n:02d}-{stem}{'-' + _slug(where) if where else ''}.png"
