@@ -232,6 +232,10 @@ def _worker_address() -> str:
         return "local"
 
 
+def _keep_quiet(instance: str, status: str, text: str) -> None:
+    """FMU messages stay in the result (`CosimResult.messages`, the kept sidecars), not on the worker's stderr."""
+
+
 def run_task(task: SweepTask) -> RunOutcome:
     """Run one sweep task (on a worker): `run_system`, then the metrics; never raises for a failing run.
 
@@ -242,7 +246,7 @@ def run_task(task: SweepTask) -> RunOutcome:
     address = _worker_address()
     started = time.perf_counter()
     try:
-        result = run_system(_local_system(task))
+        result = run_system(_local_system(task), on_message=_keep_quiet)
     except Exception as exc:
         return RunOutcome(task.index, task.run_id, "exception", f"{type(exc).__name__}: {exc}",
                           {}, time.perf_counter() - started, address)
