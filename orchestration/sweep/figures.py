@@ -82,7 +82,8 @@ def _paths(ax: Any, traces, axes: list[str]) -> None:
     ax.legend(fontsize=6, loc="best", ncol=2 if len(traces) > 8 else 1)
 
 
-def _signals(ax: Any, traces, signal: str, axes: list[str], where: dict[str, Any]) -> None:
+def _signals(axs: Any, traces, signal: str, axes: list[str], where: dict[str, Any]) -> None:
+    """One panel per wheel (left, right): the signal of each selected run against time."""
     groups = TORQUE if signal == "torque" else VOLTAGE
     unit = "N m" if signal == "torque" else "V"
     varying = [a for a in axes if a not in where]
@@ -91,12 +92,14 @@ def _signals(ax: Any, traces, signal: str, axes: list[str], where: dict[str, Any
         if group is None:
             continue
         tag = ", ".join(_label(a, row[a]) for a in varying)
-        for col in group:
-            ax.plot(tr["time"], tr[col], lw=0.6, label=f"{col} {tag}".strip())
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(f"{signal} [{unit}]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=6, loc="best")
+        for ax, col in zip(axs, group):
+            ax.plot(tr["time"], tr[col], lw=0.5, label=tag or None)
+    for ax, wheel in zip(axs, ("left", "right")):
+        ax.set_ylabel(f"{signal} {wheel} [{unit}]")
+        ax.grid(True, alpha=0.3)
+        if varying:
+            ax.legend(fontsize=6, loc="best")
+    axs[-1].set_xlabel("t [s]")
 
 
 def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, ...],
@@ -145,7 +148,8 @@ def _bounds(out_dir: Path) -> dict[str, float]:
 
 
 def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text).strip("_")
+    out = "".join(c if c.isalnum() or c in "-." else "_" for c in text.replace("kinematic.", ""))
+    return "_".join(part for part in out.split("_") if part)
 
 
 def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
@@ -175,13 +179,17 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
     for n, spec in enumerate(specs):
         selected = [r for r in rows if _matches(r, spec.where)]
         where = ", ".join(f"{k} = {v}" for k, v in spec.where.items())
-        fig, ax = plt.subplots(figsize=(7.0, 5.0))
+        if spec.kind == "signals":
+            fig, axs = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True)
+            ax = axs[0]
+        else:
+            fig, ax = plt.subplots(figsize=(7.0, 5.0))
         if spec.kind == "paths":
             varying = [spec.axes[0]] + [a for a in axes_names if a != spec.axes[0] and a not in spec.where]
             _paths(ax, _traces(out_dir, selected), varying)
             title, stem = f"paths against {spec.axes[0]}", f"paths-{_slug(spec.axes[0])}"
         elif spec.kind == "signals":
-            _signals(ax, _traces(out_dir, selected), spec.signal, axes_names, spec.where)
+            _signals(axs, _traces(out_dir, selected), spec.signal, axes_names, spec.where)
             title, stem = f"{spec.signal} against time", f"{spec.signal}"
         else:
             key = spec.metric[len("late_"):] if spec.metric.startswith("late_") else None
