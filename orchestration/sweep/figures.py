@@ -107,6 +107,7 @@ def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, .
     scale, unit = _SCALE.get(metric, (1.0, ""))
     first = axes[0]
     groups: dict[str, list[dict[str, str]]] = {}
+    every: list[float] = []
     for row in rows:
         groups.setdefault(row[axes[1]] if len(axes) > 1 else "", []).append(row)
     for key, members in groups.items():
@@ -115,6 +116,10 @@ def _metric(ax: Any, rows: list[dict[str, str]], metric: str, axes: tuple[str, .
         x = [p[0] for p in pts]
         y = [p[1] * scale if isinstance(p[1], float) else math.nan for p in pts]
         ax.plot(x, y, "o-", ms=3, lw=1.0, label=_label(axes[1], key) if len(axes) > 1 else None)
+        every.extend(v for v in y if math.isfinite(v))
+    positive = [v for v in every if v > 0]
+    if positive and len(positive) == len(every) and max(positive) > 100 * min(positive):
+        ax.set_yscale("log")        # values over orders of magnitude (a run that misses the goal)
     if bound is not None:
         ax.axhline(bound * scale, color="k", ls="--", lw=0.8, label="bound")
     ax.set_xlabel(first)
