@@ -11,7 +11,9 @@ import pandas as pd
 
 __all__ = ["PAPER_SCENARIOS", "BoundCheck", "measure", "table_markdown"]
 
-PAPER_SCENARIOS = ("paper-regulation-1", "paper-regulation-2", "paper-tracking-1", "paper-tracking-2")
+PAPER_SCENARIOS = ("paper-regulation-1", "paper-regulation-2", "paper-tracking-1", "paper-tracking-2",
+                   "paper-regulation-1-tuned")
+"""The scenarios of `ssmr-cosim paper`: the four of section 4 and regulation-1 tuned by a sweep (docs/sweep.md)."""
 _SIGNALS = (("X_err", "kinematic.X_err", 1e3, "mm"), ("Y_err", "kinematic.Y_err", 1e3, "mm"),
             ("theta_err", "kinematic.theta_err", 1.0, "rad"))
 
