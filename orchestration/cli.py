@@ -308,7 +308,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("paper", parents=[_run_parent(), _output_parent()],
-                       help="run the four paper scenarios and write results/paper/")
+                       help="run the paper scenarios (section 4, and regulation-1 tuned) and write results/paper/")
     p.add_argument("--out-dir", default="results/paper", help="output folder (default results/paper)")
     p.set_defaults(level="motor", func=cmd_paper)
 
