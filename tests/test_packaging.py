@@ -28,7 +28,9 @@ MODELS = fmus.MODELS
 WHEEL_MUST_HOLD = (
     ["ssmr_components/build.py", "ssmr_components/fmukit/__init__.py", "ssmr_components/fmukit/slave.py",
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
-     "orchestration/scenarios/paper_analysis.md"]
+     "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
+     "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
+     "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
