@@ -61,6 +61,7 @@ from .layout import Layout, compile_layout
 from .lifecycle import Instances
 from .recording import Recording
 from .system import System
+from .ticks import MAX_PERIOD
 
 __all__ = ["CosimResult", "run_system", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
            "estimate_work", "check_work"]
@@ -71,8 +72,6 @@ _CHUNK = 256
 """Ticks between checks for Ctrl-C, progress updates and record bookkeeping."""
 _PROGRESS_PERIOD = 0.05
 """Minimum wall time between progress bar updates [s]."""
-_MAX_PERIOD = 1 << 16
-"""Largest schedule period (lcm of the instances' ticks per step) that is tabulated."""
 
 
 @dataclass(frozen=True)
@@ -191,7 +190,7 @@ class _Runner:
                 cache[due] = calls.compile_tick(schedule.tick(due))
             return cache[due]
 
-        plans = [plan_for(k) for k in range(period)] if period <= _MAX_PERIOD else None
+        plans = [plan_for(k) for k in range(period)] if period <= MAX_PERIOD else None
         final_a = calls.compile_ops(schedule.final)
         initial = calls.compile_ops(schedule.initial)  # Jacobi: initial values resolved through the feedthrough graph
         log = self.log

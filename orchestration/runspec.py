@@ -38,6 +38,7 @@ from .fmus import check_same_stamp
 from .master import DEFAULT_MAX_TICKS
 from .scenarios import LEVELS, Scenario, build_system, list_scenarios, load_scenario
 from .system import SCHEMES, System, load_system
+from .ticks import check_time
 from .validation import nearest
 
 __all__ = ["RunOptions", "ResolvedRun", "is_system_file", "resolve_run", "SYSTEM_LEVEL"]
@@ -47,11 +48,7 @@ SYSTEM_LEVEL = "system"
 
 
 def _positive_time(value: float | None, flag: str) -> float | None:
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{flag} {value!r}: expected a finite time in seconds > 0, e.g. {flag} 2")
-    return float(value)
+    return None if value is None else check_time(value, flag, positive=True, example=f"{flag} 2")
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from fractions import Fraction
 from os import PathLike
 from pathlib import Path
 from types import MappingProxyType
@@ -39,6 +40,8 @@ from numpy.typing import NDArray
 
 from .errors import ConfigError
 from .schedule import SCHEMES
+from .ticks import RELATIVE_TOLERANCE, base_tick, tick_count
+from .ticks import check_time as _check_time
 from .validation import unknown_key_message
 
 __all__ = [
@@ -53,9 +56,6 @@ __all__ = [
     "tick_count",
     "tick_time",
 ]
-
-RELATIVE_TOLERANCE = 1e-9
-"""Relative tolerance of the "integer multiple of the base step" checks."""
 
 ParameterValue = float | int | bool | str
 
@@ -88,37 +88,6 @@ def split_port(port: str, what: str = "port") -> tuple[str, str]:
     return instance, variable
 
 
-def tick_count(value: float, base_step: float, what: str) -> int:
-    """Return ``value / base_step`` as an integer, checking that it is one.
-
-    Parameters
-    ----------
-    value : float
-        A duration [s] that must be a whole multiple of `base_step`.
-    base_step : float
-        The base step [s].
-    what : str
-        Name of the duration for the error message.
-
-    Returns
-    -------
-    int
-        The number of base steps in `value` (>= 1).
-
-    Raises
-    ------
-    ConfigError
-        If `value` is not an integer multiple of `base_step` within a relative 1e-9.
-    """
-    n = round(value / base_step)
-    if n < 1 or abs(value - n * base_step) > RELATIVE_TOLERANCE * abs(value):
-        raise ConfigError(
-            f"{what} {value!r} is incommensurate with the base step {base_step!r}: "
-            f"it must be an integer multiple of it (ratio {value / base_step!r})"
-        )
-    return n
-
-
 def tick_time(start_time: float, base_step: float, k: int | NDArray[np.int64]) -> float | NDArray[np.float64]:
     """Return the simulated time of tick `k`: ``start_time + k * base_step`` (never accumulated).
 
@@ -137,14 +106,6 @@ def tick_time(start_time: float, base_step: float, k: int | NDArray[np.int64]) -
         The time(s) [s].
     """
     return start_time + k * base_step
-
-
-def _check_time(value: Any, what: str, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{what} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ConfigError(f"{what} must be > 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -273,7 +234,8 @@ class System:
     output_interval : float or None
         Time between recorded rows [s]; None records every base step.
     base_step : float or None
-        Tick length [s]; None uses the smallest instance step.
+        Tick length [s]; None uses the greatest common divisor of the instance steps (`orchestration.ticks`:
+        80 Hz beside 1 kHz ticks at 0.5 ms).
     scheme : {"gauss_seidel", "jacobi"}
         Coupling scheme.
     outputs : tuple of str or None
@@ -282,8 +244,9 @@ class System:
     Raises
     ------
     ConfigError
-        On duplicate or unknown instance names, non-positive steps, steps or intervals that are not integer
-        multiples of the base step, or an unknown scheme.
+        On duplicate or unknown instance names, non-positive steps, steps without a common tick of 1 ns or
+        more, steps or intervals that are not integer multiples of an explicit base step, a span or output
+        interval that is not one of the base tick, or an unknown scheme.
     """
 
     instances: tuple[Instance, ...]
@@ -341,10 +304,13 @@ class System:
 
     @property
     def resolved_base_step(self) -> float:
-        """The base step [s]: `base_step`, or the smallest instance step if it is None."""
-        if self.base_step is not None:
-            return self.base_step
-        return min(inst.step for inst in self.instances)
+        """The base tick [s]: `base_step`, or else the greatest common divisor of the instance steps
+        (`orchestration.ticks.base_tick`; the smallest step when the others are whole multiples of it)."""
+        return self._ticks().h
+
+    def _ticks(self):
+        return base_tick([inst.step for inst in self.instances], self.base_step,
+                         [inst.name for inst in self.instances])
 
     def instance(self, name: str) -> Instance:
         """Return the instance called `name`.
@@ -368,23 +334,36 @@ class System:
             If an instance step, the simulated span or the output interval is not an integer multiple of the
             base step.
         """
-        base = self.resolved_base_step
-        ticks = tuple(
-            tick_count(inst.step, base, f"step of instance {inst.name!r}") for inst in self.instances
-        )
+        ticks = self._ticks()
+        base = ticks.h
         span = self.stop_time - self.start_time
         n_ticks = tick_count(span, base, f"stop_time - start_time ({self.stop_time!r} - {self.start_time!r}) =")
         interval = base if self.output_interval is None else self.output_interval
-        output_every = tick_count(interval, base, "output_interval")
+        output_every = round(interval / base)
+        if output_every < 1 or abs(interval - output_every * base) > RELATIVE_TOLERANCE * interval:
+            raise ConfigError(f"output_interval {interval!r} is incommensurate with the base step {base!r} "
+                              f"({ticks.exact} s{'' if self.base_step is not None else ', the greatest common divisor of the steps'}): "
+                              f"it must be a whole multiple of it, e.g. {_valid_intervals(interval, ticks.exact)}")
         return TimeGrid(
             start_time=self.start_time,
             base_step=base,
             n_ticks=n_ticks,
             output_every=output_every,
             output_interval=interval,
-            instance_ticks=ticks,
+            instance_ticks=ticks.counts,
             stop_time=self.stop_time,
         )
+
+
+def _valid_intervals(interval: float, tick: Fraction) -> str:
+    """Whole multiples of `tick` (a Fraction [s]) near `interval`: the next longer one and the shortest that
+    is a whole number of milliseconds, as text that is accepted as typed."""
+    n = max(1, math.ceil(interval / tick))
+    texts = [f"{float(n * tick)!r} ({n} ticks)"]
+    whole_ms = Fraction(tick.numerator, math.gcd(tick.denominator, 1000))  # lcm(p/q, 1/1000)
+    if whole_ms != n * tick:
+        texts.append(f"{float(whole_ms)!r} ({int(whole_ms / tick)} ticks)")
+    return " or ".join(texts)
 
 
 _TOP_KEYS = ("start_time", "stop_time", "output_interval", "base_step", "scheme", "outputs", "instances", "connections")

@@ -43,7 +43,7 @@ def test_run_writes_csv_sidecar_and_figures(ssmr_fmu_dir, tmp_path, capsys):
     (["run", "paper-regulation-1", "--set", "kinematic.k1"], "expected instance.parameter=value"),
     (["run", "paper-regulation-1", "--rate", "plant=abc"], "expected instance=HZ"),
     (["run", "paper-regulation-1", "--rate", "ghost=100"], "no instance 'ghost'"),
-    (["run", "paper-regulation-1", "--rate", "plant=700", "--stop-time", "1"], "plant"),
+    (["run", "paper-regulation-1", "--rate", "plant=3141.5926535", "--stop-time", "1"], "no common tick"),
 ])
 def test_bad_input_is_a_clear_error(ssmr_fmu_dir, tmp_path, capsys, argv, needle):
     code = _run([*argv, "--out", str(tmp_path / "x.csv"), "--quiet", "--no-plot"], ssmr_fmu_dir)
@@ -158,7 +158,7 @@ def test_run_system_file_rate(system_file, tmp_path):
     (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
     (["--set", "kinematic.k9=1"], "has no parameter or input 'k9'; parameters and inputs:"),
     (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
-    (["--stop-time", "-1"], "--stop-time -1.0: expected a finite time in seconds > 0"),
+    (["--stop-time", "-1"], "--stop-time must be > 0, got -1.0, e.g. --stop-time 2"),
 ])
 def test_run_system_file_refuses_by_name(system_file, tmp_path, capsys, flags, needle):
     code, out = _run_system(system_file, tmp_path, *flags)

@@ -122,8 +122,8 @@ def test_system_file_info(system_file):
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    ({"stop_time": -1.0}, r"--stop-time -1\.0: expected a finite time in seconds > 0"),
-    ({"output_interval": 0.0}, r"--output-interval 0\.0: expected a finite time"),
+    ({"stop_time": -1.0}, r"--stop-time must be > 0, got -1\.0, e\.g\. --stop-time 2"),
+    ({"output_interval": 0.0}, r"--output-interval must be > 0, got 0\.0"),
     ({"rates": {"plant": 0.0}}, r"--rate plant=0\.0: expected a rate in Hz > 0"),
     ({"level": "quantum"}, r"--level 'quantum': unknown level; valid levels: kinematic, dynamic, motor"),
     ({"scheme": "euler"}, r"scheme 'euler': valid schemes: gauss_seidel, jacobi"),

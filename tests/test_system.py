@@ -139,10 +139,38 @@ def test_bad_instance_names(name):
         Instance(name, Path("a.fmu"), 0.1)
 
 
-def test_incommensurate_step_names_instance_step_and_base_step():
+def test_commensurate_steps_tick_at_their_greatest_common_divisor():
+    instances = (Instance("fast", Path("a.fmu"), 0.001), Instance("slow", Path("b.fmu"), 0.0025))
+    grid = System(instances=instances, stop_time=1.0, output_interval=0.01).time_grid()
+    assert grid.base_step == 0.0005 and grid.instance_ticks == (2, 5)
+    assert grid.n_ticks == 2000 and grid.output_every == 20
+
+
+def test_steps_without_a_common_nanosecond_tick_are_refused_naming_them():
+    instances = (Instance("fast", Path("a.fmu"), 0.001), Instance("odd", Path("b.fmu"), np.pi / 1000))
+    with pytest.raises(ConfigError, match=r"step of instance 'fast' 0\.001, step of instance 'odd' 0\.00314.* "
+                                          r"no common tick of at least 1e-09 s.*rates in whole Hz"):
+        System(instances=instances, stop_time=1.0)
+
+
+def test_output_interval_off_the_tick_names_valid_intervals():
+    """300 Hz beside 700 Hz tick at 1/2100 s: 10 ms is 21 ticks; 1 ms is not a whole number of ticks."""
+    instances = (Instance("a", Path("a.fmu"), 1 / 300), Instance("b", Path("b.fmu"), 1 / 700))
+    assert System(instances=instances, stop_time=1.0, output_interval=0.01).time_grid().output_every == 21
+    with pytest.raises(ConfigError, match=r"output_interval 0\.001 is incommensurate with the base step "
+                                          r"0\.000476.* \(1/2100 s, the greatest common divisor of the steps\).* "
+                                          r"e\.g\. 0\.0014285714285714286 \(3 ticks\) or 0\.01 \(21 ticks\)"):
+        System(instances=instances, stop_time=1.0, output_interval=0.001)
+    # the intervals the message names are accepted as typed
+    for interval in (0.0014285714285714286, 0.01):
+        System(instances=instances, stop_time=1.0, output_interval=interval).time_grid()
+
+
+def test_explicit_base_step_must_divide_every_step():
     instances = (Instance("fast", Path("a.fmu"), 0.001), Instance("slow", Path("b.fmu"), 0.0025))
     with pytest.raises(ConfigError, match=r"step of instance 'slow' 0\.0025 is incommensurate with the base step 0\.001"):
-        System(instances=instances, stop_time=1.0)
+        System(instances=instances, stop_time=1.0, base_step=0.001)
+    assert System(instances=instances, stop_time=1.0, base_step=0.00025).time_grid().instance_ticks == (4, 10)
 
 
 def test_explicit_base_step_larger_than_a_step_is_rejected():

@@ -56,6 +56,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from ..schedule import Read, Schedule, Set, Step, build_schedule
+from ..ticks import MAX_PERIOD, base_tick
 from . import systems as S
 from .operating import OperatingPoint, linear_closed_loop, linear_components, linearize
 
@@ -115,17 +116,6 @@ def with_rates(system, rates: Mapping[str, float]):
                    output_interval=None)
 
 
-def _ticks(steps: Sequence[float]) -> tuple[float, list[int]]:
-    base = min(steps)
-    ticks = []
-    for h in steps:
-        n = h / base
-        if abs(n - round(n)) > 1e-6 * n:
-            raise ValueError(f"step {h:g} s is not a whole multiple of the base step {base:g} s")
-        ticks.append(int(round(n)))
-    return base, ticks
-
-
 @dataclass
 class _Part:
     name: str
@@ -162,7 +152,8 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
     """
     rates = dict(rates or {})
     steps = [1.0 / rates.get(m.name, 1.0 / m.step) for m in op.models]
-    base, ticks = _ticks(steps)
+    grid = base_tick(steps, names=[m.name for m in op.models], max_period=MAX_PERIOD)  # the master's rule
+    base, ticks = grid.h, grid.counts
     lin = dict(components) if components is not None else linear_components(op, method)
     parts: list[_Part] = []
     for m, nt in zip(op.models, ticks):
