@@ -199,7 +199,7 @@ def _gcd_ticks(steps: list[float], labels: list[str]) -> Ticks:
         ticks = Ticks(float(gcd), gcd, tuple(int(f / gcd) for f in fracs))
     if gcd < MIN_TICK:
         read = ", ".join(str(f) for f in fracs)
-        read = f" of {read} s" if len(read) < 80 else ""
+        read = f" of {read} s" if len(read) < 60 else ""
         raise ConfigError(
             f"the steps ({_listing(labels, steps)}) have no common tick of at least {float(MIN_TICK):g} s (the "
             f"greatest common divisor{read} is {float(gcd):.3g} s); give steps that are whole multiples of a "

@@ -114,6 +114,28 @@ def test_slow_instance_holds_its_inputs_and_outputs_between_its_steps(tfmu):
     assert result.steps == {"ramp": n, "slow": n // m, "acc": n}
 
 
+def test_80_hz_beside_1_khz_steps_every_25_ticks_of_half_a_millisecond(tfmu):
+    """Steps 12.5 ms and 1 ms tick at their greatest common divisor, 0.5 ms: 25 and 2 ticks per step."""
+    result = run([inst("ctrl", tfmu["counter"], 1 / 80), inst("plant", tfmu["integrator"], 1 / 1000, x0=0.0, u=1.0)],
+                 [conn("plant.x", "ctrl.u")], stop_time=0.1, outputs=("ctrl.count", "ctrl.last_time",
+                                                                      "ctrl.last_step", "ctrl.u_seen", "plant.x"))
+    assert result.success, result.message
+    assert result.base_step == 0.0005 and result.steps == {"ctrl": 8, "plant": 100}
+    frame = result.frame
+    k = np.arange(201)
+    np.testing.assert_array_equal(frame["time"], tick_time(0.0, 0.0005, k))
+    count = frame["ctrl.count"].to_numpy()
+    changes = k[1:][np.diff(count) != 0]
+    np.testing.assert_array_equal(changes, 25 * np.arange(1, 9))        # its outputs change every 25 ticks
+    np.testing.assert_array_equal(count, np.minimum(k // 25, 8))
+    started = np.unique(frame["ctrl.last_time"].to_numpy()[25:])
+    np.testing.assert_array_equal(started, tick_time(0.0, 0.0005, 25 * np.arange(8)))
+    assert set(frame["ctrl.last_step"].iloc[25:]) == {0.0125}
+    # it samples the 1 kHz ramp x = t, held between the plant's steps: at 12.5 ms it sees x(12 ms)
+    np.testing.assert_allclose(np.unique(frame["ctrl.u_seen"].iloc[25:]), 0.001 * np.floor(12.5 * np.arange(8)),
+                               atol=1e-12)
+
+
 def test_last_step_of_a_slow_instance_ends_at_stop_time(tfmu):
     h = 0.001
     result = run([inst("fast", tfmu["counter"], h), inst("slow", tfmu["counter"], 10 * h)], stop_time=25 * h)

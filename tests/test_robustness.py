@@ -226,7 +226,8 @@ OVERRIDE_CASES = [
     (["--rate", "plant=-10"], ("--rate", "HZ > 0")),
     (["--rate", "plant=nan"], ("--rate",)),
     (["--rate", "nosuch=100"], ("no instance 'nosuch'",)),
-    (["--rate", "plant=1e12"], ("master ticks", "--max-ticks")),
+    (["--rate", "plant=1e12"], ("step of instance 'plant' 1e-12", "no common tick of at least 1e-09 s")),
+    (["--rate", "plant=1e9", "--stop-time", "1"], ("master ticks", "--max-ticks")),
     (["--set", "plant.h_max=1e-12", "--level", "motor"], ()),
     (["--stop-time", "-1"], ("--stop-time", "> 0")),
     (["--stop-time", "nan"], ("--stop-time",)),
@@ -262,7 +263,8 @@ def test_bad_flags_are_usage_errors(cli, argv, needles):
     (["--set", "other.x=1"], ("no instance 'other'",)),
     (["--rate", "other=10"], ("no instance 'other'",)),
     (["--level", "motor"], ("a system file has no levels",)),
-    (["--rate", "plant=1e12"], ("--max-ticks",)),
+    (["--rate", "plant=1e12"], ("no common tick of at least 1e-09 s",)),
+    (["--rate", "plant=1e9", "--stop-time", "1"], ("master ticks", "--max-ticks")),
 ])
 def test_overrides_of_a_system_file_apply_or_are_refused(cli, system_file, extra, needles):
     want = 0 if not needles else 2

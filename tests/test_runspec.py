@@ -83,9 +83,14 @@ def test_rate_of_an_unknown_instance_is_refused(system_file):
         resolve_run(system_file, RunOptions(rates={"ghost": 100.0}))
 
 
-def test_incommensurate_rate_is_refused_naming_the_flags(system_file):
-    with pytest.raises(ConfigError, match=r"with --rate plant=700: .*incommensurate"):
-        resolve_run(system_file, RunOptions(rates={"plant": 700.0}))
+def test_a_rate_without_a_common_tick_is_refused_naming_the_flags(system_file):
+    with pytest.raises(ConfigError, match=r"with --rate plant=3141.59: .*step of instance 'plant' .*no common tick"):
+        resolve_run(system_file, RunOptions(rates={"plant": 3141.5926535}))
+
+
+def test_a_commensurate_rate_ticks_at_the_common_divisor(system_file):
+    grid = resolve_run(system_file, RunOptions(rates={"plant": 700.0})).system.time_grid()
+    assert grid.base_step == 1 / 7000 and grid.instance_ticks == (7, 7, 10)
 
 
 def test_stop_time_applies_to_a_system_file(system_file):
