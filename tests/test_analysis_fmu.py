@@ -23,7 +23,7 @@ from orchestration.analysis import systems as S
 from orchestration.analysis import transient as Tr
 from orchestration.master import run_system
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.system import Connection, Instance
+from orchestration.system import Connection, Instance, System
 
 pytestmark = pytest.mark.fmu
 
@@ -336,3 +336,50 @@ def test_default_rate_against_ten_times_faster(ssmr_fmu_dir):
     assert len(slow) >= 3
     assert_allclose = np.testing.assert_allclose
     assert_allclose(slow.s_d_real, slow.s_c_real, rtol=0.01)
+
+
+def _linear_point(k: float, steps: dict[str, float]) -> O.OperatingPoint:
+    """The analysis model of the test FMUs' loop plant (integrator) -> ctrl (gain k) -> slow (integrator)
+    -> plant, at the given steps."""
+    integ = {n: ct.nlsys(lambda t, x, u, p: [u[0]], lambda t, x, u, p: [x[0]], states=["x"], inputs=["u"],
+                         outputs=["x"], name=n) for n in ("plant", "slow")}
+    gain = ct.nlsys(None, lambda t, x, u, p: [k * u[0]], inputs=["u"], outputs=["y"], name="ctrl")
+    specs = {"plant": S.ComponentSpec("I", {"u": 0.0}, ("x",), {}), "slow": S.ComponentSpec("I", {"u": 0.0}, ("x",), {}),
+             "ctrl": S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})}
+    systems = {**integ, "ctrl": gain}
+    models = [S.Model(n, specs[n].model, {}, systems[n], steps[n], True, specs[n]) for n in ("ctrl", "slow", "plant")]
+    conns = (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"), ("slow.x", "plant.u"))
+    return O.OperatingPoint("linear", "linear", 0.0, models, conns,
+                            {m.name: np.zeros(m.system.nstates) for m in models}).refresh()
+
+
+@pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
+def test_lift_at_non_multiple_rates_is_the_masters_hyperperiod(tfmu, scheme):
+    """80 Hz, 300 Hz and 1 kHz (no step a multiple of another): one base tick of 1/6000 s, a hyperperiod of
+    lcm(75, 20, 6) = 300 ticks (50 ms). The loop of the linear test FMUs (exact: x += u h, y = k u) run by the
+    master is the lifted map's prediction, period after period, to rounding."""
+    k, x0, n = -40.0, 1.0, 12
+    steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
+    system_run = run_system(System(
+        instances=(Instance("ctrl", tfmu["gain"], steps["ctrl"], {"k": k}),
+                   Instance("slow", tfmu["integrator"], steps["slow"], {"x0": 0.0}),
+                   Instance("plant", tfmu["integrator"], steps["plant"], {"x0": x0})),
+        connections=tuple(Connection(s, t) for s, t in (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"),
+                                                          ("slow.x", "plant.u"))),
+        stop_time=n * 0.05, output_interval=0.05, scheme=scheme)).check()
+    lifted = Sm.lift(_linear_point(k, steps), None, scheme)
+    assert lifted.base_step == 1 / 6000 and lifted.ticks == {"ctrl": 75, "slow": 20, "plant": 6}
+    assert lifted.period == pytest.approx(0.05, rel=1e-12) and len(lifted.tick_maps) == 300
+    assert system_run.base_step == lifted.base_step
+    v = np.zeros(lifted.Phi.shape[0])
+    v[lifted.layout["x:plant"]] = x0
+    v[lifted.layout["u:ctrl"]] = x0           # Schedule.initial: the gain's input made consistent (Jacobi uses it)
+    predicted = {"plant": [], "slow": []}
+    for _ in range(n + 1):
+        for name in predicted:
+            predicted[name].append(v[lifted.layout[f"x:{name}"]][0])
+        v = lifted.Phi @ v
+    frame = system_run.frame
+    assert abs(frame["plant.x"].iloc[-1] - x0) > 0.1          # the loop moves: the comparison can fail
+    np.testing.assert_allclose(frame["plant.x"], predicted["plant"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(frame["slow.x"], predicted["slow"], rtol=0, atol=1e-12)
