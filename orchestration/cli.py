@@ -115,8 +115,8 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
         if msg.startswith("note: "):
             if not quiet:
                 print(msg, file=sys.stderr)
-        else:
-            print(f"warning: {msg}", file=sys.stderr)
+        else:   # named: under --quiet (no "running" line) a warning of `paper` must say which run it is for
+            print(f"warning: {resolved.name} at level {resolved.level}: {msg}", file=sys.stderr)
 
 
 def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):

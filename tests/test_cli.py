@@ -304,6 +304,21 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
     quiet = capsys.readouterr()
     assert (tmp_path / "loud.csv").read_bytes() == (tmp_path / "quiet.csv").read_bytes()
     for err in (loud.err, quiet.err):
-        assert "warning: rates" in err and "predicted UNSTABLE" in err, err
+        assert "warning: paper-regulation-1 at level kinematic: rates" in err and "predicted UNSTABLE" in err, err
     assert "running paper-regulation-1" in loud.err and "running" not in quiet.err
     assert "ok:" in loud.out and "ok:" not in quiet.out
+    assert all(line.startswith("warning: ") for line in quiet.err.splitlines()), quiet.err   # no notes, no bar
+
+
+def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_path, capsys):
+    """`paper --quiet` runs each scenario through the same pre-check: its warnings reach stderr, nothing else
+    does (kinematic at 20 Hz is predicted unstable for every paper scenario)."""
+    from orchestration.paper import PAPER_SCENARIOS
+    code = _run(["paper", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2", "--quiet",
+                 "--no-plot", "--out-dir", str(tmp_path / "paper")], ssmr_fmu_dir)
+    assert code == EXIT_FAILED            # 0.2 s is short of every settling time: the bounds are missed
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert lines and all(line.startswith("warning: paper-") for line in lines), err
+    unstable = {line.split()[1] for line in lines if "predicted UNSTABLE" in line}
+    assert unstable == set(PAPER_SCENARIOS) and len(PAPER_SCENARIOS) >= 4, err

@@ -412,8 +412,8 @@ def slowest_rates(ops: Sequence[OperatingPoint], base_rates: Mapping[str, float]
                   scheme: str = "gauss_seidel", divisors: Sequence[int] = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20,
                                                                             25, 30, 40, 50, 60, 80, 100),
                   components: Sequence[Mapping] | None = None) -> pd.DataFrame:
-    """Per instance, the slowest rate base/n (n in `divisors`, a whole multiple of the fastest
-    rate, as the master requires) that keeps every point "ok" with the others at `base_rates`.
+    """Per instance, the slowest rate among its own and fastest/n below it (n in `divisors`) that
+    keeps every point "ok" with the others at `base_rates`.
 
     Returns a DataFrame: instance, rate_hz at base, slowest_ok_hz, slowest_stable_hz,
     first_failing_hz (the next slower candidate) and why it fails.
@@ -426,10 +426,10 @@ def slowest_rates(ops: Sequence[OperatingPoint], base_rates: Mapping[str, float]
     names = [m.name for m in ops[0].models]
     for name in names:
         results = []
-        for n in divisors:       # descending rates; stop at the first candidate that fails
-            f = fastest / n
-            if f > base_rates[name] * (1 + 1e-9) and n != 1:
-                continue
+        own = base_rates[name]
+        candidates = sorted({fastest / n for n in divisors if n == 1 or fastest / n < own * (1 - 1e-9)} | {own},
+                            reverse=True)
+        for f in candidates:     # descending rates; stop at the first candidate that fails
             rates = dict(base_rates)
             rates[name] = f
             worst = None
@@ -552,6 +552,11 @@ def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
         would not stay stable with every rate 20 % lower (RATE_MARGIN); empty if all pass.
     """
     messages = []
+    try:     # once, not at every point: rates whose hyperperiod is too long to lift
+        base_tick([i.step for i in system.instances], names=[i.name for i in system.instances],
+                  max_period=MAX_PERIOD)
+    except ValueError as exc:
+        return [f"rate check skipped: {exc}"]
     try:
         ops = default_points(system, info)
     except Exception as exc:  # the analysis must never stop a run
