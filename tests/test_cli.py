@@ -322,3 +322,15 @@ def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_pa
     assert lines and all(line.startswith("warning: paper-") for line in lines), err
     unstable = {line.split()[1] for line in lines if "predicted UNSTABLE" in line}
     assert unstable == set(PAPER_SCENARIOS) and len(PAPER_SCENARIOS) >= 4, err
+
+
+@pytest.mark.parametrize("rate, tick, steps", [(80, 0.0005, 40), (300, 1 / 3000, 150)])
+def test_rate_beside_1_khz_that_is_no_divisor_runs(ssmr_fmu_dir, tmp_path, capsys, rate, tick, steps):
+    """--rate kinematic=80 (12.5 ms beside 1 ms) and =300 run: the base tick is their common divisor."""
+    out = tmp_path / "k.csv"
+    assert _run(["run", "paper-tracking-2", "--level", "kinematic", "--rate", f"kinematic={rate}", "--stop-time",
+                 "0.5", "--out", str(out), "--quiet", "--no-plot"], ssmr_fmu_dir) == EXIT_OK
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["base_step"] == tick and side["steps"] == {"reference": 500, "kinematic": steps, "plant": 500}
+    frame = pd.read_csv(out)
+    assert len(frame) == 51 and frame["time"].iloc[-1] == 0.5      # rows every 10 ms, as at 1 kHz
