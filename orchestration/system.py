@@ -341,9 +341,10 @@ class System:
         interval = base if self.output_interval is None else self.output_interval
         output_every = round(interval / base)
         if output_every < 1 or abs(interval - output_every * base) > RELATIVE_TOLERANCE * interval:
+            what = "" if self.base_step is not None else ", the greatest common divisor of the steps"
             raise ConfigError(f"output_interval {interval!r} is incommensurate with the base step {base!r} "
-                              f"({ticks.exact} s{'' if self.base_step is not None else ', the greatest common divisor of the steps'}): "
-                              f"it must be a whole multiple of it, e.g. {_valid_intervals(interval, ticks.exact)}")
+                              f"({ticks.exact} s{what}): it must be a whole multiple of it, "
+                              f"e.g. {_valid_intervals(interval, ticks.exact)}")
         return TimeGrid(
             start_time=self.start_time,
             base_step=base,
@@ -358,12 +359,12 @@ class System:
 def _valid_intervals(interval: float, tick: Fraction) -> str:
     """Whole multiples of `tick` (a Fraction [s]) near `interval`: the next longer one and the shortest that
     is a whole number of milliseconds, as text that is accepted as typed."""
+    def text(n: int) -> str:
+        return f"{float(n * tick)!r} ({n} tick{'s' if n > 1 else ''})"
+
     n = max(1, math.ceil(interval / tick))
-    texts = [f"{float(n * tick)!r} ({n} ticks)"]
-    whole_ms = Fraction(tick.numerator, math.gcd(tick.denominator, 1000))  # lcm(p/q, 1/1000)
-    if whole_ms != n * tick:
-        texts.append(f"{float(whole_ms)!r} ({int(whole_ms / tick)} ticks)")
-    return " or ".join(texts)
+    whole_ms = int(Fraction(tick.numerator, math.gcd(tick.denominator, 1000)) / tick)  # lcm(p/q, 1/1000) / tick
+    return text(n) if whole_ms == n else f"{text(n)} or {text(whole_ms)}"
 
 
 _TOP_KEYS = ("start_time", "stop_time", "output_interval", "base_step", "scheme", "outputs", "instances", "connections")

@@ -171,10 +171,18 @@ def base_tick(steps: Sequence[float], base_step: float | None = None, names: Seq
     steps = [check_time(s, what, positive=True) for what, s in zip(labels, steps)]
     if base_step is not None:
         h = check_time(base_step, "base_step", positive=True)
-        if Fraction(h) < MIN_TICK:
+        if as_fraction(h) < MIN_TICK:
             raise ConfigError(f"base_step {h!r} is below {float(MIN_TICK):g} s, the shortest base tick; "
                               "give a longer one, or none to use the steps' greatest common divisor")
-        counts = tuple(tick_count(s, h, what) for what, s in zip(labels, steps))
+        try:
+            counts = tuple(tick_count(s, h, what) for what, s in zip(labels, steps))
+        except ConfigError as exc:
+            try:
+                gcd = _gcd_ticks(steps, labels).h
+                hint = f"; or drop base_step to tick at the steps' greatest common divisor, {gcd!r} s"
+            except ConfigError:
+                hint = ""
+            raise ConfigError(f"{exc}{hint}") from None
         ticks = Ticks(h, as_fraction(h), counts)
     else:
         ticks = _gcd_ticks(steps, labels)

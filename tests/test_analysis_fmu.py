@@ -344,8 +344,8 @@ def _linear_point(k: float, steps: dict[str, float]) -> O.OperatingPoint:
     integ = {n: ct.nlsys(lambda t, x, u, p: [u[0]], lambda t, x, u, p: [x[0]], states=["x"], inputs=["u"],
                          outputs=["x"], name=n) for n in ("plant", "slow")}
     gain = ct.nlsys(None, lambda t, x, u, p: [k * u[0]], inputs=["u"], outputs=["y"], name="ctrl")
-    specs = {"plant": S.ComponentSpec("I", {"u": 0.0}, ("x",), {}), "slow": S.ComponentSpec("I", {"u": 0.0}, ("x",), {}),
-             "ctrl": S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})}
+    integrator = S.ComponentSpec("I", {"u": 0.0}, ("x",), {})
+    specs = {"plant": integrator, "slow": integrator, "ctrl": S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})}
     systems = {**integ, "ctrl": gain}
     models = [S.Model(n, specs[n].model, {}, systems[n], steps[n], True, specs[n]) for n in ("ctrl", "slow", "plant")]
     conns = (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"), ("slow.x", "plant.u"))
