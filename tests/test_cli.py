@@ -43,7 +43,7 @@ def test_run_writes_csv_sidecar_and_figures(ssmr_fmu_dir, tmp_path, capsys):
     (["run", "paper-regulation-1", "--set", "kinematic.k1"], "expected instance.parameter=value"),
     (["run", "paper-regulation-1", "--rate", "plant=abc"], "expected instance=HZ"),
     (["run", "paper-regulation-1", "--rate", "ghost=100"], "no instance 'ghost'"),
-    (["run", "paper-regulation-1", "--rate", "plant=700", "--stop-time", "1"], "plant"),
+    (["run", "paper-regulation-1", "--rate", "plant=3141.5926535", "--stop-time", "1"], "no common tick"),
 ])
 def test_bad_input_is_a_clear_error(ssmr_fmu_dir, tmp_path, capsys, argv, needle):
     code = _run([*argv, "--out", str(tmp_path / "x.csv"), "--quiet", "--no-plot"], ssmr_fmu_dir)
@@ -158,7 +158,7 @@ def test_run_system_file_rate(system_file, tmp_path):
     (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
     (["--set", "kinematic.k9=1"], "has no parameter or input 'k9'; parameters and inputs:"),
     (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
-    (["--stop-time", "-1"], "--stop-time -1.0: expected a finite time in seconds > 0"),
+    (["--stop-time", "-1"], "--stop-time must be > 0, got -1.0, e.g. --stop-time 2"),
 ])
 def test_run_system_file_refuses_by_name(system_file, tmp_path, capsys, flags, needle):
     code, out = _run_system(system_file, tmp_path, *flags)
@@ -304,6 +304,33 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
     quiet = capsys.readouterr()
     assert (tmp_path / "loud.csv").read_bytes() == (tmp_path / "quiet.csv").read_bytes()
     for err in (loud.err, quiet.err):
-        assert "warning: rates" in err and "predicted UNSTABLE" in err, err
+        assert "warning: paper-regulation-1 at level kinematic: rates" in err and "predicted UNSTABLE" in err, err
     assert "running paper-regulation-1" in loud.err and "running" not in quiet.err
     assert "ok:" in loud.out and "ok:" not in quiet.out
+    assert all(line.startswith("warning: ") for line in quiet.err.splitlines()), quiet.err   # no notes, no bar
+
+
+def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_path, capsys):
+    """`paper --quiet` runs each scenario through the same pre-check: its warnings reach stderr, nothing else
+    does (kinematic at 20 Hz is predicted unstable for every paper scenario)."""
+    from orchestration.paper import PAPER_SCENARIOS
+    code = _run(["paper", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2", "--quiet",
+                 "--no-plot", "--out-dir", str(tmp_path / "paper")], ssmr_fmu_dir)
+    assert code == EXIT_FAILED            # 0.2 s is short of every settling time: the bounds are missed
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert lines and all(line.startswith("warning: paper-") for line in lines), err
+    unstable = {line.split()[1] for line in lines if "predicted UNSTABLE" in line}
+    assert unstable == set(PAPER_SCENARIOS) and len(PAPER_SCENARIOS) >= 4, err
+
+
+@pytest.mark.parametrize("rate, tick, steps", [(80, 0.0005, 40), (300, 1 / 3000, 150)])
+def test_rate_beside_1_khz_that_is_no_divisor_runs(ssmr_fmu_dir, tmp_path, capsys, rate, tick, steps):
+    """--rate kinematic=80 (12.5 ms beside 1 ms) and =300 run: the base tick is their common divisor."""
+    out = tmp_path / "k.csv"
+    assert _run(["run", "paper-tracking-2", "--level", "kinematic", "--rate", f"kinematic={rate}", "--stop-time",
+                 "0.5", "--out", str(out), "--quiet", "--no-plot"], ssmr_fmu_dir) == EXIT_OK
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["base_step"] == tick and side["steps"] == {"reference": 500, "kinematic": steps, "plant": 500}
+    frame = pd.read_csv(out)
+    assert len(frame) == 51 and frame["time"].iloc[-1] == 0.5      # rows every 10 ms, as at 1 kHz
