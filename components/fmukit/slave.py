@@ -88,6 +88,11 @@ class ModelSlave(Fmi2Slave):
             self.register_variable(self._make(v))
         # fast paths for get_real/set_real: value reference -> attribute name, per type
         self._real_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Real)}
+        accessors = type(self).__dict__.get("_REAL_ACCESSORS")
+        if accessors is None:   # per class: value references follow registration order, the same for all
+            accessors = ({}, {})
+            type.__setattr__(type(self), "_REAL_ACCESSORS", accessors)
+        self._real_getters, self._real_setters = accessors
         self._int_names = {vr: var.name for vr, var in self.vars.items() if isinstance(var, Integer)}
 
     # -- helpers for the hooks --------------------------------------------------------------
@@ -144,24 +149,44 @@ class ModelSlave(Fmi2Slave):
 
         Values are returned as stored (Python or numpy floats, or ints for Real parameters given
         as ints): pythonfmu's C side converts each list item with PyFloat_AsDouble, so no float()
-        per value on this hot path."""
+        per value on this hot path. The list is built by code generated once per distinct
+        value-reference sequence (`_real_accessor`): an importer asks for the same few sets every step."""
         if self._dirty:
             self._evaluate_guarded()
-        names = self._real_names
         try:
-            return [getattr(self, names[vr]) for vr in vrs]
-        except KeyError as exc:
-            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
+            return self._real_getters[tuple(vrs)](self)
+        except KeyError:
+            return self._real_accessor(vrs, "get")(self)
 
     def set_real(self, vrs, values):
         """fmi2SetReal: store the values; outputs are recomputed at the next read or step."""
-        names = self._real_names
         try:
-            for vr, value in zip(vrs, values):
-                setattr(self, names[vr], value)
-        except KeyError as exc:
-            raise TypeError(f"variable with valueReference={exc.args[0]} is not of type Real") from None
+            setter = self._real_setters[tuple(vrs)]
+        except KeyError:
+            setter = self._real_accessor(vrs, "set")
+        setter(self, values)
         self._dirty = True
+
+    def _real_accessor(self, vrs, what: str) -> Callable:
+        """Generate, cache (per class) and return ``get(self) -> [self.a, ...]`` or
+        ``set(self, values)`` assigning ``self.a, ... = values`` for these value references."""
+        key = tuple(vrs)
+        names = []
+        for vr in key:
+            if vr not in self._real_names:
+                raise TypeError(f"variable with valueReference={vr} is not of type Real")
+            names.append(self._real_names[vr])
+        attrs = "".join(f"self.{name}, " for name in names)
+        if what == "get":
+            code = f"def get(self):\n    return [{attrs}]\n"
+        else:
+            code = f"def set(self, values):\n    {attrs or '_'} = values\n" if names else \
+                "def set(self, values):\n    pass\n"
+        namespace: dict = {}
+        exec(code, namespace)
+        table = self._real_getters if what == "get" else self._real_setters
+        table[key] = namespace[what]
+        return namespace[what]
 
     def get_integer(self, vrs):
         """fmi2GetInteger."""
@@ -215,7 +240,7 @@ class ModelSlave(Fmi2Slave):
         if self._failed:
             self.log(self._failed, Fmi2Status.error)
             return False
-        bad = self._bad_input()
+        bad = None if math.isfinite(sum(self.inputs())) else self._bad_input()
         if bad:
             self._failed = (f"{self.instance_name}: input {bad} = {getattr(self, bad)!r} at "
                             f"t = {current_time:.9g} s is not finite; inputs must be finite numbers")

@@ -87,9 +87,9 @@ def plant_step(t: float, x: Sequence[float], u: Sequence[float], h: float, p: Pl
     with the analytic Jacobian of the stiff velocity block."""
     if p.model == "constrained":
         return ros2(dyn.constrained_rhs, dyn.constrained_velocity_jacobian, (3, 4), t, x, u, h, p,
-                    substeps_for(h, h_max))
+                    substeps_for(h, h_max), dyn.constrained_rhs_jacobian)
     return ros2(dyn.free_body_rhs, dyn.free_body_velocity_jacobian, (3, 4, 5), t, x, u, h, p,
-                substeps_for(h, h_max))
+                substeps_for(h, h_max), dyn.free_body_rhs_jacobian)
 
 
 def plant_initial_state(start: Mapping[str, float], p: PlantParams) -> list[float]:

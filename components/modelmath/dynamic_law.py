@@ -8,12 +8,13 @@ B2 = T^T B_bar.  (M2, C2, R2, B2 stand for the double-barred matrices.)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .dynamics import B_bar, C_bar, M_bar, R_bar
 from .friction import sgn_hat
 from .kinematics import wheel_positions
 from .params import G
+from .transform import Pi_rate, Pi_vector, l_rate
 
 __all__ = ["Kinematics2", "transformed_state", "transformed_matrices", "regressor",
            "robust_term", "torque_law", "mat_vec", "transpose", "mat_mul", "solve2"]
@@ -31,7 +32,8 @@ def transpose(a):
 
 def mat_mul(a, b):
     """2x2 matrix product."""
-    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(2)) for j in range(2)) for i in range(2))
+    return ((a[0][0] * b[0][0] + a[0][1] * b[1][0], a[0][0] * b[0][1] + a[0][1] * b[1][1]),
+            (a[1][0] * b[0][0] + a[1][1] * b[1][0], a[1][0] * b[0][1] + a[1][1] * b[1][1]))
 
 
 def solve2(a, v) -> tuple[float, float]:
@@ -40,9 +42,9 @@ def solve2(a, v) -> tuple[float, float]:
     return ((v[0] * a[1][1] - a[0][1] * v[1]) / det, (a[0][0] * v[1] - a[1][0] * v[0]) / det)
 
 
-@dataclass(frozen=True)
-class Kinematics2:
-    """What the transformed dynamics (110) need from the motion at one instant."""
+class Kinematics2(NamedTuple):
+    """What the transformed dynamics (110) need from the motion at one instant (a NamedTuple:
+    built once per controller evaluation, about three times cheaper than a frozen dataclass)."""
 
     l: float
     l_dot: float
@@ -55,7 +57,6 @@ class Kinematics2:
 def transformed_state(v_x: float, omega: float, z1: float, z2: float, l: float, v_r: float,
                       omega_r: float, v_r_dot: float, omega_r_dot: float, x0: float) -> Kinematics2:
     """T, T_dot, Pi, Pi_dot of (95)-(97) along the measured motion (eta = [v_x, omega])."""
-    from .transform import Pi_rate, Pi_vector, l_rate
     l_dot = l_rate(omega, z1, z2, v_r, omega_r, x0)
     z1_dot = omega - omega_r
     return Kinematics2(l, l_dot, omega, Pi_vector(z1, l, v_r, omega_r, x0),
@@ -69,11 +70,14 @@ def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: f
     with v_ix = v_x - omega y_i and v_iy = omega (x_i - x0) (constraint (60)).
     """
     xs, ys = wheel_positions(a, b, c)
-    n = (b * G / (2 * (a + b)), a * G / (2 * (a + b)), a * G / (2 * (a + b)), b * G / (2 * (a + b)))
-    ss = [n[i] * sgn_hat(v_x - omega * ys[i], k_s) for i in range(4)]
-    sl = [n[i] * sgn_hat(omega * (xs[i] - x0), k_s) for i in range(4)]
-    rs = (sum(ss), -sum(ys[i] * ss[i] for i in range(4)))
-    rl = (0.0, sum((xs[i] - x0) * sl[i] for i in range(4)))
+    n_rear, n_front = b * G / (2 * (a + b)), a * G / (2 * (a + b))
+    # wheels 1, 2 share y_i (so v_ix) and 1, 4 share x_i (so v_iy): one smooth sign per pair
+    g12, g34 = sgn_hat(v_x - omega * ys[0], k_s), sgn_hat(v_x - omega * ys[2], k_s)
+    g14, g23 = sgn_hat(omega * (xs[0] - x0), k_s), sgn_hat(omega * (xs[1] - x0), k_s)
+    ss = (n_rear * g12, n_front * g12, n_front * g34, n_rear * g34)
+    sl = (n_rear * g14, n_front * g23, n_front * g23, n_rear * g14)
+    rs = (ss[0] + ss[1] + ss[2] + ss[3], -(ys[0] * ss[0] + ys[1] * ss[1] + ys[2] * ss[2] + ys[3] * ss[3]))
+    rl = (0.0, (xs[0] - x0) * sl[0] + (xs[1] - x0) * sl[1] + (xs[2] - x0) * sl[2] + (xs[3] - x0) * sl[3])
     return rs, rl
 
 
@@ -128,17 +132,19 @@ def regressor(kin: Kinematics2, u_d: tuple[float, float], u_d_dot: tuple[float, 
     rs, rl = _friction_unit(kin.v_x, w, x0, a, b, c, k_s)
     cols_eta = ((A[0] + x0 * w * E[1], x0 * x0 * A[1] - x0 * w * E[0]), (0.0, A[1]), rs, rl)
     # T^T = [[l, 1], [1, 0]] (T is symmetric)
-    cols = [(l * v[0] + v[1], v[0]) for v in cols_eta]
-    return (tuple(col[0] for col in cols), tuple(col[1] for col in cols))
+    return (tuple(l * v[0] + v[1] for v in cols_eta), tuple(v[0] for v in cols_eta))
 
 
 def robust_term(Y, u_tilde: tuple[float, float], rho: float, eps2: float) -> tuple[float, float]:
     """(131): tau_a = Y_d rho^2 Y_d^T u~ / (||Y_d^T u~|| rho + eps2)."""
-    ytu = [Y[0][j] * u_tilde[0] + Y[1][j] * u_tilde[1] for j in range(4)]
-    norm = math.sqrt(sum(v * v for v in ytu))
+    y1, y2 = Y
+    u1, u2 = u_tilde
+    t1, t2, t3, t4 = (y1[0] * u1 + y2[0] * u2, y1[1] * u1 + y2[1] * u2, y1[2] * u1 + y2[2] * u2,
+                      y1[3] * u1 + y2[3] * u2)
+    norm = math.sqrt(t1 * t1 + t2 * t2 + t3 * t3 + t4 * t4)
     scale = rho * rho / (norm * rho + eps2)
-    return (scale * sum(Y[0][j] * ytu[j] for j in range(4)),
-            scale * sum(Y[1][j] * ytu[j] for j in range(4)))
+    return (scale * (y1[0] * t1 + y1[1] * t2 + y1[2] * t3 + y1[3] * t4),
+            scale * (y2[0] * t1 + y2[1] * t2 + y2[2] * t3 + y2[3] * t4))
 
 
 def torque_law(w: float, z: tuple[float, float], z_tilde: tuple[float, float], Y,
@@ -149,7 +155,9 @@ def torque_law(w: float, z: tuple[float, float], z_tilde: tuple[float, float], Y
     Returns (tau_d, B2^T u~); the second is the coupling term of the motor law (145).
     """
     ta = robust_term(Y, u_tilde, rho, eps2)
-    y0 = (sum(Y[0][j] * theta0[j] for j in range(4)), sum(Y[1][j] * theta0[j] for j in range(4)))
+    y1, y2 = Y
+    y0 = (y1[0] * theta0[0] + y1[1] * theta0[1] + y1[2] * theta0[2] + y1[3] * theta0[3],
+          y2[0] * theta0[0] + y2[1] * theta0[1] + y2[2] * theta0[2] + y2[3] * theta0[3])
     rhs = (-w * z[1] + z_tilde[0] + y0[0] + ta[0] + k3 * u_tilde[0],
            w * z[0] + z_tilde[1] + y0[1] + ta[1] + k3 * u_tilde[1])
     T = ((l, 1.0), (1.0, 0.0))

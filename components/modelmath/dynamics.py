@@ -14,7 +14,7 @@ from .params import PlantParams
 
 __all__ = ["CONSTRAINED_STATES", "FREE_BODY_STATES", "INPUT_NAMES", "friction_body",
            "constrained_rhs", "free_body_rhs", "constrained_velocity_jacobian",
-           "free_body_velocity_jacobian", "M_bar", "C_bar", "B_bar", "R_bar"]
+           "free_body_velocity_jacobian", "constrained_rhs_jacobian", "free_body_rhs_jacobian", "M_bar", "C_bar", "B_bar", "R_bar"]
 
 CONSTRAINED_STATES = ("X", "Y", "theta", "v_x", "omega")
 FREE_BODY_STATES = ("X", "Y", "theta", "v_x", "v_y", "omega")
@@ -26,21 +26,27 @@ def friction_body(X: float, Y: float, v_x: float, v_y: float, omega: float, p: P
     """Friction resultant (sum F_s, sum F_l, M_r) of (23)-(24), (30)-(32) at the pose (X, Y).
 
     With `slopes`, also return the per-wheel slopes mu_s N_i sgn_hat'(v_ix), mu_l N_i sgn_hat'(v_iy)
-    used by the integrator's Jacobian.
+    used by the integrator's Jacobian. The wheels of (7) pair up: 1, 2 share y_i = c and 3, 4
+    y_i = -c, so they share v_ix of (10); 1, 4 share x_i = -a and 2, 3 x_i = b, so they share
+    v_iy. Each smooth sign (21) is evaluated once per pair (the same numbers as per wheel).
     """
     mu_l, mu_s = friction_coefficients(X, Y, p.friction_map, p.mu_l, p.mu_s, p.friction_wavelength)
     xs, ys = wheel_positions(p.a, p.b, p.c)
-    normals = normal_forces(p.a, p.b, p.m)
-    vix = [v_x - omega * y for y in ys]
-    viy = [v_y + omega * x for x in xs]
+    n1, n2, n3, n4 = normal_forces(p.a, p.b, p.m)
     k_s = p.k_s
-    fs = [mu_s * n * sgn_hat(v, k_s) for v, n in zip(vix, normals)]
-    fl = [mu_l * n * sgn_hat(v, k_s) for v, n in zip(viy, normals)]
+    v12, v34 = v_x - omega * ys[0], v_x - omega * ys[2]     # v_ix of wheels 1, 2 and 3, 4
+    v14, v23 = v_y + omega * xs[0], v_y + omega * xs[1]     # v_iy of wheels 1, 4 and 2, 3
+    g12, g34 = sgn_hat(v12, k_s), sgn_hat(v34, k_s)
+    g14, g23 = sgn_hat(v14, k_s), sgn_hat(v23, k_s)
+    fs = (mu_s * n1 * g12, mu_s * n2 * g12, mu_s * n3 * g34, mu_s * n4 * g34)
+    fl = (mu_l * n1 * g14, mu_l * n2 * g23, mu_l * n3 * g23, mu_l * n4 * g14)
     res = resultant_body(fs, fl, p.a, p.b, p.c)
     if not slopes:
         return res
-    sx = [mu_s * n * sgn_hat_slope(v, k_s) for v, n in zip(vix, normals)]
-    sy = [mu_l * n * sgn_hat_slope(v, k_s) for v, n in zip(viy, normals)]
+    d12, d34 = sgn_hat_slope(v12, k_s), sgn_hat_slope(v34, k_s)
+    d14, d23 = sgn_hat_slope(v14, k_s), sgn_hat_slope(v23, k_s)
+    sx = (mu_s * n1 * d12, mu_s * n2 * d12, mu_s * n3 * d34, mu_s * n4 * d34)
+    sy = (mu_l * n1 * d14, mu_l * n2 * d23, mu_l * n3 * d23, mu_l * n4 * d14)
     return res, sx, sy, xs, ys
 
 
@@ -71,10 +77,31 @@ def constrained_rhs(t: float, x, u, p: PlantParams) -> list[float]:
 
     M_bar eta_dot = B_bar tau - C_bar eta - R_bar, eta = [v_x, omega].
     """
-    X, Y, theta, v, w = x[0], x[1], x[2], x[3], x[4]
+    x0 = p.x_icr0
+    return _constrained_rates(x, u, friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p), p)
+
+
+def constrained_velocity_jacobian(x, u, p: PlantParams) -> tuple[tuple[float, float], tuple[float, float]]:
+    """d(v_x_dot, omega_dot)/d(v_x, omega) of constrained_rhs (analytic; mu(X, Y) held)."""
+    x0 = p.x_icr0
+    _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p, slopes=True)
+    return _constrained_jacobian(x, sx, sy, xs, ys, p)
+
+
+def constrained_rhs_jacobian(t: float, x, u, p: PlantParams):
+    """(constrained_rhs, constrained_velocity_jacobian) at one point from one friction evaluation
+    (the integrator needs both at the start of each step; the same arithmetic as the two)."""
+    x0 = p.x_icr0
+    res, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p, slopes=True)
+    return _constrained_rates(x, u, res, p), _constrained_jacobian(x, sx, sy, xs, ys, p)
+
+
+def _constrained_rates(x, u, res, p: PlantParams) -> list[float]:
+    """(46) with (47)-(50) and (14), (62), given the friction resultant `res` of friction_body."""
+    theta, v, w = x[2], x[3], x[4]
     tau_l, tau_r = u[0], u[1]
     x0 = p.x_icr0
-    sfs, sfl, mr = friction_body(X, Y, v, -x0 * w, w, p)
+    sfs, sfl, mr = res
     m = p.m
     m22 = m * x0 * x0 + p.I
     dv = ((tau_l + tau_r) / p.r - m * x0 * w * w - sfs) / m
@@ -83,16 +110,16 @@ def constrained_rhs(t: float, x, u, p: PlantParams) -> list[float]:
     return [dX, dY, dth, dv, dw]
 
 
-def constrained_velocity_jacobian(x, u, p: PlantParams) -> tuple[tuple[float, float], tuple[float, float]]:
-    """d(v_x_dot, omega_dot)/d(v_x, omega) of constrained_rhs (analytic; mu(X, Y) held)."""
-    X, Y, v, w = x[0], x[1], x[3], x[4]
+def _constrained_jacobian(x, sx, sy, xs, ys, p: PlantParams):
+    """The velocity block of d constrained_rhs / dx from friction_body's per-wheel slopes."""
+    v, w = x[3], x[4]
     x0, m = p.x_icr0, p.m
     m22 = m * x0 * x0 + p.I
-    _, sx, sy, xs, ys = friction_body(X, Y, v, -x0 * w, w, p, slopes=True)
-    sum_sx = sum(sx)
-    sum_sxy = sum(s * y for s, y in zip(sx, ys))
-    sum_sxyy = sum(s * y * y for s, y in zip(sx, ys))
-    sum_syd2 = sum(s * (xi - x0) ** 2 for s, xi in zip(sy, xs))
+    sum_sx = sx[0] + sx[1] + sx[2] + sx[3]
+    sum_sxy = sx[0] * ys[0] + sx[1] * ys[1] + sx[2] * ys[2] + sx[3] * ys[3]
+    sum_sxyy = sx[0] * ys[0] * ys[0] + sx[1] * ys[1] * ys[1] + sx[2] * ys[2] * ys[2] + sx[3] * ys[3] * ys[3]
+    sum_syd2 = (sy[0] * (xs[0] - x0) ** 2 + sy[1] * (xs[1] - x0) ** 2 + sy[2] * (xs[2] - x0) ** 2
+                + sy[3] * (xs[3] - x0) ** 2)
     return ((-sum_sx / m, (-2.0 * m * x0 * w + sum_sxy) / m),
             ((m * x0 * w + sum_sxy) / m22, (m * x0 * v - sum_syd2 - sum_sxyy) / m22))
 
@@ -104,9 +131,26 @@ def free_body_rhs(t: float, x, u, p: PlantParams) -> list[float]:
     m (v_y_dot + omega v_x) = -sum F_li,
     I omega_dot = c (tau_R - tau_L)/r - M_r   (the rows of (42) rotated by -theta).
     """
-    X, Y, theta, vx, vy, w = x[0], x[1], x[2], x[3], x[4], x[5]
+    return _free_body_rates(x, u, friction_body(x[0], x[1], x[3], x[4], x[5], p), p)
+
+
+def free_body_velocity_jacobian(x, u, p: PlantParams):
+    """d(v_x_dot, v_y_dot, omega_dot)/d(v_x, v_y, omega) of free_body_rhs (analytic; mu held)."""
+    _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
+    return _free_body_jacobian(x, sx, sy, xs, ys, p)
+
+
+def free_body_rhs_jacobian(t: float, x, u, p: PlantParams):
+    """(free_body_rhs, free_body_velocity_jacobian) at one point from one friction evaluation."""
+    res, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
+    return _free_body_rates(x, u, res, p), _free_body_jacobian(x, sx, sy, xs, ys, p)
+
+
+def _free_body_rates(x, u, res, p: PlantParams) -> list[float]:
+    """(42) in the local frame and (1), given the friction resultant `res` of friction_body."""
+    theta, vx, vy, w = x[2], x[3], x[4], x[5]
     tau_l, tau_r = u[0], u[1]
-    sfs, sfl, mr = friction_body(X, Y, vx, vy, w, p)
+    sfs, sfl, mr = res
     m = p.m
     dvx = ((tau_l + tau_r) / p.r - sfs) / m + w * vy
     dvy = -sfl / m - w * vx
@@ -115,15 +159,15 @@ def free_body_rhs(t: float, x, u, p: PlantParams) -> list[float]:
     return [dX, dY, w, dvx, dvy, dw]
 
 
-def free_body_velocity_jacobian(x, u, p: PlantParams):
-    """d(v_x_dot, v_y_dot, omega_dot)/d(v_x, v_y, omega) of free_body_rhs (analytic; mu held)."""
-    X, Y, vx, vy, w = x[0], x[1], x[3], x[4], x[5]
+def _free_body_jacobian(x, sx, sy, xs, ys, p: PlantParams):
+    """The velocity block of d free_body_rhs / dx from friction_body's per-wheel slopes."""
+    vx, vy, w = x[3], x[4], x[5]
     m, I = p.m, p.I
-    _, sx, sy, xs, ys = friction_body(X, Y, vx, vy, w, p, slopes=True)
-    ssx, ssy = sum(sx), sum(sy)
-    sxy = sum(s * y for s, y in zip(sx, ys))
-    syx = sum(s * xi for s, xi in zip(sy, xs))
-    rot = sum(s * xi * xi for s, xi in zip(sy, xs)) + sum(s * y * y for s, y in zip(sx, ys))
+    ssx, ssy = sx[0] + sx[1] + sx[2] + sx[3], sy[0] + sy[1] + sy[2] + sy[3]
+    sxy = sx[0] * ys[0] + sx[1] * ys[1] + sx[2] * ys[2] + sx[3] * ys[3]
+    syx = sy[0] * xs[0] + sy[1] * xs[1] + sy[2] * xs[2] + sy[3] * xs[3]
+    rot = ((sy[0] * xs[0] * xs[0] + sy[1] * xs[1] * xs[1] + sy[2] * xs[2] * xs[2] + sy[3] * xs[3] * xs[3])
+           + (sx[0] * ys[0] * ys[0] + sx[1] * ys[1] * ys[1] + sx[2] * ys[2] * ys[2] + sx[3] * ys[3] * ys[3]))
     return ((-ssx / m, w, sxy / m + vy),
             (-w, -ssy / m, -syx / m - vx),
             (sxy / I, -syx / I, -rot / I))

@@ -56,32 +56,35 @@ def _solve(a: Sequence[Sequence[float]], rhs: Sequence[float]) -> list[float]:
 
 
 def ros2(f: Callable, jac_block: Callable, block: Sequence[int], t: float, x: Sequence[float], u,
-         h: float, params, substeps: int = 1) -> list[float]:
+         h: float, params, substeps: int = 1, f_jac: Callable | None = None) -> list[float]:
     """Integrate x' = f(t, x, u, params) over [t, t + h] with `substeps` ROS2 steps, u held.
 
     W = I - gamma dt J, where J is zero except the square block `block` x `block`, given by
-    jac_block(x, u, params) at the start of each substep.
+    jac_block(x, u, params) at the start of each substep. `f_jac(t, x, u, params)`, if given,
+    returns ``(f(t, x, u, params), jac_block(x, u, params))`` together (one evaluation of what
+    they share) and replaces the two calls at the start of each substep.
     """
     x = list(x)
-    n = len(x)
     dt = h / substeps
     gdt = GAMMA * dt
     nb = len(block)
     for k in range(substeps):
         tk = t + k * dt
-        jb = jac_block(x, u, params)
+        if f_jac is not None:
+            f0, jb = f_jac(tk, x, u, params)
+        else:
+            jb = jac_block(x, u, params)
+            f0 = f(tk, x, u, params)
         w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
-        f0 = f(tk, x, u, params)
         k1 = list(f0)
         sol = _solve(w, [f0[i] for i in block])
         for i, bi in enumerate(block):
             k1[bi] = sol[i]
-        x1 = [x[i] + dt * k1[i] for i in range(n)]
+        x1 = [xi + dt * ki for xi, ki in zip(x, k1)]
         f1 = f(tk + dt, x1, u, params)
-        r2 = [f1[i] - 2.0 * k1[i] for i in range(n)]
-        k2 = list(r2)
-        sol = _solve(w, [r2[i] for i in block])
+        k2 = [fi - 2.0 * ki for fi, ki in zip(f1, k1)]
+        sol = _solve(w, [k2[i] for i in block])
         for i, bi in enumerate(block):
             k2[bi] = sol[i]
-        x = [x[i] + dt * (1.5 * k1[i] + 0.5 * k2[i]) for i in range(n)]
+        x = [xi + dt * (1.5 * ai + 0.5 * bi) for xi, ai, bi in zip(x, k1, k2)]
     return x
