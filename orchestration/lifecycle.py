@@ -2,19 +2,20 @@
 
 FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): unloading a pythonfmu 0.7 library
 corrupts the heap of the importing process, which then aborts at exit ("corrupted double-linked list",
-PythonFMU issue #228). Instances are freed with fmi2FreeInstance only.
+PythonFMU issue #228). Instances are freed with fmi2FreeInstance only. Each archive is therefore extracted
+once per process (`orchestration.unzip.extracted`): later runs instantiate the library already loaded, and a
+rebuilt archive gets a folder (and a library) of its own.
 """
 
 from __future__ import annotations
 
 import logging
-import shutil
-import tempfile
+import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import fmpy
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
@@ -22,8 +23,9 @@ from .fmulog import STATUS_LABELS, FmuLog
 from .interrupts import CallFailed, UserInterrupt
 from .layout import Layout
 from .system import System
+from .unzip import extracted
 
-__all__ = ["KEEP_LOADED", "Instances"]
+__all__ = ["KEEP_LOADED", "Instances", "forget_stale_slave_module"]
 
 logger = logging.getLogger("orchestration.master")
 
@@ -56,7 +58,6 @@ class Instances:
         self.slaves: list[FMU2Slave | None] = [None] * n
         self.state = ["new"] * n
         """Per instance: new, instantiated, initialized, discard, error, fatal."""
-        self.unzip_root: str | None = None
         self.stop: list[Any] = [False]
         """The run's stop flag (`interrupts.stop_flag`), checked between set-up calls."""
 
@@ -74,16 +75,16 @@ class Instances:
             raise CallFailed(ii, f"{what} returned {label}", exc.status, self.grid.start_time) from exc
 
     def setup(self) -> None:
-        """Extract each distinct FMU once, instantiate, set up, parameterize and initialize every instance."""
+        """Extract each distinct FMU (once per process), instantiate, set up, parameterize and initialize
+        every instance."""
         layout, log = self.layout, self.log
-        self.unzip_root = tempfile.mkdtemp(prefix="orchestration-")
         unzipped: dict[Path, str] = {}
         for ii, (inst, model) in enumerate(zip(self.system.instances, layout.models)):
             self._check_stop()
             key = model.path.resolve()
             if key not in unzipped:
-                target = Path(self.unzip_root) / f"{len(unzipped)}_{model.path.stem}"
-                unzipped[key] = str(fmpy.extract(str(model.path), unzipdir=str(target)))
+                unzipped[key] = extracted(model.path)
+                forget_stale_slave_module(unzipped[key])
             log.mark = log.seq
             try:
                 slave = FMU2Slave(
@@ -120,7 +121,8 @@ class Instances:
         self._check_stop()
 
     def teardown(self) -> None:
-        """Terminate every healthy instance, free the instantiated ones and remove the extracted files.
+        """Terminate every healthy instance and free the instantiated ones (the extracted files stay for the
+        next run of the same archives, `orchestration.unzip`).
 
         An instance that returned fmi2Fatal is not freed (FMI 2.0 forbids any further call to it) and its
         library stays loaded. This also avoids a pythonfmu 0.7 bug: after a Python exception it has already
@@ -149,6 +151,22 @@ class Instances:
             _LEAKED_CALLBACKS.extend(self.log.callbacks)
         self.log.callbacks.clear()
         self.log.release()
-        if self.unzip_root is not None:
-            shutil.rmtree(self.unzip_root, ignore_errors=True)
-            self.unzip_root = None
+
+
+def forget_stale_slave_module(unzip_dir: str) -> None:
+    """Drop a PythonFMU FMU's script module from `sys.modules` if it was imported from another folder.
+
+    pythonfmu's fmi2Instantiate imports the script named in ``resources/slavemodule.txt`` with
+    ``PyImport_ImportModule``, which returns whatever `sys.modules` holds under that name: without this, a
+    rebuilt FMU (extracted into a new folder) would instantiate the class of the first build loaded in this
+    process. A module imported from this folder is kept (the same archive: nothing to re-import).
+    """
+    try:
+        with open(os.path.join(unzip_dir, "resources", "slavemodule.txt"), encoding="utf-8") as fh:
+            name = fh.readline().strip()
+    except OSError:
+        return          # not a PythonFMU FMU
+    module = sys.modules.get(name)
+    origin = getattr(module, "__file__", None) or ""
+    if module is not None and not os.path.abspath(origin).startswith(os.path.join(os.path.abspath(unzip_dir), "")):
+        del sys.modules[name]
