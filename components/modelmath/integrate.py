@@ -75,7 +75,11 @@ def ros2(f: Callable, jac_block: Callable, block: Sequence[int], t: float, x: Se
         else:
             jb = jac_block(x, u, params)
             f0 = f(tk, x, u, params)
-        w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
+        if nb == 2:     # the constrained plant's block, written out (the same numbers as the general rows)
+            (j11, j12), (j21, j22) = jb
+            w = ((1.0 - gdt * j11, 0.0 - gdt * j12), (0.0 - gdt * j21, 1.0 - gdt * j22))
+        else:
+            w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
         k1 = list(f0)
         sol = _solve(w, [f0[i] for i in block])
         for i, bi in enumerate(block):

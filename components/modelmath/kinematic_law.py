@@ -5,7 +5,7 @@ Notation: J = [[0, -1], [1, 0]] (75), so J z = [-z2, z1]. g = (k1 w + f) / delta
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .params import KinematicGains
 
@@ -24,9 +24,8 @@ def z_d_initial(k: KinematicGains) -> tuple[float, float]:
     return (k.delta_d0 * math.cos(k.phi), k.delta_d0 * math.sin(k.phi))
 
 
-@dataclass(frozen=True)
-class LawTerms:
-    """Signals of (98)-(101) at one instant."""
+class LawTerms(NamedTuple):
+    """Signals of (98)-(101) at one instant (a NamedTuple: built at every controller evaluation)."""
 
     g: float          # (k1 w + f) / delta_d^2
     omega1: float     # Omega_1 of (101)

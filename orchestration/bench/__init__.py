@@ -1,0 +1,181 @@
+"""Benchmarks that print numbers (no timed tests: the machines are shared and noisy).
+
+`run_bench` (``ssmr-cosim bench``) prints, from one run:
+
+1. wall seconds per simulated second per level at the default rates, and the master's share of the stepping
+   loop outside FMU calls;
+2. the cost of one step of each FMU alone next to the floor of a trivial pythonfmu FMU measured in the same run
+   (`steps.fmu_step_costs`, through fmpy's Python API and through the master's ctypes calls);
+3. the ratio against libcosim on the same exported system (`sidebyside.side_by_side`; skipped, with the
+   reason, when libcosimpy is missing);
+4. the ratio against one monolithic scipy simulation of the same equations (`monolithic.monolithic_run`), and
+   how far the co-simulation's late errors are from it.
+
+`sweep_speedup` (``ssmr-cosim bench --sweep``): one 16-run sweep study on 1 and on 2 local Dask workers.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from .steps import FLOOR, floor_fmu, fmu_step_costs
+
+__all__ = ["run_bench", "fmu_step_costs", "floor_fmu", "sweep_speedup", "late_error_gap", "LATE_SIGNALS"]
+
+LATE_SIGNALS = ("kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err")
+"""The errors X~, Y~, theta~ of (63) whose late maxima the bench compares with the monolithic run."""
+
+
+def late_error_gap(cosim, mono, settle_time: float) -> dict[str, tuple[float, float, float]]:
+    """Per signal of `LATE_SIGNALS`: (co-simulation max |e|, monolithic max |e|, max |difference|) after
+    `settle_time`, on the co-simulation's rows (the monolithic frame is on the same 10 ms grid)."""
+    import numpy as np
+    late_c = cosim[cosim["time"] > settle_time]
+    late_m = mono[mono["time"] > settle_time]
+    out = {}
+    for name in LATE_SIGNALS:
+        c = late_c[name].to_numpy()
+        m = np.interp(late_c["time"].to_numpy(), late_m["time"].to_numpy(), late_m[name].to_numpy())
+        out[name] = (float(np.abs(c).max()), float(np.abs(m).max()), float(np.abs(c - m).max()))
+    return out
+
+
+def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
+              levels: Sequence[str] = ("kinematic", "dynamic", "motor"), *, libcosim: bool = True,
+              monolithic: bool = True, libcosim_stop_time: float = 10.0, full_stop_time: float | None = None,
+              n_steps: int = 5000, fmu_dir: Path | None = None) -> int:
+    """Print the bench (see the module docstring) for one scenario.
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name or file, resolved by `runspec.resolve_run` at each level.
+    stop_time : float
+        Simulated seconds per level for the wall-time table.
+    levels : sequence of str
+        Levels of the wall-time table.
+    libcosim : bool
+        Run the motor level (Jacobi, `libcosim_stop_time`) in this master and in libcosim, alternately, twice
+        each, in fresh interpreters (`sidebyside.side_by_side`).
+    monolithic : bool
+        Run the scenario's default motor-level co-simulation to `full_stop_time` and the monolithic scipy
+        simulation of the same equations (Radau, rtol 1e-8), and compare wall times and late errors.
+    libcosim_stop_time : float
+        Simulated seconds of the libcosim comparison.
+    full_stop_time : float, optional
+        Simulated seconds of the monolithic comparison (default: the scenario's stop time).
+    n_steps : int
+        Steps per FMU in the per-step table.
+    fmu_dir : pathlib.Path, optional
+        Folder of the FMUs.
+
+    Returns
+    -------
+    int
+        `errors.EXIT_OK`, or `errors.EXIT_FAILED` if a run failed.
+    """
+    from ..errors import EXIT_FAILED, EXIT_OK
+    from ..master import run_system
+    from ..runspec import RunOptions, resolve_run
+    print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level", flush=True)
+    print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'master':>8s}  rates [Hz]")
+    code = EXIT_OK
+    for level in levels:
+        resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, fmu_dir=fmu_dir))
+        res = run_system(resolved.system)
+        if not res.success:
+            print(f"{level}: run failed: {res.message}", file=sys.stderr)
+            code = EXIT_FAILED
+            continue
+        rates = ", ".join(f"{k} {v:g}" for k, v in resolved.info["rates_hz"].items())
+        print(f"{level:10s} {res.wall_seconds / stop_time:9.3f} {res.wall_seconds:8.2f} "
+              f"{res.fmu_seconds:8.2f} {100 * res.overhead:7.1f}%  {rates}", flush=True)
+    print("(master: the share of the loop's wall time outside FMU calls)")
+
+    print(f"\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep; "
+          f"{n_steps} steps), against the floor FMU (one input, one output, empty doStep):")
+    costs = fmu_step_costs(scenario, n_steps=n_steps, fmu_dir=fmu_dir)
+    floor = costs[FLOOR]
+    print(f"  {'FMU':10s} {'fmpy API':>9s} {'x floor':>8s} {'ctypes':>8s} {'x floor':>8s}")
+    for name, c in costs.items():
+        print(f"  {name:10s} {c['fmpy']:7.1f}us {c['fmpy'] / floor['fmpy']:7.2f}x "
+              f"{c['ctypes']:6.1f}us {c['ctypes'] / floor['ctypes']:7.2f}x", flush=True)
+
+    if libcosim:
+        from .sidebyside import libcosim_missing, side_by_side
+        reason = libcosim_missing()
+        print(f"\nlibcosim, same exported system ({scenario}, motor level, Jacobi, {libcosim_stop_time:g} s, "
+              "numWorkerThreads=0, each side in a fresh interpreter, best of 2, alternated):")
+        if reason:
+            print(f"  skipped: {reason}")
+        else:
+            try:
+                sbs = side_by_side(scenario, "motor", libcosim_stop_time, repeat=2, fmu_dir=fmu_dir)
+            except RuntimeError as exc:
+                print(f"  failed: {exc}", file=sys.stderr)
+                code = EXIT_FAILED
+            else:
+                print(f"  this master {sbs.master:.3f} s (stepping {sbs.master_loop:.3f} s), libcosim "
+                      f"{sbs.libcosim:.3f} s (stepping {sbs.libcosim_loop:.3f} s): libcosim / master "
+                      f"{sbs.ratio:.2f}x (stepping {sbs.libcosim_loop / sbs.master_loop:.2f}x)", flush=True)
+
+    if monolithic:
+        from .monolithic import monolithic_run
+        resolved = resolve_run(scenario, RunOptions(level="motor", stop_time=full_stop_time, fmu_dir=fmu_dir))
+        system = resolved.system
+        span = system.stop_time - system.start_time
+        print(f"\nmonolithic scipy simulation of the same equations ({scenario}, motor level, {span:g} s; "
+              "controllers continuous, solve_ivp Radau, rtol 1e-8, atol 1e-8):", flush=True)
+        t0 = time.perf_counter()
+        res = run_system(system)
+        cosim_wall = time.perf_counter() - t0
+        mono = monolithic_run(system)
+        if not res.success or not mono.success:
+            print(f"  failed: {res.message or mono.message}", file=sys.stderr)
+            return EXIT_FAILED
+        print(f"  co-simulation (default rates, {system.scheme}) {cosim_wall:.2f} s, monolithic {mono.wall_seconds:.2f} s "
+              f"({mono.nfev} right-hand sides, {mono.njev} Jacobians): monolithic / co-simulation "
+              f"{mono.wall_seconds / cosim_wall:.2f}x", flush=True)
+        settle = float(resolved.paper.get("settling_time", span / 2))
+        print(f"  late errors after t = {settle:g} s: co-simulation max |e|, monolithic max |e|, max difference")
+        for name, (c, m, d) in late_error_gap(res.frame, mono.frame, settle).items():
+            print(f"    {name:20s} {c:.3e} {m:.3e} {d:.3e}")
+    return code
+
+
+def sweep_speedup(scenario: str = "paper-tracking-2", stop_time: float = 2.0, level: str = "motor",
+                  n_runs: int = 16, workers: Sequence[int] = (1, 2), fmu_dir: Path | None = None,
+                  out_dir: Path | None = None) -> dict[int, float]:
+    """Print and return the wall time of one sweep study on each number of local workers, and the speed-up.
+
+    The study varies ``kinematic.k1`` over `n_runs` values in [0.5, 1.5] (`orchestration.sweep`); the wall time
+    is from the first submission to the last row (the cluster's start-up is not counted).
+
+    Returns
+    -------
+    dict of int to float
+        Workers -> wall seconds.
+    """
+    import tempfile
+    from ..sweep.engine import run_sweep
+    from ..sweep.study import parse_study
+    study = parse_study({"name": f"bench-{n_runs}", "scenario": scenario, "level": level, "stop_time": stop_time,
+                         "axes": {"kinematic.k1": {"start": 0.5, "stop": 1.5, "num": n_runs}},
+                         "metrics": {"names": ["late_error"]}})
+    walls: dict[int, float] = {}
+    with tempfile.TemporaryDirectory(prefix="ssmr-bench-sweep-") as tmp:
+        root = Path(out_dir) if out_dir is not None else Path(tmp)
+        for n in workers:
+            summary = run_sweep(study, root / f"workers-{n}", workers=n, progress=False, plot=False, quiet=True,
+                                fmu_dir=fmu_dir)
+            walls[n] = summary.wall_seconds
+            print(f"sweep of {n_runs} runs ({scenario}, {level}, {stop_time:g} s each) on {n} worker(s): "
+                  f"{summary.wall_seconds:.2f} s ({summary.statuses})", flush=True)
+    base = walls[min(walls)]
+    for n, wall in walls.items():
+        if n != min(walls):
+            print(f"speed-up on {n} workers against {min(walls)}: {base / wall:.2f}x")
+    return walls
