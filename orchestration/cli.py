@@ -289,8 +289,9 @@ def cmd_bench(args) -> int:
         from .bench import sweep_speedup
         sweep_speedup(args.scenario, args.stop_time, args.levels.split(",")[-1], fmu_dir=args.fmu_dir)
         return EXIT_OK
-    return run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=args.libcosim,
-                     fmu_dir=args.fmu_dir)
+    return run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=not args.no_libcosim,
+                     monolithic=not args.no_monolithic, libcosim_stop_time=args.libcosim_stop_time,
+                     full_stop_time=args.full_stop_time, n_steps=args.steps, fmu_dir=args.fmu_dir)
 
 
 def cmd_sweep(args) -> int:
@@ -428,7 +429,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="paper-tracking-2")
     p.add_argument("--stop-time", type=float, default=2.0)
     p.add_argument("--levels", default="kinematic,dynamic,motor")
-    p.add_argument("--libcosim", action="store_true", help="also run the motor level in libcosim, side by side")
+    p.add_argument("--libcosim", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
+    p.add_argument("--no-libcosim", action="store_true", help="skip the side-by-side run in libcosim")
+    p.add_argument("--libcosim-stop-time", type=float, default=10.0,
+                   help="simulated seconds of the libcosim comparison (motor level, Jacobi; default 10)")
+    p.add_argument("--no-monolithic", action="store_true",
+                   help="skip the monolithic scipy simulation and the full-length co-simulation run")
+    p.add_argument("--full-stop-time", type=float, default=None,
+                   help="simulated seconds of the monolithic comparison (default: the scenario's stop time)")
+    p.add_argument("--steps", type=int, default=5000, help="steps per FMU in the per-step table (default 5000)")
     p.add_argument("--sweep", action="store_true",
                    help="instead: a 16-run sweep study on 1 and 2 local Dask workers, and the speed-up "
                         "(at the last of --levels)")

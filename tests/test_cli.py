@@ -307,3 +307,26 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
         assert "warning: rates" in err and "predicted UNSTABLE" in err, err
     assert "running paper-regulation-1" in loud.err and "running" not in quiet.err
     assert "ok:" in loud.out and "ok:" not in quiet.out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# bench (numbers are printed, not checked: the machines are noisy; the report's parts are checked)
+
+
+def test_bench_prints_every_part_from_one_run(ssmr_fmu_dir, capsys, monkeypatch):
+    from orchestration.bench import sidebyside
+    monkeypatch.setattr(sidebyside, "libcosim_missing", lambda: "libcosimpy is not installed (test)")
+    code = _run(["bench", "--stop-time", "0.05", "--levels", "kinematic,motor", "--steps", "20",
+                 "--full-stop-time", "0.3"], ssmr_fmu_dir)
+    out = capsys.readouterr().out
+    assert code == EXIT_OK, out
+    assert "kinematic" in out and "motor" in out and "master" in out
+    lines = out.splitlines()
+    floor = next(line for line in lines if line.strip().startswith("floor"))
+    assert floor.split()[2] == "1.00x" and floor.split()[4] == "1.00x"
+    assert all(any(line.strip().startswith(name) for line in lines)
+               for name in ("reference", "kinematic", "dynamic", "motor", "drive", "plant"))
+    assert "skipped: libcosimpy is not installed (test)" in out
+    assert "monolithic / co-simulation" in out
+    late = [line for line in lines if line.strip().startswith("kinematic.") and "_err" in line]
+    assert len(late) == 3 and (ssmr_fmu_dir / "BenchFloor.fmu").is_file()

@@ -140,6 +140,8 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
               f"({mono.nfev} right-hand sides, {mono.njev} Jacobians): monolithic / co-simulation "
               f"{mono.wall_seconds / cosim_wall:.2f}x", flush=True)
         settle = float(resolved.paper.get("settling_time", span / 2))
+        if settle >= span:      # a shortened run: its second half stands for "late"
+            settle = system.start_time + span / 2
         print(f"  late errors after t = {settle:g} s: co-simulation max |e|, monolithic max |e|, max difference")
         for name, (c, m, d) in late_error_gap(res.frame, mono.frame, settle).items():
             print(f"    {name:20s} {c:.3e} {m:.3e} {d:.3e}")

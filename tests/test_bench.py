@@ -1,0 +1,42 @@
+"""The bench's monolithic simulation (`orchestration.bench.monolithic`) and floor FMU."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orchestration.bench import late_error_gap
+from orchestration.bench.monolithic import compose, monolithic_run
+from orchestration.master import run_system
+from orchestration.runspec import RunOptions, resolve_run
+
+pytestmark = pytest.mark.fmu
+
+
+@pytest.fixture(scope="module")
+def motor_system(ssmr_fmu_dir):
+    return resolve_run("paper-tracking-2", RunOptions(level="motor", stop_time=2.0, fmu_dir=ssmr_fmu_dir)).system
+
+
+def test_composition_starts_where_the_fmus_start(motor_system):
+    """At t0 the composed outputs equal the co-simulation's first row (same math, same parameters)."""
+    comp = compose(motor_system)
+    signals = comp.signals(motor_system.start_time, comp.initial_state())
+    row = run_system(motor_system.__class__(**{**motor_system.__dict__, "stop_time": 0.01})).check().frame.iloc[0]
+    for name in ("plant.X", "plant.theta", "reference.X_r", "kinematic.X_err", "kinematic.u_d1", "dynamic.tau_d_L",
+                 "drive.i_L"):
+        assert signals[name] == pytest.approx(row[name], rel=1e-9, abs=1e-12), name
+    assert signals["motor.tau_d_dot_L"] == 0.0     # the filter starts at its input
+
+
+def test_monolithic_run_follows_the_cosimulation(motor_system):
+    """The continuous closed loop and the 1 kHz co-simulation stay close over 2 s (errors of a few mm)."""
+    mono = monolithic_run(motor_system)
+    cosim = run_system(motor_system).check().frame
+    assert mono.success and len(mono.frame) == len(cosim)
+    np.testing.assert_allclose(mono.frame["time"], cosim["time"], atol=1e-12)
+    for name in ("kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err"):
+        assert np.abs(mono.frame[name] - cosim[name]).max() < 0.02, name
+    gap = late_error_gap(cosim, mono.frame, 1.0)
+    assert set(gap) == {"kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err"}
+    assert all(d <= c + m for c, m, d in gap.values())
