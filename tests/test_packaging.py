@@ -30,7 +30,8 @@ WHEEL_MUST_HOLD = (
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
-     "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml"]
+     "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml",
+     "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
