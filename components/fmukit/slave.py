@@ -240,7 +240,8 @@ class ModelSlave(Fmi2Slave):
         if self._failed:
             self.log(self._failed, Fmi2Status.error)
             return False
-        bad = None if math.isfinite(sum(self.inputs())) else self._bad_input()
+        # inputs unchanged since an evaluation (not dirty) were checked by it (`_evaluate_guarded`)
+        bad = None if not self._dirty or math.isfinite(sum(self.inputs())) else self._bad_input()
         if bad:
             self._failed = (f"{self.instance_name}: input {bad} = {getattr(self, bad)!r} at "
                             f"t = {current_time:.9g} s is not finite; inputs must be finite numbers")
