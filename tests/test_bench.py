@@ -1,14 +1,15 @@
-"""The bench's monolithic simulation (`orchestration.bench.monolithic`) and floor FMU."""
+"""The bench's monolithic simulation (`orchestration.bench.monolithic`) and its floor FMU."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from orchestration.bench import late_error_gap
+from orchestration.bench import floor_fmu, late_error_gap
 from orchestration.bench.monolithic import compose, monolithic_run
 from orchestration.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
+from orchestration.system import Instance, System
 
 pytestmark = pytest.mark.fmu
 
@@ -40,3 +41,14 @@ def test_monolithic_run_follows_the_cosimulation(motor_system):
     gap = late_error_gap(cosim, mono.frame, 1.0)
     assert set(gap) == {"kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err"}
     assert all(d <= c + m for c, m, d in gap.values())
+
+
+def test_floor_fmu_is_built_once_and_rebuilt_when_it_is_not_the_shipped_script(tmp_path):
+    fmu = floor_fmu(tmp_path)
+    built = fmu.stat().st_mtime_ns
+    assert floor_fmu(tmp_path) == fmu and fmu.stat().st_mtime_ns == built      # reused
+    fmu.write_bytes(b"not a zip")
+    assert floor_fmu(tmp_path) == fmu and fmu.stat().st_mtime_ns != built      # rebuilt
+    result = run_system(System(instances=(Instance(name="f", fmu=fmu, step=0.01, parameters={"u": 2.5}),),
+                               connections=(), stop_time=0.02)).check()
+    assert result.frame["f.y"].tolist() == [2.5, 2.5, 2.5]
