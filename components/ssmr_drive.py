@@ -18,6 +18,7 @@ class Drive(ModelSlave):
     """
 
     INTERFACE = DRIVE
+    EVALUATE_BEFORE_STEP = False   # advance reads its inputs itself
 
     def initialize(self):
         self._p = self.params()

@@ -17,6 +17,7 @@ class DynamicController(ModelSlave):
     """
 
     INTERFACE = DYNAMIC_CONTROLLER
+    EVALUATE_BEFORE_STEP = False   # advance reads its inputs itself
 
     def initialize(self):
         self._g = self.params()

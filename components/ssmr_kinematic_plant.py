@@ -16,6 +16,7 @@ class KinematicPlant(ModelSlave):
     """
 
     INTERFACE = KINEMATIC_PLANT
+    EVALUATE_BEFORE_STEP = False   # advance reads its inputs itself
 
     def initialize(self):
         self._p = self.params()

@@ -20,6 +20,7 @@ class Plant(ModelSlave):
     """
 
     INTERFACE = PLANT
+    EVALUATE_BEFORE_STEP = False   # advance reads its inputs itself
 
     def initialize(self):
         if not self.h_max > 0:

@@ -56,6 +56,10 @@ class ModelSlave(Fmi2Slave):
     """
 
     INTERFACE: Interface | None = None
+    EVALUATE_BEFORE_STEP = True
+    """Whether `advance` needs what `evaluate` computes from the inputs set since the last evaluation.
+    False for a wrapper whose `advance` reads its inputs itself: doStep then skips that evaluation (the
+    outputs are computed when next read, from the same state and inputs: the same numbers)."""
     VARIABLES: tuple[Var, ...] = ()
     DESCRIPTION = ""
     DEFAULT_EXPERIMENT = (0.0, 10.0, 0.001)
@@ -251,7 +255,7 @@ class ModelSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: communication step {step_size!r} must be > 0", Fmi2Status.error)
             return False
         try:
-            if self._dirty:
+            if self._dirty and self.EVALUATE_BEFORE_STEP:
                 self.evaluate()
             t, h = float(current_time), float(step_size)
             self.advance(t, h)
