@@ -120,7 +120,9 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
             else:
                 print(f"  this master {sbs.master:.3f} s (stepping {sbs.master_loop:.3f} s), libcosim "
                       f"{sbs.libcosim:.3f} s (stepping {sbs.libcosim_loop:.3f} s): libcosim / master "
-                      f"{sbs.ratio:.2f}x (stepping {sbs.libcosim_loop / sbs.master_loop:.2f}x)", flush=True)
+                      f"{sbs.ratio:.2f}x (stepping {sbs.libcosim_loop / sbs.master_loop:.2f}x; CPU seconds "
+                      f"{sbs.master_cpu:.3f} / {sbs.libcosim_cpu:.3f}: {sbs.libcosim_cpu / sbs.master_cpu:.2f}x)",
+                      flush=True)
 
     if monolithic:
         from .monolithic import monolithic_run
@@ -129,16 +131,19 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         span = system.stop_time - system.start_time
         print(f"\nmonolithic scipy simulation of the same equations ({scenario}, motor level, {span:g} s; "
               "controllers continuous, solve_ivp Radau, rtol 1e-8, atol 1e-8):", flush=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run_system(system)
-        cosim_wall = time.perf_counter() - t0
+        cosim_wall, cosim_cpu = time.perf_counter() - t0, time.process_time() - c0
+        c0 = time.process_time()
         mono = monolithic_run(system)
+        mono_cpu = time.process_time() - c0
         if not res.success or not mono.success:
             print(f"  failed: {res.message or mono.message}", file=sys.stderr)
             return EXIT_FAILED
         print(f"  co-simulation (default rates, {system.scheme}) {cosim_wall:.2f} s, monolithic {mono.wall_seconds:.2f} s "
               f"({mono.nfev} right-hand sides, {mono.njev} Jacobians): monolithic / co-simulation "
-              f"{mono.wall_seconds / cosim_wall:.2f}x", flush=True)
+              f"{mono.wall_seconds / cosim_wall:.2f}x (CPU seconds {cosim_cpu:.2f} / {mono_cpu:.2f}: "
+              f"{mono_cpu / cosim_cpu:.2f}x)", flush=True)
         settle = float(resolved.paper.get("settling_time", span / 2))
         if settle >= span:      # a shortened run: its second half stands for "late"
             settle = system.start_time + span / 2

@@ -35,13 +35,16 @@ def libcosim_missing() -> str | None:
 
 @dataclass(frozen=True)
 class SideBySide:
-    """Best wall times [s] of each side (load, instantiate, initialize, step) and of their stepping alone."""
+    """Best wall times [s] of each side (load, instantiate, initialize, step), of their stepping alone, and the
+    CPU seconds of the process over the same span as the wall time (less sensitive to other load)."""
 
     master: float
     libcosim: float
     master_loop: float
     libcosim_loop: float
     stop_time: float
+    master_cpu: float = float("nan")
+    libcosim_cpu: float = float("nan")
 
     @property
     def ratio(self) -> float:
@@ -76,11 +79,12 @@ def side_by_side(scenario: str = "paper-tracking-2", level: str = "motor", stop_
         fmus = str(fmu_dir) if fmu_dir is not None else ""
         for _ in range(repeat):
             got = _fresh(["master", scenario, level, repr(stop_time), fmus])
-            master.append((got["wall_seconds"], got["loop_seconds"]))
+            master.append((got["wall_seconds"], got["loop_seconds"], got["cpu_seconds"]))
             got = _fresh(["libcosim", str(ssp), repr(stop_time)])
-            libcosim.append((got["wall_seconds"], got["loop_seconds"]))
+            libcosim.append((got["wall_seconds"], got["loop_seconds"], got["cpu_seconds"]))
     return SideBySide(min(m[0] for m in master), min(c[0] for c in libcosim), min(m[1] for m in master),
-                      min(c[1] for c in libcosim), stop_time)
+                      min(c[1] for c in libcosim), stop_time, min(m[2] for m in master),
+                      min(c[2] for c in libcosim))
 
 
 def _run_master(scenario: str, level: str, stop_time: float, fmu_dir: str) -> None:
@@ -88,10 +92,11 @@ def _run_master(scenario: str, level: str, stop_time: float, fmu_dir: str) -> No
     from ..runspec import RunOptions, resolve_run
     resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, scheme="jacobi",
                                                 fmu_dir=Path(fmu_dir) if fmu_dir else None, build=False))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = run_system(resolved.system).check()
-    wall = time.perf_counter() - t0
-    print(f"wall_seconds={wall:.6f} loop_seconds={result.wall_seconds:.6f} rows={len(result.frame)}")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"wall_seconds={wall:.6f} loop_seconds={result.wall_seconds:.6f} cpu_seconds={cpu:.6f} "
+          f"rows={len(result.frame)}")
 
 
 def _run_libcosim(ssp: str, stop_time: float) -> None:
@@ -114,7 +119,7 @@ def _run_libcosim(ssp: str, stop_time: float) -> None:
     base = float(next(root.iter(f"{osp}FixedStepAlgorithm")).get("baseStepSize"))
     n_steps = round(stop_time * NS_PER_S) // round(base * NS_PER_S)
     log_output_level(CosimLogLevel.WARNING)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     execution = CosimExecution.from_ssp_file(ssp)
     observer = CosimObserver.create_time_series(buffer_size=n_steps + 10)
     execution.add_observer(observer)
@@ -126,8 +131,8 @@ def _run_libcosim(ssp: str, stop_time: float) -> None:
     t1 = time.perf_counter()
     if not execution.step(n_steps):
         raise SystemExit("libcosim failed to step")
-    t2 = time.perf_counter()
-    print(f"wall_seconds={t2 - t0:.6f} loop_seconds={t2 - t1:.6f}")
+    t2, c2 = time.perf_counter(), time.process_time()
+    print(f"wall_seconds={t2 - t0:.6f} loop_seconds={t2 - t1:.6f} cpu_seconds={c2 - c0:.6f}")
 
 
 def main(argv: list[str] | None = None) -> int:
