@@ -117,7 +117,8 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     _run([*run, "--no-build"], empty, env)  # the staleness check passes: no build needed
     # bench checks the FMUs again after a run in the same process (the run's FMUs put their own
     # modelmath on sys.path and in sys.modules; the stamp must not follow them)
-    _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic"], empty, env)
+    _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic", "--steps", "50", "--no-libcosim",
+          "--full-stop-time", "0.2"], empty, env)
     assert {m: p.stat().st_mtime_ns for m, p in built.items()} == before
 
     out = _run([cli, "build"], empty, env).stdout.splitlines()
