@@ -30,7 +30,8 @@ WHEEL_MUST_HOLD = (
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
-     "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml"]
+     "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml",
+     "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
@@ -116,7 +117,8 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     _run([*run, "--no-build"], empty, env)  # the staleness check passes: no build needed
     # bench checks the FMUs again after a run in the same process (the run's FMUs put their own
     # modelmath on sys.path and in sys.modules; the stamp must not follow them)
-    _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic"], empty, env)
+    _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic", "--steps", "50", "--no-libcosim",
+          "--full-stop-time", "0.2"], empty, env)
     assert {m: p.stat().st_mtime_ns for m, p in built.items()} == before
 
     out = _run([cli, "build"], empty, env).stdout.splitlines()
