@@ -206,11 +206,12 @@ class TransientCheck:
 class _Prepared:
     """Linearizations and continuous poles of the points, computed once per point."""
 
-    def __init__(self, ops: Sequence[OperatingPoint]):
+    def __init__(self, ops: Sequence[OperatingPoint], comps: Sequence[Mapping] | None = None,
+                 growth_c: Sequence[float] | None = None):
         self.ops = list(ops)
-        self.comps = [linear_components(op) for op in self.ops]
-        self.growth_c = []
-        for op, c in zip(self.ops, self.comps):
+        self.comps = list(comps) if comps is not None else [linear_components(op) for op in self.ops]
+        self.growth_c = list(growth_c) if growth_c is not None else []
+        for op, c in zip(self.ops, self.comps) if growth_c is None else ():
             s_c = continuous_poles(op, c)
             self.growth_c.append(max(0.0, float(np.max(s_c.real))) if s_c.size else 0.0)
         self.caches = [dict() for _ in self.ops]
@@ -218,9 +219,11 @@ class _Prepared:
         self.dts = np.diff(np.concatenate([[0.0], ts])) if ts.size else ts
 
 
-def prepare(ops: Sequence[OperatingPoint]) -> _Prepared:
-    """Linearize the points once, for repeated `check` / `rate_limit` calls."""
-    return ops if isinstance(ops, _Prepared) else _Prepared(ops)
+def prepare(ops: Sequence[OperatingPoint], comps: Sequence[Mapping] | None = None,
+            growth_c: Sequence[float] | None = None) -> _Prepared:
+    """Linearize the points once, for repeated `check` / `rate_limit` calls (`comps`, `growth_c`:
+    linearizations and continuous growth rates already computed for them, e.g. read from a cache)."""
+    return ops if isinstance(ops, _Prepared) else _Prepared(ops, comps, growth_c)
 
 
 def check(ops, rates: Mapping[str, float], scheme: str = "gauss_seidel", *,
