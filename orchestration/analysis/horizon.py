@@ -46,8 +46,9 @@ import numpy as np
 
 from . import sampled as Sm
 from . import transient as Tr
+from .chatter import start_run
 
-__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "HorizonPoints", "HorizonVerdict", "horizon_points",
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "LATE_GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "horizon_points",
            "horizon_verdict", "slowest_stable_rate", "is_prepared"]
 
 START_WINDOW = Tr.DEFAULT_WINDOW
@@ -56,6 +57,11 @@ DT_START = Tr.DEFAULT_DT
 """Spacing of the frozen-time points over the start [s] (that of the stored trajectory)."""
 DT_LATE = 0.05
 """Spacing of the frozen-time points after the start [s] (a whole multiple of DT_START)."""
+
+LATE_GROWTH_MAX = 20.0
+"""Largest growth [e-folds] a perturbation of the sampling modes may gain over an interval after
+the start (docs/analysis.md 3.4: the kinematic level's Jacobi runs diverge from 63 e-folds and
+settle at 30; the frozen-time estimate is pessimistic by far, as at the start)."""
 
 _MEMO: dict[str, "HorizonPoints"] = {}
 """Points already read in this process, by cache file (a study asks for many rates)."""
@@ -285,6 +291,8 @@ def _rates(system, rates: Mapping[str, float] | None) -> dict[str, float]:
 def _quasi_failures(hp: HorizonPoints, rates, scheme) -> list:
     out = []
     for op, comps, s_c, cache in hp.quasi:
+        if op.kind == "reference" and op.t <= hp.window:
+            continue            # on the run's path: the horizon's points judge it, with its duration
         res = Sm.check(op, rates, scheme, components=comps, continuous=s_c, margin=1.0, cache=cache)
         if not res.stable:
             out.append((op, res))
@@ -317,49 +325,69 @@ def _mode_at(op, comps, rates, scheme, cache) -> tuple[str, float]:
     return text, res.period
 
 
-def _growth_crossing(res: Tr.TransientCheck, period: float, dts: Mapping[int, float]) -> tuple[float, float]:
-    """(first time with excess growth, time the summed growth passes GROWTH_MAX) of a check."""
+def _worst_interval(res: Tr.TransientCheck, prep: Tr._Prepared, period: float) -> tuple[float, float, float, float]:
+    """The largest growth a perturbation of the sampling modes gains over any interval of the
+    points of `res` (in time order): the frozen-time growth ln max|z| - T max(0, max Re s_c)
+    per period, decay counted, summed over the time each point stands for, maximised over
+    intervals. Returns (growth, start, end, the time the growth passes LATE_GROWTH_MAX or nan)."""
     prof = res.profile
-    bad = prof[prof["excess"] > 1e-9]
-    if not len(bad):
-        return math.nan, math.nan
-    total, cross = 0.0, math.nan
-    for k, t, ex in zip(bad["index"].astype(int), bad["t"], bad["excess"]):
-        total += ex * dts[k] / period
-        if total >= Tr.GROWTH_MAX:
+    best, cur, a = 0.0, 0.0, math.nan
+    span = (math.nan, math.nan)
+    cross = math.nan
+    for k, t, rho, gc in zip(prof["index"].astype(int), prof["t"], prof["rho"], prof["growth_c"]):
+        e = (math.log(rho) - gc * period) * prep.dts[k] / period if rho > 0 else 0.0
+        if cur <= 0.0:
+            cur, a = 0.0, float(t)
+        cur += e
+        if cur > best:
+            best, span = cur, (a, float(t))
+        if cur >= LATE_GROWTH_MAX and not math.isfinite(cross):
             cross = float(t)
-            break
-    return float(bad["t"].iloc[0]), cross
+    return best, span[0], span[1], cross
 
 
-def _judge(hp: HorizonPoints, rates: dict, scheme: str) -> HorizonVerdict:
+def _period(prep: Tr._Prepared, rates, scheme) -> float:
+    """The master's hyperperiod at these rates [s]."""
+    return Sm.lift(prep.ops[0], rates, scheme, components=prep.comps[0], cache=prep.caches[0]).period
+
+
+def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True) -> HorizonVerdict:
     t0 = time.perf_counter()
     prep = hp.prepared
     fails = _quasi_failures(hp, rates, scheme)
     late = Tr.check(prep, rates, scheme, order=hp.late_index) if hp.late_index else None
     start = Tr.check(prep, rates, scheme, order=hp.start_index)
+    period = _period(prep, rates, scheme)
+    worst, t_a, t_b, cross = _worst_interval(late, prep, period) if late else (0.0, math.nan, math.nan, math.nan)
     v = HorizonVerdict("stable", "", math.nan, "", "", dict(rates), scheme,
-                       growth=late.growth if late else 0.0, start_growth=start.growth,
+                       growth=worst, start_growth=start.growth,
                        peak_rho=late.peak_rho if late else 0.0, t_peak=late.t_peak if late else math.nan)
     if fails:
         v.quasi_steady = ", ".join(op.name for op, _ in fails)
     # the start
+    run = None
     if start.linear:
         v.start = f"linear (frozen-time growth {start.growth:.3g} e-folds < {Tr.GROWTH_MAX:g})"
     else:
         v.start = (f"leaves the small-signal regime (growth {start.growth:.3g} e-folds, peak max|z| = "
-                   f"{start.peak_rho:.3g} at t = {start.t_peak:.3g} s): the actuation chatters; "
-                   "whether it locks is not judged")
+                   f"{start.peak_rho:.3g} at t = {start.t_peak:.3g} s)")
+        run = start_run(hp.system, hp.info, rates) if co_simulate else None
+        v.start += f"; {run.summary()}" if run is not None else "; whether the chatter locks is not judged"
     # the verdict: a quasi-steady failure, then the growth after the start
-    if late is not None and not late.linear:
+    if late is not None and v.growth >= LATE_GROWTH_MAX:
         k = int(late.profile.loc[late.profile["t"].sub(late.t_peak).abs().idxmin(), "index"])
-        op = prep.ops[k]
-        mode, period = _mode_at(op, prep.comps[k], rates, scheme, prep.caches[k])
-        first, cross = _growth_crossing(late, period, dict(enumerate(prep.dts)))
+        mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
+        v.predicted, v.first_time, v.mode = "unstable", cross, mode
+        v.reason = (f"a perturbation of the sampling modes grows {v.growth:.3g} e-folds from t = {t_a:.4g} s to "
+                    f"{t_b:.4g} s (frozen-time, decay counted; > {LATE_GROWTH_MAX:g} from t = {cross:.4g} s; peak "
+                    f"max|z| = {late.peak_rho:.4g} at t = {late.t_peak:.4g} s)")
+    if run is not None and run.outcome != "recovered":
+        k = int(start.profile.loc[start.profile["t"].sub(start.t_peak).abs().idxmin(), "index"])
+        mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
+        first = float(start.profile.loc[start.profile["excess"] > 1e-9, "t"].min())
         v.predicted, v.first_time, v.mode = "unstable", first, mode
-        v.reason = (f"the sampling modes grow along the run from t = {first:.4g} s (frozen-time growth "
-                    f"{late.growth:.3g} e-folds after the start, > {Tr.GROWTH_MAX:g} from t = {cross:.4g} s; "
-                    f"peak max|z| = {late.peak_rho:.4g} at t = {late.t_peak:.4g} s)")
+        v.reason = (f"the start chatters from t = {first:.4g} s and the chatter {'locks' if run.outcome == 'locked' else 'fails the run'} "
+                    f"({run.summary()})" + (f"; then {v.reason}" if v.reason else ""))
     if fails:
         op, res = min(fails, key=lambda f: f[0].t)
         mode, _ = _mode_at(op, hp.quasi[[q[0] for q in hp.quasi].index(op)][1], rates, scheme, {})
@@ -369,8 +397,10 @@ def _judge(hp: HorizonPoints, rates: dict, scheme: str) -> HorizonVerdict:
         v.reason = (f"quasi-steady point(s) {v.quasi_steady} destabilized by sampling ({res.reason}, "
                     f"max|z| = {res.rho:.4g})" + (f"; {v.reason}" if v.reason else ""))
     if v.predicted == "stable":
-        v.reason = (f"no quasi-steady point destabilized; frozen-time growth after the start {v.growth:.3g} "
-                    f"e-folds < {Tr.GROWTH_MAX:g}; start {v.start.split(' (')[0]}")
+        v.reason = (f"no quasi-steady point destabilized; after the start a perturbation grows at most "
+                    f"{v.growth:.3g} e-folds (< {LATE_GROWTH_MAX:g}); the start " + ("stays linear" if run is None and start.linear else
+                                                                  "chatters, and the chatter dies out (co-simulated)"
+                                                                  if run is not None else "chatters (not judged)"))
     v.seconds = time.perf_counter() - t0
     return v
 
@@ -429,27 +459,37 @@ def _candidates(system, names: Sequence[str], lo: float, hi: float) -> tuple[lis
 
 class _Quick:
     """Pass or fail of a candidate rate, stopping at the first evidence of failure: the
-    quasi-steady points, then the points after the start, the most unstable of the last failure
-    first (as `transient.rate_limit`). A verdict already in the book is read instead."""
+    quasi-steady points, the interval after the start where the last candidate failed, the
+    rest after the start, the start (its co-simulation only when it is not linear). A verdict
+    already in the book is read instead."""
 
     def __init__(self, hp: HorizonPoints, scheme: str):
         self.hp, self.scheme = hp, scheme
-        self.order = hp.late_index
+        self.hot: list[int] = []
 
     def __call__(self, rates: dict) -> bool:
-        entry = self.hp.known().get(self.hp.key(rates, self.scheme))
+        hp, prep = self.hp, self.hp.prepared
+        entry = hp.known().get(hp.key(rates, self.scheme))
         if entry is not None:
             return entry["predicted"] == "stable"
-        if _quasi_failures(self.hp, rates, self.scheme):
+        if _quasi_failures(hp, rates, self.scheme):
             return False
-        if not self.order:
+        period = _period(prep, rates, self.scheme)
+        if self.hot:
+            hot = Tr.check(prep, rates, self.scheme, order=self.hot)
+            if _worst_interval(hot, prep, period)[0] >= LATE_GROWTH_MAX:
+                return False
+        if hp.late_index:
+            late = Tr.check(prep, rates, self.scheme, order=hp.late_index)
+            worst, t_a, t_b, _ = _worst_interval(late, prep, period)
+            if worst >= LATE_GROWTH_MAX:
+                self.hot = [k for k in hp.late_index if t_a <= prep.ops[k].t <= t_b]
+                return False
+        start = Tr.check(prep, rates, self.scheme, stop_above=Tr.GROWTH_MAX, order=hp.start_index)
+        if start.linear:
             return True
-        res = Tr.check(self.hp.prepared, rates, self.scheme, stop_above=Tr.GROWTH_MAX, order=self.order)
-        if not res.linear:
-            hot = res.profile.sort_values("excess", ascending=False)["index"].astype(int).tolist()
-            seen = set(hot)
-            self.order = hot + [k for k in self.order if k not in seen]
-        return res.linear
+        run = start_run(hp.system, hp.info, rates)
+        return run is None or run.outcome == "recovered"
 
 
 def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo: float = 20.0, hi: float = 1e5,

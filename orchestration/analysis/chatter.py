@@ -1,0 +1,113 @@
+"""Does a chattering start die out or lock? A short co-simulation of the start at the candidate
+rates, and the actuation's chatter in its last second.
+
+Why. When the start leaves the small-signal regime (`transient.check`: frozen-time growth of
+the sampling modes >= 1 e-fold), the voltage (motor level) or torque (dynamic level) chatters
+between its limits. Whether that dies out is a large-signal question no linearization settles
+(docs/analysis.md 3.2): paper-tracking-1 recovers at 850 Hz and locks at 700 Hz. The master
+itself answers it cheaply: the start (START_WINDOW = 8 s) of a motor-level run costs 2-4 s.
+
+Method. `master.run_system` on the system with the candidate rates, stop time
+min(START_WINDOW, the run's), a row every base step. In the last LAST = 1 s, per actuation
+channel (the limited output: MotorController u_L, u_R against u_max; DynamicController tau_L,
+tau_R against tau_max): the fraction of steps that reverse the step before by more than
+BAND = 4 % of the limit on both sides (the chatter), and the fraction of rows at the limit
+(within 1 %). The start is *locked* if either channel chatters on more than CHATTER_MAX = 10 %
+of its steps or sits at the limit more than PINNED_MAX = 50 % of the time, else *recovered*.
+A run that fails (NaN, an FMU error) is *failed*. The standstill limit cycle of
+docs/analysis.md 2.4 (torque +-0.013 N m at 5.1 Hz) is far below BAND: it is not called locked.
+The kinematic level has no limits: there is nothing to chatter (``None``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Mapping
+
+import numpy as np
+
+from . import systems as S
+
+__all__ = ["START_WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "actuation", "start_run"]
+
+START_WINDOW = 8.0
+"""Length of the co-simulated start [s] (that of `transient.DEFAULT_WINDOW`)."""
+LAST = 1.0
+"""Length of the end of the start that is classified [s]."""
+BAND = 0.04
+"""A reversal counts when both steps exceed this fraction of the limit."""
+CHATTER_MAX = 0.10
+"""Fraction of reversing steps above which a channel chatters."""
+PINNED_MAX = 0.50
+"""Fraction of rows at the limit above which a channel is pinned."""
+
+
+@dataclass
+class StartRun:
+    """What the short co-simulation of the start showed."""
+
+    outcome: str
+    """"recovered", "locked" or "failed"."""
+    window: float
+    chatter: float
+    """Largest fraction of reversing steps over the last LAST seconds (among the channels)."""
+    pinned: float
+    """Largest fraction of rows at the limit over the last LAST seconds."""
+    channel: str
+    seconds: float
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        if self.outcome == "failed":
+            return f"the co-simulated start fails ({self.message})"
+        what = "dies out" if self.outcome == "recovered" else "locks"
+        return (f"co-simulated over {self.window:g} s, the chatter {what} (last {LAST:g} s: {self.chatter:.0%} of the "
+                f"steps reverse, {self.pinned:.0%} at the limit, {self.channel})")
+
+
+def actuation(system, info) -> tuple[list[str], float] | None:
+    """The limited actuation outputs of the level and their limit: MotorController u_L, u_R
+    (u_max [V]) or DynamicController tau_L, tau_R (tau_max [N m]); None at the kinematic level."""
+    for model, outs, limit in (("MotorController", ("u_L", "u_R"), "u_max"),
+                               ("DynamicController", ("tau_L", "tau_R"), "tau_max")):
+        inst = next((i for i in system.instances if S.model_of(i, info) == model), None)
+        if inst is not None:
+            params = {**S.SPECS[model].parameters, **dict(inst.parameters)}
+            return [f"{inst.name}.{o}" for o in outs], float(params[limit])
+    return None
+
+
+def start_run(system, info, rates: Mapping[str, float], window: float = START_WINDOW) -> StartRun | None:
+    """Co-simulate the start of `system` at `rates` [Hz] and classify its actuation (module
+    docstring); None if the level has no limited actuation."""
+    from ..master import run_system
+    from .sampled import with_rates
+    act = actuation(system, info)
+    if act is None:
+        return None
+    cols, limit = act
+    window = min(float(window), float(system.stop_time))
+    short = replace(with_rates(system, rates), stop_time=window, outputs=tuple(cols))
+    t0 = time.perf_counter()
+    res = run_system(short)
+    seconds = time.perf_counter() - t0
+    if not res.success:
+        return StartRun("failed", window, math.nan, math.nan, "", seconds, res.message)
+    frame = res.frame
+    last = frame[frame["time"] >= window - LAST - 1e-12]
+    worst = (0.0, 0.0, cols[0])
+    for c in cols:
+        u = last[c].to_numpy(float)
+        d = np.diff(u)
+        big = np.abs(d) > BAND * limit
+        rev = big[1:] & big[:-1] & (np.sign(d[1:]) != np.sign(d[:-1]))
+        chatter = float(rev.mean()) if rev.size else 0.0
+        pinned = float(np.mean(np.abs(u) >= 0.99 * limit)) if u.size else 0.0
+        if max(chatter / CHATTER_MAX, pinned / PINNED_MAX) > max(worst[0] / CHATTER_MAX, worst[1] / PINNED_MAX):
+            worst = (chatter, pinned, c)
+    locked = worst[0] > CHATTER_MAX or worst[1] > PINNED_MAX
+    return StartRun("locked" if locked else "recovered", window, worst[0], worst[1], worst[2], seconds)
