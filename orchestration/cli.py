@@ -110,8 +110,8 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
                 print(f"note: no stability pre-check: the FMU models ({', '.join(models)}) are not those of "
                       f"a level ({', '.join(LEVELS)})", file=sys.stderr)
             return
-    from .analysis import predict_unstable
-    for msg in predict_unstable(resolved.system, resolved.info):
+    from .analysis import precheck_messages
+    for msg in precheck_messages(resolved.system, resolved.info):
         if msg.startswith("note: "):
             if not quiet:
                 print(msg, file=sys.stderr)
@@ -400,7 +400,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
     p.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
     p.add_argument("--no-start", action="store_true",
-                   help="skip the check along the continuous-time start (10-60 s at the motor level)")
+                   help="skip the checks along the continuous-time start and the whole horizon "
+                        "(1-3 min at the motor level the first time)")
     p.add_argument("--start-window", type=float, metavar="S",
                    help="length of the start to check [s] (default 8, at most the stop time)")
     p.set_defaults(func=cmd_analyze)

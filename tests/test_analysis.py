@@ -7,6 +7,7 @@ against FMU co-simulations are in tests/test_analysis_fmu.py.
 from __future__ import annotations
 
 import importlib
+import json
 import math
 import sys
 from pathlib import Path
@@ -313,9 +314,10 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
     out = capsys.readouterr().out
     assert "pose" in out and "slowest common rate" in out and "start over 8 s: stays linear" in out
     assert "verdict at these rates: stable" in out
-    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 1
+    assert "whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
+    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 3   # start, horizon, its linearizations
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
-                 "kinematic_start.csv", "kinematic_start.png",
+                 "kinematic_start.csv", "kinematic_start.png", "kinematic_horizon.png",
                  "kinematic_standstill_40_pose_bode.png", "kinematic_standstill_40_pose_nyquist.png",
                  "kinematic_standstill_40_poles.png"):
         assert (tmp_path / name).is_file(), name
@@ -373,17 +375,62 @@ def test_start_growth_is_the_frozen_time_sum(resolve, tmp_path):
     assert Tr.check(ops, {i.name: 5000.0 for i in system.instances}).linear
 
 
-def test_run_warnings_check_the_start_once_cached(resolve, tmp_path, monkeypatch):
-    """`analysis.predict_unstable` (what `ssmr-cosim run` prints): without a cached start it says
-    how to get the start checked (a `note:`, not a warning); once computed (start=True) the next
-    call reads the verdict from the cache, and the kinematic level of paper-regulation-2 at its
-    default 1 kHz has a linear start: no message at all."""
+def test_run_warnings_check_the_whole_horizon_once_cached(resolve, tmp_path, monkeypatch):
+    """`analysis.predict_unstable` (what `ssmr-cosim run` prints): without the computation
+    (compute=False) and nothing cached it says how to get the run checked (a `note:`, not a
+    warning); computed once (compute=True: a note of what it does, of the time it took, and the
+    verdict), the next call reads the verdict from the cache. The kinematic level of
+    paper-regulation-2 at its default 1 kHz is stable over the whole horizon: notes only."""
     from orchestration import analysis
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path)
     system, info = resolve("paper-regulation-2", "kinematic")
-    first = analysis.predict_unstable(system, info)
+    first = analysis.predict_unstable(system, info, compute=False)
     assert len(first) == 1 and first[0].startswith("note: ") and "ssmr-cosim analyze" in first[0]
-    assert analysis.predict_unstable(system, info, start=True) == []
-    assert Tr.is_cached(system, info) and len(list(tmp_path.glob("*.checks.json"))) == 1
-    assert analysis.predict_unstable(system, info) == []
+    computed = analysis.predict_unstable(system, info, compute=True)
+    assert all(m.startswith("note: ") for m in computed) and "whole horizon stable" in computed[-1]
+    assert any("once for these parameters" in m for m in computed)
+    assert len(list(tmp_path.glob("*-horizon-*.json"))) == 1
+    assert analysis.predict_unstable(system, info, compute=False) == [computed[-1]]
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole horizon (horizon.py)
+
+@pytest.fixture(scope="module")
+def horizon_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("horizon")
+
+
+def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
+    """paper-tracking-2 at the kinematic level with Jacobi coupling: the runs diverge to NaN at
+    kinematic = 100 Hz (t = 23.5 s) and 125 Hz (30.4 s) and settle within the paper's bounds at
+    166.7 and 200 Hz (docs/analysis.md 3.4). The whole-horizon verdict calls 100 Hz unstable from
+    after 20 s (the quasi-steady points and the 8 s start alone do not look there) and 200 Hz
+    stable."""
+    from orchestration.analysis import horizon as H
+    system, info = resolve("paper-tracking-2", "kinematic")
+    from dataclasses import replace
+    system = replace(system, scheme="jacobi")
+    slow = H.horizon_verdict(system, info, {"kinematic": 100.0}, cache_dir=horizon_cache)
+    assert slow.predicted == "unstable" and 20.0 < slow.first_time < 23.5, slow.reason
+    assert slow.mode.startswith("|z| = ") and slow.start.startswith("linear")
+    fast = H.horizon_verdict(system, info, {"kinematic": 200.0}, cache_dir=horizon_cache)
+    assert fast.predicted == "stable" and math.isnan(fast.first_time), fast.reason
+
+
+def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
+    """The same verdict from the book, in a fresh `HorizonPoints` (as a new process reads it)."""
+    import time
+    from orchestration.analysis import horizon as H
+    from dataclasses import replace
+    system, info = resolve("paper-tracking-2", "kinematic")
+    system = replace(system, scheme="jacobi")
+    first = H.horizon_verdict(system, info, {"kinematic": 100.0}, cache_dir=horizon_cache)
+    H._MEMO.clear()
+    t0 = time.perf_counter()
+    again = H.horizon_verdict(system, info, {"kinematic": 100.0}, cache_dir=horizon_cache)
+    print(f"cached verdict read in {time.perf_counter() - t0:.3f} s (computed in {first.seconds:.1f} s)")
+    assert again.cached
+    same = [{k: v for k, v in d.to_dict().items() if k not in ("cached", "seconds")} for d in (first, again)]
+    assert json.dumps(same[0], sort_keys=True) == json.dumps(same[1], sort_keys=True)

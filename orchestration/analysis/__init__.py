@@ -4,24 +4,54 @@ Modules: `systems` (a `ct.nlsys` per FMU model from the modelmath functions, the
 a level with `ct.interconnect`), `operating` (operating points, linearization), `loops` (loop
 transfer functions, margins, bandwidth, poles, figures), `sampled` (the master's sampled-data
 loop at the chosen rates, slowest rates, `predict_unstable`), `transient` (the same check along
-the continuous-time start of a run), `report` (tables and markdown), `cli` (`ssmr-cosim analyze`).
+the continuous-time start of a run), `horizon` (along the whole run, the verdict of
+``ssmr-cosim run``), `chatter` (a short co-simulation of a chattering start), `report` (tables
+and markdown), `cli` (`ssmr-cosim analyze`).
 """
 from __future__ import annotations
 
-__all__ = ["systems", "operating", "loops", "sampled", "transient", "report", "cli", "predict_unstable"]
+import os
+from collections.abc import Iterator
+
+__all__ = ["systems", "operating", "loops", "sampled", "transient", "horizon", "chatter", "report", "cli",
+           "HORIZON_ENV", "precheck_messages", "predict_unstable"]
+
+HORIZON_ENV = "SSMR_COSIM_HORIZON"
+"""Environment variable: ``on`` (default) computes the whole-horizon check of a run when it is not
+cached (about a minute at the motor level over 40 s, once per scenario and parameters), ``cached``
+uses a cached verdict only, ``off`` checks the quasi-steady points only."""
 
 
-def predict_unstable(system, info, start: bool | None = None) -> list[str]:
-    """`ssmr-cosim run`'s warnings: `sampled.predict_unstable` (the quasi-steady loops), then
-    `transient.start_messages` (the start; `start` as its `compute`: by default only when the
-    continuous-time start is cached). Imported lazily: python-control loads only when used."""
+def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str]:
+    """`ssmr-cosim run`'s warnings and notes (``note: ...``), one at a time, so a note on a
+    first-time computation is printed before it.
+
+    The whole-horizon verdict (`horizon.horizon_messages`; `compute`: True computes it when not
+    cached, False only reads it, None follows HORIZON_ENV). When it is off or not available, the
+    quasi-steady points (`sampled.predict_unstable`) as before. Imported lazily: python-control
+    loads only when used."""
     from .sampled import predict_unstable as _predict
-    messages = _predict(system, info)
-    if any("UNSTABLE" in m for m in messages):
-        return messages           # the start does not matter when the end state cannot be held
+    mode = os.environ.get(HORIZON_ENV, "on").strip().lower()
+    if mode not in ("on", "cached", "off"):
+        yield f"note: {HORIZON_ENV}={mode!r} is not on, cached or off: taken as on"
+        mode = "on"
+    if compute is None:
+        compute = {"on": True, "cached": False, "off": None}[mode]
+    if compute is None:
+        yield from _predict(system, info)
+        return
+    verdict = False
     try:
-        from .transient import start_messages
-        messages += start_messages(system, info, start)
+        from .horizon import horizon_messages
+        for msg in horizon_messages(system, info, compute):
+            verdict = verdict or not msg.startswith("note: ") or "whole horizon" in msg
+            yield msg
     except Exception as exc:      # the analysis must never stop a run
-        messages.append(f"start check skipped: {exc}")
-    return messages
+        yield f"note: whole-horizon check skipped: {exc}"
+    if not verdict:               # not cached, or failed: the quasi-steady points as before
+        yield from _predict(system, info)
+
+
+def predict_unstable(system, info, compute: bool | None = None) -> list[str]:
+    """`precheck_messages` as a list."""
+    return list(precheck_messages(system, info, compute))

@@ -80,7 +80,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
             raise ConfigError(f"analyze: {exc}") from None
     try:
         an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
-                              start=start, start_window=start_window)
+                              start=start, start_window=start_window, horizon=start)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
     out = Path(out_dir) if out_dir else RESULTS_DIR / name
@@ -107,6 +107,11 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
             figures["start"] = [_save(plot_start(an.start, an.start_at_limit,
                                                  f"{name} {lv}: sampled-data check along the start"),
                                       out / f"{lv}_start.png")]
+        if an.horizon_profile is not None:
+            from .horizon import plot_horizon
+            figures["horizon"] = [_save(plot_horizon(an.horizon_profile, an.horizon,
+                                                     f"{name} {lv}: sampled-data check over the whole horizon"),
+                                        out / f"{lv}_horizon.png")]
     paths = []
     tables = [("margins", margins_frame(an)), ("poles", poles_frame(an)), ("rates", rates_frame(an))]
     if an.start is not None:

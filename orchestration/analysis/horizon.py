@@ -386,8 +386,8 @@ def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True
         mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
         first = float(start.profile.loc[start.profile["excess"] > 1e-9, "t"].min())
         v.predicted, v.first_time, v.mode = "unstable", first, mode
-        v.reason = (f"the start chatters from t = {first:.4g} s and the chatter {'locks' if run.outcome == 'locked' else 'fails the run'} "
-                    f"({run.summary()})" + (f"; then {v.reason}" if v.reason else ""))
+        v.reason = (f"the start chatters from t = {first:.4g} s (frozen-time growth {start.growth:.3g} e-folds) and "
+                    f"{run.summary()}" + (f"; then {v.reason}" if v.reason else ""))
     if fails:
         op, res = min(fails, key=lambda f: f[0].t)
         mode, _ = _mode_at(op, hp.quasi[[q[0] for q in hp.quasi].index(op)][1], rates, scheme, {})
@@ -534,3 +534,91 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     if math.isfinite(found):
         horizon_verdict(system, info, {n: found for n in names}, cache_dir=cache_dir)
     return found
+
+
+def _slowest_key(system, names) -> str:
+    return "slowest|" + system.scheme + "|" + ",".join(sorted(names)) + "|" + ",".join(
+        f"{k}={v!r}" for k, v in sorted(Sm.rates_of(system).items()) if k not in names)
+
+
+def slowest_cached(system, info, names: Sequence[str] | None = None, *,
+                   cache_dir: Path | str | bool | None = True) -> float:
+    """`slowest_stable_rate` with its result kept in the book (same names, scheme and other rates)."""
+    names = list(names) if names is not None else [i.name for i in system.instances]
+    hp = horizon_points(system, info, cache_dir=cache_dir)
+    key = _slowest_key(system, names)
+    entry = hp.known().get(key)
+    if entry is not None:
+        return float(entry["rate"])
+    f = slowest_stable_rate(system, info, names, cache_dir=cache_dir)
+    hp.store(key, {"rate": f})
+    return f
+
+
+def horizon_messages(system, info, compute: bool = True, *, cache_dir: Path | str | bool | None = True):
+    """``ssmr-cosim run``'s lines of the whole-horizon check, one at a time: a ``note:`` of what a
+    first-time computation does (before it) and how long it took, then the verdict: a warning
+    naming the first time, the mode and the slowest safe common rate when predicted unstable, a
+    ``note:`` otherwise. With `compute` false, only a cached verdict is given (else a note saying
+    how to get one)."""
+    rates = Sm.rates_of(system)
+    hp = horizon_points(system, info, cache_dir=cache_dir)
+    known = hp.known().get(hp.key(rates, system.scheme))
+    if known is None and not compute:
+        yield ("note: the whole run is not checked for these parameters and rates yet: `ssmr-cosim analyze` "
+               "checks it (or run with SSMR_COSIM_HORIZON=on)")
+        return
+    t0 = time.perf_counter()
+    if known is None and not hp.cached:
+        yield (f"note: whole-horizon rate check, once for these parameters: the continuous closed loop over "
+               f"{hp.window:g} s, linearized every {DT_START * 1e3:g} ms over the first {START_WINDOW:g} s and "
+               f"every {DT_LATE * 1e3:g} ms after (cached for later runs; SSMR_COSIM_HORIZON=cached skips it)")
+    v = horizon_verdict(system, info, cache_dir=cache_dir)
+    if v.stable:
+        msg = f"note: {v.summary()}"
+    else:
+        slow = slowest_cached(system, info, cache_dir=cache_dir)
+        safe = (f"the slowest common rate stable over the whole run is {slow:.4g} Hz" if math.isfinite(slow)
+                else "no common rate up to 100 kHz is stable over the whole run")
+        msg = (f"rates {Sm.rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
+               f"t = {v.first_time:.4g} s ({v.reason}; mode {v.mode}); {safe} (`ssmr-cosim analyze` gives it per "
+               "instance)")
+    took = time.perf_counter() - t0
+    if not v.cached and took > 1.0:
+        yield f"note: whole-horizon check took {took:.0f} s (cached now)"
+    yield msg
+
+
+def horizon_profile(system, info, rates: Mapping[str, float] | None = None, *,
+                    cache_dir: Path | str | bool | None = True) -> Tr.TransientCheck:
+    """`transient.check` over every point of the horizon at `rates` (default the system's): the
+    profile (t, rho = max|z| of the sampling modes, excess, growth_c) for a figure or a table."""
+    hp = horizon_points(system, info, cache_dir=cache_dir)
+    return Tr.check(hp.prepared, _rates(system, rates), system.scheme)
+
+
+def plot_horizon(res: Tr.TransientCheck, verdict: HorizonVerdict | None = None, title: str = ""):
+    """max|z| of the sampling modes over the whole horizon at the rates of `res`, the unit circle
+    and the end of the start marked (and the verdict's first time); a matplotlib Figure."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(9, 4))
+    rho = res.profile["rho"].to_numpy(float).copy()
+    rho[rho <= 0.0] = np.nan         # no sampling mode there (the loop open at a limit)
+    ax.plot(res.profile["t"], rho, "-", lw=1.0, label=f"rates {Sm.rates_text(res.rates)}")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.axvline(START_WINDOW, color="0.5", ls=":", lw=1.0, label=f"end of the start ({START_WINDOW:g} s)")
+    if verdict is not None and math.isfinite(verdict.first_time):
+        ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0,
+                   label=f"first time predicted unstable ({verdict.first_time:.3g} s)")
+    ax.set_ylim(0.0, 1.05 * max(1.2, float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2))
+    ax.set_xlabel("t [s] (frozen-time points on the continuous closed loop; gaps: no sampling mode)")
+    ax.set_ylabel("max |z| of the sampling modes")
+    ax.set_title(title or "sampled-data check over the whole horizon")
+    if verdict is not None:
+        ax.text(0.01, 0.02, f"verdict: {verdict.predicted}", transform=ax.transAxes, fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -61,6 +61,13 @@ class Analysis:
     """transient.TransientCheck at the next 50 Hz above start_linear_hz (for the figure)."""
     start_margin: Any = None
     """transient.TransientCheck with every rate divided by RATE_MARGIN (None if `start` fails)."""
+    horizon: Any = None
+    """horizon.HorizonVerdict at the scenario's rates (or None)."""
+    horizon_profile: Any = None
+    """transient.TransientCheck over the whole horizon at the scenario's rates (for the figure)."""
+    horizon_slowest: dict = field(default_factory=dict)
+    """Slowest rate stable over the whole horizon: "(all)" for the common rate, then per instance
+    (the others at the scenario's rates)."""
 
     @property
     def verdict(self) -> str:
@@ -85,7 +92,7 @@ class Analysis:
 
 def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
                      rate_limits: bool = True, responses: bool = True, start: bool = True,
-                     start_window: float | None = None) -> Analysis:
+                     start_window: float | None = None, horizon: bool = True) -> Analysis:
     """Analyze a resolved scenario (`build_system`'s System and info).
 
     Parameters
@@ -99,6 +106,9 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
     start, start_window : bool, float
         Also check the continuous-time start (`transient`, over `start_window` seconds, default
         transient.DEFAULT_WINDOW) and, with `rate_limits`, the common rate from which it is linear.
+    horizon : bool
+        Also give the whole-horizon verdict (`horizon.horizon_verdict`) and its profile and, with
+        `rate_limits`, the slowest rates stable over the whole horizon (common and per instance).
     """
     rates = Sm.rates_of(system)
     points = []
@@ -141,6 +151,14 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
             if math.isfinite(an.start_linear_hz):
                 f = 50.0 * math.ceil(an.start_linear_hz / 50.0)
                 an.start_at_limit = Tr.check(prep, {k: f for k in rates}, system.scheme)
+    if horizon:
+        from . import horizon as H
+        an.horizon = H.horizon_verdict(system, info)
+        an.horizon_profile = H.horizon_profile(system, info)
+        if rate_limits:
+            an.horizon_slowest["(all)"] = H.slowest_cached(system, info)
+            for i in system.instances:
+                an.horizon_slowest[i.name] = H.slowest_cached(system, info, [i.name])
     return an
 
 
@@ -244,6 +262,11 @@ def summary_lines(an: Analysis) -> list[str]:
     lines.append(f"  verdict at these rates: {an.verdict}"
                  + (f"; slowest safe common rate {_fmt(an.slowest_safe_hz, 4)} Hz"
                     if math.isfinite(an.slowest_safe_hz) else ""))
+    if an.horizon is not None:
+        lines.append(f"  whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}")
+    if an.horizon_slowest:
+        lines.append("  slowest rates stable over the whole horizon: "
+                     + ", ".join(f"{k} {_fmt(v, 4)} Hz" for k, v in an.horizon_slowest.items()))
     return lines
 
 
@@ -311,6 +334,22 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
             md += ["Points with the largest growth per period at the scenario's rates:", "",
                    _table(top, ["t", "rho", "excess"], ["t [s]", "max abs(z)", "excess ln max abs(z)"]), ""]
         for f in figures.get("start", []):
+            md.append(f"![{f}]({f})")
+        md.append("")
+    if an.horizon is not None:
+        hv = an.horizon
+        md += ["## The whole horizon", "",
+               "Frozen-time sampled-data checks along the continuous closed loop from 0 to the stop time "
+               "(module orchestration/analysis/horizon.py, docs/analysis.md 3.4), the quasi-steady points, "
+               "and a short co-simulation of a chattering start.", "",
+               f"At the scenario's rates: **{hv.predicted}**: {hv.reason}." + (f" Mode: {hv.mode}." if hv.mode else ""),
+               "", f"The start: {hv.start}.", ""]
+        if an.horizon_slowest:
+            md += ["Slowest rates stable over the whole horizon (per instance: the others at the scenario's "
+                   "rates, candidates whole divisors of their fastest rate):", "",
+                   "| instance | slowest stable [Hz] |", "|---|---|"]
+            md += [f"| {k} | {_fmt(v, 4)} |" for k, v in an.horizon_slowest.items()] + [""]
+        for f in figures.get("horizon", []):
             md.append(f"![{f}]({f})")
         md.append("")
     md += ["## Verdict", "",
