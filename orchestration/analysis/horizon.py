@@ -16,16 +16,17 @@ Method (docs/analysis.md 3.4).
    the master's hyperperiod map at each point (`sampled.lift`).
 2. The check at some rates (`horizon_verdict`):
 
-   * the quasi-steady points (`sampled.default_points`): a point destabilized by sampling
-     (`sampled.check(...).stable` false) makes the verdict "unstable";
-   * after the start: `transient.check` over the points with t > START_WINDOW, i.e. the
-     frozen-time growth of the sampling modes beyond the continuous loop's own, summed over the
-     time each point stands for; GROWTH_MAX = 1 e-fold or more is "unstable", and
-     `first_time` is the first point from which the sampling adds growth;
-   * the start (t <= START_WINDOW): the same sum. Below GROWTH_MAX the start is ``linear``.
-     Above it the start leaves the small-signal regime (the actuation chatters); whether the
-     chattering dies out is judged by `start.py`'s short co-simulation when it is available
-     (see `HorizonVerdict.start`).
+   * the quasi-steady points (`sampled.default_points`) off the run's path (standstill,
+     straight, turn at the end state): one destabilized by sampling (`sampled.check(...).stable`
+     false) makes the verdict "unstable". The ``reference:T`` points within the stop time lie
+     on the path: the points of the horizon judge them, with their duration;
+   * after the start (t > START_WINDOW): `_worst_interval`, the largest growth a perturbation
+     of the sampling modes gains over an interval, decay counted (the per-point growth of
+     `transient.check` with its sign); LATE_GROWTH_MAX or more is "unstable", and `first_time`
+     is where an interval passes it;
+   * the start: `transient.check` over t <= START_WINDOW. Below GROWTH_MAX (1 e-fold) the start
+     is linear. Above it the start leaves the small-signal regime (the actuation chatters), and
+     `chatter.start_run` co-simulates it at the rates: a chatter that locks is "unstable".
 
    Each verdict is kept in a JSON book beside the linearizations, by scheme and rates.
 3. `slowest_stable_rate`: the slowest rate of some instances (default all, common rate) with
@@ -493,13 +494,16 @@ class _Quick:
 
 
 def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo: float = 20.0, hi: float = 1e5,
-                        cache_dir: Path | str | bool | None = True, rtol: float = 0.01) -> float:
+                        cache_dir: Path | str | bool | None = True, rtol: float = 0.01,
+                        fails_at: float | None = None) -> float:
     """Slowest common rate [Hz] of the instances `names` (default all; the others keep the
     system's rates) with `horizon_verdict` "stable".
 
     Bisection on log(rate) to `rtol` when every instance takes the rate; else over the whole
     divisors of the others' fastest rate (the master needs commensurate steps), none faster than
-    it. nan if even the fastest candidate is not stable, the slowest if it is. The verdict at the
+    it. nan if even the fastest candidate is not stable, the slowest if it is. `fails_at`: a
+    common rate known to be unstable, from which the search brackets upwards (doubling) before
+    bisecting, fewer verdicts than over [lo, hi]. The verdict at the
     rate returned is computed in full (and kept in the book); the candidates on the way are
     stopped at their first failing point.
     """
@@ -512,11 +516,20 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     quick = _Quick(hp, system.scheme)
     base = Sm.rates_of(system)
 
+    seen: dict[float, bool] = {}
+
     def passes(f: float) -> bool:
-        return quick({**base, **{n: float(f) for n in names}})
+        if f not in seen:
+            seen[f] = quick({**base, **{n: float(f) for n in names}})
+        return seen[f]
 
     cands, common = _candidates(system, names, lo, hi)
-    if common:
+    if common and fails_at is not None and lo < fails_at < hi:
+        top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
+        while top < hi and not passes(top):
+            lo, top = top, min(hi, 2.0 * top)
+        found = Sm.slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
+    elif common:
         found = Sm.slowest_passing(passes, lo, hi, rtol)
     elif not cands or not passes(cands[-1]):
         found = math.nan
@@ -542,7 +555,7 @@ def _slowest_key(system, names) -> str:
 
 
 def slowest_cached(system, info, names: Sequence[str] | None = None, *,
-                   cache_dir: Path | str | bool | None = True) -> float:
+                   cache_dir: Path | str | bool | None = True, fails_at: float | None = None) -> float:
     """`slowest_stable_rate` with its result kept in the book (same names, scheme and other rates)."""
     names = list(names) if names is not None else [i.name for i in system.instances]
     hp = horizon_points(system, info, cache_dir=cache_dir)
@@ -550,7 +563,7 @@ def slowest_cached(system, info, names: Sequence[str] | None = None, *,
     entry = hp.known().get(key)
     if entry is not None:
         return float(entry["rate"])
-    f = slowest_stable_rate(system, info, names, cache_dir=cache_dir)
+    f = slowest_stable_rate(system, info, names, cache_dir=cache_dir, fails_at=fails_at)
     hp.store(key, {"rate": f})
     return f
 
@@ -577,7 +590,8 @@ def horizon_messages(system, info, compute: bool = True, *, cache_dir: Path | st
     if v.stable:
         msg = f"note: {v.summary()}"
     else:
-        slow = slowest_cached(system, info, cache_dir=cache_dir)
+        common = len(set(rates.values())) == 1
+        slow = slowest_cached(system, info, cache_dir=cache_dir, fails_at=max(rates.values()) if common else None)
         safe = (f"the slowest common rate stable over the whole run is {slow:.4g} Hz" if math.isfinite(slow)
                 else "no common rate up to 100 kHz is stable over the whole run")
         msg = (f"rates {Sm.rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
