@@ -309,13 +309,15 @@ def test_torque_loop_cancellation_margin(resolve):
 def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypatch):
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    # a 2 s run: the whole-horizon rate searches (common and per instance) take minutes over 40 s
     assert main(["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-2", "--level", "kinematic",
-                 "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build"]) == 0
+                 "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build",
+                 "--stop-time", "2"]) == 0
     out = capsys.readouterr().out
-    assert "pose" in out and "slowest common rate" in out and "start over 8 s: stays linear" in out
+    assert "pose" in out and "slowest common rate" in out and "start over 2 s: stays linear" in out
     assert "verdict at these rates: stable" in out
     assert "whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
-    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 3   # start, horizon, its linearizations
+    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 2   # the trajectory, its linearizations
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
                  "kinematic_start.csv", "kinematic_start.png", "kinematic_horizon.png",
                  "kinematic_standstill_40_pose_bode.png", "kinematic_standstill_40_pose_nyquist.png",

@@ -336,3 +336,16 @@ def test_default_rate_against_ten_times_faster(ssmr_fmu_dir):
     assert len(slow) >= 3
     assert_allclose = np.testing.assert_allclose
     assert_allclose(slow.s_d_real, slow.s_c_real, rtol=0.01)
+
+
+@pytest.mark.parametrize("rate, outcome", [(700.0, "locked"), (850.0, "recovered")])
+def test_chattering_start_locks_or_recovers(ssmr_fmu_dir, rate, outcome):
+    """paper-tracking-1 at the motor level, every instance at one rate: the start chatters at
+    both rates (frozen-time growth 197 and 100 e-folds); the 40 s runs lock at 700 Hz (voltage at
+    12 V all the time after 30 s) and recover at 850 Hz (docs/analysis.md 3.2). The co-simulated
+    first 8 s (`chatter.start_run`) tells them apart in their last second."""
+    from orchestration.analysis.chatter import start_run
+    system, info = build_system(load_scenario("paper-tracking-1"), level="motor", fmu_dir=ssmr_fmu_dir)
+    run = start_run(system, info, {i.name: rate for i in system.instances})
+    print(f"{rate:g} Hz: {run.summary()} in {run.seconds:.1f} s")
+    assert run.outcome == outcome

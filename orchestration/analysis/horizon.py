@@ -626,13 +626,13 @@ def plot_horizon(res: Tr.TransientCheck, verdict: HorizonVerdict | None = None, 
     if verdict is not None and math.isfinite(verdict.first_time):
         ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0,
                    label=f"first time predicted unstable ({verdict.first_time:.3g} s)")
-    ax.set_ylim(0.0, 1.05 * max(1.2, float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2))
+    ax.set_ylim(0.0, 1.35 * max(1.2, float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2))
+    ax.set_xlim(0.0, float(res.profile["t"].max()) if len(res.profile) else 1.0)
     ax.set_xlabel("t [s] (frozen-time points on the continuous closed loop; gaps: no sampling mode)")
     ax.set_ylabel("max |z| of the sampling modes")
-    ax.set_title(title or "sampled-data check over the whole horizon")
-    if verdict is not None:
-        ax.text(0.01, 0.02, f"verdict: {verdict.predicted}", transform=ax.transAxes, fontsize=9)
+    ax.set_title((title or "sampled-data check over the whole horizon")
+                 + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8, ncol=3)
     fig.tight_layout()
     return fig
