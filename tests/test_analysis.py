@@ -320,8 +320,8 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
     assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 2   # the trajectory, its linearizations
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
                  "kinematic_start.csv", "kinematic_start.png", "kinematic_horizon.png",
-                 "kinematic_standstill_40_pose_bode.png", "kinematic_standstill_40_pose_nyquist.png",
-                 "kinematic_standstill_40_poles.png"):
+                 "kinematic_standstill_2_pose_bode.png", "kinematic_standstill_2_pose_nyquist.png",
+                 "kinematic_standstill_2_poles.png"):
         assert (tmp_path / name).is_file(), name
     import pandas as pd
     margins = pd.read_csv(tmp_path / "kinematic_margins.csv")
