@@ -17,6 +17,13 @@ import sys
 import time
 from pathlib import Path
 
+# One BLAS thread: the analysis multiplies matrices of at most a few hundred rows, where OpenBLAS's
+# threads only compete with the run (a frozen-time point took 2.6 ms with one thread and 17-25 ms with
+# its default threads on the loaded 2-core machine, docs/analysis.md 3.4). Set before numpy loads; a
+# user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 from .errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
 from .master import DEFAULT_MAX_TICKS

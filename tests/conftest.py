@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # as orchestration/cli.py
+    os.environ.setdefault(_var, "1")
+
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)
 # Small pythonfmu FMUs with known answers, built once per session from tests/fmu_sources/tfmu_*.py.
