@@ -25,6 +25,8 @@ key                 meaning
 ``[rates]``         fixed communication rates of every run: ``instance = HZ``
 ``[axes]``          the grid: ``axis = values``; the runs are the product of all axes and zip groups
 ``[zip.<group>]``   axes that vary together (all of one length); the group is one factor of the grid
+``[[runs]]``        an explicit list of runs, each a table ``axis = value``; an axis a run leaves out keeps the
+                    study's setting (the level's default rate, ...); the list is one factor of the grid
 ``[metrics]``       which built-in metrics and their settings (`orchestration.sweep.metrics.MetricSettings`)
 ``[figures]``       which figures (`FigureSpec`; default: every path, and each metric against the axes)
 ==================  =====================================================================================
@@ -37,7 +39,8 @@ signal against time of the runs matching ``where``, as Fig. 11(c), (d); ``[[figu
 value of the second).
 
 An axis is named ``"instance.parameter"`` (a parameter, as ``--set``), ``"rate.instance"`` (Hz, as
-``--rate``), ``"coupling"``, ``"level"`` or ``"scenario"``. Its values are a list, a range
+``--rate``), ``"coupling"``, ``"level"``, ``"scenario"``, ``"output_interval"`` ([s], as ``--output-interval``)
+or ``"label"`` (a string recorded in ``runs.csv`` that does not change the run). Its values are a list, a range
 ``{start, stop, num}`` (evenly spaced, ``stop`` included unless ``endpoint = false``) or a seeded random
 sample ``{distribution, low, high, n, seed}`` (``distribution`` ``"uniform"``, ``"loguniform"`` or
 ``"integers"``; numpy's ``default_rng(seed)``, so the sample is the same on every machine and every run).
@@ -64,17 +67,18 @@ __all__ = ["Axis", "FigureSpec", "Study", "StudyRun", "COUPLINGS", "load_study",
 
 COUPLINGS = {"gauss-seidel": "gauss_seidel", "gauss_seidel": "gauss_seidel", "jacobi": "jacobi"}
 """Coupling names of a study file -> `orchestration.system.SCHEMES`."""
-_SPECIAL_AXES = ("coupling", "level", "scenario")
+_SPECIAL_AXES = ("coupling", "level", "scenario", "output_interval", "label")
 _TOP_KEYS = ("scenario", "level", "stop_time", "output_interval", "coupling", "name", "description", "set",
-             "rates", "axes", "zip", "metrics", "figures")
+             "rates", "axes", "zip", "runs", "metrics", "figures")
 _DISTRIBUTIONS = ("uniform", "loguniform", "integers")
 _AXIS_FORMS = ('"instance.parameter" (e.g. "kinematic.phi"), "rate.instance" (e.g. "rate.plant"), '
-               '"coupling", "level" or "scenario"')
+               '"coupling", "level", "scenario", "output_interval" or "label"')
 
 
 @dataclass(frozen=True)
 class Axis:
-    """One varied setting: its name as in the study file and its values, in run order."""
+    """One varied setting: its name as in the study file and its values, in run order (None: a run of a
+    ``[[runs]]`` list that leaves the axis out)."""
 
     name: str
     values: tuple[Any, ...]
@@ -136,7 +140,7 @@ class Study:
 
     @property
     def n_runs(self) -> int:
-        """Number of runs of the grid."""
+        """Number of runs of the grid (a ``[[runs]]`` list counts its runs)."""
         return math.prod(len(factor[0].values) for factor in self.factors)
 
 
@@ -215,6 +219,12 @@ def _check_value(what: str, name: str, value: Any) -> None:
     elif name == "scenario":
         if not isinstance(value, str) or not value:
             raise ConfigError(f"{what}: a scenario is a name or a .toml path (a string), got {value!r}")
+    elif name == "label":
+        if not isinstance(value, str):
+            raise ConfigError(f"{what}: a label is a string, got {value!r}")
+    elif name == "output_interval":
+        if _number(value, f"{what} value") <= 0:
+            raise ConfigError(f"{what}: an output interval in s must be > 0, got {value!r}")
     elif name.startswith("rate."):
         hz = _number(value, f"{what} value")
         if hz <= 0:
@@ -223,6 +233,26 @@ def _check_value(what: str, name: str, value: Any) -> None:
         raise ConfigError(f"{what}: a parameter value is a number, boolean or string, got {value!r}")
     elif not isinstance(value, (bool, int, float, str)):
         raise ConfigError(f"{what}: a parameter value is a number, boolean or string, got {value!r}")
+
+
+def _run_list(where: str, runs: Any, seen: set[str]) -> tuple[Axis, ...]:
+    """The ``[[runs]]`` list as one factor: an axis per key (in order of first use), None where a run omits it."""
+    if not isinstance(runs, list) or not runs or not all(isinstance(r, Mapping) and r for r in runs):
+        raise ConfigError(f"{where}: runs must be a non-empty array of non-empty tables ([[runs]] with "
+                          f"axis = value lines), got {runs!r}")
+    names: list[str] = []
+    for k, run in enumerate(runs):
+        for name, value in run.items():
+            what = f"{where} [[runs]] #{k + 1}"
+            if name not in names:
+                _check_axis_name(what, name)
+                if name in seen:
+                    raise ConfigError(f"{where}: axis {name!r} is given twice ([axes], zip groups and [[runs]]); "
+                                      "give it once")
+                names.append(name)
+            _check_value(f"{what}: axis {name!r}", name, value)
+    seen.update(names)
+    return tuple(Axis(name, tuple(run.get(name) for run in runs)) for name in names)
 
 
 def _check_axis_name(where: str, name: str) -> None:
@@ -279,12 +309,18 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
             raise ConfigError(f"{where}: the axes of [zip.{group}] vary together and need one length, got "
                               + ", ".join(f"{k} {v}" for k, v in lengths.items()))
         factors.append(tuple(axes))
+    if "runs" in data:
+        factors.append(_run_list(where, data["runs"], seen))
     if not factors:
         raise ConfigError(f"{where}: no axes; add an [axes] table, e.g. \"kinematic.phi\" = [0.0, 1.0]")
     scenario = data.get("scenario")
     if scenario is None and "scenario" not in seen:
         raise ConfigError(f"{where}: no scenario; give scenario = \"paper-regulation-1\" (a shipped name or a "
                           ".toml path) or a \"scenario\" axis")
+    if scenario is None and any(v is None for ax in (a for f in factors for a in f) if ax.name == "scenario"
+                                for v in ax.values):
+        raise ConfigError(f"{where}: a run of [[runs]] gives no scenario and there is no top-level scenario; "
+                          "give scenario = \"...\" or a scenario in every run")
     if scenario is not None and (not isinstance(scenario, str) or not scenario):
         raise ConfigError(f"{where}: scenario must be a name or a .toml path (a string), got {scenario!r}")
     fixed: dict[str, Any] = {}
@@ -424,10 +460,14 @@ def expand_study(study: Study, fmu_dir: Path | None = None, build: bool = True) 
         rates = dict(study.rates)
         scenario = study.scenario
         for name, value in values.items():
+            if value is None or name == "label":
+                continue
             if name == "scenario":
                 scenario = value
             elif name in ("level", "coupling"):
                 settings[name] = value
+            elif name == "output_interval":
+                settings[name] = float(value)
             elif name.startswith("rate."):
                 rates[name[len("rate."):]] = float(value)
             else:
