@@ -49,10 +49,10 @@ from ..errors import ConfigError
 from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
 from ..system import System
-from .metrics import MetricSettings, TORQUE, VOLTAGE, compute_metrics, metric_columns
+from .metrics import MetricSettings, TORQUE, VERDICT_COLUMNS, VOLTAGE, compute_metrics, metric_columns
 from .study import Study, StudyRun, expand_study
 
-__all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_sweep",
+__all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_verdict", "run_sweep",
            "read_runs", "RUNS_CSV", "SIDECAR", "RERUN_STATUSES", "TRACE_COLUMNS"]
 
 logger = logging.getLogger(__name__)
@@ -252,11 +252,29 @@ def run_task(task: SweepTask) -> RunOutcome:
                           {}, time.perf_counter() - started, address)
     wall = time.perf_counter() - started
     failed_at = getattr(result.error, "time", None)
+    limits = None
+    if "outcome" in task.metrics.names:
+        from .outcome import actuation_limits
+        limits = actuation_limits(_local_system(task))
     metrics = compute_metrics(result.frame, task.metrics, settle_time=task.settle_time, completed=result.success,
-                              failed_at=failed_at, bounds=task.bounds)
+                              failed_at=failed_at, bounds=task.bounds, limits=limits)
     trace = {c: result.frame[c].to_numpy() for c in TRACE_COLUMNS if c in result.frame.columns}
     return RunOutcome(task.index, task.run_id, result.status, result.message, metrics, wall, address, trace,
                       result if task.keep_result else None)
+
+
+def run_verdict(resolved: ResolvedRun) -> dict[str, Any]:
+    """The ``verdict`` columns of a run (`VERDICT_COLUMNS`): `orchestration.analysis.horizon.horizon_verdict`
+    of the resolved run, on the client. A check that raises gives an empty ``predicted`` and the error as the
+    reason (the analysis must never stop a sweep)."""
+    try:
+        from ..analysis.horizon import horizon_verdict
+        verdict = horizon_verdict(resolved.system, resolved.info)
+    except Exception as exc:    # the analysis must never stop a sweep: the row says why it has no verdict
+        logger.warning("rate check of %s failed: %s: %s", resolved.name, type(exc).__name__, exc)
+        return dict(zip(VERDICT_COLUMNS, ("", f"check failed: {type(exc).__name__}: {exc}", math.nan, "")))
+    return dict(zip(VERDICT_COLUMNS, (verdict.predicted, " ".join(str(verdict.reason).split()),
+                                      verdict.first_time, str(verdict.mode))))
 
 
 def _probe() -> dict[str, Any]:
@@ -578,31 +596,45 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
             from distributed import as_completed
             started = time.perf_counter()
             futures = {}
-            for i in pending:
-                settle, bounds = settle_bounds[i]
-                task = SweepTask(i, ids[i], resolved[i].system,
-                                 {inst.name: digests[inst.fmu] for inst in resolved[i].system.instances},
-                                 study.metrics, settle, bounds, keep_runs)
-                fut = client.submit(run_task, task, key=f"ssmr-run-{i}-{ids[i][:16]}", pure=False)
-                futures[fut] = i
+            verdicts: dict[int, dict[str, Any]] = {}
             bar = tqdm(total=len(runs), initial=len(runs) - len(pending), unit="run", desc=study.name,
                        disable=not progress, file=sys.stderr, dynamic_ncols=True)
             failed = 0
+
+            def finish(fut: Any) -> None:
+                nonlocal run_seconds, failed
+                i = futures.pop(fut)
+                outcome = _outcome(fut, i, ids[i])
+                rows[i] = _row(runs[i], outcome, columns)
+                rows[i].update({k: _cell(v) for k, v in verdicts.get(i, {}).items()})
+                run_seconds += outcome.wall_s
+                used_workers.add(outcome.worker)
+                _save_outputs(out_dir, runs[i], resolved[i], outcome, keep_runs)
+                flush_rows()
+                if on_row is not None:
+                    on_row(rows[i])
+                failed += outcome.status != "ok"
+                bar.set_postfix(failed=failed, refresh=False)
+                bar.update(1)
+                fut.release()
+
             try:
-                for fut in as_completed(list(futures)):
-                    i = futures.pop(fut)
-                    outcome = _outcome(fut, i, ids[i])
-                    rows[i] = _row(runs[i], outcome, columns)
-                    run_seconds += outcome.wall_s
-                    used_workers.add(outcome.worker)
-                    _save_outputs(out_dir, runs[i], resolved[i], outcome, keep_runs)
-                    flush_rows()
-                    if on_row is not None:
-                        on_row(rows[i])
-                    failed += outcome.status != "ok"
-                    bar.set_postfix(failed=failed, refresh=False)
-                    bar.update(1)
-                    fut.release()
+                done = as_completed()
+                for i in pending:
+                    if "verdict" in study.metrics.names:     # on the client, before the run is submitted
+                        verdicts[i] = run_verdict(resolved[i])
+                    settle, bounds = settle_bounds[i]
+                    task = SweepTask(i, ids[i], resolved[i].system,
+                                     {inst.name: digests[inst.fmu] for inst in resolved[i].system.instances},
+                                     study.metrics, settle, bounds, keep_runs)
+                    fut = client.submit(run_task, task, key=f"ssmr-run-{i}-{ids[i][:16]}", pure=False)
+                    futures[fut] = i
+                    done.add(fut)
+                    if done.has_ready():                    # rows of finished runs while verdicts are computed
+                        for ready in done.next_batch(block=False):
+                            finish(ready)
+                for fut in done:
+                    finish(fut)
             except KeyboardInterrupt:
                 interrupted = True
                 client.cancel(list(futures))

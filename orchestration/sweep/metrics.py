@@ -16,6 +16,12 @@ metric (``names``)   columns of ``runs.csv``                                    
 ``chatter``          ``chatter_hz``: sign changes per second of the voltage (motor level) or         1/s
                      torque (dynamic level), mean of the two wheels, on the recorded rows
 ``energy``           ``energy_J``: electrical energy sum over both motors of the integral of u i dt   J
+``outcome``          ``outcome`` (diverged / chatter-locked / settled) and the numbers it rests on
+                     (`orchestration.sweep.outcome`); needs ``bounds``; not in the default set
+``verdict``          ``predicted`` (stable / unstable), ``predicted_reason``, ``predicted_first_time``,
+                     ``predicted_mode``: the whole-horizon rate check of the run, computed on the client
+                     before the run is submitted (`orchestration.analysis.horizon.horizon_verdict`); not in
+                     the default set
 ===================  ============================================================================  ===========
 
 ``[metrics]`` keys: ``names`` (default: all), ``settle_time`` (default: the scenario's paper settling time,
@@ -36,12 +42,18 @@ import pandas as pd
 
 from ..errors import ConfigError
 
-__all__ = ["METRICS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
+__all__ = ["METRICS", "OPTIONAL_METRICS", "OUTCOME_COLUMNS", "VERDICT_COLUMNS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
            "peak_abs", "direction_reversals", "sign_changes_per_second", "electrical_energy", "compute_metrics",
            "TORQUE", "VOLTAGE", "CURRENT", "VELOCITY", "ERRORS"]
 
 METRICS = ("late_error", "failure_time", "peaks", "reversals", "chatter", "energy")
-"""The built-in metrics, in column order."""
+"""The default metrics, in column order."""
+OPTIONAL_METRICS = ("outcome", "verdict")
+"""Metrics a study asks for by name (after the default ones in column order)."""
+OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_sign_hz", "late_alternation")
+"""The ``runs.csv`` columns of the ``outcome`` metric (`orchestration.sweep.outcome.classify_outcome`)."""
+VERDICT_COLUMNS = ("predicted", "predicted_reason", "predicted_first_time", "predicted_mode")
+"""The ``runs.csv`` columns of the ``verdict`` metric (`HorizonVerdict` fields)."""
 ERRORS = (("X_err", "kinematic.X_err"), ("Y_err", "kinematic.Y_err"), ("theta_err", "kinematic.theta_err"))
 TORQUE = (("drive.tau_L", "drive.tau_R"), ("dynamic.tau_L", "dynamic.tau_R"))
 """Applied wheel torques: the drive's at the motor level, else the dynamic controller's (first found)."""
@@ -53,7 +65,7 @@ VELOCITY = ("plant.v_x", "kinematic.v_d")
 _BOUND_KEYS = ("X_err", "Y_err", "theta_err")
 _COLUMNS = {"late_error": ("late_X_err", "late_Y_err", "late_theta_err"), "failure_time": ("t_fail",),
             "peaks": ("peak_tau", "peak_u", "peak_i"), "reversals": ("reversals",), "chatter": ("chatter_hz",),
-            "energy": ("energy_J",)}
+            "energy": ("energy_J",), "outcome": OUTCOME_COLUMNS, "verdict": VERDICT_COLUMNS}
 
 
 @dataclass(frozen=True)
@@ -92,9 +104,10 @@ def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSet
     names = table.get("names", list(METRICS))
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise ConfigError(f"{where} [metrics]: names must be a non-empty list of metric names, got {names!r}")
-    bad = [n for n in names if n not in METRICS]
+    bad = [n for n in names if n not in METRICS + OPTIONAL_METRICS]
     if bad:
-        raise ConfigError(f"{where} [metrics]: unknown metric(s) {', '.join(bad)}; built-ins: {', '.join(METRICS)}")
+        raise ConfigError(f"{where} [metrics]: unknown metric(s) {', '.join(bad)}; built-ins: "
+                          f"{', '.join(METRICS + OPTIONAL_METRICS)}")
     bounds = table.get("bounds")
     if isinstance(bounds, Mapping):
         wrong = sorted(set(bounds) - set(_BOUND_KEYS))
@@ -105,7 +118,10 @@ def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSet
     elif bounds is not None and bounds != "paper":
         raise ConfigError(f"{where} [metrics]: bounds must be \"paper\" (the scenario's [paper] bounds) or a "
                           f"table {{X_err = 1e-3, Y_err = 0.5e-3, theta_err = 0.01}}, got {bounds!r}")
-    return MetricSettings(names=tuple(n for n in METRICS if n in names),
+    if "outcome" in names and bounds is None:
+        raise ConfigError(f"{where} [metrics]: the outcome metric needs bounds (\"paper\" or a table): "
+                          "a run diverged if its late error is over 10 times them")
+    return MetricSettings(names=tuple(n for n in METRICS + OPTIONAL_METRICS if n in names),
                           settle_time=_positive(table, "settle_time", where, None), bounds=bounds,
                           divergence=_positive(table, "divergence", where, 5.0),
                           reversal_band=_positive(table, "reversal_band", where, 1e-3), raw=dict(table))
@@ -219,7 +235,8 @@ def electrical_energy(frame: pd.DataFrame) -> float:
 
 
 def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_time: float, completed: bool,
-                    failed_at: float | None = None, bounds: Mapping[str, float] | None = None) -> dict[str, Any]:
+                    failed_at: float | None = None, bounds: Mapping[str, float] | None = None,
+                    limits: Mapping[str, float] | None = None) -> dict[str, Any]:
     """The chosen metrics of one run, keyed by their ``runs.csv`` columns (`metric_columns`).
 
     Parameters
@@ -234,7 +251,11 @@ def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_tim
     failed_at : float, optional
         The failure's time (`failure_time`).
     bounds : mapping, optional
-        The resolved bounds (X_err, Y_err, theta_err), if the study asks for ``meets_bounds``.
+        The resolved bounds (X_err, Y_err, theta_err), if the study asks for ``meets_bounds`` or ``outcome``.
+    limits : mapping, optional
+        The actuator limits (`orchestration.sweep.outcome.actuation_limits`), for ``outcome``.
+
+    The ``verdict`` columns are not computed here (the engine computes them on the client).
     """
     out: dict[str, Any] = {}
     for name in settings.names:
@@ -256,4 +277,8 @@ def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_tim
             out["chatter_hz"] = sign_changes_per_second(frame, VOLTAGE if _first_present(frame, VOLTAGE) else TORQUE)
         elif name == "energy":
             out["energy_J"] = electrical_energy(frame)
+        elif name == "outcome":
+            from .outcome import classify_outcome
+            out.update(classify_outcome(frame, completed=completed, settle_time=settle_time, bounds=bounds or {},
+                                        limits=limits))
     return out

@@ -1,0 +1,153 @@
+"""The rate check against the runs: the confusion matrix of a study with the ``verdict`` and ``outcome`` metrics.
+
+``python -m orchestration.sweep.confusion DIR/runs.csv`` prints, per level and in total, the 2 x 3 matrix of
+the verdict before the run (predicted ``stable`` / ``unstable``, `orchestration.analysis.horizon`) against its
+outcome (``diverged`` / ``chatter-locked`` / ``settled``, `orchestration.sweep.outcome`), the list of misses
+(predicted stable and diverged; predicted unstable and settled) and issue 12's "done when": no run predicted
+stable diverges, at most 10 % of the runs predicted unstable settle. Rows without a verdict (the check
+failed) or without an outcome (a run that crashed or was not run) are counted apart. Markdown on stdout.
+"""
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from .outcome import OUTCOMES
+
+__all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "misses", "report", "main"]
+
+PREDICTIONS = ("stable", "unstable")
+MAX_UNSTABLE_SETTLED = 0.10
+"""Issue 12: at most this share of the runs predicted unstable may settle."""
+_MISS = (("stable", "diverged"), ("unstable", "settled"))
+_RUN_COLUMNS = ("scenario", "level", "coupling", "label", "status", "outcome", "predicted", "predicted_first_time",
+                "predicted_mode", "late_bound_ratio", "late_limit_share", "late_sign_hz", "late_alternation",
+                "t_fail", "predicted_reason")
+
+
+@dataclass(frozen=True)
+class Confusion:
+    """The matrices and counts of one study (see `confusion`)."""
+
+    matrices: dict[str, pd.DataFrame]
+    unchecked: int
+    unfinished: int
+
+    @property
+    def total(self) -> pd.DataFrame:
+        """The matrix over every level."""
+        return self.matrices["total"]
+
+    @property
+    def stable_diverged(self) -> int:
+        """Runs predicted stable that diverged (issue 12: none)."""
+        return int(self.total.loc["stable", "diverged"])
+
+    @property
+    def unstable_settled_share(self) -> float:
+        """Share of the runs predicted unstable that settled (issue 12: at most 10 %); NaN if there are none."""
+        n = int(self.total.loc["unstable"].sum())
+        return float(self.total.loc["unstable", "settled"]) / n if n else float("nan")
+
+    @property
+    def done(self) -> bool:
+        """Issue 12's "done when" on this study."""
+        share = self.unstable_settled_share
+        return self.stable_diverged == 0 and not share > MAX_UNSTABLE_SETTLED
+
+
+def _read(source: str | Path | pd.DataFrame) -> pd.DataFrame:
+    if isinstance(source, pd.DataFrame):
+        return source
+    return pd.read_csv(source, dtype=str, keep_default_na=False)
+
+
+def _classed(df: pd.DataFrame) -> pd.DataFrame:
+    return df[df["predicted"].isin(PREDICTIONS) & df["outcome"].isin(OUTCOMES)]
+
+
+def confusion(source: str | Path | pd.DataFrame) -> Confusion:
+    """The 2 x 3 matrix (predicted x outcome), per level and ``total``, of a study's ``runs.csv``.
+
+    Parameters
+    ----------
+    source : path or DataFrame
+        ``runs.csv`` (read as strings) with the ``level``, ``predicted`` and ``outcome`` columns.
+    """
+    df = _read(source)
+    missing = [c for c in ("level", "predicted", "outcome") if c not in df.columns]
+    if missing:
+        raise ValueError(f"runs.csv has no {', '.join(missing)} column(s): a study with a level axis and the "
+                         "metrics \"outcome\" and \"verdict\" is needed")
+    classed = _classed(df)
+    out = {}
+    for level in sorted(set(classed["level"])) + ["total"]:
+        part = classed if level == "total" else classed[classed["level"] == level]
+        out[level] = pd.crosstab(part["predicted"], part["outcome"]).reindex(
+            index=list(PREDICTIONS), columns=list(OUTCOMES), fill_value=0)
+    unfinished = int((~df["outcome"].isin(OUTCOMES)).sum())
+    unchecked = int((df["outcome"].isin(OUTCOMES) & ~df["predicted"].isin(PREDICTIONS)).sum())
+    return Confusion(out, unchecked, unfinished)
+
+
+def misses(source: str | Path | pd.DataFrame) -> pd.DataFrame:
+    """The runs the check got wrong: predicted stable and diverged, predicted unstable and settled."""
+    df = _classed(_read(source))
+    wrong = pd.Series(False, index=df.index)
+    for pred, outcome in _MISS:
+        wrong |= (df["predicted"] == pred) & (df["outcome"] == outcome)
+    rate_cols = [c for c in df.columns if c.startswith("rate.")]
+    cols = [c for c in _RUN_COLUMNS if c in df.columns]
+    cols[4:4] = rate_cols
+    return df.loc[wrong, cols]
+
+
+def _markdown(frame: pd.DataFrame) -> str:
+    head = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    rule = "|" + "---|" * len(frame.columns)
+    return "\n".join([head, rule] + ["| " + " | ".join(str(v) for v in row) + " |" for row in frame.to_numpy()])
+
+
+def report(source: str | Path | pd.DataFrame) -> str:
+    """The matrices, the done-when line and the misses as markdown."""
+    df = _read(source)
+    conf = confusion(df)
+    lines = []
+    for level, matrix in conf.matrices.items():
+        table = matrix.copy()
+        table.insert(0, "predicted", table.index)
+        table["runs"] = matrix.sum(axis=1).to_numpy()
+        lines += [f"**{level}** ({int(matrix.to_numpy().sum())} runs)", "", _markdown(table), ""]
+    share = conf.unstable_settled_share
+    lines.append(f"Predicted stable and diverged: {conf.stable_diverged} (issue 12: 0); predicted unstable and "
+                 f"settled: {share:.1%} (issue 12: at most {MAX_UNSTABLE_SETTLED:.0%}); done: "
+                 f"{'yes' if conf.done else 'no'}. Rows without a verdict: {conf.unchecked}; without an outcome "
+                 f"(not run, crashed): {conf.unfinished}.")
+    wrong = misses(df)
+    lines += ["", f"Misses ({len(wrong)}):", ""]
+    if len(wrong):
+        lines.append(_markdown(wrong))
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m orchestration.sweep.confusion RUNS.csv``: print the report; 0 if done, 1 if not, 2 for bad input."""
+    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.confusion", description=__doc__.split("\n")[0])
+    parser.add_argument("runs", type=Path, help="a study's runs.csv (or its folder)")
+    args = parser.parse_args(argv)
+    path = args.runs / "runs.csv" if args.runs.is_dir() else args.runs
+    try:
+        text = report(path)
+    except (OSError, ValueError) as exc:
+        print(f"error: {path}: {exc}")
+        return 2
+    print(text, end="")
+    return 0 if confusion(path).done else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,222 @@
+"""How a run ended: ``diverged``, ``chatter-locked`` or ``settled`` (the classes of the rate-check validation study).
+
+Pure functions of a result frame (as `orchestration.sweep.metrics`), plus `actuation_limits`, which reads the
+actuator limits of a resolved system from its FMUs' parameter start values and overrides.
+
+=================  ================================================================================================
+class              rule (first that applies)
+=================  ================================================================================================
+``diverged``       the run failed (any status but ``ok``: an FMU error, a discard, a NaN), a recorded X~, Y~ or
+                   theta~ is not finite, or the largest |X~|, |Y~| or |theta~| after the settle time is over
+                   ``factor`` (10) times the scenario's paper bound; the same paper bounds at every level
+``chatter-locked`` finite, but in the last ``tail`` seconds (5 s) the actuation still chatters: at the motor and the
+                   dynamic level the applied voltage (``drive.u_*_applied``) or torque (``dynamic.tau_*``) is at its
+                   limit (|u| >= ``at_limit`` 0.98 times u_max or tau_max) in at least ``limit_share`` (50 %) of the
+                   rows and changes sign at least ``min_sign_hz`` (50) times per second (mean of the two wheels);
+                   at the kinematic level, which has no actuation limit, the commands v_d, omega_d alternate:
+                   their increments change sign in at least ``alternation_share`` (25 %, an oscillation of a
+                   period of 8 steps or less; 100 % is step-to-step alternation) of the row steps whose
+                   increment exceeds ``alternation_band`` (1e-3 m/s, rad/s)
+``settled``        the rest
+=================  ================================================================================================
+
+The thresholds separate what the runs show (docs/analysis.md, "Validation study"): a run locked into chatter at
+the motor level (paper-tracking-1, every instance at 800 Hz) has the voltage at 12 V in 100 % of its last 5 s
+with 450 sign changes per second on 1.25 ms rows; the standstill limit cycle of docs/analysis.md 2.4
+(paper-regulation-2 at 1 kHz) oscillates at 5.1 Hz with at most 0.54 V (4.5 % of the limit): no row at the
+limit, 10 sign changes per second. At the kinematic level a smooth command has almost no reversal of its
+increments beyond the band (0 in paper-tracking-2 at 100 Hz and paper-regulation-2 at 25-40 Hz, every instance
+at that rate); paper-tracking-1 with Jacobi coupling at 30 Hz ends with v_d, omega_d oscillating with a period
+of 6 steps (+-0.1 m/s steps, 31 % reversals) while its errors stay inside the bounds: chatter-locked; runs
+that go to NaN alternate with 39-63 %. The rows must resolve the actuation's steps (the study records a row every
+step of the instance that computes it, or every few steps when that is faster than 1 kHz).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .metrics import ERRORS, OUTCOME_COLUMNS
+
+__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "late_ratio", "limit_chatter",
+           "alternation_share", "classify_outcome", "actuation_limits"]
+
+OUTCOMES = ("diverged", "chatter-locked", "settled")
+"""The classes, in the order of the rules."""
+LIMITED = ((("drive.u_L_applied", "drive.u_R_applied"), "drive", "u_max"),
+           (("dynamic.tau_L", "dynamic.tau_R"), "dynamic", "tau_max"))
+"""Limited actuation, first found: the voltage the drive applies (motor level), else the dynamic controller's
+torque (dynamic level); each with the instance and parameter of its limit."""
+COMMANDS = ("kinematic.v_d", "kinematic.omega_d")
+"""The kinematic level's commands (no actuation limit): checked for step-to-step alternation."""
+
+
+@dataclass(frozen=True)
+class OutcomeSettings:
+    """Thresholds of `classify_outcome` (see the module docstring)."""
+
+    factor: float = 10.0
+    tail: float = 5.0
+    at_limit: float = 0.98
+    limit_share: float = 0.5
+    min_sign_hz: float = 50.0
+    alternation_share: float = 0.25
+    alternation_band: float = 1e-3
+
+
+def late_ratio(frame: pd.DataFrame, settle_time: float, bounds: Mapping[str, float]) -> float:
+    """The largest of max |X~| / X_err, max |Y~| / Y_err, max |theta~| / theta_err after `settle_time`.
+
+    Returns
+    -------
+    float
+        inf if a recorded error is not finite (anywhere in the run) or no row is after `settle_time`; NaN if
+        the frame records none of the errors.
+    """
+    present = [(key, col) for key, col in ERRORS if col in frame.columns and key in bounds]
+    if not present:
+        return math.nan
+    late = frame["time"].to_numpy() > settle_time
+    worst = 0.0
+    for key, col in present:
+        values = frame[col].to_numpy(dtype=float)
+        if not np.all(np.isfinite(values)) or not late.any():
+            return math.inf
+        worst = max(worst, float(np.max(np.abs(values[late]))) / bounds[key])
+    return worst
+
+
+def _tail(frame: pd.DataFrame, tail: float) -> pd.DataFrame:
+    t = frame["time"].to_numpy()
+    return frame[t >= t[-1] - tail] if len(t) else frame
+
+
+def limit_chatter(frame: pd.DataFrame, columns: tuple[str, ...], limit: float, tail: float,
+                  at_limit: float) -> tuple[float, float]:
+    """Share of the last `tail` seconds' rows at the limit, and sign changes per second there (wheel means).
+
+    Parameters
+    ----------
+    frame : DataFrame
+    columns : tuple of str
+        The two wheels' signals (e.g. ``drive.u_L_applied``, ``drive.u_R_applied``).
+    limit : float
+        The actuator limit (u_max [V] or tau_max [N m]); a row is at it where |signal| >= `at_limit` * limit.
+    tail : float
+        [s] the window at the end of the run.
+    at_limit : float
+        Fraction of the limit that counts as at it.
+
+    Returns
+    -------
+    (float, float)
+        (share of rows in [0, 1], sign changes per second); NaN, NaN for fewer than two rows in the window.
+    """
+    late = _tail(frame, tail)
+    if len(late) < 2:
+        return math.nan, math.nan
+    span = float(late["time"].iloc[-1] - late["time"].iloc[0])
+    shares, rates = [], []
+    for col in columns:
+        x = late[col].to_numpy(dtype=float)
+        shares.append(float(np.mean(np.abs(x) >= at_limit * limit)))
+        s = np.sign(x)
+        s = s[s != 0]
+        rates.append((np.count_nonzero(s[1:] != s[:-1]) if s.size > 1 else 0) / span)
+    return float(np.mean(shares)), float(np.mean(rates))
+
+
+def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float, band: float) -> float:
+    """Share of row steps in the last `tail` seconds where a command's increment reverses (step-to-step
+    alternation), among the steps whose increment exceeds `band`; the larger of the `columns`' shares.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 if no increment exceeds the band (a smooth or constant command).
+    """
+    late = _tail(frame, tail)
+    best = 0.0
+    for col in columns:
+        d = np.diff(late[col].to_numpy(dtype=float))
+        big = np.abs(d) > band
+        pairs = big[1:] & big[:-1]
+        if pairs.any():
+            best = max(best, float(np.mean((d[1:] * d[:-1] < 0)[pairs])))
+    return best
+
+
+def classify_outcome(frame: pd.DataFrame, *, completed: bool, settle_time: float, bounds: Mapping[str, float],
+                     limits: Mapping[str, float] | None = None,
+                     settings: OutcomeSettings = OutcomeSettings()) -> dict[str, Any]:
+    """Class one run (the module docstring's rules) and the numbers the class rests on.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        The run's recorded rows.
+    completed : bool
+        Whether the run reached its stop time (status ``ok``).
+    settle_time : float
+        [s] the scenario's settling time.
+    bounds : mapping
+        The scenario's paper bounds ``X_err``, ``Y_err`` [m], ``theta_err`` [rad].
+    limits : mapping, optional
+        ``"instance.parameter"`` -> limit (`actuation_limits`), e.g. ``{"drive.u_max": 12.0}``.
+    settings : OutcomeSettings
+
+    Returns
+    -------
+    dict
+        Keyed by `OUTCOME_COLUMNS`: ``outcome``, ``late_bound_ratio`` (`late_ratio`), ``late_limit_share`` and
+        ``late_sign_hz`` (`limit_chatter`; NaN at the kinematic level), ``late_alternation``
+        (`alternation_share`; NaN above the kinematic level); the chatter numbers are given for every class
+        (for a failed run, over its last recorded seconds).
+    """
+    limits = limits or {}
+    if not len(frame):
+        return dict(outcome="diverged", late_bound_ratio=math.inf, late_limit_share=math.nan, late_sign_hz=math.nan,
+                    late_alternation=math.nan)
+    out: dict[str, Any] = dict(outcome="", late_bound_ratio=late_ratio(frame, settle_time, bounds),
+                               late_limit_share=math.nan, late_sign_hz=math.nan, late_alternation=math.nan)
+    locked = False
+    group = next(((cols, f"{inst}.{param}") for cols, inst, param in LIMITED if all(c in frame for c in cols)), None)
+    if group is not None:
+        cols, key = group
+        if key in limits:
+            share, rate = limit_chatter(frame, cols, limits[key], settings.tail, settings.at_limit)
+            out.update(late_limit_share=share, late_sign_hz=rate)
+            locked = share >= settings.limit_share and rate >= settings.min_sign_hz
+    elif all(c in frame for c in COMMANDS):
+        alt = alternation_share(frame, COMMANDS, settings.tail, settings.alternation_band)
+        out["late_alternation"] = alt
+        locked = alt >= settings.alternation_share
+    if not completed or not len(frame) or not out["late_bound_ratio"] <= settings.factor:
+        out["outcome"] = "diverged"          # a failed run, a non-finite error, or a late error > factor x bound
+    else:
+        out["outcome"] = "chatter-locked" if locked else "settled"
+    return out
+
+
+def actuation_limits(system: Any) -> dict[str, float]:
+    """The actuator limits of a resolved system: ``{"drive.u_max": V, "dynamic.tau_max": N m}`` for the
+    instances present, from the parameter overrides, else the FMU's start value (`LIMITED`)."""
+    import fmpy
+    out: dict[str, float] = {}
+    for _, inst_name, param in LIMITED:
+        inst = next((i for i in system.instances if i.name == inst_name), None)
+        if inst is None:
+            continue
+        if param in inst.parameters:
+            out[f"{inst_name}.{param}"] = float(inst.parameters[param])
+            continue
+        md = fmpy.read_model_description(str(inst.fmu), validate=False)
+        var = next((v for v in md.modelVariables if v.name == param), None)
+        if var is not None and var.start is not None:
+            out[f"{inst_name}.{param}"] = float(var.start)
+    return out

@@ -1,0 +1,246 @@
+"""Generate the rate-check validation study (``studies/rate-validation.toml``) from the predicted boundaries.
+
+``python -m orchestration.sweep.rate_grid [--out FILE] [--rule main|microsecond] [--boundaries FILE.json]``
+
+For each level (kinematic, motor, dynamic) x paper scenario (paper-tracking-1, -2, paper-regulation-1, -2) x
+coupling (Gauss-Seidel, Jacobi) the predicted boundary is `orchestration.analysis.horizon.slowest_stable_rate`:
+of the common rate (every instance at one rate) and of each instance alone (the others at the level's default
+rates). Each boundary gives the runs at `MULTIPLIERS` (0.5, 0.8, 1, 1.25, 2) times it, 40 s each (the
+scenarios' stop time). An instance whose boundary is at the search's lower end (`NO_BOUNDARY_BELOW`: stable at
+every rate down to 20 Hz, e.g. the open-loop Reference) has no boundary and no axis; the file says which.
+
+Rates are rounded (`round_rate`) so that the master can run them:
+
+* ``main`` (the default, for a master whose base tick is the smallest step): the step is a whole number of
+  microseconds and, for a single instance, a whole multiple of the others' smallest step or a whole divisor of
+  their steps' greatest common divisor; the candidate nearest in log to the target.
+* ``microsecond`` (for a master with a GCD base tick): the step is the nearest whole number of microseconds.
+
+Runs that round to the same rates are one run (their label names every multiplier). Each run records a row
+every ``k`` steps of the instance that computes the actuation (the kinematic controller's commands, the
+dynamic controller's torque, the motor controller's voltage), ``k`` the smallest odd number with rows no
+faster than 2 kHz (odd, so that a step-to-step alternation is not sampled away): the outcome classes
+(`orchestration.sweep.outcome`) read the chatter from these rows. Deterministic: the same boundaries give the
+same file; ``--boundaries`` caches them in a JSON file (computed once, read on later calls).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW", "ACTUATION", "round_rate",
+           "output_interval", "boundaries", "grid_runs", "study_toml", "main"]
+
+LEVELS = ("kinematic", "motor", "dynamic")
+"""In run order: the cheapest level first."""
+SCENARIOS = ("paper-tracking-1", "paper-tracking-2", "paper-regulation-1", "paper-regulation-2")
+COUPLINGS = ("gauss-seidel", "jacobi")
+MULTIPLIERS = (0.5, 0.8, 1.0, 1.25, 2.0)
+NO_BOUNDARY_BELOW = 1.05
+"""A boundary below this times the search's lower end (20 Hz) is none: stable at every rate searched."""
+ACTUATION = {"kinematic": "kinematic", "dynamic": "dynamic", "motor": "motor"}
+"""Per level, the instance whose output the chatter criterion reads (commands, torque, voltage)."""
+MAX_ROW_HZ = 2000.0
+LO, HI = 20.0, 1e5
+"""The boundary search's range [Hz] (`slowest_stable_rate`'s lo, hi)."""
+_SCHEMES = {"gauss-seidel": "gauss_seidel", "jacobi": "jacobi"}
+
+
+def _divisors(n: int) -> list[int]:
+    return sorted({d for k in range(1, math.isqrt(n) + 1) if n % k == 0 for d in (k, n // k)})
+
+
+def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main") -> int:
+    """The step [whole microseconds] nearest in log to 1/`target` that the master can run beside `others_us`.
+
+    Parameters
+    ----------
+    target : float
+        [Hz] the rate wanted.
+    others_us : sequence of int
+        The other instances' steps [us] (empty for a common rate: every instance at the rounded rate).
+    rule : {"main", "microsecond"}
+        ``main``: a whole multiple of min(`others_us`) or a whole divisor of their gcd; ``microsecond``: any
+        whole number of microseconds (a master with a GCD base tick).
+
+    Returns
+    -------
+    int
+        The step in microseconds (the rate is 1e6 / step).
+    """
+    want = 1e6 / target
+    if rule == "microsecond" or not others_us:
+        return max(1, round(want))
+    if rule != "main":
+        raise ValueError(f"rule {rule!r}: expected 'main' or 'microsecond'")
+    base, g = min(others_us), math.gcd(*others_us)
+    candidates = set(_divisors(g)) | {base * k for k in range(1, max(2, math.ceil(2 * want / base)) + 1)}
+    return min(sorted(candidates), key=lambda s: (abs(math.log(s / want)), s))
+
+
+def output_interval(actuation_us: int) -> float:
+    """Rows every k steps of the actuation's instance [s]: k the smallest odd number with rows <= 2 kHz."""
+    k = max(1, math.ceil(1e6 / MAX_ROW_HZ / actuation_us))
+    k += (k % 2 == 0)
+    return k * actuation_us / 1e6
+
+
+def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
+               resolve: Callable[[str, str, str], Any]) -> dict[str, Any]:
+    """Every predicted boundary: ``{"<level>/<scenario>/<coupling>": {"defaults_us": {...}, "common": Hz,
+    "instances": {inst: Hz}}}``.
+
+    Parameters
+    ----------
+    boundary : callable
+        ``(system, info, names) -> Hz`` (`orchestration.analysis.horizon.slowest_stable_rate`).
+    resolve : callable
+        ``(scenario, level, coupling) -> ResolvedRun`` at the level's default rates.
+    """
+    out: dict[str, Any] = {}
+    for level in LEVELS:
+        for scenario in SCENARIOS:
+            for coupling in COUPLINGS:
+                res = resolve(scenario, level, coupling)
+                defaults = {i.name: round(i.step * 1e6) for i in res.system.instances}
+                entry = {"defaults_us": defaults, "common": boundary(res.system, res.info, None),
+                         "instances": {name: boundary(res.system, res.info, [name]) for name in defaults}}
+                out[f"{level}/{scenario}/{coupling}"] = entry
+    return out
+
+
+def _has_boundary(hz: float) -> bool:
+    return math.isfinite(hz) and LO * NO_BOUNDARY_BELOW <= hz < 0.99 * HI
+
+
+def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[str, Any]], list[str]]:
+    """The runs (tables of ``[[runs]]``) and the notes (boundaries, axes left out) of the study.
+
+    Returns
+    -------
+    (list of dict, list of str)
+        Each run: scenario, level, coupling, label, ``rate.<instance>`` for every rate that differs from the
+        level's default, output_interval. Runs that round to the same rates are merged (one label).
+    """
+    runs: dict[tuple, dict[str, Any]] = {}
+    notes: list[str] = []
+    keys = [f"{lv}/{sc}/{cp}" for lv in LEVELS for sc in SCENARIOS for cp in COUPLINGS]
+    for key in [k for k in keys if k in bounds] + [k for k in bounds if k not in keys]:
+        entry = bounds[key]
+        level, scenario, coupling = key.split("/")
+        defaults = dict(entry["defaults_us"])
+        axes = [("common", entry["common"])] + list(entry["instances"].items())
+        kept = []
+        for name, hz in axes:
+            if not _has_boundary(hz):
+                notes.append(f"{key}: {name}: no boundary (stable down to {LO:g} Hz)" if hz < LO * NO_BOUNDARY_BELOW
+                             else f"{key}: {name}: no stable rate up to {HI:g} Hz (boundary {hz:g})")
+                continue
+            kept.append(f"{name} {hz:.1f}")
+            for mult in MULTIPLIERS:
+                if name == "common":
+                    step = round_rate(mult * hz, (), rule)
+                    steps = {inst: step for inst in defaults}
+                else:
+                    others = [s for inst, s in defaults.items() if inst != name]
+                    steps = dict(defaults, **{name: round_rate(mult * hz, others, rule)})
+                ident = (scenario, level, coupling, tuple(sorted(steps.items())))
+                tag = f"{name} x{mult:g} of {hz:.1f} Hz"
+                if ident in runs:
+                    runs[ident]["label"] += f"; {tag}"
+                    continue
+                run = {"scenario": scenario, "level": level, "coupling": coupling, "label": tag}
+                for inst, step in steps.items():
+                    if step != defaults[inst] or name == "common":
+                        run[f"rate.{inst}"] = 1e6 / step
+                run["output_interval"] = output_interval(steps[ACTUATION[level]])
+                runs[ident] = run
+        notes.append(f"{key}: boundaries [Hz]: {', '.join(kept) or 'none'}")
+    return list(runs.values()), notes
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(float(value))
+
+
+def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: str) -> str:
+    """The study file's text: a header (how it was made, the rounding rule, the boundaries), the settings and
+    the ``[[runs]]``."""
+    rule_text = {"main": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
+                         "the others' smallest step or a whole divisor of the gcd of their steps (what a master "
+                         "whose base tick is the smallest step runs); the candidate nearest in log",
+                 "microsecond": "the step is the nearest whole number of microseconds (a GCD base tick)"}[rule]
+    lines = [
+        "# The rate-check validation study (issue 12): generated by `python -m orchestration.sweep.rate_grid "
+        f"--rule {rule}`; do not edit by hand.",
+        "# Levels x the four paper scenarios x Gauss-Seidel and Jacobi x rates: the common rate (every instance) and",
+        "# each instance alone (the others at the level's default), at 0.5, 0.8, 1, 1.25 and 2 times its predicted",
+        "# boundary (orchestration.analysis.horizon.slowest_stable_rate), 40 s each.",
+        f"# Rounding rule ({rule}): {rule_text}.",
+        "# Runs that round to the same rates are one run (the label lists every multiplier it stands for).",
+        "# Rows every k steps of the instance computing the actuation (k odd, rows <= 2 kHz): the outcome classes",
+        "# read the chatter from them (orchestration/sweep/outcome.py).",
+        f"# {len(runs)} runs. Boundaries and the axes left out:",
+        *(f"#   {n}" for n in notes),
+        'name = "rate-validation"',
+        'description = "the rate check (horizon_verdict) against the outcome of 40 s runs around each predicted '
+        'boundary"',
+        "stop_time = 40.0",
+        "",
+        "[metrics]",
+        'names = ["late_error", "failure_time", "peaks", "chatter", "outcome", "verdict"]',
+        'bounds = "paper"           # the same paper bounds at every level; diverged: a late error over 10 x them',
+        "",
+        "[[figures.paths]]          # the paths of one group (the default figures would load every trace)",
+        'axis = "label"',
+        'where = {level = "kinematic", scenario = "paper-tracking-2", coupling = "jacobi"}',
+        "",
+    ]
+    for run in runs:
+        lines.append("[[runs]]")
+        lines.extend(f"{json.dumps(k)} = {_toml_value(v)}" if "." in k else f"{k} = {_toml_value(v)}"
+                     for k, v in run.items())
+    return "\n".join(lines) + "\n"
+
+
+def _resolver(fmu_dir: Path | None):
+    from ..runspec import RunOptions, resolve_run
+
+    def resolve(scenario: str, level: str, coupling: str):
+        return resolve_run(scenario, RunOptions(level=level, scheme=_SCHEMES[coupling], fmu_dir=fmu_dir))
+    return resolve
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m orchestration.sweep.rate_grid``: write the study file; returns the exit code."""
+    from . import STUDY_DIR
+    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.rate_grid", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=STUDY_DIR / "rate-validation.toml")
+    parser.add_argument("--rule", choices=("main", "microsecond"), default="main")
+    parser.add_argument("--boundaries", type=Path, default=None,
+                        help="JSON cache of the boundaries (read if it exists, else computed and written)")
+    args = parser.parse_args(argv)
+    if args.boundaries is not None and args.boundaries.exists():
+        bounds = json.loads(args.boundaries.read_text())
+    else:
+        from ..analysis.horizon import slowest_stable_rate
+
+        def boundary(system, info, names):
+            return float(slowest_stable_rate(system, info, names, lo=LO, hi=HI))
+        bounds = boundaries(boundary, _resolver(None))
+        if args.boundaries is not None:
+            args.boundaries.write_text(json.dumps(bounds, indent=1) + "\n")
+    runs, notes = grid_runs(bounds, args.rule)
+    args.out.write_text(study_toml(runs, notes, args.rule))
+    print(f"{args.out}: {len(runs)} runs")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

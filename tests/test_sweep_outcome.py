@@ -1,0 +1,187 @@
+"""The outcome classes of the rate-check validation study on hand-made frames whose class is known, and the
+generator of its study file on made-up boundaries. Pure and fast: no FMU is run."""
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from orchestration.errors import ConfigError
+from orchestration.sweep.metrics import compute_metrics, metric_columns, metric_settings
+from orchestration.sweep.outcome import alternation_share, classify_outcome, late_ratio, limit_chatter
+from orchestration.sweep.rate_grid import MULTIPLIERS, grid_runs, output_interval, round_rate, study_toml
+from orchestration.sweep.study import expand_study, parse_study
+
+BOUNDS = {"X_err": 1e-3, "Y_err": 1e-3, "theta_err": 0.01}
+LIMITS = {"drive.u_max": 12.0, "dynamic.tau_max": 0.25}
+
+
+def _frame(dt: float = 1e-3, stop: float = 10.0, *, err: float = 1e-4, level: str = "motor", u=None):
+    """Errors `err` (m and rad), and the level's actuation `u(t)` (voltage, torque or the two commands)."""
+    t = np.arange(round(stop / dt) + 1) * dt
+    cols = {"time": t, "kinematic.X_err": np.full_like(t, err), "kinematic.Y_err": np.full_like(t, -err),
+            "kinematic.theta_err": np.full_like(t, err)}
+    sig = u(t) if u is not None else np.zeros_like(t)
+    names = {"motor": ("drive.u_L_applied", "drive.u_R_applied"), "dynamic": ("dynamic.tau_L", "dynamic.tau_R"),
+             "kinematic": ("kinematic.v_d", "kinematic.omega_d")}[level]
+    cols.update({names[0]: sig, names[1]: sig})
+    return pd.DataFrame(cols)
+
+
+def _chatter(limit):
+    """Bang-bang at the limit, sign every 1-2 rows (as the motor level locked into chatter)."""
+    return lambda t: limit * np.where((np.arange(t.size) // 2 + np.arange(t.size) // 3) % 2, 1.0, -1.0)
+
+
+def _classify(frame, completed=True, settle=5.0):
+    return classify_outcome(frame, completed=completed, settle_time=settle, bounds=BOUNDS, limits=LIMITS)
+
+
+def test_diverged_failed_nan_or_late_error_over_ten_bounds():
+    assert _classify(_frame(), completed=False)["outcome"] == "diverged"
+    nan = _frame()
+    nan.loc[100, "kinematic.Y_err"] = math.nan                  # before the settle time: still diverged
+    assert _classify(nan)["outcome"] == "diverged" and _classify(nan)["late_bound_ratio"] == math.inf
+    assert _classify(_frame(err=0.0101))["outcome"] == "diverged"      # theta~ 0.0101 < 10 x 0.01, X~ 10.1 x 1 mm
+    out = _classify(_frame(err=0.0099))
+    assert out["outcome"] == "settled" and out["late_bound_ratio"] == pytest.approx(9.9)
+    early = _frame()
+    early.loc[early.time < 5.0, "kinematic.X_err"] = 3.0        # large before the settle time only
+    assert _classify(early)["outcome"] == "settled"
+
+
+@pytest.mark.parametrize("level, limit", [("motor", 12.0), ("dynamic", 0.25)])
+def test_chatter_at_the_limit_is_locked_the_standstill_cycle_is_not(level, limit):
+    locked = _classify(_frame(level=level, u=_chatter(limit)))
+    assert locked["outcome"] == "chatter-locked"
+    assert locked["late_limit_share"] == 1.0 and locked["late_sign_hz"] > 300
+    # docs/analysis.md 2.4: a 5.1 Hz oscillation at 4.5 % of the limit after settling
+    cycle = _classify(_frame(level=level, u=lambda t: 0.045 * limit * np.sin(2 * np.pi * 5.1 * t)))
+    assert cycle["outcome"] == "settled" and cycle["late_limit_share"] == 0.0
+    assert cycle["late_sign_hz"] == pytest.approx(10.2, abs=0.3)
+    # at the limit but slow (a long saturated push), or fast but inside the limit: not locked
+    slow = _classify(_frame(level=level, u=lambda t: limit * np.sign(np.sin(2 * np.pi * 2.0 * t + 0.1))))
+    assert slow["outcome"] == "settled" and slow["late_limit_share"] == 1.0
+    inside = _classify(_frame(level=level, u=lambda t: 0.5 * _chatter(limit)(t)))
+    assert inside["outcome"] == "settled" and inside["late_sign_hz"] > 300
+    # only the last 5 s count: chatter that dies out at 4 s is not locked
+    dies = _classify(_frame(level=level, u=lambda t: np.where(t < 4.0, _chatter(limit)(t), 0.0)))
+    assert dies["outcome"] == "settled"
+    # a locked run whose errors are over 10 x the bounds is diverged (the first rule), its numbers still given
+    both = _classify(_frame(level=level, u=_chatter(limit), err=1.0))
+    assert both["outcome"] == "diverged" and both["late_limit_share"] == 1.0
+
+
+def test_kinematic_commands_alternating_are_locked_smooth_ones_not():
+    alt = _frame(dt=0.02, level="kinematic", u=lambda t: 0.2 + 0.05 * (-1.0) ** np.arange(t.size))
+    assert alternation_share(alt, ("kinematic.v_d",), 5.0, 1e-3) == 1.0
+    assert _classify(alt)["outcome"] == "chatter-locked"
+    period6 = _frame(dt=1 / 30, level="kinematic", u=lambda t: 0.1 * np.sin(2 * np.pi * np.arange(t.size) / 6 + 0.3))
+    assert _classify(period6)["late_alternation"] == pytest.approx(1 / 3, abs=0.02)
+    assert _classify(period6)["outcome"] == "chatter-locked"
+    smooth = _frame(dt=0.02, level="kinematic", u=lambda t: 0.2 * np.sin(0.2 * t))
+    assert _classify(smooth)["late_alternation"] == 0.0 and _classify(smooth)["outcome"] == "settled"
+    tiny = _frame(dt=0.02, level="kinematic", u=lambda t: 1e-4 * (-1.0) ** np.arange(t.size))   # inside the band
+    assert _classify(tiny)["outcome"] == "settled"
+
+
+def test_limit_chatter_and_late_ratio_by_hand():
+    f = pd.DataFrame({"time": [0.0, 1.0, 2.0, 3.0, 4.0], "a": [12.0, -12.0, 12.0, 1.0, -11.9],
+                      "b": [0.0, 0.0, 0.0, 0.0, 0.0]})
+    share, rate = limit_chatter(f, ("a", "b"), 12.0, 10.0, 0.99)
+    assert share == pytest.approx((4 / 5 + 0) / 2) and rate == pytest.approx((3 / 4 + 0) / 2)
+    g = pd.DataFrame({"time": [0.0, 1.0, 2.0], "kinematic.X_err": [5.0, 0.002, -0.004]})
+    assert late_ratio(g, 0.5, BOUNDS) == pytest.approx(4.0)
+    assert math.isnan(late_ratio(g.drop(columns="kinematic.X_err"), 0.5, BOUNDS))
+
+
+def test_outcome_metric_columns_and_needs_bounds():
+    settings = metric_settings({"names": ["outcome"], "bounds": "paper"})
+    assert metric_columns(settings) == ("outcome", "late_bound_ratio", "late_limit_share", "late_sign_hz",
+                                        "late_alternation")
+    out = compute_metrics(_frame(u=_chatter(12.0)), settings, settle_time=5.0, completed=True, bounds=BOUNDS,
+                          limits=LIMITS)
+    assert out["outcome"] == "chatter-locked"
+    with pytest.raises(ConfigError, match="the outcome metric needs bounds"):
+        metric_settings({"names": ["outcome"]})
+    assert "outcome" not in metric_settings({}).names          # not a default: other studies keep their columns
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the study's generator
+
+def test_round_rate_rules():
+    assert round_rate(0.8 * 3805, ()) == 329                    # common: the nearest whole microsecond
+    assert round_rate(3044, (1000, 1000, 200), "microsecond") == 329
+    assert round_rate(3044, (1000, 1000, 200)) == 400           # 2500 Hz: a divisor of 200 us or a multiple
+    assert round_rate(625, (1000,) * 5) == 2000                 # 500 Hz beside 1 kHz (1.6 ms -> 2 ms)
+    assert round_rate(41.5, (1000,) * 5) == 24000               # 41.67 Hz = 1 kHz / 24
+    assert round_rate(7000, (1000, 1000, 200)) == 200 and round_rate(9000, (1000, 1000, 200)) == 100
+    with pytest.raises(ValueError, match="expected 'main' or 'microsecond'"):
+        round_rate(100, (1000,), "gcd")
+
+
+def test_output_interval_odd_steps_at_most_2_khz():
+    assert output_interval(1000) == 0.001 and output_interval(500) == 0.0005
+    assert output_interval(200) == pytest.approx(0.0006)        # 3 steps of 5 kHz, not 2 (even)
+    assert output_interval(329) == pytest.approx(0.000987)
+
+
+BOUNDARIES = {
+    "kinematic/paper-tracking-2/jacobi": {
+        "defaults_us": {"reference": 1000, "kinematic": 1000, "plant": 1000},
+        "common": 140.0, "instances": {"reference": 20.0, "kinematic": 167.0, "plant": 1500.0}},
+    "kinematic/paper-tracking-2/gauss-seidel": {
+        "defaults_us": {"reference": 1000, "kinematic": 1000, "plant": 1000},
+        "common": 112.0, "instances": {"reference": 20.0, "kinematic": 120.0, "plant": 1e5}},
+}
+
+
+def test_grid_runs_and_study_file():
+    runs, notes = grid_runs(BOUNDARIES)
+    assert [r["coupling"] for r in runs[:2]] == ["gauss-seidel", "gauss-seidel"]      # canonical order
+    assert any("reference: no boundary" in n for n in notes) and any("plant: no stable rate" in n for n in notes)
+    jac = [r for r in runs if r["coupling"] == "jacobi"]
+    common = [r for r in jac if r["label"].startswith("common")]
+    assert [r["rate.kinematic"] for r in common] == [1e6 / round(1e6 / (m * 140.0)) for m in MULTIPLIERS]
+    assert all(r["rate.plant"] == r["rate.reference"] == r["rate.kinematic"] for r in common)
+    plant = [r for r in jac if "rate.plant" in r and not r["label"].startswith("common")]
+    assert all(set(r) == {"scenario", "level", "coupling", "label", "rate.plant", "output_interval"} for r in plant)
+    # plant x1.25 (1875 Hz) and x2 (3000 Hz) round to 2 kHz and 4 kHz; x0.5 and x0.8 (750, 1200 Hz) to 1 kHz:
+    # the default, i.e. no rate.plant at all, merged into one run with every multiplier in the label
+    default = [r for r in jac if "plant x0.5" in r["label"]]
+    assert len(default) == 1 and "plant x0.8" in default[0]["label"] and "rate.plant" not in default[0]
+    study = parse_study(tomllib.loads(study_toml(runs, notes, "main")))
+    expanded = expand_study(study)
+    assert len(expanded) == len(runs) and study.metrics.names[-2:] == ("outcome", "verdict")
+    assert expanded[0].options.stop_time == 40.0 and expanded[0].options.level == "kinematic"
+    kin = [r for r in expanded if r.values.get("rate.kinematic") is not None and r.values.get("rate.plant") is None]
+    assert all(r.options.output_interval == output_interval(round(1e6 / r.values["rate.kinematic"])) for r in kin)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the confusion matrix
+
+def test_confusion_matrix_misses_and_done_when(tmp_path):
+    from orchestration.sweep.confusion import confusion, main, misses, report
+    rows = [("kinematic", "stable", "settled")] * 5 + [("kinematic", "unstable", "diverged")] * 9 + [
+        ("kinematic", "unstable", "settled"), ("motor", "stable", "diverged"), ("motor", "unstable", "chatter-locked"),
+        ("motor", "", "settled"), ("motor", "stable", "")]
+    df = pd.DataFrame(rows, columns=["level", "predicted", "outcome"])
+    df["scenario"], df["label"], df["rate.kinematic"] = "paper-tracking-2", "common x1", "100.0"
+    conf = confusion(df)
+    assert conf.matrices["kinematic"].loc["unstable"].tolist() == [9, 0, 1]
+    assert conf.matrices["motor"].loc["stable"].tolist() == [1, 0, 0]
+    assert conf.total.to_numpy().sum() == 17 and conf.unchecked == 1 and conf.unfinished == 1
+    assert conf.stable_diverged == 1 and conf.unstable_settled_share == pytest.approx(1 / 11) and not conf.done
+    wrong = misses(df)
+    assert sorted(zip(wrong["level"], wrong["predicted"], wrong["outcome"])) == [
+        ("kinematic", "unstable", "settled"), ("motor", "stable", "diverged")]
+    assert "rate.kinematic" in wrong.columns and "Misses (2)" in report(df)
+    path = tmp_path / "runs.csv"
+    df[df["level"] == "kinematic"].to_csv(path, index=False)
+    assert main([str(tmp_path)]) == 0                 # 0 stable diverged, 1 of 10 unstable settled: done
+    assert main([str(tmp_path / "none.csv")]) == 2
