@@ -281,3 +281,63 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
     summary = run_sweep(load_study(study), out, workers=2, resume=True, progress=False, plot=False, quiet=True,
                         fmu_dir=ssmr_fmu_dir)
     assert summary.n_skipped == len(done) and summary.n_run == 8 - len(done) and summary.statuses == {"ok": 8}
+
+
+def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monkeypatch):
+    """A [[runs]] study with the outcome and verdict metrics: the verdict is computed on the client before each
+    submission (here a stand-in for orchestration.analysis.horizon that records its calls; one raises), the
+    outcome on the worker; an axis a run leaves out is an empty cell."""
+    import types
+    calls = []
+
+    class Verdict:
+        def __init__(self, rates):
+            self.predicted = "unstable" if rates["kinematic"] < 100 else "stable"
+            self.reason, self.first_time, self.mode = f"made up\nat {rates['kinematic']:g} Hz", 1.5, "psi"
+
+    def horizon_verdict(system, info, rates=None, *, cache_dir=True):
+        calls.append(system.scheme)
+        hz = {i.name: 1.0 / i.step for i in system.instances}
+        if hz["plant"] == 500.0:
+            raise RuntimeError("no trajectory")
+        return Verdict(hz)
+
+    monkeypatch.setitem(sys.modules, "orchestration.analysis.horizon",
+                        types.SimpleNamespace(horizon_verdict=horizon_verdict))
+    study_path = _write(tmp_path, textwrap.dedent("""\
+        stop_time = 2.0
+        [metrics]
+        names = ["late_error", "outcome", "verdict"]
+        bounds = "paper"
+        [[runs]]
+        scenario = "paper-regulation-2"
+        level = "kinematic"
+        label = "slow"
+        "rate.kinematic" = 50.0
+        output_interval = 0.02
+        [[runs]]
+        scenario = "paper-regulation-2"
+        level = "kinematic"
+        coupling = "jacobi"
+        label = "plant"
+        "rate.plant" = 500.0
+        [[runs]]
+        scenario = "paper-regulation-2"
+        level = "kinematic"
+        label = "defaults"
+        """))
+    out = tmp_path / "out"
+    summary = run_sweep(load_study(study_path), out, workers=1, progress=False, plot=False, quiet=True,
+                        fmu_dir=ssmr_fmu_dir)
+    assert summary.statuses == {"ok": 3} and calls == ["gauss_seidel", "jacobi", "gauss_seidel"]
+    rows = _rows(out)
+    assert [r["label"] for r in rows] == ["slow", "plant", "defaults"]
+    assert rows[0]["rate.plant"] == "" and rows[1]["rate.kinematic"] == "" and rows[2]["coupling"] == ""
+    assert [r["predicted"] for r in rows] == ["unstable", "", "stable"]
+    assert rows[0]["predicted_reason"] == "made up at 50 Hz" and rows[0]["predicted_mode"] == "psi"
+    assert float(rows[0]["predicted_first_time"]) == 1.5
+    assert rows[1]["predicted_reason"] == "check failed: RuntimeError: no trajectory"
+    # 2 s of regulation-2 from its start: the errors are far above 10 x the paper bounds (after 25 s: no row,
+    # so the late ratio is infinite)
+    assert all(r["outcome"] == "diverged" and r["late_bound_ratio"] == "inf" for r in rows)
+    assert rows[0]["late_alternation"] != "" and rows[0]["late_limit_share"] == ""
