@@ -12,7 +12,8 @@ import pytest
 from orchestration.errors import ConfigError
 from orchestration.sweep.metrics import compute_metrics, metric_columns, metric_settings
 from orchestration.sweep.outcome import alternation_share, classify_outcome, late_ratio, limit_chatter
-from orchestration.sweep.rate_grid import MULTIPLIERS, grid_runs, output_interval, round_rate, study_toml
+from orchestration.sweep.rate_grid import (MULTIPLIERS, estimate, estimate_seconds, grid_runs, output_interval,
+                                           round_rate, study_toml)
 from orchestration.sweep.study import expand_study, parse_study
 
 BOUNDS = {"X_err": 1e-3, "Y_err": 1e-3, "theta_err": 0.01}
@@ -154,7 +155,11 @@ def test_grid_runs_and_study_file():
     # the default, i.e. no rate.plant at all, merged into one run with every multiplier in the label
     default = [r for r in jac if "plant x0.5" in r["label"]]
     assert len(default) == 1 and "plant x0.8" in default[0]["label"] and "rate.plant" not in default[0]
-    study = parse_study(tomllib.loads(study_toml(runs, notes, "main")))
+    defaults = BOUNDARIES["kinematic/paper-tracking-2/jacobi"]["defaults_us"]
+    assert estimate_seconds({"rate.plant": 4000.0}, defaults) == pytest.approx(0.5 + 38e-6 * 40 * 6000)
+    assert estimate(runs, BOUNDARIES)["total"] == pytest.approx(
+        sum(estimate_seconds(r, defaults) for r in runs))
+    study = parse_study(tomllib.loads(study_toml(runs, notes, "main", estimate(runs, BOUNDARIES))))
     expanded = expand_study(study)
     assert len(expanded) == len(runs) and study.metrics.names[-2:] == ("outcome", "verdict")
     assert expanded[0].options.stop_time == 40.0 and expanded[0].options.level == "kinematic"

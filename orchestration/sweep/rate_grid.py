@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW", "ACTUATION", "round_rate",
-           "output_interval", "boundaries", "grid_runs", "study_toml", "main"]
+           "output_interval", "boundaries", "grid_runs", "estimate_seconds", "estimate", "study_toml", "main"]
 
 LEVELS = ("kinematic", "motor", "dynamic")
 """In run order: the cheapest level first."""
@@ -163,13 +163,39 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
     return list(runs.values()), notes
 
 
+SECONDS_PER_STEP = 38e-6
+"""[s] wall time per FMU step of a run on this machine (one process): 35-42 us measured at every level
+(motor 8.5 s for 6 x 40000 steps, dynamic 6.4 s for 4 x 40000, kinematic 0.5 s for 3 x 4000)."""
+SECONDS_PER_RUN = 0.5
+"""[s] per run besides the steps (FMU set-up, metrics, the trace)."""
+
+
+def estimate_seconds(run: Mapping[str, Any], defaults_us: Mapping[str, int], stop_time: float = 40.0) -> float:
+    """The wall time of one run to its stop time [s] (`SECONDS_PER_STEP` x its FMU steps); a run that
+    diverges stops earlier."""
+    rates = {inst: run.get(f"rate.{inst}", 1e6 / us) for inst, us in defaults_us.items()}
+    return SECONDS_PER_RUN + SECONDS_PER_STEP * stop_time * sum(rates.values())
+
+
+def estimate(runs: Sequence[Mapping[str, Any]], bounds: Mapping[str, Any]) -> dict[str, float]:
+    """Seconds of every run back to back, per level and ``total`` (`estimate_seconds`)."""
+    out: dict[str, float] = {}
+    for run in runs:
+        defaults = bounds[f"{run['level']}/{run['scenario']}/{run['coupling']}"]["defaults_us"]
+        sec = estimate_seconds(run, defaults)
+        out[run["level"]] = out.get(run["level"], 0.0) + sec
+        out["total"] = out.get("total", 0.0) + sec
+    return out
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return json.dumps(value)
     return repr(float(value))
 
 
-def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: str) -> str:
+def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: str,
+               cost: Mapping[str, float] | None = None) -> str:
     """The study file's text: a header (how it was made, the rounding rule, the boundaries), the settings and
     the ``[[runs]]``."""
     rule_text = {"main": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
@@ -186,7 +212,10 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         "# Runs that round to the same rates are one run (the label lists every multiplier it stands for).",
         "# Rows every k steps of the instance computing the actuation (k odd, rows <= 2 kHz): the outcome classes",
         "# read the chatter from them (orchestration/sweep/outcome.py).",
-        f"# {len(runs)} runs. Boundaries and the axes left out:",
+        f"# {len(runs)} runs"
+        + ("" if not cost else "; estimated wall time to the stop time, back to back (rate_grid.estimate): "
+           + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " (a diverged run stops earlier)")
+        + ". Boundaries and the axes left out:",
         *(f"#   {n}" for n in notes),
         'name = "rate-validation"',
         'description = "the rate check (horizon_verdict) against the outcome of 40 s runs around each predicted '
@@ -237,8 +266,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.boundaries is not None:
             args.boundaries.write_text(json.dumps(bounds, indent=1) + "\n")
     runs, notes = grid_runs(bounds, args.rule)
-    args.out.write_text(study_toml(runs, notes, args.rule))
-    print(f"{args.out}: {len(runs)} runs")
+    cost = estimate(runs, bounds)
+    args.out.write_text(study_toml(runs, notes, args.rule, cost))
+    print(f"{args.out}: {len(runs)} runs; to their stop time "
+          + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " back to back")
     return 0
 
 
