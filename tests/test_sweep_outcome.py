@@ -156,13 +156,14 @@ def test_grid_runs_and_study_file():
     default = [r for r in jac if "plant x0.5" in r["label"]]
     assert len(default) == 1 and "plant x0.8" in default[0]["label"] and "rate.plant" not in default[0]
     defaults = BOUNDARIES["kinematic/paper-tracking-2/jacobi"]["defaults_us"]
-    assert estimate_seconds({"rate.plant": 4000.0}, defaults) == pytest.approx(0.5 + 38e-6 * 40 * 6000)
+    assert estimate_seconds({"rate.plant": 4000.0}, defaults) == pytest.approx(1.3 + 38e-6 * 40 * 6000)
     assert estimate(runs, BOUNDARIES)["total"] == pytest.approx(
         sum(estimate_seconds(r, defaults) for r in runs))
     study = parse_study(tomllib.loads(study_toml(runs, notes, "main", estimate(runs, BOUNDARIES))))
     expanded = expand_study(study)
     assert len(expanded) == len(runs) and study.metrics.names[-2:] == ("outcome", "verdict")
-    assert expanded[0].options.stop_time == 40.0 and expanded[0].options.level == "kinematic"
+    assert expanded[0].options.stop_time == pytest.approx(40.0, abs=0.02) and expanded[0].options.level == "kinematic"
+    assert sum(r.options.stop_time == 40.0 for r in expanded) > len(expanded) / 2
     kin = [r for r in expanded if r.values.get("rate.kinematic") is not None and r.values.get("rate.plant") is None]
     assert all(r.options.output_interval == output_interval(round(1e6 / r.values["rate.kinematic"])) for r in kin)
 
@@ -190,3 +191,14 @@ def test_confusion_matrix_misses_and_done_when(tmp_path):
     df[df["level"] == "kinematic"].to_csv(path, index=False)
     assert main([str(tmp_path)]) == 0                 # 0 stable diverged, 1 of 10 unstable settled: done
     assert main([str(tmp_path / "none.csv")]) == 2
+
+
+def test_common_runs_stop_at_the_last_whole_step():
+    runs, _ = grid_runs(BOUNDARIES)
+    for run in runs:
+        step_us = round(1e6 / run["rate.kinematic"]) if run["label"].startswith("common") else None
+        if step_us is None or 40_000_000 % step_us == 0:
+            assert "stop_time" not in run
+        else:
+            assert 40.0 - step_us / 1e6 < run["stop_time"] < 40.0
+            assert round(run["stop_time"] * 1e6) % step_us == 0

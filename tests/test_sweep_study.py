@@ -137,6 +137,7 @@ scenario = "paper-regulation-1"
 level = "motor"
 label = "motor x2"
 "rate.motor" = 2000.0
+stop_time = 1.5
 """
 
 
@@ -145,14 +146,16 @@ def test_run_list_is_one_factor_and_omitted_axes_keep_the_defaults():
     runs = expand_study(study)
     assert study.n_runs == len(runs) == 4
     assert [ax.name for ax in study.axes] == ["coupling", "scenario", "level", "label", "rate.reference",
-                                              "rate.kinematic", "rate.plant", "output_interval", "rate.motor"]
+                                              "rate.kinematic", "rate.plant", "output_interval", "rate.motor",
+                                              "stop_time"]
     first, last = runs[0], runs[3]
     assert first.source == "paper-tracking-2" and first.options.level == "kinematic"
     assert dict(first.options.rates) == {"reference": 56.0, "kinematic": 56.0, "plant": 56.0}
     assert first.options.output_interval == 0.125 and first.options.scheme == "gauss_seidel"
     assert last.source == "paper-regulation-1" and last.options.level == "motor" and last.options.scheme == "jacobi"
     assert dict(last.options.rates) == {"motor": 2000.0}        # the others at the level's default
-    assert last.options.output_interval is None and last.options.stop_time == 2.0
+    assert last.options.output_interval is None and last.options.stop_time == 1.5
+    assert first.options.stop_time == 2.0
     assert last.values["rate.plant"] is None and last.values["label"] == "motor x2"
     assert all(dict(r.options.sets) == {} for r in runs)        # a label changes nothing of the run
 
@@ -161,6 +164,7 @@ def test_run_list_is_one_factor_and_omitted_axes_keep_the_defaults():
     (RUN_LIST.replace('"rate.motor" = 2000.0', '"rate.motor" = -5.0'), "a rate in Hz must be > 0"),
     (RUN_LIST.replace('label = "motor x2"', "label = 2"), "a label is a string"),
     (RUN_LIST.replace("output_interval = 0.125", "output_interval = 0"), "output interval in s must be > 0"),
+    (RUN_LIST.replace("stop_time = 1.5", "stop_time = -1.0"), "a stop time in s must be > 0"),
     (RUN_LIST.replace('scenario = "paper-regulation-1"\n', ""), "gives no scenario"),
     (RUN_LIST.replace('coupling = ["gauss-seidel", "jacobi"]', '"rate.motor" = [1000.0]'), "given twice"),
     ("runs = []\n" + RUN_LIST.split("[[runs]]")[0], "non-empty array of non-empty tables"),

@@ -16,7 +16,9 @@ Rates are rounded (`round_rate`) so that the master can run them:
   their steps' greatest common divisor; the candidate nearest in log to the target.
 * ``microsecond`` (for a master with a GCD base tick): the step is the nearest whole number of microseconds.
 
-Runs that round to the same rates are one run (their label names every multiplier). Each run records a row
+Runs that round to the same rates are one run (their label names every multiplier). The master's span must
+be a whole number of base ticks: a common-rate run whose step does not divide 40 s stops at its last whole
+step before 40 s (at most one step, 0.06 % of the span, earlier). Each run records a row
 every ``k`` steps of the instance that computes the actuation (the kinematic controller's commands, the
 dynamic controller's torque, the motor controller's voltage), ``k`` the smallest odd number with rows no
 faster than 2 kHz (odd, so that a step-to-step alternation is not sampled away): the outcome classes
@@ -45,6 +47,8 @@ NO_BOUNDARY_BELOW = 1.05
 ACTUATION = {"kinematic": "kinematic", "dynamic": "dynamic", "motor": "motor"}
 """Per level, the instance whose output the chatter criterion reads (commands, torque, voltage)."""
 MAX_ROW_HZ = 2000.0
+STOP_US = 40_000_000
+"""The scenarios' stop time, 40 s [us]."""
 LO, HI = 20.0, 1e5
 """The boundary search's range [Hz] (`slowest_stable_rate`'s lo, hi)."""
 _SCHEMES = {"gauss-seidel": "gauss_seidel", "jacobi": "jacobi"}
@@ -158,6 +162,9 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
                     if step != defaults[inst] or name == "common":
                         run[f"rate.{inst}"] = 1e6 / step
                 run["output_interval"] = output_interval(steps[ACTUATION[level]])
+                base = min(steps.values())
+                if STOP_US % base:                   # the base tick must divide the span: the last whole tick
+                    run["stop_time"] = STOP_US // base * base / 1e6
                 runs[ident] = run
         notes.append(f"{key}: boundaries [Hz]: {', '.join(kept) or 'none'}")
     return list(runs.values()), notes
@@ -166,8 +173,9 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
 SECONDS_PER_STEP = 38e-6
 """[s] wall time per FMU step of a run on this machine (one process): 35-42 us measured at every level
 (motor 8.5 s for 6 x 40000 steps, dynamic 6.4 s for 4 x 40000, kinematic 0.5 s for 3 x 4000)."""
-SECONDS_PER_RUN = 0.5
-"""[s] per run besides the steps (FMU set-up, metrics, the trace)."""
+SECONDS_PER_RUN = 1.3
+"""[s] per run besides the steps (FMU set-up, metrics, the trace): kinematic runs of 40 s at 24-97 Hz took
+1.5-1.9 s on a sweep worker."""
 
 
 def estimate_seconds(run: Mapping[str, Any], defaults_us: Mapping[str, int], stop_time: float = 40.0) -> float:
@@ -209,7 +217,8 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         "# each instance alone (the others at the level's default), at 0.5, 0.8, 1, 1.25 and 2 times its predicted",
         "# boundary (orchestration.analysis.horizon.slowest_stable_rate), 40 s each.",
         f"# Rounding rule ({rule}): {rule_text}.",
-        "# Runs that round to the same rates are one run (the label lists every multiplier it stands for).",
+        "# Runs that round to the same rates are one run (the label lists every multiplier it stands for). A common-rate",
+        "# run whose step does not divide 40 s stops at its last whole step before 40 s (stop_time, < 0.06 % earlier).",
         "# Rows every k steps of the instance computing the actuation (k odd, rows <= 2 kHz): the outcome classes",
         "# read the chatter from them (orchestration/sweep/outcome.py).",
         f"# {len(runs)} runs"

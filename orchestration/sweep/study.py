@@ -39,8 +39,9 @@ signal against time of the runs matching ``where``, as Fig. 11(c), (d); ``[[figu
 value of the second).
 
 An axis is named ``"instance.parameter"`` (a parameter, as ``--set``), ``"rate.instance"`` (Hz, as
-``--rate``), ``"coupling"``, ``"level"``, ``"scenario"``, ``"output_interval"`` ([s], as ``--output-interval``)
-or ``"label"`` (a string recorded in ``runs.csv`` that does not change the run). Its values are a list, a range
+``--rate``), ``"coupling"``, ``"level"``, ``"scenario"``, ``"stop_time"`` and ``"output_interval"`` ([s], as
+``--stop-time``, ``--output-interval``) or ``"label"`` (a string recorded in ``runs.csv`` that does not change
+the run). Its values are a list, a range
 ``{start, stop, num}`` (evenly spaced, ``stop`` included unless ``endpoint = false``) or a seeded random
 sample ``{distribution, low, high, n, seed}`` (``distribution`` ``"uniform"``, ``"loguniform"`` or
 ``"integers"``; numpy's ``default_rng(seed)``, so the sample is the same on every machine and every run).
@@ -67,12 +68,12 @@ __all__ = ["Axis", "FigureSpec", "Study", "StudyRun", "COUPLINGS", "load_study",
 
 COUPLINGS = {"gauss-seidel": "gauss_seidel", "gauss_seidel": "gauss_seidel", "jacobi": "jacobi"}
 """Coupling names of a study file -> `orchestration.system.SCHEMES`."""
-_SPECIAL_AXES = ("coupling", "level", "scenario", "output_interval", "label")
+_SPECIAL_AXES = ("coupling", "level", "scenario", "stop_time", "output_interval", "label")
 _TOP_KEYS = ("scenario", "level", "stop_time", "output_interval", "coupling", "name", "description", "set",
              "rates", "axes", "zip", "runs", "metrics", "figures")
 _DISTRIBUTIONS = ("uniform", "loguniform", "integers")
 _AXIS_FORMS = ('"instance.parameter" (e.g. "kinematic.phi"), "rate.instance" (e.g. "rate.plant"), '
-               '"coupling", "level", "scenario", "output_interval" or "label"')
+               '"coupling", "level", "scenario", "stop_time", "output_interval" or "label"')
 
 
 @dataclass(frozen=True)
@@ -222,9 +223,9 @@ def _check_value(what: str, name: str, value: Any) -> None:
     elif name == "label":
         if not isinstance(value, str):
             raise ConfigError(f"{what}: a label is a string, got {value!r}")
-    elif name == "output_interval":
+    elif name in ("stop_time", "output_interval"):
         if _number(value, f"{what} value") <= 0:
-            raise ConfigError(f"{what}: an output interval in s must be > 0, got {value!r}")
+            raise ConfigError(f"{what}: a {name.replace('_', ' ')} in s must be > 0, got {value!r}")
     elif name.startswith("rate."):
         hz = _number(value, f"{what} value")
         if hz <= 0:
@@ -466,7 +467,7 @@ def expand_study(study: Study, fmu_dir: Path | None = None, build: bool = True) 
                 scenario = value
             elif name in ("level", "coupling"):
                 settings[name] = value
-            elif name == "output_interval":
+            elif name in ("stop_time", "output_interval"):
                 settings[name] = float(value)
             elif name.startswith("rate."):
                 rates[name[len("rate."):]] = float(value)
