@@ -159,7 +159,9 @@ def test_grid_runs_and_study_file():
     assert estimate_seconds({"rate.plant": 4000.0}, defaults) == pytest.approx(1.3 + 38e-6 * 40 * 6000)
     assert estimate(runs, BOUNDARIES)["total"] == pytest.approx(
         sum(estimate_seconds(r, defaults) for r in runs))
-    study = parse_study(tomllib.loads(study_toml(runs, notes, "main", estimate(runs, BOUNDARIES))))
+    text = study_toml(runs, notes, "main", estimate(runs, BOUNDARIES), "quasi-steady")
+    assert "--method quasi-steady" in text and "quasi_steady_boundary" in text
+    study = parse_study(tomllib.loads(text))
     expanded = expand_study(study)
     assert len(expanded) == len(runs) and study.metrics.names[-2:] == ("outcome", "verdict")
     assert expanded[0].options.stop_time == pytest.approx(40.0, abs=0.02) and expanded[0].options.level == "kinematic"
@@ -202,3 +204,27 @@ def test_common_runs_stop_at_the_last_whole_step():
         else:
             assert 40.0 - step_us / 1e6 < run["stop_time"] < 40.0
             assert round(run["stop_time"] * 1e6) % step_us == 0
+
+
+def test_quasi_steady_boundary_bisects_over_runnable_rates(monkeypatch):
+    """With a stand-in check that passes from 300 Hz of the instance up: the common boundary is 300 Hz to 1 %,
+    one instance's is the slowest runnable rate above it beside 1 kHz (1 kHz / 3)."""
+    import types
+    from orchestration.analysis import operating, sampled
+    from orchestration.sweep.rate_grid import quasi_steady_boundary
+    watched = {"name": "kinematic"}
+
+    def check(op, rates, scheme, **kw):
+        return types.SimpleNamespace(stable=rates[watched["name"]] >= 300.0)
+    monkeypatch.setattr(sampled, "default_points", lambda system, info: [object()])
+    monkeypatch.setattr(sampled, "check", check)
+    monkeypatch.setattr(sampled, "continuous_poles", lambda op, c: None)
+    monkeypatch.setattr(operating, "linear_components", lambda op: {})
+    inst = [types.SimpleNamespace(name=n, step=1e-3) for n in ("reference", "kinematic", "plant")]
+    system = types.SimpleNamespace(instances=inst, scheme="jacobi")
+    assert quasi_steady_boundary(system, {}, None) == pytest.approx(300.0, rel=0.011)
+    assert quasi_steady_boundary(system, {}, None) >= 300.0
+    assert quasi_steady_boundary(system, {}, ["kinematic"]) == pytest.approx(1000.0 / 3)
+    watched["name"] = "plant"
+    assert quasi_steady_boundary(system, {}, ["reference"]) == 20.0          # no effect: the search's lower end
+    assert math.isnan(quasi_steady_boundary(system, {}, ["plant"], hi=250.0))

@@ -3,9 +3,12 @@
 ``python -m orchestration.sweep.rate_grid [--out FILE] [--rule main|microsecond] [--boundaries FILE.json]``
 
 For each level (kinematic, motor, dynamic) x paper scenario (paper-tracking-1, -2, paper-regulation-1, -2) x
-coupling (Gauss-Seidel, Jacobi) the predicted boundary is `orchestration.analysis.horizon.slowest_stable_rate`:
-of the common rate (every instance at one rate) and of each instance alone (the others at the level's default
-rates). Each boundary gives the runs at `MULTIPLIERS` (0.5, 0.8, 1, 1.25, 2) times it, 40 s each (the
+coupling (Gauss-Seidel, Jacobi) the predicted boundary of the common rate (every instance at one rate) and of
+each instance alone (the others at the level's default rates): ``--method quasi-steady`` (the default)
+`quasi_steady_boundary`, the quasi-steady part of the whole-horizon check, a second or less per rate;
+``--method horizon`` `orchestration.analysis.horizon.slowest_stable_rate`, some 10 whole-horizon verdicts per
+boundary (13-22 s each at the kinematic level on this machine). Either way each run's verdict in the study is
+the whole-horizon one (the ``verdict`` metric). Each boundary gives the runs at `MULTIPLIERS` (0.5, 0.8, 1, 1.25, 2) times it, 40 s each (the
 scenarios' stop time). An instance whose boundary is at the search's lower end (`NO_BOUNDARY_BELOW`: stable at
 every rate down to 20 Hz, e.g. the open-loop Reference) has no boundary and no axis; the file says which.
 
@@ -30,12 +33,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW", "ACTUATION", "round_rate",
-           "output_interval", "boundaries", "grid_runs", "estimate_seconds", "estimate", "study_toml", "main"]
+           "output_interval", "candidate_steps", "quasi_steady_boundary", "boundaries", "grid_runs", "estimate_seconds",
+           "estimate", "METHODS", "study_toml", "main"]
 
 LEVELS = ("kinematic", "motor", "dynamic")
 """In run order: the cheapest level first."""
@@ -81,9 +87,48 @@ def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main")
         return max(1, round(want))
     if rule != "main":
         raise ValueError(f"rule {rule!r}: expected 'main' or 'microsecond'")
+    return min(candidate_steps(others_us, 2 * want), key=lambda s: (abs(math.log(s / want)), s))
+
+
+def candidate_steps(others_us: Sequence[int], longest_us: float) -> list[int]:
+    """The steps [us] up to `longest_us` that one instance can take beside `others_us` on a master whose base
+    tick is the smallest step: whole multiples of min(`others_us`) and whole divisors of their gcd."""
     base, g = min(others_us), math.gcd(*others_us)
-    candidates = set(_divisors(g)) | {base * k for k in range(1, max(2, math.ceil(2 * want / base)) + 1)}
-    return min(sorted(candidates), key=lambda s: (abs(math.log(s / want)), s))
+    return sorted(set(_divisors(g)) | {base * k for k in range(1, max(2, math.ceil(longest_us / base)) + 1)})
+
+
+def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, lo: float = LO,
+                          hi: float = HI) -> float:
+    """The slowest rate [Hz] of `names` (None: every instance, a common rate; else the others at the system's
+    rates, over `candidate_steps`) at which no quasi-steady point (`orchestration.analysis.sampled.
+    default_points`) is destabilized by sampling (``check(...).stable``, no margin): the quasi-steady part of
+    the whole-horizon check, by bisection. nan if `hi` is not stable, `lo` if `lo` is."""
+    from ..analysis import sampled
+    from ..analysis.operating import linear_components
+    ops = sampled.default_points(system, info)
+    comps = [linear_components(op) for op in ops]
+    conts = [sampled.continuous_poles(op, c) for op, c in zip(ops, comps)]
+    caches = [dict() for _ in ops]
+    own = {i.name: 1.0 / i.step for i in system.instances}
+
+    def passes(rates: Mapping[str, float]) -> bool:
+        return all(sampled.check(op, rates, system.scheme, components=c, continuous=sc, margin=1.0,
+                                 cache=cache).stable for op, c, sc, cache in zip(ops, comps, conts, caches))
+
+    if names is None:
+        return sampled.slowest_passing(lambda f: passes({k: f for k in own}), lo, hi, rtol=0.01)
+    others = [round(1e6 / hz) for k, hz in own.items() if k not in names]
+    rates = [1e6 / s for s in reversed(candidate_steps(others, 1e6 / lo)) if lo <= 1e6 / s <= hi]
+    trial = lambda f: passes(dict(own, **{k: f for k in names}))   # noqa: E731
+    if not rates or not trial(rates[-1]):
+        return math.nan
+    if trial(rates[0]):
+        return rates[0]
+    a, b = 0, len(rates) - 1                 # rates[a] fails, rates[b] passes
+    while b - a > 1:
+        mid = (a + b) // 2
+        a, b = (a, mid) if trial(rates[mid]) else (mid, b)
+    return rates[b]
 
 
 def output_interval(actuation_us: int) -> float:
@@ -94,7 +139,8 @@ def output_interval(actuation_us: int) -> float:
 
 
 def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
-               resolve: Callable[[str, str, str], Any]) -> dict[str, Any]:
+               resolve: Callable[[str, str, str], Any],
+               on_entry: Callable[[str, Mapping[str, Any]], None] | None = None) -> dict[str, Any]:
     """Every predicted boundary: ``{"<level>/<scenario>/<coupling>": {"defaults_us": {...}, "common": Hz,
     "instances": {inst: Hz}}}``.
 
@@ -104,6 +150,8 @@ def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
         ``(system, info, names) -> Hz`` (`orchestration.analysis.horizon.slowest_stable_rate`).
     resolve : callable
         ``(scenario, level, coupling) -> ResolvedRun`` at the level's default rates.
+    on_entry : callable, optional
+        Called with each key and entry when it is computed (progress).
     """
     out: dict[str, Any] = {}
     for level in LEVELS:
@@ -114,6 +162,8 @@ def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
                 entry = {"defaults_us": defaults, "common": boundary(res.system, res.info, None),
                          "instances": {name: boundary(res.system, res.info, [name]) for name in defaults}}
                 out[f"{level}/{scenario}/{coupling}"] = entry
+                if on_entry is not None:
+                    on_entry(f"{level}/{scenario}/{coupling}", entry)
     return out
 
 
@@ -202,8 +252,17 @@ def _toml_value(value: Any) -> str:
     return repr(float(value))
 
 
+METHODS = {
+    "quasi-steady": "the quasi-steady part of the whole-horizon check (rate_grid.quasi_steady_boundary: no "
+                    "quasi-steady point of sampled.default_points destabilized by sampling), which costs a second "
+                    "or less per rate; the whole-horizon slowest_stable_rate costs some 10 verdicts of 13-22 s "
+                    "each per boundary on this machine, too much for the 104 boundaries before the launch",
+    "horizon": "orchestration.analysis.horizon.slowest_stable_rate (the whole-horizon verdict)"}
+"""How the boundaries were computed (``--method``), as the file's header says it."""
+
+
 def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: str,
-               cost: Mapping[str, float] | None = None) -> str:
+               cost: Mapping[str, float] | None = None, method: str = "horizon") -> str:
     """The study file's text: a header (how it was made, the rounding rule, the boundaries), the settings and
     the ``[[runs]]``."""
     rule_text = {"main": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
@@ -212,10 +271,12 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
                  "microsecond": "the step is the nearest whole number of microseconds (a GCD base tick)"}[rule]
     lines = [
         "# The rate-check validation study (issue 12): generated by `python -m orchestration.sweep.rate_grid "
-        f"--rule {rule}`; do not edit by hand.",
+        f"--rule {rule} --method {method}`; do not edit by hand.",
         "# Levels x the four paper scenarios x Gauss-Seidel and Jacobi x rates: the common rate (every instance) and",
         "# each instance alone (the others at the level's default), at 0.5, 0.8, 1, 1.25 and 2 times its predicted",
-        "# boundary (orchestration.analysis.horizon.slowest_stable_rate), 40 s each.",
+        "# boundary, 40 s each. Every run's verdict (the predicted column) is the whole-horizon one,",
+        "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client before the run.",
+        f"# The boundaries that place the grid ({method}): {METHODS[method]}.",
         f"# Rounding rule ({rule}): {rule_text}.",
         "# Runs that round to the same rates are one run (the label lists every multiplier it stands for). A common-rate",
         "# run whose step does not divide 40 s stops at its last whole step before 40 s (stop_time, < 0.06 % earlier).",
@@ -261,22 +322,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.rate_grid", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=STUDY_DIR / "rate-validation.toml")
     parser.add_argument("--rule", choices=("main", "microsecond"), default="main")
+    parser.add_argument("--method", choices=("quasi-steady", "horizon"), default="quasi-steady",
+                        help="the boundaries: the quasi-steady part of the check (fast), or the whole-horizon "
+                             "slowest_stable_rate (some 10 verdicts per boundary, 13-22 s each on this machine)")
     parser.add_argument("--boundaries", type=Path, default=None,
                         help="JSON cache of the boundaries (read if it exists, else computed and written)")
     args = parser.parse_args(argv)
     if args.boundaries is not None and args.boundaries.exists():
         bounds = json.loads(args.boundaries.read_text())
     else:
-        from ..analysis.horizon import slowest_stable_rate
-
         def boundary(system, info, names):
+            if args.method == "quasi-steady":
+                return float(quasi_steady_boundary(system, info, names))
+            from ..analysis.horizon import slowest_stable_rate
             return float(slowest_stable_rate(system, info, names, lo=LO, hi=HI))
-        bounds = boundaries(boundary, _resolver(None))
+        started = time.perf_counter()
+
+        def progress(key: str, entry: Mapping[str, Any]) -> None:
+            print(f"{time.perf_counter() - started:7.1f} s  {key}: common {entry['common']:.1f} Hz, "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in entry["instances"].items()), file=sys.stderr, flush=True)
+        bounds = boundaries(boundary, _resolver(None), progress)
         if args.boundaries is not None:
             args.boundaries.write_text(json.dumps(bounds, indent=1) + "\n")
     runs, notes = grid_runs(bounds, args.rule)
     cost = estimate(runs, bounds)
-    args.out.write_text(study_toml(runs, notes, args.rule, cost))
+    args.out.write_text(study_toml(runs, notes, args.rule, cost, args.method))
     print(f"{args.out}: {len(runs)} runs; to their stop time "
           + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " back to back")
     return 0
