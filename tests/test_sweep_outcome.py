@@ -228,3 +228,25 @@ def test_quasi_steady_boundary_bisects_over_runnable_rates(monkeypatch):
     watched["name"] = "plant"
     assert quasi_steady_boundary(system, {}, ["reference"]) == 20.0          # no effect: the search's lower end
     assert math.isnan(quasi_steady_boundary(system, {}, ["plant"], hi=250.0))
+
+
+def test_quasi_steady_boundary_of_one_instance_searches_beside_its_default(monkeypatch):
+    """Stable only between 200 Hz and the default 1 kHz (as one motor-level instance made faster than the
+    others): the boundary is found below the default (200 Hz = 1 kHz / 5), not given up because 100 kHz fails;
+    stable only above 2 kHz: found above it."""
+    import types
+    from orchestration.analysis import operating, sampled
+    from orchestration.sweep.rate_grid import quasi_steady_boundary
+    window = {"lo": 200.0, "hi": 1000.0}
+
+    def check(op, rates, scheme, **kw):
+        return types.SimpleNamespace(stable=window["lo"] <= rates["drive"] <= window["hi"] * (1 + 1e-9))
+    monkeypatch.setattr(sampled, "default_points", lambda system, info: [object()])
+    monkeypatch.setattr(sampled, "check", check)
+    monkeypatch.setattr(sampled, "continuous_poles", lambda op, c: None)
+    monkeypatch.setattr(operating, "linear_components", lambda op: {})
+    inst = [types.SimpleNamespace(name=n, step=1e-3) for n in ("motor", "drive", "plant")]
+    system = types.SimpleNamespace(instances=inst, scheme="gauss_seidel")
+    assert quasi_steady_boundary(system, {}, ["drive"]) == pytest.approx(200.0)
+    window.update(lo=2000.0, hi=1e9)
+    assert quasi_steady_boundary(system, {}, ["drive"]) == pytest.approx(2000.0)

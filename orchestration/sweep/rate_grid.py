@@ -102,7 +102,8 @@ def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, l
     """The slowest rate [Hz] of `names` (None: every instance, a common rate; else the others at the system's
     rates, over `candidate_steps`) at which no quasi-steady point (`orchestration.analysis.sampled.
     default_points`) is destabilized by sampling (``check(...).stable``, no margin): the quasi-steady part of
-    the whole-horizon check, by bisection. nan if `hi` is not stable, `lo` if `lo` is."""
+    the whole-horizon check, by bisection. For one instance the search is below the others' rate if that
+    passes, else above it. nan if no rate of the search passes, `lo` if `lo` does."""
     from ..analysis import sampled
     from ..analysis.operating import linear_components
     ops = sampled.default_points(system, info)
@@ -120,8 +121,17 @@ def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, l
     others = [round(1e6 / hz) for k, hz in own.items() if k not in names]
     rates = [1e6 / s for s in reversed(candidate_steps(others, 1e6 / lo)) if lo <= 1e6 / s <= hi]
     trial = lambda f: passes(dict(own, **{k: f for k in names}))   # noqa: E731
-    if not rates or not trial(rates[-1]):
-        return math.nan
+    # the stable rates need not be "from some rate up": at the motor level a single instance faster than the
+    # others changes the Gauss-Seidel order (one-tick instances, orchestration/schedule.py) and is predicted
+    # unstable. So the search is on the side of the default rate: below it if it passes, else above it.
+    mine = own[names[0]]
+    default = min(range(len(rates)), key=lambda k: abs(math.log(rates[k] / mine)), default=0)
+    if rates and trial(rates[default]):
+        rates = rates[:default + 1]
+    else:
+        rates = rates[default + 1:]
+        if not rates or not trial(rates[-1]):
+            return math.nan
     if trial(rates[0]):
         return rates[0]
     a, b = 0, len(rates) - 1                 # rates[a] fails, rates[b] passes
