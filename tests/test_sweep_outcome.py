@@ -115,7 +115,7 @@ def test_outcome_metric_columns_and_needs_bounds():
 # the study's generator
 
 def test_round_rate_rules():
-    assert round_rate(0.8 * 3805, ()) == 329                    # common: the nearest whole microsecond
+    assert round_rate(0.8 * 3805, ()) == 320                    # common: the nearest divisor of 40 s (3125 Hz)
     assert round_rate(3044, (1000, 1000, 200), "microsecond") == 329
     assert round_rate(3044, (1000, 1000, 200)) == 400           # 2500 Hz: a divisor of 200 us or a multiple
     assert round_rate(625, (1000,) * 5) == 2000                 # 500 Hz beside 1 kHz (1.6 ms -> 2 ms)
@@ -143,11 +143,12 @@ BOUNDARIES = {
 
 def test_grid_runs_and_study_file():
     runs, notes = grid_runs(BOUNDARIES)
-    assert [r["coupling"] for r in runs[:2]] == ["gauss-seidel", "gauss-seidel"]      # canonical order
-    assert any("reference: no boundary" in n for n in notes) and any("plant: no stable rate" in n for n in notes)
+    assert [r["coupling"] for r in runs[:4]] == ["gauss-seidel", "jacobi"] * 2        # interleaved groups
+    assert all(r["label"].startswith("common") for r in runs[:10])
+    assert any("reference: no boundary" in n for n in notes) and any("plant: no rate up to 100000 Hz predicted stable (this instance alone" in n for n in notes)
     jac = [r for r in runs if r["coupling"] == "jacobi"]
     common = [r for r in jac if r["label"].startswith("common")]
-    assert [r["rate.kinematic"] for r in common] == [1e6 / round(1e6 / (m * 140.0)) for m in MULTIPLIERS]
+    assert [r["rate.kinematic"] for r in common] == [1e6 / round_rate(m * 140.0, ()) for m in MULTIPLIERS]
     assert all(r["rate.plant"] == r["rate.reference"] == r["rate.kinematic"] for r in common)
     plant = [r for r in jac if "rate.plant" in r and not r["label"].startswith("common")]
     assert all(set(r) == {"scenario", "level", "coupling", "label", "rate.plant", "output_interval"} for r in plant)
@@ -164,8 +165,7 @@ def test_grid_runs_and_study_file():
     study = parse_study(tomllib.loads(text))
     expanded = expand_study(study)
     assert len(expanded) == len(runs) and study.metrics.names[-2:] == ("outcome", "verdict")
-    assert expanded[0].options.stop_time == pytest.approx(40.0, abs=0.02) and expanded[0].options.level == "kinematic"
-    assert sum(r.options.stop_time == 40.0 for r in expanded) > len(expanded) / 2
+    assert all(r.options.stop_time == 40.0 for r in expanded) and expanded[0].options.level == "kinematic"
     kin = [r for r in expanded if r.values.get("rate.kinematic") is not None and r.values.get("rate.plant") is None]
     assert all(r.options.output_interval == output_interval(round(1e6 / r.values["rate.kinematic"])) for r in kin)
 
@@ -195,15 +195,15 @@ def test_confusion_matrix_misses_and_done_when(tmp_path):
     assert main([str(tmp_path / "none.csv")]) == 2
 
 
-def test_common_runs_stop_at_the_last_whole_step():
+def test_common_steps_divide_the_span():
     runs, _ = grid_runs(BOUNDARIES)
-    for run in runs:
-        step_us = round(1e6 / run["rate.kinematic"]) if run["label"].startswith("common") else None
-        if step_us is None or 40_000_000 % step_us == 0:
-            assert "stop_time" not in run
-        else:
-            assert 40.0 - step_us / 1e6 < run["stop_time"] < 40.0
-            assert round(run["stop_time"] * 1e6) % step_us == 0
+    common = [r for r in runs if r["label"].startswith("common")]
+    assert len(common) == 10 and all("stop_time" not in r for r in runs)
+    for run in common:
+        step_us = round(1e6 / run["rate.kinematic"])
+        assert 40_000_000 % step_us == 0 and 1e6 / run["rate.kinematic"] == pytest.approx(step_us, abs=1e-9)
+        target = float(run["label"].split(" of ")[1].split()[0]) * float(run["label"].split()[1][1:])
+        assert abs(math.log(run["rate.kinematic"] / target)) < math.log(1.125)
 
 
 def test_quasi_steady_boundary_bisects_over_runnable_rates(monkeypatch):

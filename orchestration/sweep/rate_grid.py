@@ -19,9 +19,11 @@ Rates are rounded (`round_rate`) so that the master can run them:
   their steps' greatest common divisor; the candidate nearest in log to the target.
 * ``microsecond`` (for a master with a GCD base tick): the step is the nearest whole number of microseconds.
 
-Runs that round to the same rates are one run (their label names every multiplier). The master's span must
-be a whole number of base ticks: a common-rate run whose step does not divide 40 s stops at its last whole
-step before 40 s (at most one step, 0.06 % of the span, earlier). Each run records a row
+* a common rate (every instance at it): its step is the base tick, and the master's span must be a whole number
+  of base ticks, so the step is the divisor of 40 s (2^a 5^b us) nearest in log to the target (within 12 %;
+  stopping such a run earlier instead would give each a trajectory of its own in the check's cache).
+
+Runs that round to the same rates are one run (their label names every multiplier). Each run records a row
 every ``k`` steps of the instance that computes the actuation (the kinematic controller's commands, the
 dynamic controller's torque, the motor controller's voltage), ``k`` the smallest odd number with rows no
 faster than 2 kHz (odd, so that a step-to-step alternation is not sampled away): the outcome classes
@@ -44,7 +46,7 @@ __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW
            "estimate", "METHODS", "study_toml", "main"]
 
 LEVELS = ("kinematic", "motor", "dynamic")
-"""In run order: the cheapest level first."""
+"""In the order of the groups: the cheapest level first (runs are interleaved over the groups)."""
 SCENARIOS = ("paper-tracking-1", "paper-tracking-2", "paper-regulation-1", "paper-regulation-2")
 COUPLINGS = ("gauss-seidel", "jacobi")
 MULTIPLIERS = (0.5, 0.8, 1.0, 1.25, 2.0)
@@ -80,14 +82,19 @@ def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main")
     Returns
     -------
     int
-        The step in microseconds (the rate is 1e6 / step).
+        The step in microseconds (the rate is 1e6 / step). A common step is the base tick, which must divide
+        the 40 s span: it is the divisor of 40 s (2^a 5^b us) nearest in log, within 12 % of the target.
     """
     want = 1e6 / target
-    if rule == "microsecond" or not others_us:
-        return max(1, round(want))
-    if rule != "main":
+    if rule not in ("main", "microsecond"):
         raise ValueError(f"rule {rule!r}: expected 'main' or 'microsecond'")
-    return min(candidate_steps(others_us, 2 * want), key=lambda s: (abs(math.log(s / want)), s))
+    if not others_us:          # the step is the base tick, which must divide the span: a divisor of 40 s
+        candidates = _divisors(STOP_US)
+    elif rule == "microsecond":
+        return max(1, round(want))
+    else:
+        candidates = candidate_steps(others_us, 2 * want)
+    return min(candidates, key=lambda s: (abs(math.log(s / want)), s))
 
 
 def candidate_steps(others_us: Sequence[int], longest_us: float) -> list[int]:
@@ -188,7 +195,9 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
     -------
     (list of dict, list of str)
         Each run: scenario, level, coupling, label, ``rate.<instance>`` for every rate that differs from the
-        level's default, output_interval. Runs that round to the same rates are merged (one label).
+        level's default, output_interval (and stop_time where the step does not divide 40 s). Runs that round
+        to the same rates are merged (one label). Interleaved over the (level, scenario, coupling) groups:
+        the first run of each group, then the second of each, ... (the common-rate runs first).
     """
     runs: dict[tuple, dict[str, Any]] = {}
     notes: list[str] = []
@@ -202,7 +211,8 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
         for name, hz in axes:
             if not _has_boundary(hz):
                 notes.append(f"{key}: {name}: no boundary (stable down to {LO:g} Hz)" if hz < LO * NO_BOUNDARY_BELOW
-                             else f"{key}: {name}: no stable rate up to {HI:g} Hz (boundary {hz:g})")
+                             else f"{key}: {name}: no rate up to {HI:g} Hz predicted stable"
+                             + ("" if name == "common" else " (this instance alone, the others at the default)"))
                 continue
             kept.append(f"{name} {hz:.1f}")
             for mult in MULTIPLIERS:
@@ -222,12 +232,17 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
                     if step != defaults[inst] or name == "common":
                         run[f"rate.{inst}"] = 1e6 / step
                 run["output_interval"] = output_interval(steps[ACTUATION[level]])
-                base = min(steps.values())
-                if STOP_US % base:                   # the base tick must divide the span: the last whole tick
-                    run["stop_time"] = STOP_US // base * base / 1e6
                 runs[ident] = run
         notes.append(f"{key}: boundaries [Hz]: {', '.join(kept) or 'none'}")
-    return list(runs.values()), notes
+    # interleaved: the first run of every (level, scenario, coupling), then the second of each, ...: a study
+    # stopped early has the same share of every group (the common-rate runs of all first)
+    rank: dict[tuple, int] = {}
+    order = []
+    for run in runs.values():
+        group = (run["level"], run["scenario"], run["coupling"])
+        rank[group] = rank.get(group, -1) + 1
+        order.append((rank[group], run))
+    return [run for _, run in sorted(order, key=lambda pair: pair[0])], notes
 
 
 SECONDS_PER_STEP = 38e-6
@@ -288,8 +303,9 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client before the run.",
         f"# The boundaries that place the grid ({method}): {METHODS[method]}.",
         f"# Rounding rule ({rule}): {rule_text}.",
-        "# Runs that round to the same rates are one run (the label lists every multiplier it stands for). A common-rate",
-        "# run whose step does not divide 40 s stops at its last whole step before 40 s (stop_time, < 0.06 % earlier).",
+        "# A common step is the base tick, which must divide the 40 s span: the divisor of 40 s (2^a 5^b us) nearest in",
+        "# log (within 12 % of the target; the label gives the target). Runs that round to the same rates are one run",
+        "# (the label lists every multiplier it stands for).",
         "# Rows every k steps of the instance computing the actuation (k odd, rows <= 2 kHz): the outcome classes",
         "# read the chatter from them (orchestration/sweep/outcome.py).",
         f"# {len(runs)} runs"
