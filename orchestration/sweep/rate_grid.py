@@ -197,7 +197,9 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
         Each run: scenario, level, coupling, label, ``rate.<instance>`` for every rate that differs from the
         level's default, output_interval (and stop_time where the step does not divide 40 s). Runs that round
         to the same rates are merged (one label). Interleaved over the (level, scenario, coupling) groups:
-        the first run of each group, then the second of each, ... (the common-rate runs first).
+        the first run of each group, then the second of each, ... (the common-rate runs first); the runs that
+        change the motor controller's rate after all others (each needs a trajectory of its own in the
+        check's cache).
     """
     runs: dict[tuple, dict[str, Any]] = {}
     notes: list[str] = []
@@ -235,14 +237,16 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
                 runs[ident] = run
         notes.append(f"{key}: boundaries [Hz]: {', '.join(kept) or 'none'}")
     # interleaved: the first run of every (level, scenario, coupling), then the second of each, ...: a study
-    # stopped early has the same share of every group (the common-rate runs of all first)
+    # stopped early has the same share of every group (the common-rate runs of all first); the runs that change
+    # the motor controller's rate come last: the check's cache keys its trajectory on the motor's step_hint, so
+    # each of those costs a trajectory of its own (minutes) before its verdict
     rank: dict[tuple, int] = {}
     order = []
     for run in runs.values():
-        group = (run["level"], run["scenario"], run["coupling"])
+        group = (run["level"], run["scenario"], run["coupling"], "rate.motor" in run)
         rank[group] = rank.get(group, -1) + 1
-        order.append((rank[group], run))
-    return [run for _, run in sorted(order, key=lambda pair: pair[0])], notes
+        order.append(("rate.motor" in run, rank[group], run))
+    return [run for *_, run in sorted(order, key=lambda item: item[:2])], notes
 
 
 SECONDS_PER_STEP = 38e-6
