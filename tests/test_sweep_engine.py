@@ -284,9 +284,9 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
 
 
 def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monkeypatch):
-    """A [[runs]] study with the outcome and verdict metrics: the verdict is computed on the client before each
-    submission (here a stand-in for orchestration.analysis.horizon that records its calls; one raises), the
-    outcome on the worker; an axis a run leaves out is an empty cell."""
+    """A [[runs]] study with the outcome and verdict metrics: the verdicts are computed on the client in study
+    order (here a stand-in for orchestration.analysis.horizon that records its calls; one raises), the outcome
+    on the worker; an axis a run leaves out is an empty cell; --resume computes a verdict a kept row lacks."""
     import types
     calls = []
 
@@ -341,3 +341,17 @@ def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monke
     # so the late ratio is infinite)
     assert all(r["outcome"] == "diverged" and r["late_bound_ratio"] == "inf" for r in rows)
     assert rows[0]["late_alternation"] != "" and rows[0]["late_limit_share"] == ""
+    # a kept row without its verdict (a sweep stopped before it was known) gets it on --resume, without a run
+    with open(out / "runs.csv", newline="") as fh:
+        reader = csv.DictReader(fh)
+        fields, kept = reader.fieldnames, list(reader)
+    kept[2].update(predicted="", predicted_reason="", predicted_first_time="", predicted_mode="")
+    with open(out / "runs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(kept)
+    calls.clear()
+    summary = run_sweep(load_study(study_path), out, resume=True, progress=False, plot=False, quiet=True,
+                        fmu_dir=ssmr_fmu_dir)
+    assert summary.n_run == 0 and summary.n_workers == 0 and calls == ["gauss_seidel"]
+    assert _rows(out)[2]["predicted"] == "stable" and _rows(out)[:2] == rows[:2]

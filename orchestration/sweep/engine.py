@@ -265,7 +265,7 @@ def run_task(task: SweepTask) -> RunOutcome:
 
 def run_verdict(resolved: ResolvedRun) -> dict[str, Any]:
     """The ``verdict`` columns of a run (`VERDICT_COLUMNS`): `orchestration.analysis.horizon.horizon_verdict`
-    of the resolved run, on the client. A check that raises gives an empty ``predicted`` and the error as the
+    of the resolved run, on the client (`run_sweep` computes them in study order while the workers run). A check that raises gives an empty ``predicted`` and the error as the
     reason (the analysis must never stop a sweep)."""
     try:
         from ..analysis.horizon import horizon_verdict
@@ -589,6 +589,8 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     n_workers = 0
     probes: dict[str, Any] = {}
     try:
+        todo = [i for i in range(len(runs)) if "verdict" in study.metrics.names
+                and not (rows.get(i, {}).get("predicted") or rows.get(i, {}).get("predicted_reason"))]
         if pending:
             client, cluster, n_workers = _start_cluster(workers, scheduler, quiet)
             probes = _check_workers(client, scheduler)
@@ -621,8 +623,6 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
             try:
                 done = as_completed()
                 for i in pending:
-                    if "verdict" in study.metrics.names:     # on the client, before the run is submitted
-                        verdicts[i] = run_verdict(resolved[i])
                     settle, bounds = settle_bounds[i]
                     task = SweepTask(i, ids[i], resolved[i].system,
                                      {inst.name: digests[inst.fmu] for inst in resolved[i].system.instances},
@@ -630,16 +630,27 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                     fut = client.submit(run_task, task, key=f"ssmr-run-{i}-{ids[i][:16]}", pure=False)
                     futures[fut] = i
                     done.add(fut)
-                    if done.has_ready():                    # rows of finished runs while verdicts are computed
-                        for ready in done.next_batch(block=False):
-                            finish(ready)
-                for fut in done:
-                    finish(fut)
+                # the verdicts, in study order, on the client while the workers run (a verdict depends on the
+                # resolved run only); a row is written when its run ends and again when its verdict is known
+                while futures or todo:
+                    if todo and not done.has_ready():
+                        i = todo.pop(0)
+                        verdicts[i] = run_verdict(resolved[i])
+                        if i in rows:
+                            rows[i].update({k: _cell(v) for k, v in verdicts[i].items()})
+                            flush_rows()
+                        continue
+                    for ready in done.next_batch(block=not todo):
+                        finish(ready)
             except KeyboardInterrupt:
                 interrupted = True
                 client.cancel(list(futures))
             finally:
                 bar.close()
+        while todo and not interrupted:          # kept rows of an earlier sweep without their verdict
+            i = todo.pop(0)
+            rows[i].update({k: _cell(v) for k, v in run_verdict(resolved[i]).items()})
+            flush_rows()
     except KeyboardInterrupt:
         interrupted = True
     finally:

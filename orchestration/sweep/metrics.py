@@ -20,8 +20,8 @@ metric (``names``)   columns of ``runs.csv``                                    
                      (`orchestration.sweep.outcome`); needs ``bounds``; not in the default set
 ``verdict``          ``predicted`` (stable / unstable), ``predicted_reason``, ``predicted_first_time``,
                      ``predicted_mode``: the whole-horizon rate check of the run, computed on the client
-                     before the run is submitted (`orchestration.analysis.horizon.horizon_verdict`); not in
-                     the default set
+                     while the runs run (`orchestration.analysis.horizon.horizon_verdict`: a function of the
+                     resolved run, never of its result); not in the default set
 ===================  ============================================================================  ===========
 
 ``[metrics]`` keys: ``names`` (default: all), ``settle_time`` (default: the scenario's paper settling time,

@@ -304,7 +304,7 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         "# Levels x the four paper scenarios x Gauss-Seidel and Jacobi x rates: the common rate (every instance) and",
         "# each instance alone (the others at the level's default), at 0.5, 0.8, 1, 1.25 and 2 times its predicted",
         "# boundary, 40 s each. Every run's verdict (the predicted column) is the whole-horizon one,",
-        "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client before the run.",
+        "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client (from the resolved run, never its result).",
         f"# The boundaries that place the grid ({method}): {METHODS[method]}.",
         f"# Rounding rule ({rule}): {rule_text}.",
         "# A common step is the base tick, which must divide the 40 s span: the divisor of 40 s (2^a 5^b us) nearest in",
