@@ -66,8 +66,12 @@ def test_chatter_at_the_limit_is_locked_the_standstill_cycle_is_not(level, limit
     # at the limit but slow (a long saturated push), or fast but inside the limit: not locked
     slow = _classify(_frame(level=level, u=lambda t: limit * np.sign(np.sin(2 * np.pi * 2.0 * t + 0.1))))
     assert slow["outcome"] == "settled" and slow["late_limit_share"] == 1.0
-    inside = _classify(_frame(level=level, u=lambda t: 0.5 * _chatter(limit)(t)))
+    inside = _classify(_frame(level=level, u=lambda t: 0.4 * _chatter(limit)(t)))
     assert inside["outcome"] == "settled" and inside["late_sign_hz"] > 300
+    # the dynamic level's paper-tracking-1 at 616 Hz: a sign change every row at 80 % RMS, 35 % at the limit
+    row = _classify(_frame(level=level, u=lambda t: limit * np.where(np.arange(t.size) % 3 == 0, 1.0, 0.7)
+                           * (-1.0) ** np.arange(t.size)))
+    assert row["outcome"] == "chatter-locked" and row["late_limit_share"] == pytest.approx(1 / 3, abs=0.01)
     # only the last 5 s count: chatter that dies out at 4 s is not locked
     dies = _classify(_frame(level=level, u=lambda t: np.where(t < 4.0, _chatter(limit)(t), 0.0)))
     assert dies["outcome"] == "settled"
@@ -92,8 +96,9 @@ def test_kinematic_commands_alternating_are_locked_smooth_ones_not():
 def test_limit_chatter_and_late_ratio_by_hand():
     f = pd.DataFrame({"time": [0.0, 1.0, 2.0, 3.0, 4.0], "a": [12.0, -12.0, 12.0, 1.0, -11.9],
                       "b": [0.0, 0.0, 0.0, 0.0, 0.0]})
-    share, rate = limit_chatter(f, ("a", "b"), 12.0, 10.0, 0.99)
+    share, rms, rate = limit_chatter(f, ("a", "b"), 12.0, 10.0, 0.99)
     assert share == pytest.approx((4 / 5 + 0) / 2) and rate == pytest.approx((3 / 4 + 0) / 2)
+    assert rms == pytest.approx(np.sqrt((3 * 144 + 1 + 11.9 ** 2) / 5) / 12 / 2)
     g = pd.DataFrame({"time": [0.0, 1.0, 2.0], "kinematic.X_err": [5.0, 0.002, -0.004]})
     assert late_ratio(g, 0.5, BOUNDS) == pytest.approx(4.0)
     assert math.isnan(late_ratio(g.drop(columns="kinematic.X_err"), 0.5, BOUNDS))
@@ -101,8 +106,8 @@ def test_limit_chatter_and_late_ratio_by_hand():
 
 def test_outcome_metric_columns_and_needs_bounds():
     settings = metric_settings({"names": ["outcome"], "bounds": "paper"})
-    assert metric_columns(settings) == ("outcome", "late_bound_ratio", "late_limit_share", "late_sign_hz",
-                                        "late_alternation")
+    assert metric_columns(settings) == ("outcome", "late_bound_ratio", "late_limit_share", "late_rms_ratio",
+                                        "late_sign_hz", "late_alternation")
     out = compute_metrics(_frame(u=_chatter(12.0)), settings, settle_time=5.0, completed=True, bounds=BOUNDS,
                           limits=LIMITS)
     assert out["outcome"] == "chatter-locked"

@@ -50,7 +50,8 @@ METRICS = ("late_error", "failure_time", "peaks", "reversals", "chatter", "energ
 """The default metrics, in column order."""
 OPTIONAL_METRICS = ("outcome", "verdict")
 """Metrics a study asks for by name (after the default ones in column order)."""
-OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_sign_hz", "late_alternation")
+OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
+                   "late_alternation")
 """The ``runs.csv`` columns of the ``outcome`` metric (`orchestration.sweep.outcome.classify_outcome`)."""
 VERDICT_COLUMNS = ("predicted", "predicted_reason", "predicted_first_time", "predicted_mode")
 """The ``runs.csv`` columns of the ``verdict`` metric (`HorizonVerdict` fields)."""

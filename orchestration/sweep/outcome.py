@@ -10,9 +10,9 @@ class              rule (first that applies)
                    theta~ is not finite, or the largest |X~|, |Y~| or |theta~| after the settle time is over
                    ``factor`` (10) times the scenario's paper bound; the same paper bounds at every level
 ``chatter-locked`` finite, but in the last ``tail`` seconds (5 s) the actuation still chatters: at the motor and the
-                   dynamic level the applied voltage (``drive.u_*_applied``) or torque (``dynamic.tau_*``) is at its
-                   limit (|u| >= ``at_limit`` 0.98 times u_max or tau_max) in at least ``limit_share`` (50 %) of the
-                   rows and changes sign at least ``min_sign_hz`` (50) times per second (mean of the two wheels);
+                   dynamic level the applied voltage (``drive.u_*_applied``) or torque (``dynamic.tau_*``) has an RMS
+                   of at least ``rms_share`` (50 %) of its limit (u_max, tau_max) and changes sign at least
+                   ``min_sign_hz`` (50) times per second (means of the two wheels);
                    at the kinematic level, which has no actuation limit, the commands v_d, omega_d alternate:
                    their increments change sign in at least ``alternation_share`` (25 %, an oscillation of a
                    period of 8 steps or less; 100 % is step-to-step alternation) of the row steps whose
@@ -23,8 +23,11 @@ class              rule (first that applies)
 The thresholds separate what the runs show (docs/analysis.md, "Validation study"): a run locked into chatter at
 the motor level (paper-tracking-1, every instance at 800 Hz) has the voltage at 12 V in 100 % of its last 5 s
 with 450 sign changes per second on 1.25 ms rows; the standstill limit cycle of docs/analysis.md 2.4
-(paper-regulation-2 at 1 kHz) oscillates at 5.1 Hz with at most 0.54 V (4.5 % of the limit): no row at the
-limit, 10 sign changes per second. At the kinematic level a smooth command has almost no reversal of its
+(paper-regulation-2 at 1 kHz) oscillates at 5.1 Hz with at most 0.54 V (4.5 % of the limit, RMS 3 %): no row
+at the limit, 10 sign changes per second. A first rule (50 % of the rows at the limit instead of the RMS) called
+settled the dynamic level's paper-tracking-1 at 616 Hz (every instance), whose torque changes sign at every
+row for the whole run at an RMS of 80 % of tau_max, 35 % of the rows at it; it was replaced before any verdict
+of that level was known (``late_limit_share`` is still recorded). At the kinematic level a smooth command has almost no reversal of its
 increments beyond the band (0 in paper-tracking-2 at 100 Hz and paper-regulation-2 at 25-40 Hz, every instance
 at that rate); paper-tracking-1 with Jacobi coupling at 30 Hz ends with v_d, omega_d oscillating with a period
 of 6 steps (+-0.1 m/s steps, 31 % reversals) while its errors stay inside the bounds: chatter-locked; runs
@@ -63,7 +66,7 @@ class OutcomeSettings:
     factor: float = 10.0
     tail: float = 5.0
     at_limit: float = 0.98
-    limit_share: float = 0.5
+    rms_share: float = 0.5
     min_sign_hz: float = 50.0
     alternation_share: float = 0.25
     alternation_band: float = 1e-3
@@ -97,8 +100,9 @@ def _tail(frame: pd.DataFrame, tail: float) -> pd.DataFrame:
 
 
 def limit_chatter(frame: pd.DataFrame, columns: tuple[str, ...], limit: float, tail: float,
-                  at_limit: float) -> tuple[float, float]:
-    """Share of the last `tail` seconds' rows at the limit, and sign changes per second there (wheel means).
+                  at_limit: float) -> tuple[float, float, float]:
+    """Share of the last `tail` seconds' rows at the limit, the RMS there over the limit, and sign changes per
+    second there (wheel means).
 
     Parameters
     ----------
@@ -114,21 +118,23 @@ def limit_chatter(frame: pd.DataFrame, columns: tuple[str, ...], limit: float, t
 
     Returns
     -------
-    (float, float)
-        (share of rows in [0, 1], sign changes per second); NaN, NaN for fewer than two rows in the window.
+    (float, float, float)
+        (share of rows in [0, 1], RMS / limit, sign changes per second); NaNs for fewer than two rows in the
+        window.
     """
     late = _tail(frame, tail)
     if len(late) < 2:
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     span = float(late["time"].iloc[-1] - late["time"].iloc[0])
-    shares, rates = [], []
+    shares, rms, rates = [], [], []
     for col in columns:
         x = late[col].to_numpy(dtype=float)
         shares.append(float(np.mean(np.abs(x) >= at_limit * limit)))
+        rms.append(float(np.sqrt(np.mean(x ** 2))) / limit)
         s = np.sign(x)
         s = s[s != 0]
         rates.append((np.count_nonzero(s[1:] != s[:-1]) if s.size > 1 else 0) / span)
-    return float(np.mean(shares)), float(np.mean(rates))
+    return float(np.mean(shares)), float(np.mean(rms)), float(np.mean(rates))
 
 
 def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float, band: float) -> float:
@@ -173,25 +179,26 @@ def classify_outcome(frame: pd.DataFrame, *, completed: bool, settle_time: float
     Returns
     -------
     dict
-        Keyed by `OUTCOME_COLUMNS`: ``outcome``, ``late_bound_ratio`` (`late_ratio`), ``late_limit_share`` and
-        ``late_sign_hz`` (`limit_chatter`; NaN at the kinematic level), ``late_alternation``
+        Keyed by `OUTCOME_COLUMNS`: ``outcome``, ``late_bound_ratio`` (`late_ratio`), ``late_limit_share``,
+        ``late_rms_ratio`` and ``late_sign_hz`` (`limit_chatter`; NaN at the kinematic level), ``late_alternation``
         (`alternation_share`; NaN above the kinematic level); the chatter numbers are given for every class
         (for a failed run, over its last recorded seconds).
     """
     limits = limits or {}
     if not len(frame):
-        return dict(outcome="diverged", late_bound_ratio=math.inf, late_limit_share=math.nan, late_sign_hz=math.nan,
-                    late_alternation=math.nan)
+        return dict(outcome="diverged", late_bound_ratio=math.inf, late_limit_share=math.nan,
+                    late_rms_ratio=math.nan, late_sign_hz=math.nan, late_alternation=math.nan)
     out: dict[str, Any] = dict(outcome="", late_bound_ratio=late_ratio(frame, settle_time, bounds),
-                               late_limit_share=math.nan, late_sign_hz=math.nan, late_alternation=math.nan)
+                               late_limit_share=math.nan, late_rms_ratio=math.nan, late_sign_hz=math.nan,
+                               late_alternation=math.nan)
     locked = False
     group = next(((cols, f"{inst}.{param}") for cols, inst, param in LIMITED if all(c in frame for c in cols)), None)
     if group is not None:
         cols, key = group
         if key in limits:
-            share, rate = limit_chatter(frame, cols, limits[key], settings.tail, settings.at_limit)
-            out.update(late_limit_share=share, late_sign_hz=rate)
-            locked = share >= settings.limit_share and rate >= settings.min_sign_hz
+            share, rms, rate = limit_chatter(frame, cols, limits[key], settings.tail, settings.at_limit)
+            out.update(late_limit_share=share, late_rms_ratio=rms, late_sign_hz=rate)
+            locked = rms >= settings.rms_share and rate >= settings.min_sign_hz
     elif all(c in frame for c in COMMANDS):
         alt = alternation_share(frame, COMMANDS, settings.tail, settings.alternation_band)
         out["late_alternation"] = alt

@@ -1,0 +1,37 @@
+"""A few runs of the shipped rate-validation study (orchestration/sweep/studies/rate-validation.toml), run again
+through the sweep at their full stop time: each run's outcome class and the whole-horizon verdict must be what
+the full study found for it (docs/analysis.md, "Validation study"). Kinematic level, one scenario (one
+trajectory for the check, computed afresh in a temporary cache)."""
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from orchestration.analysis import transient as Tr
+from orchestration.sweep import STUDY_DIR
+from orchestration.sweep.engine import read_runs, run_sweep
+from orchestration.sweep.study import parse_study
+
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
+FOUND = {
+    # (scenario, level, coupling, label): (outcome, predicted), as the full study found them
+    ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.5 of 111.9 Hz"): ("diverged", "unstable"),
+}
+
+
+def test_study_subset_classes_and_verdicts(tmp_path, ssmr_fmu_dir, monkeypatch):
+    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    with open(STUDY_DIR / "rate-validation.toml", "rb") as fh:
+        data = tomllib.load(fh)
+    runs = [r for r in data["runs"] if (r["scenario"], r["level"], r["coupling"], r["label"]) in FOUND]
+    assert len(runs) == len(FOUND)                   # the study still has these runs
+    sub = {k: v for k, v in data.items() if k not in ("runs", "figures", "name")}
+    study = parse_study(dict(sub, runs=runs, name="rate-validation-subset"))
+    summary = run_sweep(study, tmp_path / "out", workers=1, progress=False, plot=False, quiet=True,
+                        fmu_dir=ssmr_fmu_dir)
+    assert summary.n_run == len(FOUND)
+    got = {(r["scenario"], r["level"], r["coupling"], r["label"]): (r["outcome"], r["predicted"])
+           for r in read_runs(tmp_path / "out" / "runs.csv")}
+    assert got == FOUND
