@@ -255,3 +255,16 @@ def test_quasi_steady_boundary_of_one_instance_searches_beside_its_default(monke
     assert quasi_steady_boundary(system, {}, ["drive"]) == pytest.approx(200.0)
     window.update(lo=2000.0, hi=1e9)
     assert quasi_steady_boundary(system, {}, ["drive"]) == pytest.approx(2000.0)
+
+
+def test_confusion_markdown_escapes_bars():
+    from orchestration.sweep.confusion import report
+    df = pd.DataFrame({"level": ["kinematic"], "predicted": ["unstable"], "outcome": ["settled"],
+                       "predicted_mode": ["|z| = 2.6"]})
+    line = next(l for l in report(df).splitlines() if "2.6" in l)
+    assert "\\|z\\| = 2.6" in line and line.count(" | ") == len(misses_columns(df)) - 1
+
+
+def misses_columns(df):
+    from orchestration.sweep.confusion import misses
+    return list(misses(df).columns)

@@ -25,8 +25,8 @@ MAX_UNSTABLE_SETTLED = 0.10
 """Issue 12: at most this share of the runs predicted unstable may settle."""
 _MISS = (("stable", "diverged"), ("unstable", "settled"))
 _RUN_COLUMNS = ("scenario", "level", "coupling", "label", "status", "outcome", "predicted", "predicted_first_time",
-                "predicted_mode", "late_bound_ratio", "late_limit_share", "late_sign_hz", "late_alternation",
-                "t_fail", "predicted_reason")
+                "predicted_mode", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
+                "late_alternation", "t_fail", "predicted_reason")
 
 
 @dataclass(frozen=True)
@@ -107,9 +107,11 @@ def misses(source: str | Path | pd.DataFrame) -> pd.DataFrame:
 
 
 def _markdown(frame: pd.DataFrame) -> str:
-    head = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    def cell(v) -> str:
+        return str(v).replace("|", "\\|")      # "|z|" in a mode or reason is not a column break
+    head = "| " + " | ".join(cell(c) for c in frame.columns) + " |"
     rule = "|" + "---|" * len(frame.columns)
-    return "\n".join([head, rule] + ["| " + " | ".join(str(v) for v in row) + " |" for row in frame.to_numpy()])
+    return "\n".join([head, rule] + ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.to_numpy()])
 
 
 def report(source: str | Path | pd.DataFrame) -> str:
