@@ -68,7 +68,7 @@ def test_chatter_at_the_limit_is_locked_the_standstill_cycle_is_not(level, limit
     assert slow["outcome"] == "settled" and slow["late_limit_share"] == 1.0
     inside = _classify(_frame(level=level, u=lambda t: 0.4 * _chatter(limit)(t)))
     assert inside["outcome"] == "settled" and inside["late_sign_hz"] > 300
-    # the dynamic level's paper-tracking-1 at 616 Hz: a sign change every row at 80 % RMS, 35 % at the limit
+    # the dynamic level's paper-tracking-1 at 625 Hz: a sign change every row at 80 % RMS, 35 % at the limit
     row = _classify(_frame(level=level, u=lambda t: limit * np.where(np.arange(t.size) % 3 == 0, 1.0, 0.7)
                            * (-1.0) ** np.arange(t.size)))
     assert row["outcome"] == "chatter-locked" and row["late_limit_share"] == pytest.approx(1 / 3, abs=0.01)

@@ -25,7 +25,7 @@ the motor level (paper-tracking-1, every instance at 800 Hz) has the voltage at 
 with 450 sign changes per second on 1.25 ms rows; the standstill limit cycle of docs/analysis.md 2.4
 (paper-regulation-2 at 1 kHz) oscillates at 5.1 Hz with at most 0.54 V (4.5 % of the limit, RMS 3 %): no row
 at the limit, 10 sign changes per second. A first rule (50 % of the rows at the limit instead of the RMS) called
-settled the dynamic level's paper-tracking-1 at 616 Hz (every instance), whose torque changes sign at every
+settled the dynamic level's paper-tracking-1 at 625 Hz (every instance), whose torque changes sign at every
 row for the whole run at an RMS of 80 % of tau_max, 35 % of the rows at it; it was replaced before any verdict
 of that level was known (``late_limit_share`` is still recorded). At the kinematic level a smooth command has almost no reversal of its
 increments beyond the band (0 in paper-tracking-2 at 100 Hz and paper-regulation-2 at 25-40 Hz, every instance
