@@ -18,6 +18,9 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 FOUND = {
     # (scenario, level, coupling, label): (outcome, predicted), as the full study found them
     ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.5 of 111.9 Hz"): ("diverged", "unstable"),
+    # a miss of the check (docs/analysis.md 7): at 100 Hz the frozen-time growth near the curvature peaks (from
+    # 26 s) is called unstable, too brief to grow in the run, which settles
+    ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.8 of 111.9 Hz"): ("settled", "unstable"),
 }
 
 
