@@ -293,9 +293,11 @@ def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypat
 # ------------------------------------------------------------------ --quiet changes output only
 
 
-def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
+def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
     """Same CSV bytes with and without --quiet; the pre-check's warnings are printed either way
-    (kinematic at 20 Hz is predicted unstable in a turn)."""
+    (kinematic at 20 Hz is predicted unstable in a turn by the quasi-steady points; the whole-horizon
+    check, off here, judges the 0.2 s run itself and finds it too short to diverge)."""
+    monkeypatch.setenv("SSMR_COSIM_HORIZON", "off")
     argv = ["run", "paper-regulation-1", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2",
             "--no-plot"]
     assert _run([*argv, "--out", str(tmp_path / "loud.csv")], ssmr_fmu_dir) == EXIT_OK
@@ -310,9 +312,11 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys):
     assert all(line.startswith("warning: ") for line in quiet.err.splitlines()), quiet.err   # no notes, no bar
 
 
-def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_path, capsys):
+def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
     """`paper --quiet` runs each scenario through the same pre-check: its warnings reach stderr, nothing else
-    does (kinematic at 20 Hz is predicted unstable for every paper scenario)."""
+    does (kinematic at 20 Hz is predicted unstable for every paper scenario by the quasi-steady points; the
+    whole-horizon check is off: over 0.2 s it finds no divergence)."""
+    monkeypatch.setenv("SSMR_COSIM_HORIZON", "off")
     from orchestration.paper import PAPER_SCENARIOS
     code = _run(["paper", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2", "--quiet",
                  "--no-plot", "--out-dir", str(tmp_path / "paper")], ssmr_fmu_dir)
