@@ -16,11 +16,13 @@ from orchestration.sweep.study import parse_study
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 FOUND = {
-    # (scenario, level, coupling, label): (outcome, predicted), as the full study found them
+    # (scenario, level, coupling, label): (outcome, predicted); the outcomes as the full study found them, the
+    # verdicts of the check on main
     ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.5 of 111.9 Hz"): ("diverged", "unstable"),
-    # a miss of the check (docs/analysis.md 7): at 100 Hz the frozen-time growth near the curvature peaks (from
-    # 26 s) is called unstable, too brief to grow in the run, which settles
-    ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.8 of 111.9 Hz"): ("settled", "unstable"),
+    # a miss of the study's first check (commit 15b3b75, docs/analysis.md 7): at 100 Hz the frozen-time growth
+    # near the curvature peaks (from 26 s) was called unstable, too brief to grow in the run, which settles; the
+    # check on main counts the decay between the peaks (LATE_GROWTH_MAX) and calls it stable
+    ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.8 of 111.9 Hz"): ("settled", "stable"),
 }
 
 

@@ -179,7 +179,8 @@ SYSTEM_CASES = [
     ('[instances.a]\nfmu = "{fmu}"\nstep = 0.1\n[[connections]]\nsource = "a.X"\n', ("needs both source and target",)),
     ('[instances.a]\nfmu = "{fmu}"\nstep = 0.1\n[[connections]]\nsource = "b.X"\ntarget = "a.v"\n',
      ("unknown instance 'b'",)),
-    ('stop_time = 1e-3\n[instances.a]\nfmu = "{fmu}"\nstep = 1e-15\n', ("--max-ticks", "master ticks")),
+    ('stop_time = 1.0\n[instances.a]\nfmu = "{fmu}"\nstep = 2e-9\n', ("--max-ticks", "master ticks")),
+    ('stop_time = 1e-3\n[instances.a]\nfmu = "{fmu}"\nstep = 1e-15\n', ("no common tick", "1 ns")),
 ]
 
 
