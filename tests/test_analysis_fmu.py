@@ -354,6 +354,37 @@ def _linear_point(k: float, steps: dict[str, float]) -> O.OperatingPoint:
 
 
 @pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
+def test_lift_by_runs_of_equal_ticks_is_the_tick_by_tick_product(scheme):
+    """`lift` composes runs of ticks with the same instances due by repeated squaring; the plain product of
+    its tick maps, one after the other (the master's order), is the same map; the runs are `Schedule.due`'s."""
+    steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
+    lifted = Sm.lift(_linear_point(-40.0, steps), None, scheme)
+    plain = np.eye(lifted.Phi.shape[0])
+    for M in lifted.tick_maps:
+        plain = M @ plain
+    assert lifted.log_scale == 0.0
+    np.testing.assert_allclose(lifted.Phi, plain, rtol=1e-12, atol=1e-12)
+    runs = Sm._due_runs(tuple(lifted.schedule.ticks))
+    assert [d for d, n in runs for _ in range(n)] == [lifted.schedule.due(k) for k in range(lifted.schedule.period)]
+
+
+def test_lift_of_a_hugely_unstable_loop_does_not_overflow():
+    """A loop growing past float64 over one hyperperiod (positive feedback, gain 1e100): the map is kept
+    as exp(log_scale) Phi and its largest pole given as Lifted.POLE_MAX, finite, where the plain product of the
+    tick maps is inf/nan (the study's dynamic level with a 41 ms kinematic step raised LinAlgError there)."""
+    steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
+    lifted = Sm.lift(_linear_point(1e100, steps), None, "gauss_seidel")
+    plain = np.eye(lifted.Phi.shape[0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        for M in lifted.tick_maps:
+            plain = M @ plain
+    assert not np.all(np.isfinite(plain))
+    assert lifted.log_scale > math.log(1e308) and np.all(np.isfinite(lifted.Phi))
+    z = lifted.poles()
+    assert np.all(np.isfinite(z)) and float(np.max(np.abs(z))) == pytest.approx(Sm.Lifted.POLE_MAX, rel=1e-9)
+
+
+@pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
 def test_lift_at_non_multiple_rates_is_the_masters_hyperperiod(tfmu, scheme):
     """80 Hz, 300 Hz and 1 kHz (no step a multiple of another): one base tick of 1/6000 s, a hyperperiod of
     lcm(75, 20, 6) = 300 ticks (50 ms). The loop of the linear test FMUs (exact: x += u h, y = k u) run by the

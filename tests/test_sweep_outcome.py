@@ -268,3 +268,60 @@ def test_confusion_markdown_escapes_bars():
 def misses_columns(df):
     from orchestration.sweep.confusion import misses
     return list(misses(df).columns)
+
+
+def test_a_held_plant_sawtooth_is_not_chatter_a_fed_back_alternation_is():
+    """The kinematic controller at 1 kHz beside a plant held 4 steps: its commands follow its own time for 4
+    steps and jump with each new pose (a sawtooth reversing in 2 of 4 steps, the study's artifact); sampled
+    where the pose changed the commands are smooth. A command alternating from pose to pose stays locked."""
+    from orchestration.sweep.outcome import POSE
+    t = np.arange(10001) * 1e-3
+    k = np.arange(t.size)
+    pose = 0.1 * np.floor(k / 4) * 4e-3                 # the plant steps every 4th row
+    saw = 0.2 + 0.01 * (k % 4) - 0.01 * np.floor(k / 4) * 1e-2
+    frame = pd.DataFrame({"time": t, "kinematic.v_d": saw, "kinematic.omega_d": saw, "plant.X": pose,
+                          "plant.Y": 0.0 * t, "plant.theta": 0.0 * t})
+    assert alternation_share(frame, ("kinematic.v_d",), 5.0, 1e-3) == pytest.approx(0.5, abs=0.01)
+    assert alternation_share(frame, ("kinematic.v_d",), 5.0, 1e-3, POSE) == 0.0
+    flip = frame.assign(**{"kinematic.v_d": 0.2 + 0.05 * (-1.0) ** np.floor(k / 4)})
+    assert alternation_share(flip, ("kinematic.v_d",), 5.0, 1e-3, POSE) == 1.0
+    moving = frame.assign(**{"plant.X": 1e-3 * k})            # a plant as fast as the controller: no change
+    assert alternation_share(moving, ("kinematic.v_d",), 5.0, 1e-3, POSE) == alternation_share(
+        moving, ("kinematic.v_d",), 5.0, 1e-3)
+
+
+def test_reachable_bounds_raise_x_and_theta_to_delta_d():
+    """(105): paper-regulation-1's 1 mm is below delta_d(25 s) = 11.1 mm; Y~ keeps its bound; a bound above
+    delta_d is kept."""
+    from orchestration.sweep.outcome import reachable_bounds
+    got = reachable_bounds({"X_err": 1e-3, "Y_err": 0.5e-3, "theta_err": 0.01}, 0.0111)
+    assert got == {"X_err": 0.0111, "Y_err": 0.5e-3, "theta_err": 0.0111}
+    assert reachable_bounds({"X_err": 0.012, "Y_err": 0.011, "theta_err": 0.02}, 0.004) == {
+        "X_err": 0.012, "Y_err": 0.011, "theta_err": 0.02}
+    settings = metric_settings({"names": ["outcome"], "bounds": "reachable"})
+    assert settings.bounds == "reachable"
+    with pytest.raises(ConfigError, match='"reachable"'):
+        metric_settings({"names": ["outcome"], "bounds": "papers"})
+
+
+def test_reclassify_from_the_rows_agrees_with_the_frames():
+    """Classes computed again from what runs.csv keeps equal `classify_outcome` on the frames, with the same
+    bounds; with bounds raised, a late error of 12 x the old bound (within 10 x the new) settles."""
+    from orchestration.sweep.metrics import late_errors
+    from orchestration.sweep.outcome import reclassify
+    frames = {"a": (_frame(err=1.2e-2, u=lambda t: 0.0 * t).assign(**{"kinematic.Y_err": 1e-4}), True), "b": (_frame(u=_chatter(12.0)), True),
+              "c": (_frame(err=1e-4), False), "d": (_frame(err=5e-3, level="kinematic",
+                                                            u=lambda t: 0.2 + 0.05 * (-1.0) ** np.arange(t.size)), True)}
+    rows = []
+    for rid, (frame, completed) in frames.items():
+        got = _classify(frame, completed=completed)
+        late = late_errors(frame, 5.0)
+        rows.append({"run_id": rid, "status": "ok" if completed else "failed", **{f"late_{k}": v for k, v in late.items()},
+                     **got})
+    df = pd.DataFrame(rows).astype(str)
+    same = reclassify(df, {rid: BOUNDS for rid in frames})
+    assert same["outcome"].tolist() == df["outcome"].tolist() == ["diverged", "chatter-locked", "diverged",
+                                                                 "chatter-locked"]
+    raised = reclassify(df, {rid: {**BOUNDS, "X_err": 2e-3, "theta_err": 0.02} for rid in frames})
+    assert raised["outcome"].tolist() == ["settled", "chatter-locked", "diverged", "chatter-locked"]
+    assert float(raised.loc[0, "late_bound_ratio"]) == pytest.approx(6.0)

@@ -81,6 +81,16 @@ def _cache_dir(cache_dir):
     return None if cache_dir in (False, None) else Path(cache_dir)
 
 
+def _hints(system) -> str:
+    """The motor controllers' step_hint where it is not the default 1/rate (the trajectory's key
+    leaves step_hint out, `transient._RATE_ONLY`; the book of verdicts at some rates must not)."""
+    own = sorted((i.name, float(i.parameters["step_hint"])) for i in system.instances
+                 if "step_hint" in i.parameters and abs(float(i.parameters["step_hint"]) - i.step) >= 1e-15)
+    if not own:
+        return ""
+    return "-hint" + hashlib.sha256(repr(own).encode()).hexdigest()[:8]
+
+
 def _selection(t: np.ndarray) -> list[int]:
     """Indices of the stored times used as points: t = 0 left out (the FMUs' rest, see
     `transient.points`), every sample over the start, every DT_LATE after it, the last one."""
@@ -105,7 +115,7 @@ class HorizonPoints:
         path = Tr._cache_path(system, info, self.window, DT_START, 1e-6, self.cache_dir)[3]
         tag = f"{START_WINDOW:g}-{DT_LATE:g}-{_digest(operating)}"
         self.lin_path = path.with_name(f"{path.stem}-horizon-{tag}.lin.npz") if path is not None else None
-        self.book_path = (path.with_name(f"{path.stem}-horizon-{tag}-{_digest(Tr, Sm, _self())}.json")
+        self.book_path = (path.with_name(f"{path.stem}-horizon-{tag}-{_digest(Tr, Sm, _self())}{_hints(system)}.json")
                           if path is not None else None)
         self._prepared: Tr._Prepared | None = None
         self._quasi: list | None = None
@@ -259,6 +269,9 @@ class HorizonVerdict:
     t_peak: float = math.nan
     quasi_steady: str = ""
     """The quasi-steady points that fail ("" if none)."""
+    on_path: str = ""
+    """The verdict of the run's own path alone: the start and the growth after it, without the
+    quasi-steady points off the path (docs/analysis.md 7 compares the two on the study)."""
     cached: bool = False
     seconds: float = 0.0
     """Time this verdict took (read back: the time to read it)."""
@@ -294,6 +307,8 @@ def _quasi_failures(hp: HorizonPoints, rates, scheme) -> list:
     for op, comps, s_c, cache in hp.quasi:
         if op.kind == "reference" and op.t <= hp.window:
             continue            # on the run's path: the horizon's points judge it, with its duration
+        if op.t > hp.window:
+            continue            # a motion at a time the run does not reach
         res = Sm.check(op, rates, scheme, components=comps, continuous=s_c, margin=1.0, cache=cache)
         if not res.stable:
             out.append((op, res))
@@ -307,9 +322,9 @@ def _mode_at(op, comps, rates, scheme, cache) -> tuple[str, float]:
     ring = res.poles[res.poles["ringing"]]
     row = (ring if len(ring) else res.poles).iloc[0]
     if np.isfinite(row.s_c_real):
-        text = f"|z| = {row.abs_z:.3f}, pairs with s = {row.s_c_real:.4g}{row.s_c_imag:+.4g}j 1/s"
+        text = f"|z| = {row.abs_z:.4g}, pairs with s = {row.s_c_real:.4g}{row.s_c_imag:+.4g}j 1/s"
     else:
-        text = f"|z| = {row.abs_z:.3f}, unpaired (a delay of the coupling)"
+        text = f"|z| = {row.abs_z:.4g}, unpaired (a delay of the coupling)"
     fixes = []
     for name in rates:
         faster = dict(rates)
@@ -389,6 +404,7 @@ def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True
         v.predicted, v.first_time, v.mode = "unstable", first, mode
         v.reason = (f"the start chatters from t = {first:.4g} s (frozen-time growth {start.growth:.3g} e-folds) and "
                     f"{run.summary()}" + (f"; then {v.reason}" if v.reason else ""))
+    v.on_path = v.predicted
     if fails:
         op, res = min(fails, key=lambda f: f[0].t)
         mode, _ = _mode_at(op, hp.quasi[[q[0] for q in hp.quasi].index(op)][1], rates, scheme, {})

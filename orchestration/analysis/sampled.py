@@ -46,6 +46,7 @@ stay unpaired).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -72,6 +73,54 @@ ARG_MIN = math.pi / 4
 """|arg z| above which a discrete pole counts as a sampling oscillation."""
 
 
+_RESCALE_ABOVE = 1e100
+"""`lift` divides the product of tick maps by its largest entry once that passes this."""
+
+
+@functools.lru_cache(maxsize=256)
+def _due_runs(ticks: tuple[int, ...]) -> tuple[tuple[tuple[bool, ...], int], ...]:
+    """The hyperperiod of `Schedule.due` (instances due at each tick) as runs of equal due
+    sets: ((due, number of consecutive ticks), ...), in tick order."""
+    period = math.lcm(*ticks)
+    k = np.arange(period)
+    due = np.stack([k % nt == 0 for nt in ticks], axis=1)
+    change = np.flatnonzero(np.any(due[1:] != due[:-1], axis=1)) + 1
+    starts = np.concatenate([[0], change])
+    lengths = np.diff(np.concatenate([starts, [period]]))
+    return tuple((tuple(bool(b) for b in due[a]), int(n)) for a, n in zip(starts, lengths))
+
+
+_RENORM_EVERY = 8
+"""Products of single tick maps between two checks of the largest entry (a check costs as much
+as a product; overflowing 1e308 from 1e100 in 8 ticks needs a growth of 1e26 per tick)."""
+
+
+def _renormed(A: NDArray, log_scale: float) -> tuple[NDArray, float]:
+    """(A, log_scale) with A divided by its largest entry when that passes _RESCALE_ABOVE
+    (the map stays exp(log_scale) A)."""
+    big = float(np.max(np.abs(A)))
+    if big > _RESCALE_ABOVE and math.isfinite(big):
+        return A / big, log_scale + math.log(big)
+    return A, log_scale
+
+
+def _power(M: NDArray, n: int) -> tuple[NDArray, float]:
+    """M**n as (P, log_scale), M**n = exp(log_scale) P, by repeated squaring, renormed on the way:
+    the ticks of a run where the same instances step (a slow instance's k - 1 ticks between its
+    steps) cost log2(k) products instead of k."""
+    if n <= _RENORM_EVERY:
+        return np.linalg.matrix_power(M, n), 0.0
+    result, log_r = None, 0.0
+    base, log_b = M, 0.0
+    while n:
+        if n & 1:
+            result, log_r = (base, log_b) if result is None else _renormed(base @ result, log_r + log_b)
+        n >>= 1
+        if n:
+            base, log_b = _renormed(base @ base, 2.0 * log_b)
+    return result, log_r
+
+
 @dataclass
 class Lifted:
     """The linear map of one hyperperiod of the master at an operating point."""
@@ -88,10 +137,26 @@ class Lifted:
     probe: NDArray[np.float64] | None = None
     schedule: Schedule | None = None
     """The master's coupling schedule the map was composed from (`orchestration.schedule`)."""
+    log_scale: float = 0.0
+    """The hyperperiod map is exp(log_scale) * Phi: a product of many ticks of a strongly unstable
+    frozen-time loop overflows float64 (the dynamic level with a 41 ms kinematic step beside
+    5 kHz: 206 ticks), so `lift` rescales the product as it composes it."""
+
+    POLE_MAX = 1e300
+    """Largest |z| `poles` reports: a mode growing more than 690 e-folds per hyperperiod is given
+    as this magnitude with its angle (every verdict calls it unstable either way)."""
 
     def poles(self, tol: float = 1e-10) -> NDArray[np.complex128]:
-        """Nonzero eigenvalues of the hyperperiod map."""
+        """Nonzero eigenvalues of the hyperperiod map (magnitudes above POLE_MAX given as
+        POLE_MAX, with their angle)."""
         lam = np.linalg.eigvals(self.Phi).astype(complex)
+        if self.log_scale == 0.0:
+            return lam[np.abs(lam) > tol]
+        mag = np.abs(lam)
+        keep = mag > 0.0
+        lam, mag = lam[keep], mag[keep]
+        log_mag = np.log(mag) + self.log_scale
+        lam = np.exp(np.minimum(log_mag, math.log(self.POLE_MAX))) * (lam / mag)
         return lam[np.abs(lam) > tol]
 
 
@@ -250,8 +315,9 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
     tick_maps = []
     Phi = np.eye(N)
     Ein = np.zeros((N, 1))
-    for kk in range(period):
-        due = schedule.due(kk)
+    log_scale, unnormed = 0.0, 0
+    powers: dict[tuple, tuple[NDArray, float]] = {}
+    for due, run_len in _due_runs(tuple(schedule.ticks)):
         if due not in cache:
             M, E = np.eye(N), np.zeros((N, 1))
             for op in schedule.tick(due).ops:
@@ -259,11 +325,26 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
                 M, E = Mi @ M, Mi @ E + Ei
             cache[due] = (M, E)
         M, E = cache[due]
-        tick_maps.append(M)
-        Phi = M @ Phi
-        Ein = M @ Ein + E
+        tick_maps.extend([M] * run_len)
+        if has_d:                          # single rate: the injection's map tick by tick
+            for _ in range(run_len):
+                Phi, Ein = M @ Phi, M @ Ein + E
+            continue
+        if run_len == 1:
+            Phi = M @ Phi
+            unnormed += 1
+        else:
+            if (due, run_len) not in powers:
+                powers[due, run_len] = _power(M, run_len)
+            P, log_p = powers[due, run_len]
+            Phi, log_scale, unnormed = P @ Phi, log_scale + log_p, _RENORM_EVERY
+        if unnormed >= _RENORM_EVERY:
+            Phi, log_scale = _renormed(Phi, log_scale)
+            unnormed = 0
+    if not has_d:
+        Phi, log_scale = _renormed(Phi, log_scale)
     lifted = Lifted(Phi, period * base, base, {p.name: p.ticks for p in parts}, layout, tick_maps,
-                    schedule=schedule)
+                    schedule=schedule, log_scale=log_scale)
     if has_d:
         lifted.inputs = Ein
         probe = np.zeros((2, N))

@@ -94,8 +94,17 @@ def _sources_digest() -> str:
     return h.hexdigest()[:16]
 
 
+_RATE_ONLY = {"MotorController": ("step_hint",)}
+"""Parameters the continuous closed loop does not read (the motor controller's zoh gain uses its
+step_hint only when sampled, `sampled.lift`): left out of the trajectory's key, so a study of many
+motor rates computes one trajectory, not one per rate."""
+
+
 def _key(models, pairs, window: float, dt: float, rtol: float) -> str:
-    spec = {"models": [(m.name, m.model, sorted((k, repr(v)) for k, v in m.params.items())) for m in models],
+    def params(m):
+        skip = _RATE_ONLY.get(m.model, ())
+        return sorted((k, repr(v)) for k, v in m.params.items() if k not in skip)
+    spec = {"models": [(m.name, m.model, params(m)) for m in models],
             "pairs": [list(p) for p in pairs], "window": window, "dt": dt, "rtol": rtol,
             "sources": _sources_digest()}
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:20]

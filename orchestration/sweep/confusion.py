@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from .outcome import OUTCOMES
+from .outcome import OUTCOMES, reclassify
 
-__all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "misses", "report", "main"]
+__all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "misses", "report", "reclassified",
+           "main"]
 
 PREDICTIONS = ("stable", "unstable")
 MAX_UNSTABLE_SETTLED = 0.10
@@ -140,15 +141,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m orchestration.sweep.confusion RUNS.csv``: print the report; 0 if done, 1 if not, 2 for bad input."""
     parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.confusion", description=__doc__.split("\n")[0])
     parser.add_argument("runs", type=Path, help="a study's runs.csv (or its folder)")
+    parser.add_argument("--reclassify", action="store_true",
+                        help="class the rows again with the bounds runs.json (beside runs.csv) records per run, as "
+                             "the last --resume of the study wrote it (orchestration.sweep.outcome.reclassify)")
+    parser.add_argument("--write", action="store_true", help="with --reclassify: write the classes into runs.csv")
     args = parser.parse_args(argv)
     path = args.runs / "runs.csv" if args.runs.is_dir() else args.runs
     try:
-        text = report(path)
-    except (OSError, ValueError) as exc:
+        df = _read(path)
+        if args.reclassify:
+            df = reclassified(df, path.with_name("runs.json"))
+            if args.write:
+                df.to_csv(path, index=False)
+        text = report(df)
+    except (OSError, ValueError, KeyError) as exc:
         print(f"error: {path}: {exc}")
         return 2
     print(text, end="")
-    return 0 if confusion(path).done else 1
+    return 0 if confusion(df).done else 1
+
+
+def reclassified(df: pd.DataFrame, sidecar: Path) -> pd.DataFrame:
+    """`outcome.reclassify` of the rows with the per-run bounds of the study's sidecar (runs.json)."""
+    import json
+    record = json.loads(Path(sidecar).read_text())
+    bounds = {r["run_id"]: r["bounds"] for r in record.get("runs", []) if r.get("bounds")}
+    if not bounds:
+        raise ValueError(f"{sidecar} records no bounds per run: a study with bounds is needed")
+    return reclassify(df, bounds)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
 from ..system import System
 from .metrics import MetricSettings, TORQUE, VERDICT_COLUMNS, VOLTAGE, compute_metrics, metric_columns
+from .outcome import reachable_bounds
 from .study import Study, StudyRun, expand_study
 
 __all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_verdict", "run_sweep",
@@ -408,7 +409,7 @@ def _settle_and_bounds(study: Study, resolved: ResolvedRun) -> tuple[float, Mapp
     if settle is None:
         settle = float(resolved.paper.get("settling_time", resolved.system.stop_time / 2))
     bounds = settings.bounds
-    if bounds == "paper":
+    if bounds in ("paper", "reachable"):
         missing = [k for k in ("X_err", "Y_err", "theta_err") if k not in resolved.paper]
         if missing:
             raise ConfigError(f"{_where(study)} [metrics]: bounds = \"paper\", but {resolved.name} has no [paper] "
@@ -416,7 +417,21 @@ def _settle_and_bounds(study: Study, resolved: ResolvedRun) -> tuple[float, Mapp
         bounds = {k: float(resolved.paper[k]) for k in ("X_err", "Y_err", "theta_err")}
         if settings.settle_time is None and "settling_time" in resolved.paper:
             settle = float(resolved.paper["settling_time"])
+        if settings.bounds == "reachable":
+            bounds = reachable_bounds(bounds, _delta_d(resolved, settle))
     return settle, bounds
+
+
+def _delta_d(resolved: ResolvedRun, t: float) -> float:
+    """delta_d(t) (102) of the run's kinematic controller (its parameters, else the FMU defaults)."""
+    from modelmath.kinematic_law import delta_d
+
+    from ..analysis.systems import kinematic_gains
+    inst = next((i for i in resolved.system.instances if i.name == "kinematic"), None)
+    if inst is None:
+        raise ConfigError(f"{resolved.name}: bounds = \"reachable\" needs the kinematic controller's delta_d, and "
+                          "the run has no instance named kinematic; give bounds = \"paper\" or a table")
+    return delta_d(t, kinematic_gains(dict(inst.parameters)))[0]
 
 
 def _study_record(study: Study, runs: list[StudyRun], resolved: list[ResolvedRun], ids: list[str],

@@ -25,7 +25,8 @@ metric (``names``)   columns of ``runs.csv``                                    
 ===================  ============================================================================  ===========
 
 ``[metrics]`` keys: ``names`` (default: all), ``settle_time`` (default: the scenario's paper settling time,
-else half the stop time), ``bounds`` (``"paper"``: the scenario's ``[paper]`` X_err, Y_err, theta_err; or a
+else half the stop time), ``bounds`` (``"paper"``: the scenario's ``[paper]`` X_err, Y_err, theta_err; ``"reachable"``: those with
+X_err and theta_err raised to delta_d(settle time), `orchestration.sweep.outcome.reachable_bounds`; or a
 table of them; default none), ``divergence`` (m, default 5), ``reversal_band`` (m/s, default 1e-3).
 The signals are the recorded rows (``output_interval``), so chatter faster than half the output rate and the
 energy between rows are seen only as far as the rows show them.
@@ -116,8 +117,9 @@ def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSet
             raise ConfigError(f"{where} [metrics]: bounds takes {', '.join(_BOUND_KEYS)} (m, m, rad), got "
                               f"{', '.join(sorted(bounds)) or 'none'}")
         bounds = {k: _positive(bounds, k, where, None) for k in bounds}
-    elif bounds is not None and bounds != "paper":
-        raise ConfigError(f"{where} [metrics]: bounds must be \"paper\" (the scenario's [paper] bounds) or a "
+    elif bounds is not None and bounds not in ("paper", "reachable"):
+        raise ConfigError(f"{where} [metrics]: bounds must be \"paper\" (the scenario's [paper] bounds), "
+                          f"\"reachable\" (those, X~ and theta~ raised to delta_d at the settle time) or a "
                           f"table {{X_err = 1e-3, Y_err = 0.5e-3, theta_err = 0.01}}, got {bounds!r}")
     if "outcome" in names and bounds is None:
         raise ConfigError(f"{where} [metrics]: the outcome metric needs bounds (\"paper\" or a table): "

@@ -46,8 +46,9 @@ import pandas as pd
 
 from .metrics import ERRORS, OUTCOME_COLUMNS
 
-__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "late_ratio", "limit_chatter",
-           "alternation_share", "classify_outcome", "actuation_limits"]
+__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "late_ratio",
+           "limit_chatter", "alternation_share", "classify_outcome", "decide", "reachable_bounds", "reclassify",
+           "actuation_limits"]
 
 OUTCOMES = ("diverged", "chatter-locked", "settled")
 """The classes, in the order of the rules."""
@@ -57,6 +58,8 @@ LIMITED = ((("drive.u_L_applied", "drive.u_R_applied"), "drive", "u_max"),
 torque (dynamic level); each with the instance and parameter of its limit."""
 COMMANDS = ("kinematic.v_d", "kinematic.omega_d")
 """The kinematic level's commands (no actuation limit): checked for step-to-step alternation."""
+POSE = ("plant.X", "plant.Y", "plant.theta")
+"""The plant's outputs the kinematic commands are computed from (`alternation_share`'s ``fed_back``)."""
 
 
 @dataclass(frozen=True)
@@ -137,9 +140,17 @@ def limit_chatter(frame: pd.DataFrame, columns: tuple[str, ...], limit: float, t
     return float(np.mean(shares)), float(np.mean(rms)), float(np.mean(rates))
 
 
-def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float, band: float) -> float:
+def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float, band: float,
+                      fed_back: tuple[str, ...] = ()) -> float:
     """Share of row steps in the last `tail` seconds where a command's increment reverses (step-to-step
     alternation), among the steps whose increment exceeds `band`; the larger of the `columns`' shares.
+
+    `fed_back`: the signals the commands are computed from (the plant's pose). Only the rows where one of
+    them changed count: a plant held for k of the controller's steps makes the commands a sawtooth (they
+    follow the controller's own time for k steps, then jump with the plant's new pose) that reverses in
+    2 of every k steps without any feedback oscillation (docs/analysis.md 7); sampled where the plant
+    stepped, the commands are what the loop responds to. A plant as fast as the controller changes its
+    pose at every row: the share is then the same as without `fed_back`.
 
     Returns
     -------
@@ -147,6 +158,11 @@ def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float
         In [0, 1]; 0 if no increment exceeds the band (a smooth or constant command).
     """
     late = _tail(frame, tail)
+    present = [c for c in fed_back if c in late.columns]
+    if present and len(late) > 1:
+        pose = late[present].to_numpy(dtype=float)
+        moved = np.concatenate([[True], np.any(pose[1:] != pose[:-1], axis=1)])
+        late = late[moved]
     best = 0.0
     for col in columns:
         d = np.diff(late[col].to_numpy(dtype=float))
@@ -200,13 +216,38 @@ def classify_outcome(frame: pd.DataFrame, *, completed: bool, settle_time: float
             out.update(late_limit_share=share, late_rms_ratio=rms, late_sign_hz=rate)
             locked = rms >= settings.rms_share and rate >= settings.min_sign_hz
     elif all(c in frame for c in COMMANDS):
-        alt = alternation_share(frame, COMMANDS, settings.tail, settings.alternation_band)
+        alt = alternation_share(frame, COMMANDS, settings.tail, settings.alternation_band, POSE)
         out["late_alternation"] = alt
         locked = alt >= settings.alternation_share
-    if not completed or not len(frame) or not out["late_bound_ratio"] <= settings.factor:
-        out["outcome"] = "diverged"          # a failed run, a non-finite error, or a late error > factor x bound
-    else:
-        out["outcome"] = "chatter-locked" if locked else "settled"
+    out["outcome"] = decide(completed, out["late_bound_ratio"], locked, settings)
+    return out
+
+
+def decide(completed: bool, ratio: float, locked: bool, settings: OutcomeSettings = OutcomeSettings()) -> str:
+    """The class from what it rests on: the run completed, its `late_ratio`, whether the actuation is locked."""
+    if not completed or not ratio <= settings.factor:
+        return "diverged"          # a failed run, a non-finite error, or a late error > factor x bound
+    return "chatter-locked" if locked else "settled"
+
+
+def reachable_bounds(bounds: Mapping[str, float], delta_settle: float) -> dict[str, float]:
+    """The paper's bounds raised to what the controller can reach: (105) ends the errors on the oscillator's
+    circle ||(theta~, X~)|| = delta_d, so after the settle time |X~| and |theta~| can be as large as
+    delta_d(settle time) (102) whatever the rate. paper-regulation-1 gives X_err = 1 mm with delta_d(25 s) =
+    11.1 mm: every run of it ends with X~ between 0.2 and 11.1 mm depending on the oscillator's phase
+    (docs/paper-results.md), so 10 x 1 mm called its best runs diverged. Y_err is kept as given.
+
+    Parameters
+    ----------
+    bounds : mapping
+        ``X_err``, ``Y_err`` [m], ``theta_err`` [rad].
+    delta_settle : float
+        delta_d at the settle time (``1`` in units of m for X~ and rad for theta~, as the paper's z).
+    """
+    out = dict(bounds)
+    for key in ("X_err", "theta_err"):
+        if key in out:
+            out[key] = max(float(out[key]), float(delta_settle))
     return out
 
 
@@ -226,4 +267,50 @@ def actuation_limits(system: Any) -> dict[str, float]:
         var = next((v for v in md.modelVariables if v.name == param), None)
         if var is not None and var.start is not None:
             out[f"{inst_name}.{param}"] = float(var.start)
+    return out
+
+
+def reclassify(rows: pd.DataFrame, bounds: Mapping[str, Mapping[str, float]],
+               settings: OutcomeSettings = OutcomeSettings()) -> pd.DataFrame:
+    """A study's ``runs.csv`` rows classed again with other bounds, from the numbers the rows keep (no rerun).
+
+    ``late_bound_ratio`` is the largest of late_X_err / X_err, late_Y_err / Y_err, late_theta_err / theta_err
+    (the maxima after the settle time the rows record, as `late_ratio`); whether the actuation is locked is read
+    from ``late_rms_ratio`` and ``late_sign_hz`` (limited levels) or ``late_alternation`` (kinematic level) with
+    `settings`, as `classify_outcome`; the class is `decide`'s. A change of how the chatter numbers themselves
+    are computed needs the runs again.
+
+    Parameters
+    ----------
+    rows : DataFrame
+        ``runs.csv`` (strings or numbers) with ``run_id``, ``status``, the late errors and the outcome columns.
+    bounds : mapping
+        run_id -> ``{"X_err": m, "Y_err": m, "theta_err": rad}`` (the sidecar's per-run ``bounds``).
+
+    Returns
+    -------
+    DataFrame
+        A copy with ``late_bound_ratio`` and ``outcome`` replaced where the run's bounds are known.
+    """
+    out = rows.copy()
+
+    def num(row, col) -> float:
+        try:
+            return float(row.get(col, math.nan))
+        except (TypeError, ValueError):
+            return math.nan
+
+    for i, row in out.iterrows():
+        b = bounds.get(str(row.get("run_id", "")))
+        if not b or str(row.get("outcome", "")) not in OUTCOMES:
+            continue
+        ratios = [num(row, f"late_{key}") / float(b[key]) for key in ("X_err", "Y_err", "theta_err") if key in b]
+        ratio = max(ratios) if ratios and all(math.isfinite(r) for r in ratios) else math.inf
+        alt = num(row, "late_alternation")
+        if math.isfinite(alt):
+            locked = alt >= settings.alternation_share
+        else:
+            locked = num(row, "late_rms_ratio") >= settings.rms_share and num(row, "late_sign_hz") >= settings.min_sign_hz
+        out.at[i, "late_bound_ratio"] = repr(ratio) if isinstance(rows.at[i, "late_bound_ratio"], str) else ratio
+        out.at[i, "outcome"] = decide(str(row.get("status", "")) == "ok", ratio, locked, settings)
     return out

@@ -324,7 +324,7 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         "",
         "[metrics]",
         'names = ["late_error", "failure_time", "peaks", "chatter", "outcome", "verdict"]',
-        'bounds = "paper"           # the same paper bounds at every level; diverged: a late error over 10 x them',
+        'bounds = "reachable"       # the paper bounds, X~ and theta~ raised to delta_d(settle) (105), at every level; diverged: a late error over 10 x them',
         "",
         "[[figures.paths]]          # the paths of one group (the default figures would load every trace)",
         'axis = "label"',
