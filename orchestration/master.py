@@ -224,7 +224,9 @@ class _Runner:
         r = 0
         t_c = ctypes.c_double(t0)  # doStep's currentCommunicationPoint, updated in place
         true_c = ctypes.c_int(fmi2True)  # noSetFMUStatePriorToCurrentPoint
-        with contextlib.nullcontext(self.interrupted) as interrupted:  # the stop flag is run_system's
+        # the stop flag is run_system's; the NaN test's dot product may overflow for large finite values
+        # (check_finite then decides): no RuntimeWarning line for it
+        with contextlib.nullcontext(self.interrupted) as interrupted, np.errstate(over="ignore"):
             try:
                 # initial values (used by Jacobi at tick 0 and checked for NaN)
                 for fn, comp, vr, nv, ptr, gather, ii in initial:

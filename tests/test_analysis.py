@@ -421,6 +421,20 @@ def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
     assert fast.predicted == "stable" and math.isnan(fast.first_time), fast.reason
 
 
+def test_each_coupling_co_simulates_its_own_start(resolve, horizon_cache, monkeypatch):
+    """Gauss-Seidel and Jacobi share the whole-horizon points (the trajectory does not depend on the
+    coupling); the co-simulated start must run the system asked about, not the one the points were
+    first built for (the study's first rerun co-simulated every Jacobi start with Gauss-Seidel)."""
+    from dataclasses import replace
+    from orchestration.analysis import horizon as H
+    system, info = resolve("paper-tracking-2", "kinematic")
+    seen = []
+    monkeypatch.setattr(H, "start_run", lambda system, info, rates: seen.append((system.scheme, rates["kinematic"])))
+    for scheme in ("gauss_seidel", "jacobi"):
+        H.horizon_verdict(replace(system, scheme=scheme), info, {"kinematic": 125.0}, cache_dir=horizon_cache)
+    assert seen == [("gauss_seidel", 125.0), ("jacobi", 125.0)]
+
+
 def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
     """The same verdict from the book, in a fresh `HorizonPoints` (as a new process reads it)."""
     import time

@@ -293,6 +293,20 @@ def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypat
 # ------------------------------------------------------------------ --quiet changes output only
 
 
+def test_unknown_horizon_mode_is_refused_before_the_run(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
+    """SSMR_COSIM_HORIZON takes on, cached or off: another value stops the run before it starts, in one line
+    naming the variable and the values (it was taken as "on" with a note, which a typo like "of" would hide)."""
+    monkeypatch.setenv("SSMR_COSIM_HORIZON", "of")
+    out = tmp_path / "r.csv"
+    code = _run(["run", "paper-regulation-1", "--level", "kinematic", "--stop-time", "0.05", "--no-plot",
+                 "--out", str(out)], ssmr_fmu_dir)
+    err = capsys.readouterr().err
+    assert code == EXIT_USAGE, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "SSMR_COSIM_HORIZON='of'" in lines[0] and "on, cached, off" in lines[0], err
+    assert "Traceback" not in err and not out.exists()
+
+
 def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
     """Same CSV bytes with and without --quiet; the pre-check's warnings are printed either way
     (kinematic at 20 Hz is predicted unstable in a turn by the quasi-steady points; the whole-horizon

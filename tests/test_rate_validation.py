@@ -23,6 +23,10 @@ FOUND = {
     # near the curvature peaks (from 26 s) was called unstable, too brief to grow in the run, which settles; the
     # check on main counts the decay between the peaks (LATE_GROWTH_MAX) and calls it stable
     ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.8 of 111.9 Hz"): ("settled", "stable"),
+    # the plant alone at 500 Hz beside the kinematic controller's 1 kHz: the commands are a sawtooth (the plant
+    # held 2 steps) that the study's first outcome rule called chatter-locked (100 % reversals); counted where
+    # the plant's pose changed (outcome.alternation_share) the run settles, as the check predicts
+    ("paper-tracking-2", "kinematic", "jacobi", "plant x2 of 250.0 Hz"): ("settled", "stable"),
 }
 
 

@@ -175,6 +175,24 @@ def test_grid_runs_and_study_file():
     assert all(r.options.output_interval == output_interval(round(1e6 / r.values["rate.kinematic"])) for r in kin)
 
 
+def test_held_out_grid_other_multipliers_and_axes():
+    """The held-out study (`rate-holdout.toml`): the same boundaries at 0.65 and 1.6 x, on the common-rate and
+    kinematic axes only, named as given; the shipped study file parses with its own name and options."""
+    from orchestration.sweep import STUDY_DIR
+    from orchestration.sweep.rate_grid import main as grid_main
+    runs, _ = grid_runs(BOUNDARIES, "main", (0.65, 1.6), ("common", "kinematic"))
+    assert runs and all(r["label"].split(" x")[0] in ("common", "kinematic") for r in runs)
+    assert {r["label"].split(" x")[1].split(" ")[0] for r in runs} == {"0.65", "1.6"}
+    text = study_toml(runs, [], "main", None, "quasi-steady", "rate-holdout", (0.65, 1.6), ("common", "kinematic"))
+    assert "--name rate-holdout --multipliers 0.65,1.6 --axes common,kinematic" in text
+    assert parse_study(tomllib.loads(text)).name == "rate-holdout"
+    with open(STUDY_DIR / "rate-holdout.toml", "rb") as fh:
+        shipped = parse_study(tomllib.load(fh))
+    assert shipped.name == "rate-holdout" and shipped.metrics.bounds == "reachable" and shipped.n_runs == 88
+    with pytest.raises(SystemExit):
+        grid_main(["--multipliers", "0.5,x", "--out", "/nonexistent/x.toml"])
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # the confusion matrix
 

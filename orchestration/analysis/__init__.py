@@ -5,36 +5,54 @@ a level with `ct.interconnect`), `operating` (operating points, linearization), 
 transfer functions, margins, bandwidth, poles, figures), `sampled` (the master's sampled-data
 loop at the chosen rates, slowest rates, `predict_unstable`), `transient` (the same check along
 the continuous-time start of a run), `horizon` (along the whole run, the verdict of
-``ssmr-cosim run``), `chatter` (a short co-simulation of a chattering start), `report` (tables
-and markdown), `cli` (`ssmr-cosim analyze`).
+``ssmr-cosim run``; `horizon_rates` its slowest stable rates, `horizon_report` its messages and
+figure), `chatter` (a short co-simulation of the start), `report` (tables and markdown), `cli`
+(`ssmr-cosim analyze`).
 """
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator
 
-__all__ = ["systems", "operating", "loops", "sampled", "transient", "horizon", "chatter", "report", "cli",
-           "HORIZON_ENV", "precheck_messages", "predict_unstable"]
+__all__ = ["systems", "operating", "loops", "sampled", "transient", "horizon", "horizon_rates", "horizon_report",
+           "chatter", "report", "cli", "HORIZON_ENV", "HORIZON_MODES", "horizon_mode", "precheck_messages",
+           "predict_unstable"]
 
 HORIZON_ENV = "SSMR_COSIM_HORIZON"
 """Environment variable: ``on`` (default) computes the whole-horizon check of a run when it is not
 cached (about a minute at the motor level over 40 s, once per scenario and parameters), ``cached``
 uses a cached verdict only, ``off`` checks the quasi-steady points only."""
+HORIZON_MODES = ("on", "cached", "off")
+
+
+def horizon_mode() -> str:
+    """HORIZON_ENV's value (default ``on``; case and spaces ignored).
+
+    Raises
+    ------
+    ConfigError
+        For another value, naming the variable and the values it takes.
+    """
+    from ..errors import ConfigError
+    raw = os.environ.get(HORIZON_ENV, "on")
+    mode = raw.strip().lower()
+    if mode not in HORIZON_MODES:
+        raise ConfigError(f"{HORIZON_ENV}={raw!r}: expected one of {', '.join(HORIZON_MODES)} (on: compute the "
+                          "whole-horizon rate check when not cached; cached: only a cached verdict; off: the "
+                          "quasi-steady points only)")
+    return mode
 
 
 def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str]:
     """`ssmr-cosim run`'s warnings and notes (``note: ...``), one at a time, so a note on a
     first-time computation is printed before it.
 
-    The whole-horizon verdict (`horizon.horizon_messages`; `compute`: True computes it when not
+    The whole-horizon verdict (`horizon_report.horizon_messages`; `compute`: True computes it when not
     cached, False only reads it, None follows HORIZON_ENV). When it is off or not available, the
     quasi-steady points (`sampled.predict_unstable`) as before. Imported lazily: python-control
     loads only when used."""
     from .sampled import predict_unstable as _predict
-    mode = os.environ.get(HORIZON_ENV, "on").strip().lower()
-    if mode not in ("on", "cached", "off"):
-        yield f"note: {HORIZON_ENV}={mode!r} is not on, cached or off: taken as on"
-        mode = "on"
+    mode = horizon_mode()
     if compute is None:
         compute = {"on": True, "cached": False, "off": None}[mode]
     if compute is None:
@@ -42,7 +60,7 @@ def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str
         return
     verdict = False
     try:
-        from .horizon import horizon_messages
+        from .horizon_report import horizon_messages
         for msg in horizon_messages(system, info, compute):
             verdict = verdict or not msg.startswith("note: ") or "whole horizon" in msg
             yield msg

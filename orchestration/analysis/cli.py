@@ -108,7 +108,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
                                                  f"{name} {lv}: sampled-data check along the start"),
                                       out / f"{lv}_start.png")]
         if an.horizon_profile is not None:
-            from .horizon import plot_horizon
+            from .horizon_report import plot_horizon
             figures["horizon"] = [_save(plot_horizon(an.horizon_profile, an.horizon,
                                                      f"{name} {lv}: sampled-data check over the whole horizon"),
                                         out / f"{lv}_horizon.png")]

@@ -16,17 +16,23 @@ Method (docs/analysis.md 3.4).
    the master's hyperperiod map at each point (`sampled.lift`).
 2. The check at some rates (`horizon_verdict`):
 
-   * the quasi-steady points (`sampled.default_points`) off the run's path (standstill,
-     straight, turn at the end state): one destabilized by sampling (`sampled.check(...).stable`
-     false) makes the verdict "unstable". The ``reference:T`` points within the stop time lie
-     on the path: the points of the horizon judge them, with their duration;
    * after the start (t > START_WINDOW): `_worst_interval`, the largest growth a perturbation
      of the sampling modes gains over an interval, decay counted (the per-point growth of
      `transient.check` with its sign); LATE_GROWTH_MAX or more is "unstable", and `first_time`
      is where an interval passes it;
-   * the start: `transient.check` over t <= START_WINDOW. Below GROWTH_MAX (1 e-fold) the start
-     is linear. Above it the start leaves the small-signal regime (the actuation chatters), and
-     `chatter.start_run` co-simulates it at the rates: a chatter that locks is "unstable".
+   * the start: `transient.check` over t <= START_WINDOW (below GROWTH_MAX, 1 e-fold, it is
+     linear in frozen time), and at the levels with an actuation limit (dynamic, motor)
+     `chatter.start_run` co-simulates it at the rates, whatever its frozen-time growth: an
+     actuation that locks into chatter is "unstable". The study showed why not only when the
+     frozen-time growth is large: a slow kinematic controller at the motor level (31-125 Hz
+     beside 1 kHz) feeds the fast loops a staircase of commands that pins the voltage at its
+     limit from 1 s on with a start linear in frozen time (0.5-0.7 e-folds);
+   * the quasi-steady points (`sampled.default_points`) off the run's path (standstill,
+     straight, turn at the end state, within the stop time) are judged and named in the reason
+     as a note, not the verdict: in the validation study they called 36 of 104 kinematic runs
+     unstable that settled and caught no divergence the points of the path missed
+     (docs/analysis.md 7). The ``reference:T`` points within the stop time lie on the path:
+     the points of the horizon judge them, with their duration.
 
    Each verdict is kept in a JSON book beside the linearizations, by scheme and rates.
 3. `slowest_stable_rate`: the slowest rate of some instances (default all, common rate) with
@@ -40,7 +46,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import control as ct
 import numpy as np
@@ -50,7 +56,7 @@ from . import transient as Tr
 from .chatter import start_run
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "LATE_GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "horizon_points",
-           "horizon_verdict", "slowest_stable_rate", "is_prepared"]
+           "horizon_verdict", "is_prepared"]
 
 START_WINDOW = Tr.DEFAULT_WINDOW
 """End of the start [s]: points every DT_START up to it, every DT_LATE after it."""
@@ -69,10 +75,17 @@ _MEMO: dict[str, "HorizonPoints"] = {}
 
 
 def _digest(*modules) -> str:
+    """sha256 (8 hex digits) over the sources of `modules` (modules or paths)."""
     h = hashlib.sha256()
     for m in modules:
-        h.update(Path(m.__file__).read_bytes())
+        h.update(Path(m if isinstance(m, (str, Path)) else m.__file__).read_bytes())
     return h.hexdigest()[:8]
+
+
+def _book_sources() -> tuple:
+    """What the book's verdicts and slowest rates are computed by: their key's digest covers these."""
+    from . import chatter
+    return (Tr, Sm, chatter, _self(), Path(__file__).with_name("horizon_rates.py"))
 
 
 def _cache_dir(cache_dir):
@@ -115,7 +128,7 @@ class HorizonPoints:
         path = Tr._cache_path(system, info, self.window, DT_START, 1e-6, self.cache_dir)[3]
         tag = f"{START_WINDOW:g}-{DT_LATE:g}-{_digest(operating)}"
         self.lin_path = path.with_name(f"{path.stem}-horizon-{tag}.lin.npz") if path is not None else None
-        self.book_path = (path.with_name(f"{path.stem}-horizon-{tag}-{_digest(Tr, Sm, _self())}{_hints(system)}.json")
+        self.book_path = (path.with_name(f"{path.stem}-horizon-{tag}-{_digest(*_book_sources())}{_hints(system)}.json")
                           if path is not None else None)
         self._prepared: Tr._Prepared | None = None
         self._quasi: list | None = None
@@ -268,10 +281,8 @@ class HorizonVerdict:
     """Largest max|z| of the sampling modes after the start."""
     t_peak: float = math.nan
     quasi_steady: str = ""
-    """The quasi-steady points that fail ("" if none)."""
-    on_path: str = ""
-    """The verdict of the run's own path alone: the start and the growth after it, without the
-    quasi-steady points off the path (docs/analysis.md 7 compares the two on the study)."""
+    """The quasi-steady points off the run's path that sampling destabilizes ("" if none): a note,
+    not the verdict (the run does not make these motions; docs/analysis.md 7)."""
     cached: bool = False
     seconds: float = 0.0
     """Time this verdict took (read back: the time to read it)."""
@@ -367,7 +378,11 @@ def _period(prep: Tr._Prepared, rates, scheme) -> float:
     return Sm.lift(prep.ops[0], rates, scheme, components=prep.comps[0], cache=prep.caches[0]).period
 
 
-def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True) -> HorizonVerdict:
+def _judge(hp: HorizonPoints, system, info, rates: dict, co_simulate: bool = True) -> HorizonVerdict:
+    """The verdict of `system` at `rates` (`hp` holds its points; `hp.system` may be another
+    system with the same points: the other coupling, another motor rate, so the co-simulated
+    start uses `system` and `info`, their scheme and parameters)."""
+    scheme = system.scheme
     t0 = time.perf_counter()
     prep = hp.prepared
     fails = _quasi_failures(hp, rates, scheme)
@@ -380,16 +395,18 @@ def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True
                        peak_rho=late.peak_rho if late else 0.0, t_peak=late.t_peak if late else math.nan)
     if fails:
         v.quasi_steady = ", ".join(op.name for op, _ in fails)
-    # the start
-    run = None
+    # the start: co-simulated at the levels with an actuation limit, whatever its frozen-time growth
+    run = start_run(system, info, rates) if co_simulate else None      # None at the kinematic level
     if start.linear:
         v.start = f"linear (frozen-time growth {start.growth:.3g} e-folds < {Tr.GROWTH_MAX:g})"
     else:
         v.start = (f"leaves the small-signal regime (growth {start.growth:.3g} e-folds, peak max|z| = "
                    f"{start.peak_rho:.3g} at t = {start.t_peak:.3g} s)")
-        run = start_run(hp.system, hp.info, rates) if co_simulate else None
-        v.start += f"; {run.summary()}" if run is not None else "; whether the chatter locks is not judged"
-    # the verdict: a quasi-steady failure, then the growth after the start
+    if run is not None:
+        v.start += f"; {run.summary()}"
+    elif not start.linear:
+        v.start += "; whether the chatter locks is not judged"
+    # the verdict: the growth after the start, then the start
     if late is not None and v.growth >= LATE_GROWTH_MAX:
         k = int(late.profile.loc[late.profile["t"].sub(late.t_peak).abs().idxmin(), "index"])
         mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
@@ -400,24 +417,21 @@ def _judge(hp: HorizonPoints, rates: dict, scheme: str, co_simulate: bool = True
     if run is not None and run.outcome != "recovered":
         k = int(start.profile.loc[start.profile["t"].sub(start.t_peak).abs().idxmin(), "index"])
         mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
-        first = float(start.profile.loc[start.profile["excess"] > 1e-9, "t"].min())
+        excess = start.profile.loc[start.profile["excess"] > 1e-9, "t"]
+        first = float(excess.min()) if len(excess) else 0.0
+        how = (f"the start chatters from t = {first:.4g} s (frozen-time growth {start.growth:.3g} e-folds) and "
+               if not start.linear else
+               f"the start stays linear in frozen time ({start.growth:.3g} e-folds) but is not small-signal: ")
         v.predicted, v.first_time, v.mode = "unstable", first, mode
-        v.reason = (f"the start chatters from t = {first:.4g} s (frozen-time growth {start.growth:.3g} e-folds) and "
-                    f"{run.summary()}" + (f"; then {v.reason}" if v.reason else ""))
-    v.on_path = v.predicted
-    if fails:
-        op, res = min(fails, key=lambda f: f[0].t)
-        mode, _ = _mode_at(op, hp.quasi[[q[0] for q in hp.quasi].index(op)][1], rates, scheme, {})
-        if v.predicted == "stable" or op.t < v.first_time:
-            v.first_time, v.mode = op.t, mode
-        v.predicted = "unstable"
-        v.reason = (f"quasi-steady point(s) {v.quasi_steady} destabilized by sampling ({res.reason}, "
-                    f"max|z| = {res.rho:.4g})" + (f"; {v.reason}" if v.reason else ""))
+        v.reason = how + run.summary() + (f"; then {v.reason}" if v.reason else "")
     if v.predicted == "stable":
-        v.reason = (f"no quasi-steady point destabilized; after the start a perturbation grows at most "
-                    f"{v.growth:.3g} e-folds (< {LATE_GROWTH_MAX:g}); the start " + ("stays linear" if run is None and start.linear else
-                                                                  "chatters, and the chatter dies out (co-simulated)"
-                                                                  if run is not None else "chatters (not judged)"))
+        v.reason = (f"after the start a perturbation grows at most {v.growth:.3g} e-folds (< {LATE_GROWTH_MAX:g}); "
+                    + ("the start stays linear" if start.linear else "the start chatters")
+                    + (" and, co-simulated, its actuation settles" if run is not None else
+                       "" if start.linear else " (not judged: no actuation limit)"))
+    if fails:                 # motions the run does not make: a note, not the verdict (docs/analysis.md 7)
+        v.reason += (f"; note: off the run's path, the quasi-steady point(s) {v.quasi_steady} would be "
+                     f"destabilized by sampling (max|z| = {max(r.rho for _, r in fails):.4g})")
     v.seconds = time.perf_counter() - t0
     return v
 
@@ -457,198 +471,7 @@ def horizon_verdict(system, info, rates: Mapping[str, float] | None = None, *,
         v = HorizonVerdict.from_dict(entry)
         v.cached, v.seconds = True, time.perf_counter() - t0
         return v
-    v = _judge(hp, rates, system.scheme)
+    v = _judge(hp, system, info, rates)
     v.seconds = time.perf_counter() - t0
     hp.store(key, v.to_dict())
     return v
-
-
-def _candidates(system, names: Sequence[str], lo: float, hi: float) -> tuple[list[float], bool]:
-    """Rates to bisect over, ascending: any rate when every instance takes it (`common`), else
-    the whole divisors of the others' fastest rate in [lo, hi] (the master needs commensurate
-    steps; as `sampled.slowest_rates`, an instance is not made faster than the fastest other)."""
-    others = [1.0 / i.step for i in system.instances if i.name not in names]
-    if not others:
-        return [], True
-    top = max(others)
-    return sorted({top / n for n in range(1, int(top / lo) + 2) if lo <= top / n <= hi}), False
-
-
-class _Quick:
-    """Pass or fail of a candidate rate, stopping at the first evidence of failure: the
-    quasi-steady points, the interval after the start where the last candidate failed, the
-    rest after the start, the start (its co-simulation only when it is not linear). A verdict
-    already in the book is read instead."""
-
-    def __init__(self, hp: HorizonPoints, scheme: str):
-        self.hp, self.scheme = hp, scheme
-        self.hot: list[int] = []
-
-    def __call__(self, rates: dict) -> bool:
-        hp, prep = self.hp, self.hp.prepared
-        entry = hp.known().get(hp.key(rates, self.scheme))
-        if entry is not None:
-            return entry["predicted"] == "stable"
-        if _quasi_failures(hp, rates, self.scheme):
-            return False
-        period = _period(prep, rates, self.scheme)
-        if self.hot:
-            hot = Tr.check(prep, rates, self.scheme, order=self.hot)
-            if _worst_interval(hot, prep, period)[0] >= LATE_GROWTH_MAX:
-                return False
-        if hp.late_index:
-            late = Tr.check(prep, rates, self.scheme, order=hp.late_index)
-            worst, t_a, t_b, _ = _worst_interval(late, prep, period)
-            if worst >= LATE_GROWTH_MAX:
-                self.hot = [k for k in hp.late_index if t_a <= prep.ops[k].t <= t_b]
-                return False
-        start = Tr.check(prep, rates, self.scheme, stop_above=Tr.GROWTH_MAX, order=hp.start_index)
-        if start.linear:
-            return True
-        run = start_run(hp.system, hp.info, rates)
-        return run is None or run.outcome == "recovered"
-
-
-def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo: float = 20.0, hi: float = 1e5,
-                        cache_dir: Path | str | bool | None = True, rtol: float = 0.01,
-                        fails_at: float | None = None) -> float:
-    """Slowest common rate [Hz] of the instances `names` (default all; the others keep the
-    system's rates) with `horizon_verdict` "stable".
-
-    Bisection on log(rate) to `rtol` when every instance takes the rate; else over the whole
-    divisors of the others' fastest rate (the master needs commensurate steps), none faster than
-    it. nan if even the fastest candidate is not stable, the slowest if it is. `fails_at`: a
-    common rate known to be unstable, from which the search brackets upwards (doubling) before
-    bisecting, fewer verdicts than over [lo, hi]. The verdict at the
-    rate returned is computed in full (and kept in the book); the candidates on the way are
-    stopped at their first failing point.
-    """
-    all_names = [i.name for i in system.instances]
-    names = list(names) if names is not None else all_names
-    unknown = [n for n in names if n not in all_names]
-    if unknown:
-        raise ValueError(f"slowest rate of {', '.join(unknown)}: no such instance (instances: {', '.join(all_names)})")
-    hp = horizon_points(system, info, cache_dir=cache_dir)
-    quick = _Quick(hp, system.scheme)
-    base = Sm.rates_of(system)
-
-    seen: dict[float, bool] = {}
-
-    def passes(f: float) -> bool:
-        if f not in seen:
-            seen[f] = quick({**base, **{n: float(f) for n in names}})
-        return seen[f]
-
-    cands, common = _candidates(system, names, lo, hi)
-    if common and fails_at is not None and lo < fails_at < hi:
-        top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
-        while top < hi and not passes(top):
-            lo, top = top, min(hi, 2.0 * top)
-        found = Sm.slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
-    elif common:
-        found = Sm.slowest_passing(passes, lo, hi, rtol)
-    elif not cands or not passes(cands[-1]):
-        found = math.nan
-    elif passes(cands[0]):
-        found = cands[0]
-    else:
-        a, b = 0, len(cands) - 1          # cands[a] fails, cands[b] passes
-        while b - a > 1:
-            mid = (a + b) // 2
-            if passes(cands[mid]):
-                b = mid
-            else:
-                a = mid
-        found = cands[b]
-    if math.isfinite(found):
-        horizon_verdict(system, info, {n: found for n in names}, cache_dir=cache_dir)
-    return found
-
-
-def _slowest_key(system, names) -> str:
-    return "slowest|" + system.scheme + "|" + ",".join(sorted(names)) + "|" + ",".join(
-        f"{k}={v!r}" for k, v in sorted(Sm.rates_of(system).items()) if k not in names)
-
-
-def slowest_cached(system, info, names: Sequence[str] | None = None, *,
-                   cache_dir: Path | str | bool | None = True, fails_at: float | None = None) -> float:
-    """`slowest_stable_rate` with its result kept in the book (same names, scheme and other rates)."""
-    names = list(names) if names is not None else [i.name for i in system.instances]
-    hp = horizon_points(system, info, cache_dir=cache_dir)
-    key = _slowest_key(system, names)
-    entry = hp.known().get(key)
-    if entry is not None:
-        return float(entry["rate"])
-    f = slowest_stable_rate(system, info, names, cache_dir=cache_dir, fails_at=fails_at)
-    hp.store(key, {"rate": f})
-    return f
-
-
-def horizon_messages(system, info, compute: bool = True, *, cache_dir: Path | str | bool | None = True):
-    """``ssmr-cosim run``'s lines of the whole-horizon check, one at a time: a ``note:`` of what a
-    first-time computation does (before it) and how long it took, then the verdict: a warning
-    naming the first time, the mode and the slowest safe common rate when predicted unstable, a
-    ``note:`` otherwise. With `compute` false, only a cached verdict is given (else a note saying
-    how to get one)."""
-    rates = Sm.rates_of(system)
-    hp = horizon_points(system, info, cache_dir=cache_dir)
-    known = hp.known().get(hp.key(rates, system.scheme))
-    if known is None and not compute:
-        yield ("note: the whole run is not checked for these parameters and rates yet: `ssmr-cosim analyze` "
-               "checks it (or run with SSMR_COSIM_HORIZON=on)")
-        return
-    t0 = time.perf_counter()
-    if known is None and not hp.cached:
-        yield (f"note: whole-horizon rate check, once for these parameters: the continuous closed loop over "
-               f"{hp.window:g} s, linearized every {DT_START * 1e3:g} ms over the first {START_WINDOW:g} s and "
-               f"every {DT_LATE * 1e3:g} ms after (cached for later runs; SSMR_COSIM_HORIZON=cached skips it)")
-    v = horizon_verdict(system, info, cache_dir=cache_dir)
-    if v.stable:
-        msg = f"note: {v.summary()}"
-    else:
-        common = len(set(rates.values())) == 1
-        slow = slowest_cached(system, info, cache_dir=cache_dir, fails_at=max(rates.values()) if common else None)
-        safe = (f"the slowest common rate stable over the whole run is {slow:.4g} Hz" if math.isfinite(slow)
-                else "no common rate up to 100 kHz is stable over the whole run")
-        msg = (f"rates {Sm.rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
-               f"t = {v.first_time:.4g} s ({v.reason}; mode {v.mode}); {safe} (`ssmr-cosim analyze` gives it per "
-               "instance)")
-    took = time.perf_counter() - t0
-    if not v.cached and took > 1.0:
-        yield f"note: whole-horizon check took {took:.0f} s (cached now)"
-    yield msg
-
-
-def horizon_profile(system, info, rates: Mapping[str, float] | None = None, *,
-                    cache_dir: Path | str | bool | None = True) -> Tr.TransientCheck:
-    """`transient.check` over every point of the horizon at `rates` (default the system's): the
-    profile (t, rho = max|z| of the sampling modes, excess, growth_c) for a figure or a table."""
-    hp = horizon_points(system, info, cache_dir=cache_dir)
-    return Tr.check(hp.prepared, _rates(system, rates), system.scheme)
-
-
-def plot_horizon(res: Tr.TransientCheck, verdict: HorizonVerdict | None = None, title: str = ""):
-    """max|z| of the sampling modes over the whole horizon at the rates of `res`, the unit circle
-    and the end of the start marked (and the verdict's first time); a matplotlib Figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(9, 4))
-    rho = res.profile["rho"].to_numpy(float).copy()
-    rho[rho <= 0.0] = np.nan         # no sampling mode there (the loop open at a limit)
-    ax.plot(res.profile["t"], rho, "-", lw=1.0, label=f"rates {Sm.rates_text(res.rates)}")
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.axvline(START_WINDOW, color="0.5", ls=":", lw=1.0, label=f"end of the start ({START_WINDOW:g} s)")
-    if verdict is not None and math.isfinite(verdict.first_time):
-        ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0,
-                   label=f"first time predicted unstable ({verdict.first_time:.3g} s)")
-    ax.set_ylim(0.0, 1.35 * max(1.2, float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2))
-    ax.set_xlim(0.0, float(res.profile["t"].max()) if len(res.profile) else 1.0)
-    ax.set_xlabel("t [s] (frozen-time points on the continuous closed loop; gaps: no sampling mode)")
-    ax.set_ylabel("max |z| of the sampling modes")
-    ax.set_title((title or "sampled-data check over the whole horizon")
-                 + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, ncol=3)
-    fig.tight_layout()
-    return fig

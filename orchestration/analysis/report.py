@@ -153,12 +153,14 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
                 an.start_at_limit = Tr.check(prep, {k: f for k in rates}, system.scheme)
     if horizon:
         from . import horizon as H
+        from .horizon_rates import slowest_cached
+        from .horizon_report import horizon_profile
         an.horizon = H.horizon_verdict(system, info)
-        an.horizon_profile = H.horizon_profile(system, info)
+        an.horizon_profile = horizon_profile(system, info)
         if rate_limits:
-            an.horizon_slowest["(all)"] = H.slowest_cached(system, info)
+            an.horizon_slowest["(all)"] = slowest_cached(system, info)
             for i in system.instances:
-                an.horizon_slowest[i.name] = H.slowest_cached(system, info, [i.name])
+                an.horizon_slowest[i.name] = slowest_cached(system, info, [i.name])
     return an
 
 

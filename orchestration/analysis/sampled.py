@@ -156,7 +156,7 @@ class Lifted:
         keep = mag > 0.0
         lam, mag = lam[keep], mag[keep]
         log_mag = np.log(mag) + self.log_scale
-        lam = np.exp(np.minimum(log_mag, math.log(self.POLE_MAX))) * (lam / mag)
+        lam = np.exp(np.minimum(log_mag, math.log(self.POLE_MAX))) * np.exp(1j * np.angle(lam))
         return lam[np.abs(lam) > tol]
 
 

@@ -6,7 +6,7 @@ For each level (kinematic, motor, dynamic) x paper scenario (paper-tracking-1, -
 coupling (Gauss-Seidel, Jacobi) the predicted boundary of the common rate (every instance at one rate) and of
 each instance alone (the others at the level's default rates): ``--method quasi-steady`` (the default)
 `quasi_steady_boundary`, the quasi-steady part of the whole-horizon check, a second or less per rate;
-``--method horizon`` `orchestration.analysis.horizon.slowest_stable_rate`, some 10 whole-horizon verdicts per
+``--method horizon`` `orchestration.analysis.horizon_rates.slowest_stable_rate`, some 10 whole-horizon verdicts per
 boundary (13-22 s each at the kinematic level on this machine). Either way each run's verdict in the study is
 the whole-horizon one (the ``verdict`` metric). Each boundary gives the runs at `MULTIPLIERS` (0.5, 0.8, 1, 1.25, 2) times it, 40 s each (the
 scenarios' stop time). An instance whose boundary is at the search's lower end (`NO_BOUNDARY_BELOW`: stable at
@@ -164,7 +164,7 @@ def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
     Parameters
     ----------
     boundary : callable
-        ``(system, info, names) -> Hz`` (`orchestration.analysis.horizon.slowest_stable_rate`).
+        ``(system, info, names) -> Hz`` (`orchestration.analysis.horizon_rates.slowest_stable_rate`).
     resolve : callable
         ``(scenario, level, coupling) -> ResolvedRun`` at the level's default rates.
     on_entry : callable, optional
@@ -188,8 +188,10 @@ def _has_boundary(hz: float) -> bool:
     return math.isfinite(hz) and LO * NO_BOUNDARY_BELOW <= hz < 0.99 * HI
 
 
-def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[str, Any]], list[str]]:
-    """The runs (tables of ``[[runs]]``) and the notes (boundaries, axes left out) of the study.
+def grid_runs(bounds: Mapping[str, Any], rule: str = "main", multipliers: Sequence[float] = MULTIPLIERS,
+              axes: Sequence[str] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """The runs (tables of ``[[runs]]``) and the notes (boundaries, axes left out) of the study, at
+    `multipliers` x each boundary, on every axis or those named in `axes` (``common`` and instance names).
 
     Returns
     -------
@@ -208,16 +210,18 @@ def grid_runs(bounds: Mapping[str, Any], rule: str = "main") -> tuple[list[dict[
         entry = bounds[key]
         level, scenario, coupling = key.split("/")
         defaults = dict(entry["defaults_us"])
-        axes = [("common", entry["common"])] + list(entry["instances"].items())
+        group_axes = [("common", entry["common"])] + list(entry["instances"].items())
         kept = []
-        for name, hz in axes:
+        for name, hz in group_axes:
+            if axes is not None and name not in axes:
+                continue
             if not _has_boundary(hz):
                 notes.append(f"{key}: {name}: no boundary (stable down to {LO:g} Hz)" if hz < LO * NO_BOUNDARY_BELOW
                              else f"{key}: {name}: no rate up to {HI:g} Hz predicted stable"
                              + ("" if name == "common" else " (this instance alone, the others at the default)"))
                 continue
             kept.append(f"{name} {hz:.1f}")
-            for mult in MULTIPLIERS:
+            for mult in multipliers:
                 if name == "common":
                     step = round_rate(mult * hz, (), rule)
                     steps = {inst: step for inst in defaults}
@@ -286,12 +290,13 @@ METHODS = {
                     "quasi-steady point of sampled.default_points destabilized by sampling), which costs a second "
                     "or less per rate; the whole-horizon slowest_stable_rate costs some 10 verdicts of 13-22 s "
                     "each per boundary on this machine, too much for the 104 boundaries before the launch",
-    "horizon": "orchestration.analysis.horizon.slowest_stable_rate (the whole-horizon verdict)"}
+    "horizon": "orchestration.analysis.horizon_rates.slowest_stable_rate (the whole-horizon verdict)"}
 """How the boundaries were computed (``--method``), as the file's header says it."""
 
 
 def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: str,
-               cost: Mapping[str, float] | None = None, method: str = "horizon") -> str:
+               cost: Mapping[str, float] | None = None, method: str = "horizon", name: str = "rate-validation",
+               multipliers: Sequence[float] = MULTIPLIERS, axes: Sequence[str] | None = None) -> str:
     """The study file's text: a header (how it was made, the rounding rule, the boundaries), the settings and
     the ``[[runs]]``."""
     rule_text = {"main": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
@@ -300,9 +305,10 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
                  "microsecond": "the step is the nearest whole number of microseconds (a GCD base tick)"}[rule]
     lines = [
         "# The rate-check validation study (issue 12): generated by `python -m orchestration.sweep.rate_grid "
-        f"--rule {rule} --method {method}`; do not edit by hand.",
+        f"--rule {rule} --method {method}" + _options_text(name, multipliers, axes) + "`; do not edit by hand.",
         "# Levels x the four paper scenarios x Gauss-Seidel and Jacobi x rates: the common rate (every instance) and",
-        "# each instance alone (the others at the level's default), at 0.5, 0.8, 1, 1.25 and 2 times its predicted",
+        "# each instance alone (the others at the level's default)" + (f", axes {', '.join(axes)} only" if axes else "")
+        + f", at {', '.join(f'{m:g}' for m in multipliers)} times its predicted",
         "# boundary, 40 s each. Every run's verdict (the predicted column) is the whole-horizon one,",
         "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client (from the resolved run, never its result).",
         f"# The boundaries that place the grid ({method}): {METHODS[method]}.",
@@ -317,7 +323,7 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
            + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " (a diverged run stops earlier)")
         + ". Boundaries and the axes left out:",
         *(f"#   {n}" for n in notes),
-        'name = "rate-validation"',
+        f'name = "{name}"',
         'description = "the rate check (horizon_verdict) against the outcome of 40 s runs around each predicted '
         'boundary"',
         "stop_time = 40.0",
@@ -336,6 +342,15 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
         lines.extend(f"{json.dumps(k)} = {_toml_value(v)}" if "." in k else f"{k} = {_toml_value(v)}"
                      for k, v in run.items())
     return "\n".join(lines) + "\n"
+
+
+def _options_text(name: str, multipliers: Sequence[float], axes: Sequence[str] | None) -> str:
+    out = "" if name == "rate-validation" else f" --name {name}"
+    if tuple(multipliers) != MULTIPLIERS:
+        out += " --multipliers " + ",".join(f"{m:g}" for m in multipliers)
+    if axes:
+        out += " --axes " + ",".join(axes)
+    return out
 
 
 def _resolver(fmu_dir: Path | None):
@@ -357,14 +372,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "slowest_stable_rate (some 10 verdicts per boundary, 13-22 s each on this machine)")
     parser.add_argument("--boundaries", type=Path, default=None,
                         help="JSON cache of the boundaries (read if it exists, else computed and written)")
+    parser.add_argument("--name", default="rate-validation", help="the study's name (default rate-validation)")
+    parser.add_argument("--multipliers", default=None,
+                        help="comma-separated factors of each boundary (default " + ",".join(f"{m:g}" for m in MULTIPLIERS)
+                             + "); e.g. 0.65,1.6 for a held-out study between the shipped one's rates")
+    parser.add_argument("--axes", default=None, help="comma-separated axes to keep: common and instance names (default all)")
     args = parser.parse_args(argv)
+    try:
+        multipliers = (tuple(float(m) for m in args.multipliers.split(",")) if args.multipliers else MULTIPLIERS)
+    except ValueError:
+        parser.error(f"--multipliers {args.multipliers!r}: expected comma-separated numbers, e.g. 0.65,1.6")
+    if not all(m > 0 for m in multipliers):
+        parser.error(f"--multipliers {args.multipliers!r}: every factor must be > 0")
+    axes = tuple(a.strip() for a in args.axes.split(",")) if args.axes else None
     if args.boundaries is not None and args.boundaries.exists():
         bounds = json.loads(args.boundaries.read_text())
     else:
         def boundary(system, info, names):
             if args.method == "quasi-steady":
                 return float(quasi_steady_boundary(system, info, names))
-            from ..analysis.horizon import slowest_stable_rate
+            from ..analysis.horizon_rates import slowest_stable_rate
             return float(slowest_stable_rate(system, info, names, lo=LO, hi=HI))
         started = time.perf_counter()
 
@@ -374,9 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         bounds = boundaries(boundary, _resolver(None), progress)
         if args.boundaries is not None:
             args.boundaries.write_text(json.dumps(bounds, indent=1) + "\n")
-    runs, notes = grid_runs(bounds, args.rule)
+    runs, notes = grid_runs(bounds, args.rule, multipliers, axes)
     cost = estimate(runs, bounds)
-    args.out.write_text(study_toml(runs, notes, args.rule, cost, args.method))
+    args.out.write_text(study_toml(runs, notes, args.rule, cost, args.method, args.name, multipliers, axes))
     print(f"{args.out}: {len(runs)} runs; to their stop time "
           + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " back to back")
     return 0
