@@ -451,3 +451,16 @@ def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_p
     ok, ok_info = build_system(sc, level="motor", stop_time=3.0, fmu_dir=ssmr_fmu_dir)
     fast = H.horizon_verdict(ok, ok_info)
     assert fast.predicted == "stable" and "settles" in fast.reason, fast.reason
+
+
+def test_co_simulated_start_counts_a_held_bang_bang_as_chatter(ssmr_fmu_dir):
+    """paper-regulation-2 at the dynamic level with the plant alone at 416.7 Hz beside 5 kHz (the study's run
+    locks: torque RMS 99 % of tau_max, 417 sign changes a second to the end). The torque is computed from
+    the plant's pose, so it is held 12 base ticks between the plant's steps: counted over every row, its
+    reversals looked like none (the study's first rerun: 0 % reverse, 50 % at the limit, "dies out"); counted where
+    it changed, the bang-bang is seen (21 % of the changes reverse at 2-3 s) and the start is locked."""
+    from orchestration.analysis.chatter import CHATTER_MAX, start_run
+    sc = load_scenario("paper-regulation-2")
+    system, info = build_system(sc, level="dynamic", rates={"plant": 1e6 / 2400}, fmu_dir=ssmr_fmu_dir)
+    run = start_run(system, info, Sm.rates_of(system), window=3.0)
+    assert run.outcome == "locked" and run.chatter > 2 * CHATTER_MAX and run.pinned < 0.5, run.summary()

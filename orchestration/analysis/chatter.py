@@ -10,9 +10,11 @@ itself answers it cheaply: the start (START_WINDOW = 8 s) of a motor-level run c
 Method. `master.run_system` on the system with the candidate rates, stop time
 min(START_WINDOW, the run's), a row every base step. In the last LAST = 1 s, per actuation
 channel (the limited output: MotorController u_L, u_R against u_max; DynamicController tau_L,
-tau_R against tau_max): the fraction of steps that reverse the step before by more than
-BAND = 4 % of the limit on both sides (the chatter), and the fraction of rows at the limit
-(within 1 %). The start is *locked* if either channel chatters on more than CHATTER_MAX = 10 %
+tau_R against tau_max): the fraction of its changes that reverse the change before by more than
+BAND = 4 % of the limit on both sides (the chatter; counted over the rows where it changed: the
+rows are every base tick, and an actuation computed from a slower instance's output is held
+between that instance's steps, which a count over every row would take for calm), and the
+fraction of rows at the limit (within 1 %). The start is *locked* if either channel chatters on more than CHATTER_MAX = 10 %
 of its steps or sits at the limit more than PINNED_MAX = 50 % of the time, else *recovered*.
 A run that fails (NaN, an FMU error) is *failed*. The standstill limit cycle of
 docs/analysis.md 2.4 (torque +-0.013 N m at 5.1 Hz) is far below BAND: it is not called locked.
@@ -103,6 +105,7 @@ def start_run(system, info, rates: Mapping[str, float], window: float = START_WI
     for c in cols:
         u = last[c].to_numpy(float)
         d = np.diff(u)
+        d = d[d != 0.0]          # the steps where it changed: an actuation held by a slower instance
         big = np.abs(d) > BAND * limit
         rev = big[1:] & big[:-1] & (np.sign(d[1:]) != np.sign(d[:-1]))
         chatter = float(rev.mean()) if rev.size else 0.0
