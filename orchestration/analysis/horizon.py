@@ -29,7 +29,7 @@ Method (docs/analysis.md 3.4).
      limit from 1 s on with a start linear in frozen time (0.5-0.7 e-folds);
    * the quasi-steady points (`sampled.default_points`) off the run's path (standstill,
      straight, turn at the end state, within the stop time) are judged and named in the reason
-     as a note, not the verdict: in the validation study they called 36 of 104 kinematic runs
+     as a note, not the verdict: in the validation study they called 36 of the 120 kinematic runs
      unstable that settled and caught no divergence the points of the path missed
      (docs/analysis.md 7). The ``reference:T`` points within the stop time lie on the path:
      the points of the horizon judge them, with their duration.
