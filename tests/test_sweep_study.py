@@ -239,3 +239,24 @@ def test_peaks_reversals_chatter_energy():
     row = compute_metrics(f, metric_settings({}), settle_time=0.5, completed=True)
     assert row["peak_tau"] == 0.25 and row["reversals"] == 2 and row["chatter_hz"] == 0.75
     assert math.isnan(row["peak_u"]) and math.isnan(row["energy_J"]) and math.isnan(row["late_X_err"])
+
+
+def test_paths_figure_views_the_completed_runs():
+    """A failed run's path to NaN (here 1 km away) must not shrink the completed runs to a dot: the view is
+    theirs; empty axis values stay out of the legend."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from orchestration.sweep.figures import _paths
+    t = np.linspace(0.0, 1.0, 50)
+    ok = {"plant.X": np.cos(t), "plant.Y": np.sin(t)}
+    bad = {"plant.X": 1000.0 * t, "plant.Y": -1000.0 * t}
+    fig, ax = plt.subplots()
+    _paths(ax, [({"status": "ok", "label": "a", "rate.plant": ""}, ok),
+                ({"status": "nan", "label": "b", "rate.plant": "125"}, bad)], ["label", "rate.plant"])
+    x0, x1 = ax.get_xlim()
+    assert -0.5 < x0 < 0.1 and 0.9 < x1 < 1.5
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0] == "label = a" and labels[1] == "label = b, rate.plant = 125 (nan)"
+    plt.close(fig)

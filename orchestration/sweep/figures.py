@@ -70,7 +70,7 @@ def _paths(ax: Any, traces, axes: list[str]) -> None:
         if "plant.X" not in tr:
             continue
         style = "-" if row["status"] == "ok" else ":"
-        tag = ", ".join(_label(a, row[a]) for a in axes)
+        tag = ", ".join(_label(a, row[a]) for a in axes if str(row.get(a, "")) not in ("", "None"))
         ax.plot(tr["plant.X"], tr["plant.Y"], style, color=cmap(k / n), lw=1.0,
                 label=tag + ("" if row["status"] == "ok" else f" ({row['status']})"))
         ax.plot(tr["plant.X"][-1:], tr["plant.Y"][-1:], "o", color=cmap(k / n), ms=3)
@@ -78,8 +78,19 @@ def _paths(ax: Any, traces, axes: list[str]) -> None:
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
+    done = [tr for row, tr in traces if row["status"] == "ok" and "plant.X" in tr]
+    if done and len(done) < len(traces):          # the failed runs' paths to NaN would set the view
+        xs = np.concatenate([tr["plant.X"] for tr in done] + [[0.0]])
+        ys = np.concatenate([tr["plant.Y"] for tr in done] + [[0.0]])
+        xs, ys = xs[np.isfinite(xs)], ys[np.isfinite(ys)]
+        pad = 0.1 * max(float(np.ptp(xs)), float(np.ptp(ys)), 1e-3)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlim(float(xs.min()) - pad, float(xs.max()) + pad)
+        ax.set_ylim(float(ys.min()) - pad, float(ys.max()) + pad)
+        ax.text(0.01, 0.01, "view: the completed runs (failed ones, dotted, may leave it)", transform=ax.transAxes,
+                fontsize=6, color="0.4")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=6, loc="best", ncol=2 if len(traces) > 8 else 1)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
 
 
 def _signals(axs: Any, traces, signal: str, axes: list[str], where: dict[str, Any]) -> None:
@@ -188,7 +199,7 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
             fig, axs = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True)
             ax = axs[0]
         else:
-            fig, ax = plt.subplots(figsize=(7.0, 5.0))
+            fig, ax = plt.subplots(figsize=(11.0, 5.0) if spec.kind == "paths" else (7.0, 5.0))
         if spec.kind == "paths":
             varying = [spec.axes[0]] + [a for a in axes_names if a != spec.axes[0] and a not in spec.where]
             _paths(ax, _traces(out_dir, selected), varying)
@@ -203,7 +214,7 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
         ax.set_title(f"{study.name}: {title}" + (f"\n({where})" if where else ""), fontsize=9)
         path = fig_dir / f"{n:02d}-{stem}{'-' + _slug(where) if where else ''}.png"
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(fig)
         written.append(path)
     return written
