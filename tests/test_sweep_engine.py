@@ -257,7 +257,9 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
     """SIGINT to the whole process group (as Ctrl-C in a terminal) after two rows: exit 130, the finished rows
     are in runs.csv, no worker process is left; --resume then runs exactly the rest."""
     import signal
-    study = _write(tmp_path, MINIMAL.replace("stop_time = 2.0", "stop_time = 20.0").replace(
+    # 60 s runs (about 1.5 s each): the sweep is still running when the signal comes (with 20 s runs a CI
+    # machine once finished all 8 between the poll's second row and the signal: exit 0)
+    study = _write(tmp_path, MINIMAL.replace("stop_time = 2.0", "stop_time = 60.0").replace(
         '"rate.kinematic" = [500, 1000]', '"kinematic.k1" = [0.5, 0.6, 0.7, 0.8]'))
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PROJECT), str(PROJECT / "components"),
@@ -268,9 +270,10 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(read_runs(out / "runs.csv") if (out / "runs.csv").exists() else []) < 2:
         time.sleep(0.1)
+    before = len(read_runs(out / "runs.csv"))
     os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 130, f"{before} of 8 rows when the signal was sent; {stderr}"
     assert "interrupted" in stderr and "Traceback" not in stderr
     done = read_runs(out / "runs.csv")
     assert 2 <= len(done) < 8 and all(r["status"] == "ok" for r in done)
