@@ -257,16 +257,17 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
     """SIGINT to the whole process group (as Ctrl-C in a terminal) after two rows: exit 130, the finished rows
     are in runs.csv, no worker process is left; --resume then runs exactly the rest."""
     import signal
-    # 60 s runs (about 1.5 s each): the sweep is still running when the signal comes (with 20 s runs a CI
-    # machine once finished all 8 between the poll's second row and the signal: exit 0)
-    study = _write(tmp_path, MINIMAL.replace("stop_time = 2.0", "stop_time = 60.0").replace(
+    study = _write(tmp_path, MINIMAL.replace("stop_time = 2.0", "stop_time = 20.0").replace(
         '"rate.kinematic" = [500, 1000]', '"kinematic.k1" = [0.5, 0.6, 0.7, 0.8]'))
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PROJECT), str(PROJECT / "components"),
                                                        os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "sweep",
                              str(study), "--workers", "2", "--out", str(out), "--no-plot"], env=env,
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a terminal's foreground job: SIGINT at its default even when this suite runs as a
+                            # background job (`cmd &` in a script ignores SIGINT, and the child inherits it)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(read_runs(out / "runs.csv") if (out / "runs.csv").exists() else []) < 2:
         time.sleep(0.1)
