@@ -47,7 +47,7 @@ import pandas as pd
 from .metrics import ERRORS, OUTCOME_COLUMNS
 
 __all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "late_ratio",
-           "limit_chatter", "alternation_share", "classify_outcome", "decide", "reachable_bounds", "reclassify",
+           "limit_chatter", "alternation_share", "classify_outcome", "decide", "is_locked", "reachable_bounds", "reclassify",
            "actuation_limits"]
 
 OUTCOMES = ("diverged", "chatter-locked", "settled")
@@ -207,20 +207,28 @@ def classify_outcome(frame: pd.DataFrame, *, completed: bool, settle_time: float
     out: dict[str, Any] = dict(outcome="", late_bound_ratio=late_ratio(frame, settle_time, bounds),
                                late_limit_share=math.nan, late_rms_ratio=math.nan, late_sign_hz=math.nan,
                                late_alternation=math.nan)
-    locked = False
     group = next(((cols, f"{inst}.{param}") for cols, inst, param in LIMITED if all(c in frame for c in cols)), None)
     if group is not None:
         cols, key = group
         if key in limits:
             share, rms, rate = limit_chatter(frame, cols, limits[key], settings.tail, settings.at_limit)
             out.update(late_limit_share=share, late_rms_ratio=rms, late_sign_hz=rate)
-            locked = rms >= settings.rms_share and rate >= settings.min_sign_hz
     elif all(c in frame for c in COMMANDS):
         alt = alternation_share(frame, COMMANDS, settings.tail, settings.alternation_band, POSE)
         out["late_alternation"] = alt
-        locked = alt >= settings.alternation_share
+    locked = is_locked(out["late_rms_ratio"], out["late_sign_hz"], out["late_alternation"], settings)
     out["outcome"] = decide(completed, out["late_bound_ratio"], locked, settings)
     return out
+
+
+def is_locked(rms_ratio: float, sign_hz: float, alternation: float,
+              settings: OutcomeSettings = OutcomeSettings()) -> bool:
+    """Whether the actuation is locked into chatter, from the numbers `classify_outcome` records: the commands'
+    `alternation_share` where it is known (the kinematic level), else the limited actuation's RMS over its limit
+    and sign changes per second (`limit_chatter`); NaN numbers (no limit known, too few rows) are not locked."""
+    if math.isfinite(alternation):
+        return alternation >= settings.alternation_share
+    return rms_ratio >= settings.rms_share and sign_hz >= settings.min_sign_hz
 
 
 def decide(completed: bool, ratio: float, locked: bool, settings: OutcomeSettings = OutcomeSettings()) -> str:
@@ -306,11 +314,7 @@ def reclassify(rows: pd.DataFrame, bounds: Mapping[str, Mapping[str, float]],
             continue
         ratios = [num(row, f"late_{key}") / float(b[key]) for key in ("X_err", "Y_err", "theta_err") if key in b]
         ratio = max(ratios) if ratios and all(math.isfinite(r) for r in ratios) else math.inf
-        alt = num(row, "late_alternation")
-        if math.isfinite(alt):
-            locked = alt >= settings.alternation_share
-        else:
-            locked = num(row, "late_rms_ratio") >= settings.rms_share and num(row, "late_sign_hz") >= settings.min_sign_hz
+        locked = is_locked(num(row, "late_rms_ratio"), num(row, "late_sign_hz"), num(row, "late_alternation"), settings)
         out.at[i, "late_bound_ratio"] = repr(ratio) if isinstance(rows.at[i, "late_bound_ratio"], str) else ratio
         out.at[i, "outcome"] = decide(str(row.get("status", "")) == "ok", ratio, locked, settings)
     return out
