@@ -49,6 +49,7 @@ __all__ = [
     "kinematic_step", "kinematic_initial_state",
     "DYNAMIC_EXTRAS", "dynamic_outputs",
     "MOTOR_STATES", "motor_rhs", "motor_outputs", "motor_step", "motor_decay", "motor_gain_L",
+    "initial_state",
 ]
 
 
@@ -354,3 +355,34 @@ def motor_step(x: Sequence[float], u: Sequence[float], decay: float) -> list[flo
     """The wrapper's discretisation of `motor_rhs`: the filter integrated exactly over a step
     with tau_d = u[0:2] held, x_f(h) = tau_d + (x_f - tau_d) decay, decay = `motor_decay(h, g)`."""
     return [u[0] + (x[0] - u[0]) * decay, u[1] + (x[1] - u[1]) * decay]
+
+
+# ---------------------------------------------------------------------------------------------
+# by model name
+
+def initial_state(model: str, start: Mapping[str, float], p, t0: float = 0.0) -> list[float]:
+    """The state an FMU of `model` starts from at t0, from its parameter values `start` (every
+    parameter, the FMU's defaults filled in) and its params record `p`: the model's
+    `*_initial_state`; the motor's filter at zeros (it starts at the first tau_d input, which the
+    callers supply), none for the dynamic controller.
+
+    Raises
+    ------
+    ValueError
+        For a model without a composition here.
+    """
+    if model == "Plant":
+        return plant_initial_state(start, p)
+    if model == "KinematicPlant":
+        return kinematic_plant_initial_state(start, p)
+    if model == "Drive":
+        return drive_initial_state(start, p)
+    if model == "Reference":
+        return reference_initial_state(p, t0)
+    if model == "KinematicController":
+        return kinematic_initial_state(p)
+    if model == "MotorController":
+        return [0.0] * len(MOTOR_STATES)
+    if model == "DynamicController":
+        return []
+    raise ValueError(f"no initial state for model {model!r}")

@@ -336,20 +336,7 @@ def initial_state(model: str, params: Mapping[str, Any], t0: float = 0.0) -> NDA
     if model not in SPECS:
         return np.zeros(0)
     start = {**SPECS[model].parameters, **params}
-    record = params_record(model, start)
-    if model == "Plant":
-        return np.array(B.plant_initial_state(start, record), float)
-    if model == "KinematicPlant":
-        return np.array(B.kinematic_plant_initial_state(start, record), float)
-    if model == "Drive":
-        return np.array(B.drive_initial_state(start, record), float)
-    if model == "Reference":
-        return np.array(B.reference_initial_state(record, t0), float)
-    if model == "KinematicController":
-        return np.array(B.kinematic_initial_state(record), float)
-    if model == "MotorController":
-        return np.zeros(len(B.MOTOR_STATES))
-    return np.zeros(0)
+    return np.array(B.initial_state(model, start, params_record(model, start), t0), float)
 
 
 # ---------------------------------------------------------------------------------------------

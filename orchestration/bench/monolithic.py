@@ -49,36 +49,30 @@ def _part(name: str, model: str, parameters: Mapping[str, Any], t0: float, consu
     values = {**iface.parameter_starts, **parameters}
     p = iface.params(values)
     if model == "Plant":
-        x0 = blocks.plant_initial_state(values, p)
         rhs = lambda t, x, u: blocks.plant_rhs(t, x, u, p)            # noqa: E731
         out = lambda t, x, u: blocks.plant_outputs(t, x, u, p)        # noqa: E731
     elif model == "KinematicPlant":
-        x0 = blocks.kinematic_plant_initial_state(values, p)
         rhs = lambda t, x, u: blocks.kinematic_plant_rhs(t, x, u, p)  # noqa: E731
         out = lambda t, x, u: blocks.kinematic_plant_outputs(t, x, u, p)  # noqa: E731
     elif model == "Drive":
-        x0 = blocks.drive_initial_state(values, p)
         rhs = lambda t, x, u: blocks.drive_rhs(t, x, u, p)            # noqa: E731
         out = lambda t, x, u: blocks.drive_outputs(t, x, u, p)        # noqa: E731
     elif model == "Reference":
-        x0 = blocks.reference_initial_state(p, t0)
         rhs = lambda t, x, u: blocks.reference_rhs(t, x, u, p)        # noqa: E731
         out = lambda t, x, u: blocks.reference_outputs(t, x, u, p)    # noqa: E731
-    elif model == "KinematicController":
-        x0 = blocks.kinematic_initial_state(p)   # the wrapper counts time from the experiment's start
+    elif model == "KinematicController":      # the wrapper counts time from the experiment's start
         rhs = lambda t, x, u: blocks.kinematic_rhs(t - t0, x, u, p)   # noqa: E731
         out = lambda t, x, u: blocks.kinematic_outputs(t - t0, x, u, p)  # noqa: E731
     elif model == "DynamicController":
-        x0 = []
         rhs = None
         out = lambda t, x, u: blocks.dynamic_outputs(t, x, u, p)      # noqa: E731
-    elif model == "MotorController":
-        x0 = [0.0, 0.0]                           # set to tau_d at t0 by `Composition.initial_state`
+    elif model == "MotorController":              # x0 set to tau_d at t0 by `Composition.initial_state`
         gain = blocks.motor_gain_L(p, 0.0, continuous=True)
         rhs = lambda t, x, u: blocks.motor_rhs(t, x, u, p)            # noqa: E731
         out = lambda t, x, u: blocks.motor_outputs(t, x, u, p, gain)  # noqa: E731
     else:
         raise ValueError(f"instance {name!r}: no modelmath composition for model {model!r}")
+    x0 = blocks.initial_state(model, values, p, t0)
     feedthrough = any(iface.depends.get(o) for o in iface.output_names if f"{name}.{o}" in consumed)
     return _Part(name, model, len(x0), rhs, out, iface.input_names, iface.output_names, feedthrough), \
         [float(v) for v in x0], {**iface.input_starts, **{v.name: v.start for v in iface.of("output")}}
