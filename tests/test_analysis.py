@@ -240,6 +240,42 @@ def test_lifted_model_reproduces_the_master_ordering(order, scheme, poly):
     assert_allclose(np.sort_complex(z), np.sort_complex(np.roots(poly)), atol=1e-6)
 
 
+@pytest.mark.parametrize("scheme, poly", [
+    ("gauss_seidel", lambda g: [1, -(1 - 0.3 * g)]),
+    ("jacobi", lambda g: [1, -1, 0, 0.3 * g]),
+])
+@pytest.mark.parametrize("g", [1.0, 0.5, 0.1])
+def test_gain_on_a_connection_scales_the_loop_gain(scheme, poly, g):
+    """`lift(gains=...)`: gain g on ctrl.u -> act.u is the loop gain k h scaled by g in the
+    hand-derived poles of the test above (z = 1 - g k h; z^3 - z^2 + g k h)."""
+    op = _synthetic(("ctrl", "act", "plant"), 1e-3)
+    z = Sm.lift(op, None, scheme, gains={"ctrl.u": g}).poles()
+    assert_allclose(np.sort_complex(z), np.sort_complex(np.roots(poly(g))), atol=1e-6)
+
+
+def test_gain_on_a_connection_is_the_scaled_input(resolve):
+    """Two ways to scale the actuation at a multirate point (dynamic level, 1 kHz / 5 kHz): the gain on
+    the connections in the lifted map, and the plant's tau input columns scaled in its linearization
+    (`saturation_gain.scaled_actuation`), give the same poles (the maps differ by the scaling of the held
+    input in the state; the second is the independent one: no gain in the master's coupling); a gain on a port that is not a connection's
+    source is refused by name."""
+    from orchestration.analysis.saturation_gain import scaled_actuation
+    system, info = resolve("paper-tracking-2", "dynamic")
+    op = O.operating_point(system, info, "turn:0.5")
+    comps = O.linear_components(op)
+    act = [s for s, _ in op.connections if s.endswith((".tau_L", ".tau_R"))]
+    assert len(act) == 2
+    rates = Sm.rates_of(system)
+    by_gain = Sm.lift(op, rates, system.scheme, components=comps, gains={a: 0.4 for a in act})
+    by_input = Sm.lift(op, rates, system.scheme, components=scaled_actuation(op, comps, act, 0.4))
+    z_gain, z_input = (np.sort_complex(np.asarray(m.poles())) for m in (by_gain, by_input))
+    assert_allclose(z_gain, z_input, atol=1e-8)
+    z_one = np.sort_complex(np.asarray(Sm.lift(op, rates, system.scheme, components=comps).poles()))
+    assert np.max(np.abs(z_gain - z_one)) > 1e-3          # the gain does change the loop
+    with pytest.raises(ValueError, match=r"gains on \['plant.tau_L'\]: not the source of a connection"):
+        Sm.lift(op, rates, system.scheme, components=comps, gains={"plant.tau_L": 0.5})
+
+
 def test_multirate_hyperperiod(resolve):
     """Dynamic level at its default rates (controllers 1 kHz / 5 kHz, plant 5 kHz): the map
     covers the 1 ms hyperperiod and the slow modes are those of continuous time."""

@@ -20,10 +20,14 @@ Method (docs/analysis.md 3.4).
      of the sampling modes gains over an interval, decay counted (the per-point growth of
      `transient.check` with its sign); LATE_GROWTH_MAX or more is "unstable", and `first_time`
      is where an interval passes it;
+   * after the start, at the levels with an actuation limit: `saturation_gain.gain_sweep`, the
+     same growth with the actuation's gain scaled by k in (0, 1) (a saturated actuator's
+     describing function); LATE_GROWTH_MAX or more at some k is "unstable" (conditionally
+     stable: a saturation can lock the loop although every point decays at k = 1);
    * the start: `transient.check` over t <= START_WINDOW (below GROWTH_MAX, 1 e-fold, it is
      linear in frozen time), and at the levels with an actuation limit (dynamic, motor)
-     `chatter.start_run` co-simulates it at the rates, whatever its frozen-time growth: an
-     actuation that locks into chatter is "unstable". The study showed why not only when the
+     `chatter.start_run` co-simulates the first `chatter.WINDOW` = 16 s at the rates, whatever
+     the frozen-time growth: an actuation that locks into chatter is "unstable". The study showed why not only when the
      frozen-time growth is large: a slow kinematic controller at the motor level (31-125 Hz
      beside 1 kHz) feeds the fast loops a staircase of commands that pins the voltage at its
      limit from 1 s on with a start linear in frozen time (0.5-0.7 e-folds);
@@ -53,7 +57,8 @@ import numpy as np
 
 from . import sampled as Sm
 from . import transient as Tr
-from .chatter import start_run
+from .chatter import actuation, start_run
+from .saturation_gain import gain_sweep
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "LATE_GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "horizon_points",
            "horizon_verdict", "is_prepared"]
@@ -85,7 +90,8 @@ def _digest(*modules) -> str:
 def _book_sources() -> tuple:
     """What the book's verdicts and slowest rates are computed by: their key's digest covers these."""
     from . import chatter
-    return (Tr, Sm, chatter, _self(), Path(__file__).with_name("horizon_rates.py"))
+    from . import saturation_gain
+    return (Tr, Sm, chatter, saturation_gain, _self(), Path(__file__).with_name("horizon_rates.py"))
 
 
 def _cache_dir(cache_dir):
@@ -280,6 +286,11 @@ class HorizonVerdict:
     peak_rho: float = 0.0
     """Largest max|z| of the sampling modes after the start."""
     t_peak: float = math.nan
+    gain_growth: float = 0.0
+    """Largest growth after the start with the limited actuation's gain scaled by k < 1
+    [e-folds] (`saturation_gain`; 0 at the kinematic level)."""
+    gain: float = math.nan
+    """The gain k that gives it."""
     quasi_steady: str = ""
     """The quasi-steady points off the run's path that sampling destabilizes ("" if none): a note,
     not the verdict (the run does not make these motions; docs/analysis.md 7)."""
@@ -395,6 +406,10 @@ def _judge(hp: HorizonPoints, system, info, rates: dict, co_simulate: bool = Tru
                        peak_rho=late.peak_rho if late else 0.0, t_peak=late.t_peak if late else math.nan)
     if fails:
         v.quasi_steady = ", ".join(op.name for op, _ in fails)
+    act = actuation(system, info)
+    sat = gain_sweep(prep, hp.late_index, rates, scheme, act[0]) if act is not None and hp.late_index else None
+    if sat is not None:
+        v.gain_growth, v.gain = sat.growth, sat.gain
     # the start: co-simulated at the levels with an actuation limit, whatever its frozen-time growth
     run = start_run(system, info, rates) if co_simulate else None      # None at the kinematic level
     if start.linear:
@@ -414,6 +429,13 @@ def _judge(hp: HorizonPoints, system, info, rates: dict, co_simulate: bool = Tru
         v.reason = (f"a perturbation of the sampling modes grows {v.growth:.3g} e-folds from t = {t_a:.4g} s to "
                     f"{t_b:.4g} s (frozen-time, decay counted; > {LATE_GROWTH_MAX:g} from t = {cross:.4g} s; peak "
                     f"max|z| = {late.peak_rho:.4g} at t = {late.t_peak:.4g} s)")
+    elif sat is not None and sat.growth >= LATE_GROWTH_MAX:    # conditionally stable (saturation_gain)
+        v.predicted, v.first_time = "unstable", sat.start
+        v.mode = f"the sampling modes at actuation gain k = {sat.gain:g} (max|z| = {sat.peak_rho:.4g})"
+        v.reason = (f"conditionally stable: with the actuation's gain at k = {sat.gain:g} (a saturated actuator's "
+                    f"describing function) a perturbation grows {sat.growth:.3g} e-folds from t = {sat.start:.4g} s "
+                    f"to {sat.end:.4g} s (> {LATE_GROWTH_MAX:g}; at k = 1 at most {v.growth:.3g}): a saturation "
+                    f"can lock it")
     if run is not None and run.outcome != "recovered":
         k = int(start.profile.loc[start.profile["t"].sub(start.t_peak).abs().idxmin(), "index"])
         mode, _ = _mode_at(prep.ops[k], prep.comps[k], rates, scheme, prep.caches[k])
@@ -425,7 +447,9 @@ def _judge(hp: HorizonPoints, system, info, rates: dict, co_simulate: bool = Tru
         v.predicted, v.first_time, v.mode = "unstable", first, mode
         v.reason = how + run.summary() + (f"; then {v.reason}" if v.reason else "")
     if v.predicted == "stable":
-        v.reason = (f"after the start a perturbation grows at most {v.growth:.3g} e-folds (< {LATE_GROWTH_MAX:g}); "
+        v.reason = (f"after the start a perturbation grows at most {v.growth:.3g} e-folds (< {LATE_GROWTH_MAX:g}"
+                    + (f"; {v.gain_growth:.3g} with the actuation's gain scaled down" if sat is not None else "")
+                    + "); "
                     + ("the start stays linear" if start.linear else "the start chatters")
                     + (" and, co-simulated, its actuation settles" if run is not None else
                        "" if start.linear else " (not judged: no actuation limit)"))

@@ -12,6 +12,7 @@ import numpy as np
 from . import sampled as Sm
 from . import transient as Tr
 from .horizon import DT_LATE, DT_START, START_WINDOW, HorizonVerdict, _rates, horizon_points, horizon_verdict
+from .chatter import WINDOW, actuation
 from .horizon_rates import slowest_cached
 
 __all__ = ["horizon_messages", "horizon_profile", "plot_horizon"]
@@ -34,7 +35,10 @@ def horizon_messages(system, info, compute: bool = True, *, cache_dir: Path | st
     if known is None and not hp.cached:
         yield (f"note: whole-horizon rate check, once for these parameters: the continuous closed loop over "
                f"{hp.window:g} s, linearized every {DT_START * 1e3:g} ms over the first {START_WINDOW:g} s and "
-               f"every {DT_LATE * 1e3:g} ms after (cached for later runs; SSMR_COSIM_HORIZON=cached skips it)")
+               f"every {DT_LATE * 1e3:g} ms after"
+               + (f", the first {WINDOW:g} s co-simulated at the rates and the actuation's gain swept"
+                  if actuation(system, info) is not None else "")
+               + " (cached for later runs; SSMR_COSIM_HORIZON=cached skips it)")
     v = horizon_verdict(system, info, cache_dir=cache_dir)
     if v.stable:
         msg = f"note: {v.summary()}"

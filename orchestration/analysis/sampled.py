@@ -203,7 +203,8 @@ def _discretize(lin: ct.StateSpace, h: float) -> tuple[NDArray, NDArray]:
 
 def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: str = "gauss_seidel",
          *, components: Mapping[str, ct.StateSpace] | None = None, method: str = "central",
-         inject: tuple[str, str] | None = None, cache: dict | None = None) -> Lifted:
+         inject: tuple[str, str] | None = None, cache: dict | None = None,
+         gains: Mapping[str, float] | None = None) -> Lifted:
     """The master's hyperperiod map at `op` for the given rates (Hz; default: each model's step).
 
     Parameters
@@ -214,8 +215,13 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         d and `Lifted.probe` reads [u, y] of the injector after each tick (single rate only).
     cache : dict, optional
         Discretizations by (instance, step), reused between calls at the same point.
+    gains : mapping, optional
+        A gain on the connections from these source ports (``"instance.variable"``): the master
+        sets the target input to gain x the source's output (`saturation_gain`: a saturated
+        actuator's describing function). Default 1 on every connection.
     """
     rates = dict(rates or {})
+    gains = dict(gains or {})
     steps = [1.0 / rates.get(m.name, 1.0 / m.step) for m in op.models]
     grid = base_tick(steps, names=[m.name for m in op.models], max_period=MAX_PERIOD)  # the master's rule
     base, ticks = grid.h, grid.counts
@@ -262,6 +268,9 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         layout[f"u:{p.name}"] = slice(k, k + len(conn_in[p.name]))
         k += len(conn_in[p.name])
     sources = sorted({s for s, _ in pairs}, key=lambda s: (names.index(s.split(".")[0]), s))
+    if set(gains) - set(sources):
+        raise ValueError(f"gains on {sorted(set(gains) - set(sources))}: not the source of a connection "
+                         f"(sources: {', '.join(sources)})")
     tpos = {}
     for s in sources:
         tpos[s] = k
@@ -295,7 +304,8 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         for j, inp in enumerate(conn_in[p.name]):
             r = us.start + j
             M[r, :] = 0.0
-            M[r, tpos[src_of[f"{p.name}.{inp}"]]] = 1.0
+            src = src_of[f"{p.name}.{inp}"]
+            M[r, tpos[src]] = gains.get(src, 1.0)
         return M, np.zeros((N, 1))
 
     def op_step(i):
