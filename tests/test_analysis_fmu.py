@@ -422,12 +422,28 @@ def test_chattering_start_locks_or_recovers(ssmr_fmu_dir, rate, outcome):
     """paper-tracking-1 at the motor level, every instance at one rate: the start chatters at
     both rates (frozen-time growth 197 and 100 e-folds); the 40 s runs lock at 700 Hz (voltage at
     12 V all the time after 30 s) and recover at 850 Hz (docs/analysis.md 3.2). The co-simulated
-    first 8 s (`chatter.start_run`) tells them apart in their last second."""
+    first 16 s (`chatter.start_run`) tells them apart in their last second."""
     from orchestration.analysis.chatter import start_run
     system, info = build_system(load_scenario("paper-tracking-1"), level="motor", fmu_dir=ssmr_fmu_dir)
     run = start_run(system, info, {i.name: rate for i in system.instances})
     print(f"{rate:g} Hz: {run.summary()} in {run.seconds:.1f} s")
     assert run.outcome == outcome
+
+
+def test_a_start_that_locks_at_8_s_recovers_by_16_s(ssmr_fmu_dir):
+    """paper-regulation-1 at the dynamic level, Jacobi, every instance at 625 Hz (the validation study's run at
+    half its boundary; the 40 s run settles, torque RMS 2 % of tau_max at the end): at 7-8 s the torque still
+    chatters, at 15-16 s it is calm. Co-simulated over the first 8 s (the check's first versions) the start
+    is called locked, over `chatter.WINDOW` = 16 s recovered (docs/analysis.md 7)."""
+    from dataclasses import replace
+    from orchestration.analysis.chatter import WINDOW, start_run
+    system, info = build_system(load_scenario("paper-regulation-1"), level="dynamic", fmu_dir=ssmr_fmu_dir)
+    system = replace(system, scheme="jacobi")
+    rates = {i.name: 625.0 for i in system.instances}
+    short = start_run(system, info, rates, window=8.0)
+    full = start_run(system, info, rates)
+    assert WINDOW == 16.0 and full.window == 16.0
+    assert short.outcome == "locked" and full.outcome == "recovered", (short.summary(), full.summary())
 
 
 def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_path, monkeypatch):

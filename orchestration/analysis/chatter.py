@@ -5,10 +5,10 @@ Why. When the start leaves the small-signal regime (`transient.check`: frozen-ti
 the sampling modes >= 1 e-fold), the voltage (motor level) or torque (dynamic level) chatters
 between its limits. Whether that dies out is a large-signal question no linearization settles
 (docs/analysis.md 3.2): paper-tracking-1 recovers at 850 Hz and locks at 700 Hz. The master
-itself answers it cheaply: the start (START_WINDOW = 8 s) of a motor-level run costs 2-4 s.
+itself answers it cheaply: the first WINDOW = 16 s of a motor-level run cost 2-8 s.
 
 Method. `master.run_system` on the system with the candidate rates, stop time
-min(START_WINDOW, the run's), a row every base step. In the last LAST = 1 s, per actuation
+min(WINDOW, the run's), a row every base step. In the last LAST = 1 s, per actuation
 channel (the limited output: MotorController u_L, u_R against u_max; DynamicController tau_L,
 tau_R against tau_max): the fraction of its changes that reverse the change before by more than
 BAND = 4 % of the limit on both sides (the chatter; counted over the rows where it changed: the
@@ -31,10 +31,15 @@ import numpy as np
 
 from . import systems as S
 
-__all__ = ["START_WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "actuation", "start_run"]
+__all__ = ["WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "actuation", "start_run"]
 
-START_WINDOW = 8.0
-"""Length of the co-simulated start [s] (that of `transient.DEFAULT_WINDOW`)."""
+WINDOW = 16.0
+"""Length of the co-simulated start [s]: twice the frozen-time start (`transient.DEFAULT_WINDOW`,
+8 s). The validation study had it at 8 s first: 3 runs still chattered at 8 s and settled
+later (dynamic regulation at half its boundary, Jacobi; tracking-1 with a 24 Hz kinematic
+controller, pinned until 9.6 s), and 1 recovered at 8 s and locked at 12.9 s (motor tracking-2,
+Jacobi, 3125 Hz); at 16 s each is judged as its run ends, and none of the other 192 study runs
+whose call the co-simulated start decides changes it (docs/analysis.md 7)."""
 LAST = 1.0
 """Length of the end of the start that is classified [s]."""
 BAND = 0.04
@@ -83,7 +88,7 @@ def actuation(system, info) -> tuple[list[str], float] | None:
     return None
 
 
-def start_run(system, info, rates: Mapping[str, float], window: float = START_WINDOW) -> StartRun | None:
+def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) -> StartRun | None:
     """Co-simulate the start of `system` at `rates` [Hz] and classify its actuation (module
     docstring); None if the level has no limited actuation."""
     from ..master import run_system
