@@ -1,7 +1,7 @@
 """A few runs of the shipped rate-validation study (orchestration/sweep/studies/rate-validation.toml), run again
 through the sweep at their full stop time: each run's outcome class and the whole-horizon verdict must be what
-the full study found for it (docs/analysis.md, "Validation study"). Kinematic level, one scenario (one
-trajectory for the check, computed afresh in a temporary cache)."""
+the full study found for it (docs/analysis.md, "Validation study"). Three kinematic runs of one scenario and
+one at the dynamic level (two trajectories for the check, computed afresh in a temporary cache)."""
 from __future__ import annotations
 
 import tomllib
@@ -27,6 +27,10 @@ FOUND = {
     # held 2 steps) that the study's first outcome rule called chatter-locked (100 % reversals); counted where
     # the plant's pose changed (outcome.alternation_share) the run settles, as the check predicts
     ("paper-tracking-2", "kinematic", "jacobi", "plant x2 of 250.0 Hz"): ("settled", "stable"),
+    # the dynamic level, every instance at 625 Hz with Jacobi coupling: the torque still chatters at 7-8 s and the
+    # run settles (RMS 2 % of tau_max at the end); the check co-simulating 8 s called it unstable, over
+    # chatter.WINDOW = 16 s the start recovers and the verdict is stable
+    ("paper-regulation-1", "dynamic", "jacobi", "common x0.5 of 1390.9 Hz"): ("settled", "stable"),
 }
 
 
