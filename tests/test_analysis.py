@@ -471,6 +471,23 @@ def test_each_coupling_co_simulates_its_own_start(resolve, horizon_cache, monkey
     assert seen == [("gauss_seidel", 125.0), ("jacobi", 125.0)]
 
 
+def test_a_failed_rate_search_keeps_the_verdict(resolve, horizon_cache, monkeypatch):
+    """When the slowest-rate search after an unstable verdict fails, `ssmr-cosim run`'s warning still gives
+    the verdict and says why the rate is missing (it had fallen back to the quasi-steady points, losing it)."""
+    from dataclasses import replace
+    from orchestration.analysis import horizon_report as HR
+    system, info = resolve("paper-tracking-2", "kinematic")
+    system = replace(system, scheme="jacobi", instances=tuple(
+        replace(i, step=0.01) if i.name == "kinematic" else i for i in system.instances))
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no such rate")
+    monkeypatch.setattr(HR, "slowest_cached", broken)
+    msgs = [m for m in HR.horizon_messages(system, info, cache_dir=horizon_cache) if not m.startswith("note: ")]
+    assert len(msgs) == 1 and "predicted UNSTABLE over the whole run" in msgs[0], msgs
+    assert "the slowest safe common rate was not found (RuntimeError: no such rate)" in msgs[0]
+
+
 def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
     """The same verdict from the book, in a fresh `HorizonPoints` (as a new process reads it)."""
     import time

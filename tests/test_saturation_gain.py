@@ -92,3 +92,34 @@ def test_verdict_calls_a_conditionally_stable_loop_unstable(dynamic_points, tmp_
     assert good.predicted == "stable" and math.isnan(good.first_time), good.reason
     assert "3 with the actuation's gain scaled down" in good.reason
     assert calls == [sorted(actuation(system, info)[0])] * 2
+
+
+def test_co_simulated_start_at_rates_off_the_run_s_grid(ssmr_fmu_dir):
+    """A rate search tries any rate: every instance at 1234.567 Hz has no whole number of ticks in the run's
+    40 s nor in the 1 s asked for. `start_run` co-simulates the largest whole number of ticks in it (1234
+    ticks, 0.99954 s) instead of refusing the system (the slowest-rate search after an unstable verdict
+    failed on this at the limited levels)."""
+    from orchestration.analysis.chatter import start_run
+    from orchestration.analysis.sampled import with_rates
+    from orchestration.errors import ConfigError
+    system, info = build_system(load_scenario("paper-regulation-1"), level="dynamic", fmu_dir=ssmr_fmu_dir)
+    rates = {i.name: 1234.567 for i in system.instances}
+    with pytest.raises(ConfigError, match="incommensurate"):
+        with_rates(system, rates)                       # the run's own 40 s
+    short = with_rates(system, rates, span=1.0)
+    assert short.stop_time == pytest.approx(1234 / 1234.567, rel=1e-12)
+    assert with_rates(system, {i.name: 1250.0 for i in system.instances}, span=1.0).stop_time == 1.0
+    run = start_run(system, info, rates, window=1.0)
+    assert run.outcome in ("recovered", "locked") and run.window == pytest.approx(1234 / 1234.567, rel=1e-12)
+
+
+def test_quasi_steady_warning_names_an_unpaired_mode(dynamic_points):
+    """The quasi-steady points' warning (`sampled.predict_unstable`, the fallback when the whole-horizon check
+    is off): a sampling mode with no continuous pole to pair with (a Jacobi delay) is named so, not printed as
+    "s = nan+0j"."""
+    system, info, _ = dynamic_points
+    system = replace(system, instances=tuple(replace(i, step=0.0076) if i.name == "kinematic" else i
+                                             for i in system.instances))
+    msgs = Sm.predict_unstable(system, info)
+    assert any("predicted UNSTABLE" in m and "worst mode is unpaired (a delay of the coupling)" in m for m in msgs), msgs
+    assert not any("nan" in m for m in msgs), msgs

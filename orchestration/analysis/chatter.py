@@ -97,15 +97,16 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
     if act is None:
         return None
     cols, limit = act
-    window = min(float(window), float(system.stop_time))
-    short = replace(with_rates(system, rates), stop_time=window, outputs=tuple(cols))
+    window = min(float(window), float(system.stop_time - system.start_time))
+    short = replace(with_rates(system, rates, span=window), outputs=tuple(cols))
+    window = short.stop_time - short.start_time      # a whole number of the base tick at these rates
     t0 = time.perf_counter()
     res = run_system(short)
     seconds = time.perf_counter() - t0
     if not res.success:
         return StartRun("failed", window, math.nan, math.nan, "", seconds, res.message)
     frame = res.frame
-    last = frame[frame["time"] >= window - LAST - 1e-12]
+    last = frame[frame["time"] >= short.stop_time - LAST - 1e-12]
     worst = (0.0, 0.0, cols[0])
     for c in cols:
         u = last[c].to_numpy(float)

@@ -431,7 +431,7 @@ def _judge(hp: HorizonPoints, system, info, rates: dict, co_simulate: bool = Tru
                     f"max|z| = {late.peak_rho:.4g} at t = {late.t_peak:.4g} s)")
     elif sat is not None and sat.growth >= LATE_GROWTH_MAX:    # conditionally stable (saturation_gain)
         v.predicted, v.first_time = "unstable", sat.start
-        v.mode = f"the sampling modes at actuation gain k = {sat.gain:g} (max|z| = {sat.peak_rho:.4g})"
+        v.mode = f"|z| = {sat.peak_rho:.4g} at actuation gain k = {sat.gain:g}"
         v.reason = (f"conditionally stable: with the actuation's gain at k = {sat.gain:g} (a saturated actuator's "
                     f"describing function) a perturbation grows {sat.growth:.3g} e-folds from t = {sat.start:.4g} s "
                     f"to {sat.end:.4g} s (> {LATE_GROWTH_MAX:g}; at k = 1 at most {v.growth:.3g}): a saturation "

@@ -165,10 +165,16 @@ def rates_of(system) -> dict[str, float]:
     return {i.name: 1.0 / i.step for i in system.instances}
 
 
-def with_rates(system, rates: Mapping[str, float]):
+def with_rates(system, rates: Mapping[str, float], span: float | None = None):
     """A copy of `system` with instance rates replaced (the motor's step_hint follows its rate
-    when it was the default 1/rate)."""
+    when it was the default 1/rate).
+
+    `span` [s]: the copy stops after it, shortened to a whole number of the new base tick when it
+    is not one (any rates a search tries can be co-simulated: 16 s at 11892.07 Hz is 190272 ticks,
+    15.99996 s); None keeps the system's stop time, which must then be commensurate with them."""
     from dataclasses import replace
+    from ..errors import ConfigError
+    from ..ticks import base_tick, tick_count
     insts = []
     for inst in system.instances:
         if inst.name in rates:
@@ -177,8 +183,15 @@ def with_rates(system, rates: Mapping[str, float]):
                 params["step_hint"] = 1.0 / rates[inst.name]
             inst = replace(inst, step=1.0 / rates[inst.name], parameters=params)
         insts.append(inst)
-    return replace(system, instances=tuple(insts), base_step=None,
-                   output_interval=None)
+    stop = system.stop_time
+    if span is not None:
+        stop = system.start_time + float(span)
+        h = base_tick([i.step for i in insts], names=[i.name for i in insts]).h
+        try:
+            tick_count(float(span), h, "span")
+        except ConfigError:
+            stop = system.start_time + max(1, math.floor(float(span) / h)) * h
+    return replace(system, instances=tuple(insts), base_step=None, output_interval=None, stop_time=stop)
 
 
 @dataclass
@@ -663,10 +676,11 @@ def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
             what = ("predicted UNSTABLE" if not res.stable else
                     f"stable, but without the {RATE_MARGIN:g}x rate margin")
             fast = res.poles.iloc[0]
+            pair = ("is unpaired (a delay of the coupling)" if not np.isfinite(fast.s_c_real) else
+                    f"pairs with s = {fast.s_c_real:.4g}{fast.s_c_imag:+.4g}j 1/s")
             messages.append(
                 f"rates {rates_text(rates)} at {op.name}: {what} (max|z| = {res.rho:.3f} over "
-                f"{res.period * 1e3:.3g} ms; worst mode pairs with s = {fast.s_c_real:.4g}{fast.s_c_imag:+.4g}j "
-                "1/s); `ssmr-cosim analyze` gives the slowest safe rates")
+                f"{res.period * 1e3:.3g} ms; worst mode {pair}); `ssmr-cosim analyze` gives the slowest safe rates")
     return messages
 
 
