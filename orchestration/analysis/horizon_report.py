@@ -82,10 +82,15 @@ def plot_horizon(res: Tr.TransientCheck, verdict: HorizonVerdict | None = None, 
     if verdict is not None and math.isfinite(verdict.first_time):
         ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0,
                    label=f"first time predicted unstable ({verdict.first_time:.3g} s)")
-    ax.set_ylim(0.0, 1.35 * max(1.2, float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2))
+    top = float(np.nanmax(rho)) if np.isfinite(rho).any() else 1.2
+    if top > 10.0:            # a start far outside the unit circle would flatten the rest of the run
+        ax.set_yscale("log")
+        ax.set_ylim(max(1e-3, 0.5 * float(np.nanmin(rho))), 2.0 * top)
+    else:
+        ax.set_ylim(0.0, 1.35 * max(1.2, top))
     ax.set_xlim(0.0, float(res.profile["t"].max()) if len(res.profile) else 1.0)
     ax.set_xlabel("t [s] (frozen-time points on the continuous closed loop; gaps: no sampling mode)")
-    ax.set_ylabel("max |z| of the sampling modes")
+    ax.set_ylabel("max |z| of the sampling modes" + (" (log)" if top > 10.0 else ""))
     ax.set_title((title or "sampled-data check over the whole horizon")
                  + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
     ax.grid(True, alpha=0.3)
