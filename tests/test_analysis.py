@@ -351,7 +351,9 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
                  "--stop-time", "2"]) == 0
     out = capsys.readouterr().out
     assert "pose" in out and "slowest common rate" in out and "start over 2 s: stays linear" in out
-    assert "verdict at these rates: stable" in out
+    assert "quasi-steady points and frozen-time start at these rates: stable" in out
+    report = (tmp_path / "kinematic_report.md").read_text()
+    assert "Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): **stable**" in report
     assert "whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
     assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 2   # the trajectory, its linearizations
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",

@@ -261,9 +261,11 @@ def summary_lines(an: Analysis) -> list[str]:
     if an.start_margin is not None:
         lines.append(f"  start with every rate / {Sm.RATE_MARGIN:g}: "
                      + ("linear" if an.start_margin.linear else "not linear"))
-    lines.append(f"  verdict at these rates: {an.verdict}"
+    lines.append(f"  quasi-steady points and frozen-time start at these rates: {an.verdict}"
                  + (f"; slowest safe common rate {_fmt(an.slowest_safe_hz, 4)} Hz"
-                    if math.isfinite(an.slowest_safe_hz) else ""))
+                    if math.isfinite(an.slowest_safe_hz) else "")
+                 + ("  (a partial grade: the whole-horizon verdict below is the one `ssmr-cosim run` gives)"
+                    if an.horizon is not None else ""))
     if an.horizon is not None:
         lines.append(f"  whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}")
     if an.horizon_slowest:
@@ -354,8 +356,12 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
         for f in figures.get("horizon", []):
             md.append(f"![{f}]({f})")
         md.append("")
-    md += ["## Verdict", "",
-           f"At the scenario's rates: **{an.verdict}**"
+    md += ["## Verdict", ""]
+    if an.horizon is not None:
+        md += [f"Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): "
+               f"**{an.horizon.predicted}**: {an.horizon.reason}.", "",
+               "The quasi-steady points and the frozen-time start alone (a partial grade, docs/analysis.md 3.2):", ""]
+    md += [f"At the scenario's rates: **{an.verdict}**"
            + (f"; the slowest common rate with the quasi-steady margin and a linear start is "
               f"{_fmt(an.slowest_safe_hz, 4)} Hz." if math.isfinite(an.slowest_safe_hz) else "."), "",
            "unstable: a quasi-steady loop is destabilized (the run cannot settle); stable without the "
