@@ -260,3 +260,31 @@ def test_paths_figure_views_the_completed_runs():
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels[0] == "label = a" and labels[1] == "label = b, rate.plant = 125 (nan)"
     plt.close(fig)
+
+
+def test_paths_figure_draws_what_the_runs_aim_at():
+    """Tracking: the reference path of the rows' scenario over the runs' time, checked against (153)-(154)
+    written out here (rho = 1 + 0.2 sin(0.9 t), a = 0.15: X_r = rho cos(a t) - 1, Y_r = rho sin(a t)), and no
+    "goal q_r" at the origin (it was drawn for every scenario); regulation: the goal q_r = 0."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from orchestration.sweep.figures import _paths
+    t = np.linspace(0.0, 40.0, 200)
+    trace = {"time": t, "plant.X": 0.01 * t, "plant.Y": 0.0 * t}
+    fig, ax = plt.subplots()
+    _paths(ax, [({"status": "ok", "label": "a", "scenario": "paper-tracking-2"}, trace)], ["label"])
+    labels = [x.get_text() for x in ax.get_legend().get_texts()]
+    assert labels == ["label = a", "reference path (paper-tracking-2)"]
+    line = next(ln for ln in ax.get_lines() if ln.get_label() == "reference path (paper-tracking-2)")
+    x, y = line.get_xdata(), line.get_ydata()
+    tt = np.linspace(0.0, 40.0, len(x))
+    rho = 1.0 + 0.2 * np.sin(0.9 * tt)
+    np.testing.assert_allclose(x, rho * np.cos(0.15 * tt) - 1.0, atol=1e-12)
+    np.testing.assert_allclose(y, rho * np.sin(0.15 * tt), atol=1e-12)
+    plt.close(fig)
+    fig, ax = plt.subplots()
+    _paths(ax, [({"status": "ok", "label": "a", "scenario": "paper-regulation-1"}, trace)], ["label"])
+    assert [x.get_text() for x in ax.get_legend().get_texts()] == ["label = a", "goal q_r"]
+    plt.close(fig)

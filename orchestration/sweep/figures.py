@@ -62,6 +62,37 @@ def _traces(out_dir: Path, rows: list[dict[str, str]]) -> list[tuple[dict[str, s
     return found
 
 
+def _reference_kind(scenario: str) -> int | None:
+    """The reference kind of a row's scenario (0: a set point at the origin), None if it cannot be read."""
+    from ..scenarios import load_scenario
+    try:
+        return int(load_scenario(scenario).parameters.get("reference", {}).get("kind", 0))
+    except Exception:            # a figure never fails a sweep: no reference drawn
+        return None
+
+
+def _reference(ax: Any, traces) -> None:
+    """What the runs aim at: the goal q_r = 0 of a regulation scenario, the reference path X_r(t), Y_r(t)
+    (`modelmath.reference.path`, eq. (153)-(154) and Fig. 14's spiral) of a tracking one over the runs' time."""
+    from modelmath.reference import path
+    kinds = {}
+    for row, tr in traces:
+        if row.get("scenario") and "time" in tr and len(tr["time"]):
+            end = float(np.nanmax(tr["time"]))
+            kinds[row["scenario"]] = max(kinds.get(row["scenario"], 0.0), end)
+    goal = False
+    for scenario, end in kinds.items():
+        kind = _reference_kind(scenario)
+        if kind == 0:
+            goal = True
+        elif kind is not None:
+            t = np.linspace(0.0, end, 801)
+            xy = np.array([path(kind, float(x))[:2] for x in t])
+            ax.plot(xy[:, 0], xy[:, 1], "k--", lw=0.8, label=f"reference path ({scenario})")
+    if goal or not kinds:
+        ax.plot([0.0], [0.0], "k+", ms=12, label="goal q_r")
+
+
 def _paths(ax: Any, traces, axes: list[str]) -> None:
     import matplotlib.pyplot as plt
     cmap = plt.get_cmap("viridis")
@@ -74,7 +105,7 @@ def _paths(ax: Any, traces, axes: list[str]) -> None:
         ax.plot(tr["plant.X"], tr["plant.Y"], style, color=cmap(k / n), lw=1.0,
                 label=tag + ("" if row["status"] == "ok" else f" ({row['status']})"))
         ax.plot(tr["plant.X"][-1:], tr["plant.Y"][-1:], "o", color=cmap(k / n), ms=3)
-    ax.plot([0.0], [0.0], "k+", ms=12, label="goal q_r")
+    _reference(ax, traces)
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
