@@ -364,24 +364,12 @@ def _mode_at(op, comps, rates, scheme, cache) -> tuple[str, float]:
 
 
 def _worst_interval(res: Tr.TransientCheck, prep: Tr._Prepared, period: float) -> tuple[float, float, float, float]:
-    """The largest growth a perturbation of the sampling modes gains over any interval of the
-    points of `res` (in time order): the frozen-time growth ln max|z| - T max(0, max Re s_c)
-    per period, decay counted, summed over the time each point stands for, maximised over
-    intervals. Returns (growth, start, end, the time the growth passes LATE_GROWTH_MAX or nan)."""
+    """`transient.interval_growth` over the points of `res` (in time order), each standing for its
+    spacing in `prep`: (growth, start, end, the time the growth passes LATE_GROWTH_MAX or nan)."""
     prof = res.profile
-    best, cur, a = 0.0, 0.0, math.nan
-    span = (math.nan, math.nan)
-    cross = math.nan
-    for k, t, rho, gc in zip(prof["index"].astype(int), prof["t"], prof["rho"], prof["growth_c"]):
-        e = (math.log(rho) - gc * period) * prep.dts[k] / period if rho > 0 else 0.0
-        if cur <= 0.0:
-            cur, a = 0.0, float(t)
-        cur += e
-        if cur > best:
-            best, span = cur, (a, float(t))
-        if cur >= LATE_GROWTH_MAX and not math.isfinite(cross):
-            cross = float(t)
-    return best, span[0], span[1], cross
+    points = ((t, rho, gc, prep.dts[k])
+              for k, t, rho, gc in zip(prof["index"].astype(int), prof["t"], prof["rho"], prof["growth_c"]))
+    return Tr.interval_growth(points, period, LATE_GROWTH_MAX)
 
 
 def _period(prep: Tr._Prepared, rates, scheme) -> float:

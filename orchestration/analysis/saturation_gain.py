@@ -31,6 +31,7 @@ import control as ct
 import numpy as np
 
 from . import sampled as Sm
+from . import transient as Tr
 from .systems import connection_pairs
 
 __all__ = ["GAINS", "GAIN_STRIDE", "GainSweep", "scaled_actuation", "gain_sweep"]
@@ -97,23 +98,17 @@ def gain_sweep(prep, index: Sequence[int], rates: Mapping[str, float], scheme: s
                actuation: Sequence[str], gains: Sequence[float] = GAINS,
                stride: int = GAIN_STRIDE) -> GainSweep:
     """The gain sweep over the points `index` (of `transient._Prepared` `prep`, in time order;
-    module docstring)."""
+    module docstring): `transient.interval_growth` at each gain, the largest over the gains."""
     visit = list(index)[::max(1, int(stride))]
     best = GainSweep(0.0, math.nan, math.nan, math.nan, 0.0)
     for k in gains:
-        cur, a, t_prev, peak = 0.0, math.nan, None, 0.0
+        points, t_prev, period = [], None, 1.0
         for j in visit:
             op = prep.ops[j]
-            dt = op.t - t_prev if t_prev is not None else prep.dts[j]
-            t_prev = op.t
             rho, g_c, period = _excess(op, prep.comps[j], prep.caches[j], actuation, k, rates, scheme)
-            peak = max(peak, rho)
-            e = (math.log(rho) - g_c * period) * dt / period if rho > 0 else 0.0
-            if cur <= 0.0:
-                cur, a = 0.0, op.t
-            cur += e
-            if cur > best.growth:
-                best = GainSweep(cur, float(k), a, op.t, 0.0)
-        if best.gain == k:
-            best.peak_rho = peak
+            points.append((op.t, rho, g_c, op.t - t_prev if t_prev is not None else prep.dts[j]))
+            t_prev = op.t
+        growth, start, end, _ = Tr.interval_growth(points, period)
+        if growth > best.growth:
+            best = GainSweep(growth, float(k), start, end, max(p[1] for p in points))
     return best

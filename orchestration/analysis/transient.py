@@ -56,8 +56,8 @@ from .operating import OperatingPoint, with_states, linear_components
 from .sampled import ARG_MIN, continuous_poles, lift, slowest_passing
 
 __all__ = ["GROWTH_MAX", "DEFAULT_WINDOW", "DEFAULT_DT", "CACHE_DIR", "Trajectory", "trajectory",
-           "is_cached", "points", "prepare", "TransientCheck", "check", "rate_limit", "StartVerdicts", "start_check",
-           "start_messages"]
+           "is_cached", "points", "prepare", "TransientCheck", "check", "interval_growth", "rate_limit", "StartVerdicts",
+           "start_check", "start_messages"]
 
 GROWTH_MAX = 1.0
 """Largest accumulated frozen-time growth (e-folds) for which the start counts as linear."""
@@ -233,6 +233,27 @@ def prepare(ops: Sequence[OperatingPoint], comps: Sequence[Mapping] | None = Non
     """Linearize the points once, for repeated `check` / `rate_limit` calls (`comps`, `growth_c`:
     linearizations and continuous growth rates already computed for them, e.g. read from a cache)."""
     return ops if isinstance(ops, _Prepared) else _Prepared(ops, comps, growth_c)
+
+
+def interval_growth(points, period: float, threshold: float = math.inf) -> tuple[float, float, float, float]:
+    """The largest growth a perturbation of the sampling modes gains over an interval of consecutive
+    points, decay counted: per point (t, rho, growth_c, dt), in time order, the frozen-time growth
+    (ln rho - T growth_c) dt / T (0 where rho is 0: no sampling mode), summed and maximised over
+    intervals (`horizon` after the start, `saturation_gain` at each actuation gain). Returns
+    (growth, interval start, interval end, the time the running sum passes `threshold` or nan)."""
+    best, cur, a = 0.0, 0.0, math.nan
+    span = (math.nan, math.nan)
+    cross = math.nan
+    for t, rho, gc, dt in points:
+        e = (math.log(rho) - gc * period) * dt / period if rho > 0 else 0.0
+        if cur <= 0.0:
+            cur, a = 0.0, float(t)
+        cur += e
+        if cur > best:
+            best, span = cur, (a, float(t))
+        if cur >= threshold and not math.isfinite(cross):
+            cross = float(t)
+    return best, span[0], span[1], cross
 
 
 def check(ops, rates: Mapping[str, float], scheme: str = "gauss_seidel", *,
