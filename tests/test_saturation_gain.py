@@ -123,3 +123,21 @@ def test_quasi_steady_warning_names_an_unpaired_mode(dynamic_points):
     msgs = Sm.predict_unstable(system, info)
     assert any("predicted UNSTABLE" in m and "worst mode is unpaired (a delay of the coupling)" in m for m in msgs), msgs
     assert not any("nan" in m for m in msgs), msgs
+
+
+@pytest.mark.slow
+def test_rate_search_fails_a_candidate_on_the_gain_sweep(dynamic_points, tmp_path, monkeypatch):
+    """The slowest-rate search's early-exit check (`horizon_rates._Quick`) applies the verdict's checks, the
+    gain sweep among them: a candidate whose sweep passes LATE_GROWTH_MAX fails before its start is
+    co-simulated (the search had left the sweep out, so it could return a rate the verdict calls unstable)."""
+    from orchestration.analysis import horizon_rates as HR
+    system, info, _ = dynamic_points
+    system = replace(system, stop_time=12.0, scheme="gauss_seidel")
+    hp = H.horizon_points(system, info, cache_dir=tmp_path)
+    starts = []
+    monkeypatch.setattr(HR, "start_run", lambda system, info, rates: starts.append(rates) or None)
+    rates = Sm.rates_of(system)
+    monkeypatch.setattr(HR, "gain_sweep", lambda *a: G.GainSweep(H.LATE_GROWTH_MAX + 1.0, 0.4, 9.0, 11.0, 1.7))
+    assert HR._Quick(hp, system, info)(rates) is False and starts == []
+    monkeypatch.setattr(HR, "gain_sweep", lambda *a: G.GainSweep(3.0, 0.4, 9.0, 11.0, 1.7))
+    assert HR._Quick(hp, system, info)(rates) is True and starts == [rates]

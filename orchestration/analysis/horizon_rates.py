@@ -9,8 +9,9 @@ from typing import Sequence
 
 from . import sampled as Sm
 from . import transient as Tr
-from .chatter import start_run
+from .chatter import actuation, start_run
 from .horizon import LATE_GROWTH_MAX, HorizonPoints, _period, _worst_interval, horizon_points, horizon_verdict
+from .saturation_gain import gain_sweep
 
 __all__ = ["slowest_stable_rate", "slowest_cached"]
 
@@ -28,8 +29,9 @@ def _candidates(system, names: Sequence[str], lo: float, hi: float) -> tuple[lis
 
 class _Quick:
     """Pass or fail of a candidate rate, stopping at the first evidence of failure: the interval
-    after the start where the last candidate failed, the rest after the start, the co-simulated
-    start (levels with an actuation limit). A verdict already in the book is read instead."""
+    after the start where the last candidate failed, the rest after the start, and at the levels
+    with an actuation limit the gain sweep after the start and the co-simulated start: the checks
+    of `horizon._judge`, in that order. A verdict already in the book is read instead."""
 
     def __init__(self, hp: HorizonPoints, system, info):
         self.hp, self.system, self.info, self.scheme = hp, system, info, system.scheme
@@ -51,7 +53,11 @@ class _Quick:
             if worst >= LATE_GROWTH_MAX:
                 self.hot = [k for k in hp.late_index if t_a <= prep.ops[k].t <= t_b]
                 return False
-        run = start_run(self.system, self.info, rates)      # None at the kinematic level
+        act = actuation(self.system, self.info)              # None at the kinematic level
+        if act is not None and hp.late_index and \
+                gain_sweep(prep, hp.late_index, rates, self.scheme, act[0]).growth >= LATE_GROWTH_MAX:
+            return False
+        run = start_run(self.system, self.info, rates)
         return run is None or run.outcome == "recovered"
 
 
