@@ -24,7 +24,8 @@ by the ODE, listed in systems.py's module docstring):
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
 
 from . import dynamic_law as dl
 from . import dynamics as dyn
@@ -49,7 +50,7 @@ __all__ = [
     "kinematic_step", "kinematic_initial_state",
     "DYNAMIC_EXTRAS", "dynamic_outputs",
     "MOTOR_STATES", "motor_rhs", "motor_outputs", "motor_step", "motor_decay", "motor_gain_L",
-    "initial_state",
+    "MODELS", "Block", "block", "initial_state",
 ]
 
 
@@ -358,31 +359,82 @@ def motor_step(x: Sequence[float], u: Sequence[float], decay: float) -> list[flo
 
 
 # ---------------------------------------------------------------------------------------------
-# by model name
+# by model name: the one dispatch over the seven models
+
+MODELS = ("Plant", "KinematicPlant", "Drive", "Reference", "KinematicController", "DynamicController",
+          "MotorController")
+"""The FMU models with a composition here (modelmath.interfaces names them)."""
+
+
+@dataclass(frozen=True)
+class Block:
+    """One instance's continuous law with its parameters bound: what the analysis (its systems, its
+    trajectory and linearizations) and the bench's monolithic run compose.
+
+    ``rhs(t, x, u)`` (None: memoryless) and ``outputs(t, x, u)`` (the interface's outputs first,
+    the model's extras after) take the state and the inputs in the interface's order; ``states``
+    names the state; ``initial(start, t0)`` is the state an FMU starts from."""
+
+    model: str
+    states: tuple[str, ...]
+    rhs: Callable | None
+    outputs: Callable
+    initial: Callable
+
+
+def block(model: str, p, *, limits: bool = True, gain_L: float | None = None, t0: float = 0.0) -> Block:
+    """The `Block` of `model` with its params record `p` (`Interface.params`).
+
+    `limits`: the wrappers' limits (torque clip, voltage clip, supply and current limits; the
+    plant, the references and the kinematic controller have none). `gain_L`: the
+    MotorController's inductance gain of (145) (None: L_a, the continuous law; `motor_gain_L`
+    gives the wrapper's ZOH gain for a step). `t0`: the experiment's start, from which the
+    KinematicController counts its time (delta_d of (102)).
+
+    Raises
+    ------
+    ValueError
+        For a model without a composition here (MODELS lists them).
+    """
+    if model == "Plant":
+        return Block(model, plant_states(p), lambda t, x, u: plant_rhs(t, x, u, p),
+                     lambda t, x, u: plant_outputs(t, x, u, p), lambda start, t0=0.0: plant_initial_state(start, p))
+    if model == "KinematicPlant":
+        return Block(model, KINEMATIC_PLANT_STATES, lambda t, x, u: kinematic_plant_rhs(t, x, u, p),
+                     lambda t, x, u: kinematic_plant_outputs(t, x, u, p),
+                     lambda start, t0=0.0: kinematic_plant_initial_state(start, p))
+    if model == "Drive":
+        return Block(model, DRIVE_STATES, lambda t, x, u: drive_rhs(t, x, u, p, limits),
+                     lambda t, x, u: drive_outputs(t, x, u, p, limits),
+                     lambda start, t0=0.0: drive_initial_state(start, p))
+    if model == "Reference":
+        return Block(model, REFERENCE_STATES, lambda t, x, u: reference_rhs(t, x, u, p),
+                     lambda t, x, u: reference_outputs(t, x, u, p),
+                     lambda start, t0=0.0: reference_initial_state(p, t0))
+    if model == "KinematicController":
+        return Block(model, KINEMATIC_STATES, lambda t, x, u: kinematic_rhs(t - t0, x, u, p),
+                     lambda t, x, u: kinematic_outputs(t - t0, x, u, p),
+                     lambda start, t0=0.0: kinematic_initial_state(p))
+    if model == "DynamicController":
+        return Block(model, (), None, lambda t, x, u: dynamic_outputs(t, x, u, p, limits),
+                     lambda start, t0=0.0: [])
+    if model == "MotorController":     # the filter starts at its first tau_d input: the callers set it
+        gain = motor_gain_L(p, 0.0, continuous=True) if gain_L is None else float(gain_L)
+        return Block(model, MOTOR_STATES, lambda t, x, u: motor_rhs(t, x, u, p),
+                     lambda t, x, u: motor_outputs(t, x, u, p, gain, limits),
+                     lambda start, t0=0.0: [0.0] * len(MOTOR_STATES))
+    raise ValueError(f"no composition for model {model!r} (models: {', '.join(MODELS)})")
+
 
 def initial_state(model: str, start: Mapping[str, float], p, t0: float = 0.0) -> list[float]:
     """The state an FMU of `model` starts from at t0, from its parameter values `start` (every
-    parameter, the FMU's defaults filled in) and its params record `p`: the model's
-    `*_initial_state`; the motor's filter at zeros (it starts at the first tau_d input, which the
-    callers supply), none for the dynamic controller.
+    parameter, the FMU's defaults filled in) and its params record `p` (`Block.initial`): the
+    motor's filter at zeros (it starts at the first tau_d input, which the callers supply), none
+    for the dynamic controller.
 
     Raises
     ------
     ValueError
         For a model without a composition here.
     """
-    if model == "Plant":
-        return plant_initial_state(start, p)
-    if model == "KinematicPlant":
-        return kinematic_plant_initial_state(start, p)
-    if model == "Drive":
-        return drive_initial_state(start, p)
-    if model == "Reference":
-        return reference_initial_state(p, t0)
-    if model == "KinematicController":
-        return kinematic_initial_state(p)
-    if model == "MotorController":
-        return [0.0] * len(MOTOR_STATES)
-    if model == "DynamicController":
-        return []
-    raise ValueError(f"no initial state for model {model!r}")
+    return block(model, p).initial(start, t0)

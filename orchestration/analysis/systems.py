@@ -177,17 +177,6 @@ def motor_gain_L(params: Mapping[str, Any], continuous: bool) -> float:
 # ---------------------------------------------------------------------------------------------
 # component functions: modelmath.blocks with the record, as nlsys update/output functions
 
-def _wrap(fn: Callable, model: str, **kwargs) -> Callable:
-    """An nlsys function (t, x, u, params dict) -> array calling fn(t, x, u, record, **kwargs)."""
-    n = len(SPECS[model].outputs) if fn.__name__.endswith("_outputs") else None
-
-    def sysfn(t, x, u, params):
-        y = fn(t, x, u, params_record(model, params), **kwargs)
-        return np.array(y[:n] if n is not None else y)
-    sysfn.__name__ = f"{model}.{fn.__name__}"
-    return sysfn
-
-
 def steady_path(t: float, params: Mapping[str, Any]) -> tuple[float, ...]:
     """(X_r, Y_r, X_r_dot, Y_r_dot, X_r_ddot, Y_r_ddot) of the steady reference at t.
 
@@ -291,34 +280,17 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
         raise ValueError(f"{name}: unknown parameter(s) {', '.join(unknown)} for {model}")
     record = params_record(model, full)
     io = dict(inputs=tuple(spec.inputs), outputs=spec.outputs, params=full, name=name)
-    if model == "Plant":
-        return ct.nlsys(_wrap(B.plant_rhs, model), _wrap(B.plant_outputs, model),
-                        states=B.plant_states(record), **io)
-    if model == "KinematicPlant":
-        return ct.nlsys(_wrap(B.kinematic_plant_rhs, model), _wrap(B.kinematic_plant_outputs, model),
-                        states=B.KINEMATIC_PLANT_STATES, **io)
-    if model == "Drive":
-        return ct.nlsys(_wrap(B.drive_rhs, model, limits=limits), _wrap(B.drive_outputs, model, limits=limits),
-                        states=B.DRIVE_STATES, **io)
-    if model == "Reference":
-        return ct.nlsys(_wrap(B.reference_rhs, model), _wrap(B.reference_outputs, model),
-                        states=B.REFERENCE_STATES, **io)
-    if model == "KinematicController":
-        return ct.nlsys(_wrap(B.kinematic_rhs, model), _wrap(B.kinematic_outputs, model),
-                        states=B.KINEMATIC_STATES, **io)
-    if model == "DynamicController":
-        return ct.nlsys(None, _wrap(B.dynamic_outputs, model, limits=limits), **io)
-    return ct.nlsys(_wrap(B.motor_rhs, model), _motor_out(continuous_motor, limits),
-                    states=B.MOTOR_STATES, **io)
+    gain = None if continuous_motor else motor_gain_L(full, False)
+    blk = B.block(model, record, limits=limits, gain_L=gain)
+    n = len(spec.outputs)
 
-
-def _motor_out(continuous: bool, limits: bool) -> Callable:
-    n = len(SPECS["MotorController"].outputs)
+    def rhs(t, x, u, params):
+        return np.array(blk.rhs(t, x, u))
 
     def out(t, x, u, params):
-        y = B.motor_outputs(t, x, u, motor_gains(params), motor_gain_L(params, continuous), limits=limits)
-        return np.array(y[:n])
-    return out
+        return np.array(blk.outputs(t, x, u)[:n])
+    rhs.__name__, out.__name__ = f"{model}.rhs", f"{model}.outputs"
+    return ct.nlsys(rhs if blk.rhs is not None else None, out, states=blk.states or None, **io)
 
 
 def steady_reference_system(name: str = "reference", **params: float) -> ct.NonlinearIOSystem:

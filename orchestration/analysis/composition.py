@@ -1,0 +1,149 @@
+"""The stacked continuous closed loop of a system's instances, from `modelmath.blocks` alone.
+
+`Composition` is the one composition of the model math: each instance's `modelmath.blocks.block` (its
+state, rhs and outputs, the functions its FMU wrapper calls too), connected as the system's connections say,
+with every controller continuous (the motor law with the inductance L_a of (145), not its ZOH gain). The
+bench's monolithic run integrates it (`orchestration.bench.monolithic`), the rate check takes its trajectory
+and linearizations from it (`orchestration.analysis.tangent`).
+
+Algebraic evaluation per right-hand side: the instances whose connected outputs depend on no input (plant,
+drive, reference) first, then those with direct feedthrough (kinematic, dynamic, motor controllers) in
+topological order of their connections. numpy only: no FMU, no python-control.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from modelmath import blocks
+from modelmath.interfaces import INTERFACES
+
+__all__ = ["Composition", "compose"]
+
+
+@dataclass(frozen=True)
+class _Part:
+    """One instance in the composition."""
+
+    name: str
+    model: str
+    n_states: int
+    rhs: Callable | None
+    outputs: Callable
+    inputs: tuple[str, ...]
+    output_names: tuple[str, ...]
+    feedthrough: bool
+
+
+def _part(name: str, model: str, parameters: Mapping[str, Any], t0: float, consumed: set[str], limits: bool = True):
+    """(_Part, initial state) of one instance from its model's modelmath functions."""
+    iface = INTERFACES[model]
+    values = {**iface.parameter_starts, **parameters}
+    p = iface.params(values)
+    blk = blocks.block(model, p, limits=limits, t0=t0)
+    x0 = blk.initial(values, t0)
+    feedthrough = any(iface.depends.get(o) for o in iface.output_names if f"{name}.{o}" in consumed)
+    return _Part(name, model, len(x0), blk.rhs, blk.outputs, iface.input_names, iface.output_names, feedthrough), \
+        [float(v) for v in x0], {**iface.input_starts, **{v.name: v.start for v in iface.of("output")}}
+
+
+class Composition:
+    """The stacked ODE of a system's instances: ``rhs(t, x)`` and ``signals(t, x)``.
+
+    Parameters
+    ----------
+    system : orchestration.system.System
+        Instances (their FMU file names give the models), parameters and connections.
+    models : mapping, optional
+        instance -> model, where the FMU's file name is not the model (`build_system`'s info).
+    limits : bool
+        The wrappers' limits (`modelmath.blocks.block`).
+    """
+
+    def __init__(self, system, models: Mapping[str, str] | None = None, limits: bool = True) -> None:
+        t0 = system.start_time
+        consumed = {c.source for c in system.connections}
+        parts, x0, starts = [], [], {}
+        for inst in system.instances:
+            model = (models or {}).get(inst.name) or Path(inst.fmu).stem
+            part, xi, input_starts = _part(inst.name, model, inst.parameters, t0, consumed, limits)
+            parts.append(part)
+            x0.extend(xi)
+            starts.update({f"{inst.name}.{k}": float(inst.parameters.get(k, v)) for k, v in input_starts.items()})
+        # outputs start at their declared start values (read before computed only by unconsumed outputs)
+        source_of = {c.target: c.source for c in system.connections}
+        order = [p for p in parts if not p.feedthrough]
+        pending = [p for p in parts if p.feedthrough]
+        while pending:                            # topological order of the feedthrough instances
+            ready = [p for p in pending if not any(
+                source_of.get(f"{p.name}.{i}", "").split(".")[0] in {q.name for q in pending if q is not p}
+                for i in p.inputs)]
+            if not ready:
+                raise ValueError(f"algebraic loop among {', '.join(p.name for p in pending)}")
+            order += ready
+            pending = [p for p in pending if p not in ready]
+        self.parts = order
+        offsets, k = {}, 0
+        for p in parts:
+            offsets[p.name] = (k, k + p.n_states)
+            k += p.n_states
+        self.slices = [offsets[p.name] for p in order]
+        self.sources = [tuple(source_of.get(f"{p.name}.{i}") for i in p.inputs) for p in order]
+        self.starts = starts
+        self.t0 = t0
+        self.x0 = np.array(x0, dtype=float)
+
+    def signals(self, t: float, x) -> dict[str, float]:
+        """Every output of every instance at (t, x), ``{"instance.output": value}``."""
+        table = dict(self.starts)
+        self._evaluate(t, x, table)
+        self._evaluate(t, x, table)     # again: the first instances' unconsumed outputs see every input now
+        return table
+
+    def _evaluate(self, t: float, x, table: dict[str, float]) -> list[tuple[Any, ...]]:
+        inputs = []
+        for part, (a, b), sources in zip(self.parts, self.slices, self.sources):
+            u = tuple(table[s] if s is not None else table[f"{part.name}.{i}"]
+                      for s, i in zip(sources, part.inputs))
+            y = part.outputs(t, x[a:b], u)
+            for name, value in zip(part.output_names, y):
+                table[f"{part.name}.{name}"] = value
+            inputs.append(u)
+        return inputs
+
+    def rhs(self, t: float, x) -> list[float]:
+        """dx/dt of the stacked state (instances in system order)."""
+        table = dict(self.starts)
+        # the no-feedthrough instances' consumed outputs depend on their state only; their own
+        # unconsumed outputs (e.g. the drive's applied voltage) may see the start inputs here
+        inputs = self._evaluate(t, x, table)
+        dx = [0.0] * len(x)
+        for part, (a, b), sources, u in zip(self.parts, self.slices, self.sources, inputs):
+            if part.rhs is None:
+                continue
+            if not part.feedthrough:   # inputs from the table as it stands now (every output computed)
+                u = tuple(table[s] if s is not None else table[f"{part.name}.{i}"]
+                          for s, i in zip(sources, part.inputs))
+            dx[a:b] = part.rhs(t, x[a:b], u)
+        return dx
+
+    def initial_state(self) -> np.ndarray:
+        """x0, with each motor controller's derivative filter starting at its tau_d input (tau_d_dot = 0)."""
+        x = self.x0.copy()
+        table = dict(self.starts)
+        for _ in range(2):
+            inputs = self._evaluate(self.t0, x, table)
+            for part, (a, b), u in zip(self.parts, self.slices, inputs):
+                if part.model == "MotorController":
+                    x[a:b] = u[0:2]
+        return x
+
+
+
+
+def compose(system, models: Mapping[str, str] | None = None, limits: bool = True) -> Composition:
+    """The `Composition` of a system (see the module docstring)."""
+    return Composition(system, models, limits)

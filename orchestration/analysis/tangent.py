@@ -1,0 +1,521 @@
+"""The rate check on the master's own step events: the tangent map of the sampled loop along the run.
+
+Why. The hyperperiod lift (`sampled.lift`) needs rates whose steps repeat within 2^16 base ticks (79 Hz
+beside 1 kHz repeats every 79000: "skipped"), and its frozen-time eigenvalues, filtered by their angle,
+depend on how the rates divide each other (at 80 Hz beside 1 kHz a mode that flips sign every 12.5 ms is
+squared by the 25 ms hyperperiod and passes for a slow one: the check said "stable" and the run diverged).
+Here the verdict comes from the growth of a perturbation along the run, composed step event by step event
+with the schedule the master runs (`orchestration.schedule`), whatever the rates.
+
+Method (docs/analysis.md 3.5).
+
+1. `Points` (rate-independent, cached on disk): the level's continuous closed loop (`composition.Composition`,
+   the model math of `modelmath.blocks` with its limits) integrated with scipy's BDF over the stop time;
+   a point every DT_START over the start (t <= START_WINDOW) and every DT_LATE after it; at each point every
+   instance linearized by central differences (states and connected inputs; `linearize_block`), the
+   MotorController at both its continuous gain L_a and, per verdict, the ZOH gain of the step the FMU takes.
+2. `growth(points, rates, scheme)`: each point stands for the interval that ends at it. Over an interval,
+   every step event of the master (the base ticks where some instance is due) is one linear map on
+   [instance states, inputs as set in the FMUs, value table of connected outputs], made of the schedule's
+   Read / Set / Step operations with each instance's linearization discretized with zero-order hold over its
+   own step; consecutive events with the same due instances are one map raised to a power. An orthonormal
+   set of P_DIRECTIONS perturbations is pushed through the product and re-orthonormalized (QR) once per
+   interval: the log of R's diagonal is the growth of the leading 1, 2, ... directions over the interval (the
+   finite-time Lyapunov exponents of the sampled loop). The same is done for the continuous closed loop
+   (expm of its Jacobian over the interval). The excess of interval j for k directions is
+   E_k(j) = sum_{i<=k} ls_i(j) - sum_{i<=k} max(0, lc_i(j)): what sampling adds to the growth, where the
+   continuous loop's own growth (the standstill friction pair of 2.4) is not charged to the rates, and no
+   credit is taken for its decay. The *growth* is the largest sum of E_k over consecutive intervals, decay
+   counted (max over k and over intervals).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+from modelmath import blocks
+from modelmath.interfaces import INTERFACES
+
+from ..schedule import Read, Set, Step, build_schedule
+from ..ticks import base_tick
+
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
+           "linearize_block", "event_steps"]
+
+START_WINDOW = 8.0
+"""End of the start [s] (points every DT_START up to it)."""
+DT_START = 0.01
+"""Spacing of the points over the start [s]: the saturated start changes within tens of milliseconds."""
+DT_LATE = 0.05
+"""Spacing of the points after the start [s]."""
+P_DIRECTIONS = 6
+"""Perturbation directions pushed along the run (the leading finite-time exponents)."""
+REL_STEP = 1e-6
+"""Central-difference step, relative to max(1, |value|)."""
+RTOL, ATOL = 1e-4, 1e-6
+"""scipy BDF tolerances of the continuous trajectory (a point to linearize at, not a result: the
+linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/analysis.md 3.5)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# the points: trajectory and linearizations (rate-independent)
+
+def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[float], cols: Sequence[int],
+                    rows: Sequence[int]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """(A, B, C, D) of one instance at (t, x, u) by central differences with steps REL_STEP max(1, |v|):
+    B and D over the inputs `cols` only, C and D over the outputs `rows` only (the connected ones)."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    nx, rows = x.size, list(rows)
+    A, B = np.zeros((nx, nx)), np.zeros((nx, len(cols)))
+    C, D = np.zeros((len(rows), nx)), np.zeros((len(rows), len(cols)))
+
+    def ev(xx, uu):
+        f = np.asarray(fn_rhs(t, xx, uu), float) if (fn_rhs is not None and nx) else np.zeros(0)
+        y = fn_out(t, xx, uu)
+        return f, np.array([y[r] for r in rows], float)
+    for j in range(nx):
+        h = REL_STEP * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        (fp, yp), (fm, ym) = ev(xp, u), ev(xm, u)
+        A[:, j], C[:, j] = (fp - fm) / (2 * h), (yp - ym) / (2 * h)
+    for c, j in enumerate(cols):
+        h = REL_STEP * max(1.0, abs(u[j]))
+        up, um = u.copy(), u.copy()
+        up[j] += h
+        um[j] -= h
+        (fp, yp), (fm, ym) = ev(x, up), ev(x, um)
+        if nx:
+            B[:, c] = (fp - fm) / (2 * h)
+        D[:, c] = (yp - ym) / (2 * h)
+    return A, B, C, D
+
+
+@dataclass
+class _Inst:
+    """One instance as the check composes it."""
+
+    name: str
+    model: str
+    nx: int
+    inputs: list[int]
+    """Indices (interface order) of its connected inputs."""
+    outputs: list[int]
+    """Indices of its outputs that are the source of a connection."""
+    feedthrough: frozenset[str]
+    input_names: tuple[str, ...] = ()
+    """Every input of its model, in order (`inputs` indexes these)."""
+    output_names: tuple[str, ...] = ()
+
+
+class Points:
+    """The rate-independent part of the check of one resolved run (`points` builds it)."""
+
+    def __init__(self, system, info, t: NDArray, insts: list[_Inst], lin: dict[str, list[NDArray]],
+                 pairs: list[tuple[str, str]], motor: dict[str, dict], seconds: float = 0.0, cached: bool = False):
+        self.system, self.info = system, info
+        self.t = t
+        self.insts = insts
+        self.lin = lin
+        """By instance: [A, B, C, D] stacked over the points (continuous laws, L_a for the motor)."""
+        self.pairs = pairs
+        self.motor = motor
+        """By MotorController: {"x": states, "u": inputs} at the points (relinearized per gain)."""
+        self.seconds = seconds
+        self.cached = cached
+        self._acl: NDArray | None = None
+        self._motor_lin: dict = {}
+
+    @property
+    def dts(self) -> NDArray:
+        return np.diff(np.concatenate([[float(self.system.start_time)], self.t]))
+
+    def motor_lin(self, name: str, gain: float) -> list[NDArray]:
+        """The MotorController `name` linearized at every point with the inductance gain `gain`."""
+        key = (name, round(gain, 15))
+        if key not in self._motor_lin:
+            inst = next(i for i in self.insts if i.name == name)
+            p = _record(self.system, name, inst.model)
+            blk = blocks.block(inst.model, p, gain_L=gain)
+            mats = [linearize_block(blk.rhs, blk.outputs, float(tk), xk, uk, inst.inputs, inst.outputs)
+                    for tk, xk, uk in zip(self.t, self.motor[name]["x"], self.motor[name]["u"])]
+            self._motor_lin[key] = [np.stack([m[p] for m in mats]) for p in range(4)]
+        return self._motor_lin[key]
+
+    def continuous_jacobians(self) -> NDArray:
+        """The continuous closed loop's Jacobian at every point, (K, n, n), states in instance order."""
+        if self._acl is None:
+            self._acl = _closed_loop(self.insts, self.pairs, self.lin)
+        return self._acl
+
+
+def _record(system, name: str, model: str):
+    inst = next(i for i in system.instances if i.name == name)
+    iface = INTERFACES[model]
+    return iface.params({**iface.parameter_starts, **inst.parameters})
+
+
+def _port_index(insts: list[_Inst]):
+    out_pos = {i.name: {n: k for k, n in enumerate(i.output_names)} for i in insts}
+    in_pos = {i.name: {n: k for k, n in enumerate(i.input_names)} for i in insts}
+    return out_pos, in_pos
+
+
+def _closed_loop(insts: list[_Inst], pairs, lin) -> NDArray:
+    """A + B P (I - D P)^-1 C stacked over the points (P: connected inputs from connected outputs)."""
+    K = next(iter(lin.values()))[0].shape[0]
+    nx = sum(i.nx for i in insts)
+    nu = sum(len(i.inputs) for i in insts)
+    ny = sum(len(i.outputs) for i in insts)
+    A, B = np.zeros((K, nx, nx)), np.zeros((K, nx, nu))
+    C, D = np.zeros((K, ny, nx)), np.zeros((K, ny, nu))
+    xo = uo = yo = 0
+    urow, yrow = {}, {}
+    out_pos, in_pos = _port_index(insts)
+    for i in insts:
+        Ai, Bi, Ci, Di = lin[i.name]
+        A[:, xo:xo + i.nx, xo:xo + i.nx] = Ai
+        B[:, xo:xo + i.nx, uo:uo + len(i.inputs)] = Bi
+        C[:, yo:yo + len(i.outputs), xo:xo + i.nx] = Ci
+        D[:, yo:yo + len(i.outputs), uo:uo + len(i.inputs)] = Di
+        for c, j in enumerate(i.inputs):
+            urow[(i.name, j)] = uo + c
+        for r, j in enumerate(i.outputs):
+            yrow[(i.name, j)] = yo + r
+        xo, uo, yo = xo + i.nx, uo + len(i.inputs), yo + len(i.outputs)
+    P = np.zeros((nu, ny))
+    for s, tg in pairs:
+        si, sv = s.split(".", 1)
+        ti, tv = tg.split(".", 1)
+        P[urow[(ti, in_pos[ti][tv])], yrow[(si, out_pos[si][sv])]] = 1.0
+    Y = np.linalg.solve(np.eye(ny)[None] - D @ P[None], C)         # y = (I - D P)^-1 C x
+    return A + B @ P[None] @ Y
+
+
+def _cache_key(system, info, times: NDArray) -> str:
+    from . import composition
+    h = hashlib.sha256()
+    for inst in system.instances:
+        params = {k: v for k, v in sorted(inst.parameters.items()) if k != "step_hint"}
+        h.update(repr((inst.name, _model(inst, info), params)).encode())
+    h.update(repr(sorted((c.source, c.target) for c in system.connections)).encode())
+    h.update(repr((float(system.start_time), times.size, float(times[-1]) if times.size else 0.0,
+                   RTOL, ATOL, REL_STEP)).encode())
+    src = Path(blocks.__file__).parent
+    for f in sorted(src.glob("*.py")):
+        h.update(f.read_bytes())
+    h.update(Path(__file__).read_bytes())
+    h.update(Path(composition.__file__).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _model(inst, info) -> str:
+    for key in ("models", "fmus"):
+        table = (info or {}).get(key)
+        if isinstance(table, Mapping) and isinstance(table.get(inst.name), str):
+            return table[inst.name]
+    return Path(inst.fmu).stem
+
+
+def point_times(start: float, stop: float) -> NDArray:
+    """The points' times: every DT_START up to START_WINDOW after the start, every DT_LATE after, the
+    stop time last."""
+    span = stop - start
+    a = DT_START * np.arange(1, int(math.floor(min(span, START_WINDOW) / DT_START + 1e-9)) + 1)
+    b = START_WINDOW + DT_LATE * np.arange(1, int(math.floor((span - START_WINDOW) / DT_LATE + 1e-9)) + 1) \
+        if span > START_WINDOW else np.zeros(0)
+    t = np.concatenate([a, b])
+    if not t.size or span - t[-1] > 1e-9:
+        t = np.append(t, span)
+    return start + t
+
+
+def points(system, info, cache_dir: Path | None = None) -> Points:
+    """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there)."""
+    from scipy.integrate import solve_ivp
+    from .composition import compose
+
+    started = time.perf_counter()
+    models = {i.name: _model(i, info) for i in system.instances}
+    times = point_times(float(system.start_time), float(system.stop_time))
+    consumed = {c.source for c in system.connections}
+    connected = {c.target for c in system.connections}
+    insts = []
+    for inst in system.instances:
+        iface = INTERFACES[models[inst.name]]
+        p = iface.params({**iface.parameter_starts, **inst.parameters})
+        nx = len(blocks.block(iface.model, p).states)
+        insts.append(_Inst(inst.name, iface.model, nx,
+                           [k for k, n in enumerate(iface.input_names) if f"{inst.name}.{n}" in connected],
+                           [k for k, n in enumerate(iface.output_names) if f"{inst.name}.{n}" in consumed],
+                           frozenset(i for deps in iface.depends.values() for i in deps),
+                           tuple(iface.input_names), tuple(iface.output_names)))
+    pairs = [(c.source, c.target) for c in system.connections]
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"tangent-{_cache_key(system, info, times)}.npz"
+        if path.exists():
+            try:
+                data = np.load(path)
+                lin = {i.name: [data[f"{i.name}:{m}"] for m in "ABCD"] for i in insts}
+                motor = {i.name: {"x": data[f"{i.name}:x"], "u": data[f"{i.name}:u"]}
+                         for i in insts if i.model == "MotorController"}
+                return Points(system, info, data["t"], insts, lin, pairs, motor,
+                              time.perf_counter() - started, cached=True)
+            except (OSError, KeyError, ValueError):
+                pass                       # unreadable: computed again below
+    comp = compose(system, models)
+    sol = solve_ivp(lambda t, x: comp.rhs(t, x), (float(system.start_time), float(times[-1])),
+                    comp.initial_state(), method="BDF", rtol=RTOL, atol=ATOL, dense_output=True)
+    if not sol.success:
+        raise RuntimeError(f"the continuous closed loop could not be integrated: {sol.message}")
+    states = sol.sol(times)
+    order = {p.name: k for k, p in enumerate(comp.parts)}
+    slices = {p.name: comp.slices[k] for k, p in enumerate(comp.parts)}
+    mats: dict[str, list[list[NDArray]]] = {i.name: [] for i in insts}
+    motor = {i.name: {"x": [], "u": []} for i in insts if i.model == "MotorController"}
+    for k, tk in enumerate(times):
+        x = states[:, k]
+        table = comp.signals(float(tk), x)
+        for inst in insts:
+            part = comp.parts[order[inst.name]]
+            a, b = slices[inst.name]
+            u = [table[s] if s is not None else comp.starts[f"{inst.name}.{n}"]
+                 for s, n in zip(comp.sources[order[inst.name]], part.inputs)]
+            mats[inst.name].append(linearize_block(part.rhs, part.outputs, float(tk), x[a:b], u,
+                                                   inst.inputs, inst.outputs))
+            if inst.name in motor:
+                motor[inst.name]["x"].append(np.asarray(x[a:b], float))
+                motor[inst.name]["u"].append(np.asarray(u, float))
+    lin = {n: [np.stack([m[p] for m in ms]) for p in range(4)] for n, ms in mats.items()}
+    motor = {n: {"x": np.stack(v["x"]), "u": np.stack(v["u"])} for n, v in motor.items()}
+    if path is not None:
+        arrays = {"t": times}
+        for n, ms in lin.items():
+            arrays.update({f"{n}:{m}": a for m, a in zip("ABCD", ms)})
+        for n, v in motor.items():
+            arrays.update({f"{n}:x": v["x"], f"{n}:u": v["u"]})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.stem + f".{id(arrays)}.tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+    return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started)
+
+
+# ---------------------------------------------------------------------------------------------
+# the growth at some rates
+
+def _zoh(A: NDArray, B: NDArray, h: float) -> tuple[NDArray, NDArray]:
+    """(Ad, Bd) of (A, B) stacked over points, zero-order hold over h (one batched expm)."""
+    K, n, m = B.shape
+    if n == 0:
+        return np.zeros((K, 0, 0)), np.zeros((K, 0, m))
+    M = np.zeros((K, n + m, n + m))
+    M[:, :n, :n] = A * h
+    M[:, :n, n:] = B * h
+    E = sla.expm(M)
+    return E[:, :n, :n], E[:, :n, n:]
+
+
+def event_steps(steps: Sequence[float], names: Sequence[str]):
+    """The master's base tick for `steps` [s] (no bound on the hyperperiod: events are composed one by
+    one) and each instance's tick count."""
+    return base_tick(list(steps), names=list(names))
+
+
+@dataclass
+class Growth:
+    """What sampling adds to the growth of a perturbation along the run (module docstring)."""
+
+    rates: dict
+    scheme: str
+    growth: float
+    """Largest excess growth over consecutive intervals [e-folds], decay counted."""
+    t_from: float
+    t_to: float
+    directions: int
+    """The number of leading directions k that give it."""
+    first_over: dict = field(default_factory=dict)
+    """By threshold [e-folds] asked for: the first time the running excess passes it (nan if never)."""
+    t: NDArray | None = None
+    excess: NDArray | None = None
+    """Per interval: the excess rate of the leading direction [1/s] (the figure's curve)."""
+    sampled_rate: NDArray | None = None
+    """Per interval: the sampled loop's leading exponent [1/s]."""
+    continuous_rate: NDArray | None = None
+    peak_rate: float = math.nan
+    """The largest excess rate of the leading direction [1/s] over the counted intervals, and where."""
+    t_peak: float = math.nan
+    events: int = 0
+    seconds: float = 0.0
+
+    def first_time(self, threshold: float) -> float:
+        return self.first_over.get(threshold, math.nan)
+
+
+def _kadane(e: NDArray, t_end: NDArray, t_start: NDArray, thresholds: Sequence[float]):
+    best, cur, a, span = 0.0, 0.0, math.nan, (math.nan, math.nan)
+    cross = {th: math.nan for th in thresholds}
+    for j in range(e.size):
+        if cur <= 0.0:
+            cur, a = 0.0, float(t_start[j])
+        cur += float(e[j])
+        if cur > best:
+            best, span = cur, (a, float(t_end[j]))
+        for th in thresholds:
+            if cur >= th and not math.isfinite(cross[th]):
+                cross[th] = float(t_end[j])
+    return best, span, cross
+
+
+def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
+           thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
+           after: float | None = None) -> Growth:
+    """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
+    with `scheme`, along the points (module docstring). `thresholds`: e-folds whose first passing
+    time to report. `gains`: a gain on the connections from these source ports ("instance.variable").
+    `after`: count only the intervals that start at or after this time [s] (the perturbations are
+    composed from the start all the same)."""
+    started = time.perf_counter()
+    insts = pts.insts
+    names = [i.name for i in insts]
+    steps = [1.0 / float(rates[i.name]) if i.name in rates else
+             next(s.step for s in pts.system.instances if s.name == i.name) for i in insts]
+    grid = event_steps(steps, names)
+    h, ticks = grid.h, grid.counts
+    gains = dict(gains or {})
+    pairs = pts.pairs
+    schedule = build_schedule(names, ticks, [i.feedthrough for i in insts], pairs, scheme)
+    out_pos, in_pos = _port_index(insts)
+    # layout: states, connected inputs, table of connected source outputs
+    xs, us, k = {}, {}, 0
+    for i in insts:
+        xs[i.name] = np.arange(k, k + i.nx)
+        k += i.nx
+    nx_total = k
+    for i in insts:
+        us[i.name] = np.arange(k, k + len(i.inputs))
+        k += len(i.inputs)
+    sources = sorted({s for s, _ in pairs}, key=lambda s: (names.index(s.split(".")[0]), s))
+    tpos = {s: k + n for n, s in enumerate(sources)}
+    N = k + len(sources)
+    src_of = {t: s for s, t in pairs}
+    rows_out = {i.name: [tpos[f"{i.name}.{i.output_names[j]}"] for j in i.outputs] for i in insts}
+    set_src = {i.name: [tpos[src_of[f"{i.name}.{i.input_names[j]}"]] for j in i.inputs] for i in insts}
+    set_gain = {i.name: np.array([gains.get(src_of[f"{i.name}.{i.input_names[j]}"], 1.0) for j in i.inputs])
+                for i in insts}
+    # per instance: continuous (C, D), discretized (Ad, Bd) stacked over points
+    mats = {}
+    for i, nt in zip(insts, ticks):
+        A, B, C, D = pts.lin[i.name]
+        if i.model == "MotorController":      # the wrapper's gain for the step it takes (step_hint aside)
+            g = blocks.motor_gain_L(_record(pts.system, i.name, i.model), nt * h)
+            A, B, C, D = pts.motor_lin(i.name, g)
+        Ad, Bd = _zoh(A, B, nt * h)
+        mats[i.name] = (Ad, Bd, C, D)
+    K = pts.t.size
+    K_end = np.rint((pts.t - pts.system.start_time) / h).astype(np.int64)
+    K_start = np.concatenate([[0], K_end[:-1]])
+    tk = np.asarray(ticks, np.int64)
+    ops_of: dict[tuple, tuple] = {}
+    P = min(P_DIRECTIONS, max(1, nx_total))
+    eye = np.eye(N)
+
+    def compose_ops(plan, j, M):
+        for op in plan:
+            inst = insts[op.instance]
+            Ad, Bd, C, D = mats[inst.name]
+            if isinstance(op, Read):
+                M[rows_out[inst.name]] = C[j] @ M[xs[inst.name]] + D[j] @ M[us[inst.name]]
+            elif isinstance(op, Set):
+                M[us[inst.name]] = set_gain[inst.name][:, None] * M[set_src[inst.name]]
+            elif inst.nx:
+                M[xs[inst.name]] = Ad[j] @ M[xs[inst.name]] + Bd[j] @ M[us[inst.name]]
+        return M
+    # the perturbations start in the states, with the table and the inputs as the master initializes them
+    # (otherwise the first read of a table entry that a gain makes large counts as growth)
+    init = schedule.initial + schedule.tick((True,) * len(insts)).sample
+    M0 = compose_ops(init, 0, eye.copy())
+    G0 = np.random.default_rng(0).standard_normal((nx_total, P)) if nx_total > P else np.eye(max(nx_total, 1))[:, :P]
+    Q, _ = np.linalg.qr(M0[:, :nx_total] @ G0[:nx_total])
+    ls = np.zeros((K, P))
+    n_events = 0
+    for j in range(K):
+        a, b = int(K_start[j]), int(K_end[j])
+        ev = _events(a, b, tk)
+        n_events += ev.size
+        if ev.size == 0:
+            Z = Q
+        else:
+            due = (ev[:, None] % tk[None, :]) == 0
+            change = np.flatnonzero(np.any(due[1:] != due[:-1], axis=1)) + 1
+            starts = np.concatenate([[0], change])
+            lengths = np.diff(np.concatenate([starts, [ev.size]]))
+            maps: dict[tuple, NDArray] = {}
+            Z = Q
+            for s0, n in zip(starts, lengths):
+                key = tuple(bool(v) for v in due[s0])
+                M = maps.get(key)
+                if M is None:
+                    plan = ops_of.get(key)
+                    if plan is None:
+                        plan = ops_of[key] = schedule.tick(key).ops
+                    M = maps[key] = compose_ops(plan, j, eye.copy())
+                Z = np.linalg.matrix_power(M, int(n)) @ Z if n > 1 else M @ Z
+        if not np.all(np.isfinite(Z)):     # over 700 e-folds within one interval: unbounded
+            ls[j] = math.inf
+            continue
+        Q, R = np.linalg.qr(Z)
+        d = np.abs(np.diag(R))
+        ls[j] = np.log(np.maximum(d, 1e-300))
+    # the continuous loop over the same intervals
+    Acl = pts.continuous_jacobians()
+    dts = pts.dts
+    Phi = sla.expm(Acl * dts[:, None, None])
+    Pc = min(P, nx_total)
+    Qc = np.eye(nx_total)[:, :Pc]
+    lc = np.zeros((K, P))
+    for j in range(K):
+        Qc, R = np.linalg.qr(Phi[j] @ Qc)
+        lc[j, :Pc] = np.log(np.maximum(np.abs(np.diag(R)), 1e-300))
+    t_end = pts.t
+    t_start = np.concatenate([[float(pts.system.start_time)], t_end[:-1]])
+    excess = ls - np.maximum(lc, 0.0)       # direction by direction, rank for rank
+    best = Growth(dict(zip(names, (1.0 / s for s in steps))), scheme, 0.0, math.nan, math.nan, 0,
+                  {th: math.nan for th in thresholds})
+    counted = t_start >= (after - 1e-9) if after is not None else np.ones(K, bool)
+    for kdir in range(P):
+        g, span, cross = _kadane(np.where(counted, excess[:, kdir], 0.0), t_end, t_start, thresholds)
+        if g > best.growth:
+            best.growth, (best.t_from, best.t_to), best.directions = g, span, kdir + 1
+        for th, tc in cross.items():
+            if math.isfinite(tc) and not (tc >= best.first_over.get(th, math.inf)):
+                best.first_over[th] = tc
+    best.t = t_end
+    best.excess = excess[:, 0] / dts
+    rate = np.where(counted, best.excess, -np.inf)
+    if K and np.isfinite(rate).any():
+        jp = int(np.argmax(rate))
+        best.peak_rate, best.t_peak = float(best.excess[jp]), float(t_end[jp])
+    best.sampled_rate = ls[:, 0] / dts
+    best.continuous_rate = lc[:, 0] / dts
+    best.events = int(n_events)
+    best.seconds = time.perf_counter() - started
+    return best
+
+
+def _events(a: int, b: int, ticks: NDArray) -> NDArray:
+    """The base ticks in [a, b) at which some instance is due (a step event of the master)."""
+    parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in ticks]
+    return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)

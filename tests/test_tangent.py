@@ -1,0 +1,108 @@
+"""The rate check's tangent map on the master's step events (orchestration.analysis.tangent), against
+hand-derived poles and a direct simulation of the sampled-data recurrence, at rates on and off the
+integer grid; and the one composition of the model math (modelmath.blocks.block) it linearizes."""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from orchestration.analysis import tangent as T
+
+
+def _loop(k: float, h_ctrl: float, h_plant: float, stop: float, dt: float = 0.01) -> T.Points:
+    """A static controller u = -k e (direct feedthrough) around an integrator x' = u, y = x, as
+    constant linearizations at points every `dt`."""
+    t = dt * np.arange(1, int(round(stop / dt)) + 1)
+    K = t.size
+    insts = [T._Inst("ctrl", "Ctrl", 0, [0], [0], frozenset({"e"}), ("e",), ("u",)),
+             T._Inst("plant", "Int", 1, [0], [0], frozenset(), ("u",), ("y",))]
+    z = np.zeros
+    lin = {"ctrl": [z((K, 0, 0)), z((K, 0, 1)), z((K, 1, 0)), np.full((K, 1, 1), -k)],
+           "plant": [z((K, 1, 1)), np.ones((K, 1, 1)), np.ones((K, 1, 1)), z((K, 1, 1))]}
+    system = SimpleNamespace(instances=[SimpleNamespace(name="ctrl", step=h_ctrl),
+                                        SimpleNamespace(name="plant", step=h_plant)],
+                             start_time=0.0, stop_time=stop)
+    return T.Points(system, None, t, insts, lin, [("plant.y", "ctrl.e"), ("ctrl.u", "plant.u")], {})
+
+
+@pytest.mark.parametrize("scheme, pole", [
+    ("gauss_seidel", lambda kh: abs(1.0 - kh)),                                        # z = 1 - kh
+    ("jacobi", lambda kh: max(abs(np.roots([1.0, -1.0, kh])))),                        # z^2 - z + kh = 0
+])
+def test_single_rate_growth_is_the_hand_derived_pole(scheme, pole):
+    """One rate: the loop is z = 1 - kh (Gauss-Seidel: the controller sees the newest plant output)
+    or z^2 - z + kh = 0 (Jacobi: one step of delay); the growth over the run is its ln|z| per step
+    (the continuous loop, -k, decays: nothing subtracted)."""
+    h, stop = 1e-3, 1.0
+    for kh in (2.5, 1.2):
+        g = T.growth(_loop(kh / h, h, h, stop), {}, scheme)
+        expect = stop / h * math.log(pole(kh))
+        if expect > 0:
+            assert g.growth == pytest.approx(expect, rel=0.01), (kh, g.growth, expect)
+        else:
+            assert g.growth < 1.0
+
+
+def _event_times(h_ctrl: float, h_plant: float, stop: float):
+    """The steps as fractions and the times in [0, stop) where either instance steps (coinciding ones once)."""
+    from fractions import Fraction
+    hc, hp = Fraction(h_ctrl).limit_denominator(10**7), Fraction(h_plant).limit_denominator(10**7)
+    return hc, hp, sorted({hc * i for i in range(int(stop / h_ctrl) + 2) if hc * i < stop}
+                          | {hp * i for i in range(int(stop / h_plant) + 2) if hp * i < stop})
+
+
+def _direct(k: float, h_ctrl: float, h_plant: float, stop: float) -> float:
+    """ln |x(stop) / x(0)| of the sampled-data recurrence written out by hand, Gauss-Seidel as the master
+    runs it (orchestration/schedule.py): at each event in time order, a due plant's output is read into the
+    table (y = x), then a due controller computes u = -k y from the table, then a due plant integrates
+    x += h_plant u with u held. Between the plant's events the table keeps its last read: with a base tick
+    shorter than the plant's step, a controller due alone sees the output read before the plant's last step."""
+    hc, hp, events = _event_times(h_ctrl, h_plant, stop)
+    x, y, u, log_scale = 1.0, 1.0, 0.0, 0.0
+    for ev in events:
+        plant_due = ev % hp == 0
+        if plant_due:
+            y = x
+        if ev % hc == 0:
+            u = -k * y
+        if plant_due:
+            x += float(hp) * u
+        big = max(abs(x), abs(y))
+        if big > 1e100:
+            log_scale += math.log(big)
+            x, y, u = x / big, y / big, u / big
+    return log_scale + math.log(max(abs(x), abs(y)))
+
+
+@pytest.mark.parametrize("rate", [80.0, 79.0, 81.0, 1000.0 / 12.0, 76.92])
+def test_off_grid_rates_are_composed_event_by_event(rate):
+    """The controller at 76.9-83.3 Hz beside a 1 kHz plant (79 Hz: the steps repeat only every 79000
+    ticks of 1/79000 s, more than the hyperperiod lift took): the growth is the hand-written recurrence's
+    within 1 % (the norm of the first perturbation), unstable at k = 250; at k = 170 the recurrence decays
+    at 79 and 81 Hz and the check finds no growth."""
+    stop = 4.0
+    g = T.growth(_loop(250.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel")
+    truth = _direct(250.0, 1.0 / rate, 1e-3, stop)
+    assert truth > 100.0
+    assert g.growth == pytest.approx(truth, rel=0.01), (rate, g.growth, truth)
+    assert g.events == len(_event_times(1.0 / rate, 1e-3, stop)[2])
+    if rate in (79.0, 81.0):
+        assert _direct(170.0, 1.0 / rate, 1e-3, stop) < -10.0
+        assert T.growth(_loop(170.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel").growth < 1.0
+
+
+def test_first_time_and_the_interval_of_a_growth_that_starts_late():
+    """The gain makes the loop unstable only from 2 s on: the growth is counted from there (decay
+    before it is not credited), and the first time past a threshold is where the sum passes it."""
+    h, stop = 1e-3, 3.0
+    pts = _loop(500.0, h, h, stop)
+    late = pts.t > 2.0 + 1e-9
+    pts.lin["ctrl"][3][late] = -2500.0             # z = -1.5 from 2 s on, z = 0.5 before
+    g = T.growth(pts, {}, "gauss_seidel", thresholds=(10.0,))
+    assert g.t_from == pytest.approx(2.0, abs=0.011)
+    per_step = math.log(1.5)
+    assert g.first_time(10.0) == pytest.approx(2.0 + math.ceil(10.0 / per_step / 10) * 0.01, abs=0.011)
+    assert g.growth == pytest.approx(1000 * per_step, rel=0.01)
