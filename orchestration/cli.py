@@ -296,9 +296,15 @@ def cmd_bench(args) -> int:
         from .bench import sweep_speedup
         sweep_speedup(args.scenario, args.stop_time, args.levels.split(",")[-1], fmu_dir=args.fmu_dir)
         return EXIT_OK
-    return run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=not args.no_libcosim,
-                     monolithic=not args.no_monolithic, libcosim_stop_time=args.libcosim_stop_time,
-                     full_stop_time=args.full_stop_time, n_steps=args.steps, fmu_dir=args.fmu_dir)
+    code = EXIT_OK
+    if not args.check_only:
+        code = run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=not args.no_libcosim,
+                         monolithic=not args.no_monolithic, libcosim_stop_time=args.libcosim_stop_time,
+                         full_stop_time=args.full_stop_time, n_steps=args.steps, fmu_dir=args.fmu_dir)
+    if not args.no_check:
+        from .bench.check_cost import print_check_costs
+        print_check_costs(levels=args.levels.split(","), fmu_dir=args.fmu_dir)
+    return code
 
 
 def cmd_sweep(args) -> int:
@@ -449,6 +455,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", action="store_true",
                    help="instead: a 16-run sweep study on 1 and 2 local Dask workers, and the speed-up "
                         "(at the last of --levels)")
+    p.add_argument("--no-check", action="store_true",
+                   help="skip the rate check's cost against the run, per level (paper-regulation-1, 40 s)")
+    p.add_argument("--check-only", action="store_true", help="only the rate check's cost against the run")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("sweep", parents=[_output_parent()],

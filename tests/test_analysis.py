@@ -253,29 +253,6 @@ def test_gain_on_a_connection_scales_the_loop_gain(scheme, poly, g):
     assert_allclose(np.sort_complex(z), np.sort_complex(np.roots(poly(g))), atol=1e-6)
 
 
-def test_gain_on_a_connection_is_the_scaled_input(resolve):
-    """Two ways to scale the actuation at a multirate point (dynamic level, 1 kHz / 5 kHz): the gain on
-    the connections in the lifted map, and the plant's tau input columns scaled in its linearization
-    (`saturation_gain.scaled_actuation`), give the same poles (the maps differ by the scaling of the held
-    input in the state; the second is the independent one: no gain in the master's coupling); a gain on a port that is not a connection's
-    source is refused by name."""
-    from orchestration.analysis.saturation_gain import scaled_actuation
-    system, info = resolve("paper-tracking-2", "dynamic")
-    op = O.operating_point(system, info, "turn:0.5")
-    comps = O.linear_components(op)
-    act = [s for s, _ in op.connections if s.endswith((".tau_L", ".tau_R"))]
-    assert len(act) == 2
-    rates = Sm.rates_of(system)
-    by_gain = Sm.lift(op, rates, system.scheme, components=comps, gains={a: 0.4 for a in act})
-    by_input = Sm.lift(op, rates, system.scheme, components=scaled_actuation(op, comps, act, 0.4))
-    z_gain, z_input = (np.sort_complex(np.asarray(m.poles())) for m in (by_gain, by_input))
-    assert_allclose(z_gain, z_input, atol=1e-8)
-    z_one = np.sort_complex(np.asarray(Sm.lift(op, rates, system.scheme, components=comps).poles()))
-    assert np.max(np.abs(z_gain - z_one)) > 1e-3          # the gain does change the loop
-    with pytest.raises(ValueError, match=r"gains on \['plant.tau_L'\]: not the source of a connection"):
-        Sm.lift(op, rates, system.scheme, components=comps, gains={"plant.tau_L": 0.5})
-
-
 def test_multirate_hyperperiod(resolve):
     """Dynamic level at its default rates (controllers 1 kHz / 5 kHz, plant 5 kHz): the map
     covers the 1 ms hyperperiod and the slow modes are those of continuous time."""
@@ -345,6 +322,7 @@ def test_torque_loop_cancellation_margin(resolve):
 def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypatch):
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     # a 2 s run: the whole-horizon rate searches (common and per instance) take minutes over 40 s
     assert main(["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-2", "--level", "kinematic",
                  "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build",
@@ -355,7 +333,8 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
     report = (tmp_path / "kinematic_report.md").read_text()
     assert "Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): **stable**" in report
     assert "whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
-    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 2   # the trajectory, its linearizations
+    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 1   # the start's trajectory
+    assert len(list((tmp_path / "cache").glob("tangent-*.npz"))) == 1    # the whole horizon's points
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
                  "kinematic_start.csv", "kinematic_start.png", "kinematic_horizon.png",
                  "kinematic_standstill_2_pose_bode.png", "kinematic_standstill_2_pose_nyquist.png",
@@ -424,13 +403,14 @@ def test_run_warnings_check_the_whole_horizon_once_cached(resolve, tmp_path, mon
     from orchestration import analysis
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path)
     system, info = resolve("paper-regulation-2", "kinematic")
     first = analysis.predict_unstable(system, info, compute=False)
     assert len(first) == 1 and first[0].startswith("note: ") and "ssmr-cosim analyze" in first[0]
     computed = analysis.predict_unstable(system, info, compute=True)
     assert all(m.startswith("note: ") for m in computed) and "whole horizon stable" in computed[-1]
     assert any("once for these parameters" in m for m in computed)
-    assert len(list(tmp_path.glob("*-horizon-*.json"))) == 1
+    assert len(list(tmp_path.glob("tangent-*.json"))) == 1
     assert analysis.predict_unstable(system, info, compute=False) == [computed[-1]]
 
 
@@ -445,16 +425,15 @@ def horizon_cache(tmp_path_factory):
 def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
     """paper-tracking-2 at the kinematic level with Jacobi coupling: the runs diverge to NaN at
     kinematic = 100 Hz (t = 23.5 s) and 125 Hz (30.4 s) and settle within the paper's bounds at
-    166.7 and 200 Hz (docs/analysis.md 3.4). The whole-horizon verdict calls 100 Hz unstable from
-    after 20 s (the quasi-steady points and the 8 s start alone do not look there) and 200 Hz
-    stable."""
+    200 Hz (docs/analysis.md 3.4). The whole-horizon verdict calls 100 Hz unstable before the run's
+    NaN (the growth passes GROWTH_MAX from 19.45 s) and 200 Hz stable."""
     from orchestration.analysis import horizon as H
     system, info = resolve("paper-tracking-2", "kinematic")
     from dataclasses import replace
     system = replace(system, scheme="jacobi")
     slow = H.horizon_verdict(system, info, {"kinematic": 100.0}, cache_dir=horizon_cache)
-    assert slow.predicted == "unstable" and 20.0 < slow.first_time < 23.5, slow.reason
-    assert slow.mode.startswith("|z| = ") and slow.start.startswith("linear")
+    assert slow.predicted == "unstable" and 15.0 < slow.first_time < 23.5, slow.reason
+    assert slow.kinds == ["growth"] and slow.mode.startswith("growth from t = ")
     fast = H.horizon_verdict(system, info, {"kinematic": 200.0}, cache_dir=horizon_cache)
     assert fast.predicted == "stable" and math.isnan(fast.first_time), fast.reason
 
@@ -462,10 +441,12 @@ def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
 def test_each_coupling_co_simulates_its_own_start(resolve, horizon_cache, monkeypatch):
     """Gauss-Seidel and Jacobi share the whole-horizon points (the trajectory does not depend on the
     coupling); the co-simulated start must run the system asked about, not the one the points were
-    first built for (the study's first rerun co-simulated every Jacobi start with Gauss-Seidel)."""
+    first built for (the study's first rerun co-simulated every Jacobi start with Gauss-Seidel). The
+    dynamic level (an actuation limit: its start is co-simulated), 2 s."""
     from dataclasses import replace
     from orchestration.analysis import horizon as H
-    system, info = resolve("paper-tracking-2", "kinematic")
+    system, info = resolve("paper-tracking-2", "dynamic")
+    system = replace(system, stop_time=2.0)
     seen = []
     monkeypatch.setattr(H, "start_run", lambda system, info, rates: seen.append((system.scheme, rates["kinematic"])))
     for scheme in ("gauss_seidel", "jacobi"):

@@ -8,6 +8,8 @@
 """
 from __future__ import annotations
 
+import importlib
+
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -448,25 +450,26 @@ def test_a_start_that_locks_at_8_s_recovers_by_16_s(ssmr_fmu_dir):
 
 def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_path, monkeypatch):
     """paper-tracking-1 at the motor level with the kinematic controller alone at 50 Hz (the others at
-    1 kHz): the frozen-time start stays linear (under 1 e-fold), yet the staircase of commands pins the
-    actuation at its limit from about 1 s on and the 40 s run of the validation study diverges
-    (docs/analysis.md 7). The whole-horizon verdict co-simulates the start at every level with an actuation
-    limit and calls it unstable; the run itself (3 s here) shows the pinned voltage. At the default rates the
-    start chatters for half a second and recovers: stable."""
+    1 kHz): the staircase of commands pins the actuation at its limit from about 1 s on and the 40 s run of the
+    validation study diverges (docs/analysis.md 7). The whole-horizon verdict co-simulates the start at every
+    level with an actuation limit and calls it unstable (3 s: no interval after the start to grow over); the run
+    itself shows the pinned voltage. At the default rates the start chatters for half a second and recovers:
+    stable."""
     from orchestration.analysis import horizon as H
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     sc = load_scenario("paper-tracking-1")
     slow, info = build_system(sc, level="motor", rates={"kinematic": 50.0}, stop_time=3.0, output_interval=1e-3,
                               fmu_dir=ssmr_fmu_dir)
     v = H.horizon_verdict(slow, info)
-    assert v.predicted == "unstable" and v.start.startswith("linear") and "locks" in v.start, v.reason
-    assert "stays linear in frozen time" in v.reason
+    assert v.predicted == "unstable" and v.kinds == ["start"] and "locks" in v.start, v.reason
+    assert "the co-simulated start" in v.reason
     fr = run_system(slow).check().frame
     last = fr[fr["time"] > 2.0]
     assert (np.abs(last["motor.u_L"]) >= 0.99 * 12.0).mean() > 0.5
     ok, ok_info = build_system(sc, level="motor", stop_time=3.0, fmu_dir=ssmr_fmu_dir)
     fast = H.horizon_verdict(ok, ok_info)
-    assert fast.predicted == "stable" and "settles" in fast.reason, fast.reason
+    assert fast.predicted == "stable" and "dies out" in fast.reason, fast.reason
 
 
 def test_co_simulated_start_counts_a_held_bang_bang_as_chatter(ssmr_fmu_dir):

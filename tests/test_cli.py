@@ -1,6 +1,8 @@
 """The ssmr-cosim CLI: the main job, bad input with clear errors, partial results on failure."""
 from __future__ import annotations
 
+import importlib
+
 import json
 import subprocess
 import sys
@@ -283,6 +285,7 @@ def test_analyze_system_file_refuses_level(system_file, analyzed, capsys):
 def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypatch):
     from orchestration.analysis import transient as Tr
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     out = tmp_path / "an"
     assert main(["analyze", str(system_file), "--rate", "kinematic=500", "--at", "standstill", "--no-rates",
                  "--no-start", "--no-plot", "--out-dir", str(out)]) == EXIT_OK
@@ -362,7 +365,7 @@ def test_bench_prints_every_part_from_one_run(ssmr_fmu_dir, capsys, monkeypatch)
     from orchestration.bench import sidebyside
     monkeypatch.setattr(sidebyside, "libcosim_missing", lambda: "libcosimpy is not installed (test)")
     code = _run(["bench", "--stop-time", "0.05", "--levels", "kinematic,motor", "--steps", "20",
-                 "--full-stop-time", "0.3"], ssmr_fmu_dir)
+                 "--full-stop-time", "0.3", "--no-check"], ssmr_fmu_dir)
     out = capsys.readouterr().out
     assert code == EXIT_OK, out
     assert "kinematic" in out and "motor" in out and "master" in out
@@ -375,3 +378,13 @@ def test_bench_prints_every_part_from_one_run(ssmr_fmu_dir, capsys, monkeypatch)
     assert "monolithic / co-simulation" in out
     late = [line for line in lines if line.strip().startswith("kinematic.") and "_err" in line]
     assert len(late) == 3 and (ssmr_fmu_dir / "BenchFloor.fmu").is_file()
+
+
+def test_bench_times_the_rate_check_against_the_run(ssmr_fmu_dir):
+    """The check's cost table (`bench.check_cost`): per level the run's wall time, the first-time verdict, the
+    verdict read back (faster than computed) and, at rates predicted unstable, the verdict with the slowest safe
+    rate (kinematic level, paper-tracking-2, 40 s: 80 Hz beside 1 kHz diverges; the search finds a faster rate)."""
+    from orchestration.bench.check_cost import check_costs
+    (c,) = check_costs("paper-tracking-2", ["kinematic"], fmu_dir=ssmr_fmu_dir)
+    assert c.run_s > 0 and c.first_s > 0 and c.cached_s < c.first_s and c.verdict == "stable"
+    assert c.unstable_s > 0 and 80.0 < c.slowest_hz < 1000.0

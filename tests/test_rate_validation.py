@@ -4,6 +4,8 @@ the full study found for it (docs/analysis.md, "Validation study"). Three kinema
 one at the dynamic level (two trajectories for the check, computed afresh in a temporary cache)."""
 from __future__ import annotations
 
+import importlib
+
 import tomllib
 
 import pytest
@@ -36,6 +38,7 @@ FOUND = {
 
 def test_study_subset_classes_and_verdicts(tmp_path, ssmr_fmu_dir, monkeypatch):
     monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     with open(STUDY_DIR / "rate-validation.toml", "rb") as fh:
         data = tomllib.load(fh)
     runs = [r for r in data["runs"] if (r["scenario"], r["level"], r["coupling"], r["label"]) in FOUND]

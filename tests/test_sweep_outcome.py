@@ -343,3 +343,21 @@ def test_reclassify_from_the_rows_agrees_with_the_frames():
     raised = reclassify(df, {rid: {**BOUNDS, "X_err": 2e-3, "theta_err": 0.02} for rid in frames})
     assert raised["outcome"].tolist() == ["settled", "chatter-locked", "diverged", "chatter-locked"]
     assert float(raised.loc[0, "late_bound_ratio"]) == pytest.approx(6.0)
+
+
+def test_predictions_written_before_the_runs_are_joined_by_hash(tmp_path):
+    """`confusion --predictions`: the verdicts of a predictions file (orchestration.sweep.predictions) join the
+    rows of runs.csv by run hash; a run predicted stable that locks into chatter is a miss (issue 20)."""
+    from orchestration.sweep.confusion import confusion, main, misses, with_predictions
+    runs = pd.DataFrame({"level": ["motor"] * 3, "outcome": ["chatter-locked", "diverged", "settled"],
+                         "run_id": ["aa", "bb", "cc"], "scenario": "paper-tracking-1", "label": "x"})
+    pred = pd.DataFrame({"run_hash": ["bb", "aa"], "predicted": ["unstable", "stable"], "reason": ["r1", "r2"],
+                         "first_time": ["1.0", "nan"], "growth": ["30", "1"]})
+    pred.to_csv(tmp_path / "p.csv", index=False)
+    joined = with_predictions(runs, tmp_path / "p.csv")
+    assert joined["predicted"].tolist() == ["stable", "unstable", ""]
+    conf = confusion(joined)
+    assert conf.stable_locked == 1 and conf.unchecked == 1 and not conf.done
+    assert misses(joined)["outcome"].tolist() == ["chatter-locked"]
+    runs.to_csv(tmp_path / "runs.csv", index=False)
+    assert main([str(tmp_path / "runs.csv"), "--predictions", str(tmp_path / "p.csv")]) == 1

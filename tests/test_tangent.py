@@ -106,3 +106,26 @@ def test_first_time_and_the_interval_of_a_growth_that_starts_late():
     per_step = math.log(1.5)
     assert g.first_time(10.0) == pytest.approx(2.0 + math.ceil(10.0 / per_step / 10) * 0.01, abs=0.011)
     assert g.growth == pytest.approx(1000 * per_step, rel=0.01)
+
+
+def test_the_motor_gain_is_the_step_the_fmu_takes(ssmr_fmu_dir):
+    """`--set motor.step_hint=1e-4` beside a 1 kHz motor controller: the FMU computes its ZOH gain from
+    step_hint until its first step, then from the step it takes (ssmr_motor_controller.advance), so the
+    check must not change. The hyperperiod lift used step_hint (a different loop was judged); both now
+    take the step."""
+    from dataclasses import replace
+    from orchestration.analysis import operating as O
+    from orchestration.analysis import sampled as Sm
+    from orchestration.scenarios import build_system, load_scenario
+    system, info = build_system(load_scenario("paper-tracking-2"), level="motor", fmu_dir=ssmr_fmu_dir,
+                                stop_time=9.0)
+    hinted, _ = build_system(load_scenario("paper-tracking-2"), level="motor", fmu_dir=ssmr_fmu_dir,
+                             stop_time=9.0, sets=[("motor", "step_hint", 1e-4)])
+    assert [i.parameters.get("step_hint") for i in hinted.instances if i.name == "motor"] == [1e-4]
+    g = [T.growth(T.points(s, info, after=8.0), {}, "gauss_seidel") for s in (system, hinted)]
+    assert g[0].t.size == 20 and g[0].growth == g[1].growth
+    assert np.array_equal(g[0].sampled_rate, g[1].sampled_rate)
+    op = O.reference_point(system, info, 8.5)
+    op_h = O.reference_point(hinted, info, 8.5)
+    z = [np.sort_complex(Sm.lift(p, Sm.rates_of(system)).poles()) for p in (op, op_h)]
+    assert np.allclose(z[0], z[1], rtol=0, atol=1e-12)

@@ -60,12 +60,12 @@ def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str
         return
     verdict = False
     try:
-        from .horizon_report import horizon_messages
-        for msg in horizon_messages(system, info, compute):
-            verdict = verdict or not msg.startswith("note: ") or "whole horizon" in msg
-            yield msg
+        from .horizon_report import horizon_lines
+        for line in horizon_lines(system, info, compute):
+            verdict = verdict or line.verdict
+            yield line.text
     except Exception as exc:      # the analysis must never stop a run
-        yield f"note: whole-horizon check skipped: {exc}"
+        yield f"note: whole-horizon check failed ({type(exc).__name__}: {exc}); the quasi-steady points instead"
     if not verdict:               # not cached, or failed: the quasi-steady points as before
         yield from _predict(system, info)
 

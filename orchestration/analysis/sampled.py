@@ -3,8 +3,9 @@
 Each instance's linearization is discretized at its communication step with zero-order hold
 (`ct.sample_system(..., "zoh")`): the wrappers hold their inputs over a step (the drive and the
 motor's filter integrate exactly; the plant's ROS2 and the oscillator's RK4 are accurate to the
-linear order here). The MotorController uses the wrapper's own gain (zoh_gain(step_hint) for
-discretization 0), not the continuous L_a.
+linear order here). The MotorController uses the wrapper's own gain (zoh_gain(h) of the step h the FMU
+takes, for discretization 0), not the continuous L_a: a step_hint other than the step changes the FMU's
+gain only until its first step.
 
 The master's ordering is modelled exactly: the lifted map is composed along the master's own
 coupling schedule (`orchestration.schedule`, the one description of it, which the master compiles
@@ -230,7 +231,7 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         Discretizations by (instance, step), reused between calls at the same point.
     gains : mapping, optional
         A gain on the connections from these source ports (``"instance.variable"``): the master
-        sets the target input to gain x the source's output (`saturation_gain`: a saturated
+        sets the target input to gain x the source's output (a saturated
         actuator's describing function). Default 1 on every connection.
     """
     rates = dict(rates or {})
@@ -244,8 +245,9 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
         L = lin[m.name]
         if m.model == "MotorController":   # the wrapper's own (sampled) gain
             params = dict(m.params)
-            if m.name in rates and abs(params["step_hint"] - m.step) < 1e-12 * m.step:
-                params["step_hint"] = 1.0 / rates[m.name]      # the default 1/rate follows the rate
+            # the gain of the step the FMU takes: the wrapper computes it from step_hint only until its first
+            # step, then from the step the master gives it (ssmr_motor_controller.advance)
+            params["step_hint"] = nt * base
             sysm = S.component_system(m.model, m.name, params, continuous_motor=False, limits=m.limits)
             L = linearize(sysm, op.states[m.name], op.inputs[m.name], op.t, method)
         key = (m.name, round(nt * base, 15), m.model == "MotorController" and float(L.D[0, 0]))

@@ -49,7 +49,7 @@ from ..schedule import Read, Set, Step, build_schedule
 from ..ticks import base_tick
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
-           "linearize_block", "event_steps"]
+           "linearize_block", "event_steps", "point_times", "cache_key"]
 
 START_WINDOW = 8.0
 """End of the start [s] (points every DT_START up to it)."""
@@ -61,6 +61,12 @@ P_DIRECTIONS = 6
 """Perturbation directions pushed along the run (the leading finite-time exponents)."""
 REL_STEP = 1e-6
 """Central-difference step, relative to max(1, |value|)."""
+ABSCISSA_MAX = 0.01
+"""[1/s] Where the continuous closed loop has a pole right of this (the standstill friction pair of
+docs/analysis.md 2.4, +24.6 +- 23.8j 1/s at the end of paper-regulation-1), the interval is not judged:
+neither growth nor decay is counted. The linearization there describes a motion the run cannot stay at;
+its growth, continuous or sampled (112 1/s at 1 kHz, 70 at 2 kHz, 32 at 5 kHz in paper-regulation-1 at
+30 s), stops where the friction's smooth sign saturates (a limit cycle of a few mm/s, 2.4), at any rate."""
 RTOL, ATOL = 1e-4, 1e-6
 """scipy BDF tolerances of the continuous trajectory (a point to linearize at, not a result: the
 linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/analysis.md 3.5)."""
@@ -69,10 +75,18 @@ linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/ana
 # ---------------------------------------------------------------------------------------------
 # the points: trajectory and linearizations (rate-independent)
 
+CENTRAL = frozenset({"Plant", "KinematicPlant", "Drive"})
+"""Models linearized by central differences: the friction's smooth sign (k_s = 1000 s/m, curvature ~k_s^2
+at zero slip: a forward step errs by ~1e-3 there, docs/analysis.md 1) and the current limit's layer. The
+controllers and the reference by forward differences (half the evaluations; their laws are smooth on the
+scale of the step)."""
+
+
 def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[float], cols: Sequence[int],
-                    rows: Sequence[int]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """(A, B, C, D) of one instance at (t, x, u) by central differences with steps REL_STEP max(1, |v|):
-    B and D over the inputs `cols` only, C and D over the outputs `rows` only (the connected ones)."""
+                    rows: Sequence[int], central: bool = True) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """(A, B, C, D) of one instance at (t, x, u) by central (or forward) differences with steps
+    REL_STEP max(1, |v|): B and D over the inputs `cols` only, C and D over the outputs `rows` only (the
+    connected ones)."""
     x = np.asarray(x, float)
     u = np.asarray(u, float)
     nx, rows = x.size, list(rows)
@@ -83,22 +97,25 @@ def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[fl
         f = np.asarray(fn_rhs(t, xx, uu), float) if (fn_rhs is not None and nx) else np.zeros(0)
         y = fn_out(t, xx, uu)
         return f, np.array([y[r] for r in rows], float)
+    base = None if central else ev(x, u)
     for j in range(nx):
         h = REL_STEP * max(1.0, abs(x[j]))
         xp, xm = x.copy(), x.copy()
         xp[j] += h
-        xm[j] -= h
-        (fp, yp), (fm, ym) = ev(xp, u), ev(xm, u)
-        A[:, j], C[:, j] = (fp - fm) / (2 * h), (yp - ym) / (2 * h)
+        xm[j] -= h if central else 0.0
+        (fp, yp), (fm, ym) = ev(xp, u), (ev(xm, u) if central else base)
+        w = 2 * h if central else h
+        A[:, j], C[:, j] = (fp - fm) / w, (yp - ym) / w
     for c, j in enumerate(cols):
         h = REL_STEP * max(1.0, abs(u[j]))
         up, um = u.copy(), u.copy()
         up[j] += h
-        um[j] -= h
-        (fp, yp), (fm, ym) = ev(x, up), ev(x, um)
+        um[j] -= h if central else 0.0
+        (fp, yp), (fm, ym) = ev(x, up), (ev(x, um) if central else base)
+        w = 2 * h if central else h
         if nx:
-            B[:, c] = (fp - fm) / (2 * h)
-        D[:, c] = (yp - ym) / (2 * h)
+            B[:, c] = (fp - fm) / w
+        D[:, c] = (yp - ym) / w
     return A, B, C, D
 
 
@@ -123,9 +140,12 @@ class Points:
     """The rate-independent part of the check of one resolved run (`points` builds it)."""
 
     def __init__(self, system, info, t: NDArray, insts: list[_Inst], lin: dict[str, list[NDArray]],
-                 pairs: list[tuple[str, str]], motor: dict[str, dict], seconds: float = 0.0, cached: bool = False):
+                 pairs: list[tuple[str, str]], motor: dict[str, dict], seconds: float = 0.0, cached: bool = False,
+                 t0: float | None = None):
         self.system, self.info = system, info
         self.t = t
+        self.t0 = float(system.start_time) if t0 is None else float(t0)
+        """Where the first interval starts [s] (the first point stands for [t0, t[0]])."""
         self.insts = insts
         self.lin = lin
         """By instance: [A, B, C, D] stacked over the points (continuous laws, L_a for the motor)."""
@@ -139,7 +159,7 @@ class Points:
 
     @property
     def dts(self) -> NDArray:
-        return np.diff(np.concatenate([[float(self.system.start_time)], self.t]))
+        return np.diff(np.concatenate([[self.t0], self.t]))
 
     def motor_lin(self, name: str, gain: float) -> list[NDArray]:
         """The MotorController `name` linearized at every point with the inductance gain `gain`."""
@@ -148,7 +168,7 @@ class Points:
             inst = next(i for i in self.insts if i.name == name)
             p = _record(self.system, name, inst.model)
             blk = blocks.block(inst.model, p, gain_L=gain)
-            mats = [linearize_block(blk.rhs, blk.outputs, float(tk), xk, uk, inst.inputs, inst.outputs)
+            mats = [linearize_block(blk.rhs, blk.outputs, float(tk), xk, uk, inst.inputs, inst.outputs, False)
                     for tk, xk, uk in zip(self.t, self.motor[name]["x"], self.motor[name]["u"])]
             self._motor_lin[key] = [np.stack([m[p] for m in mats]) for p in range(4)]
         return self._motor_lin[key]
@@ -203,14 +223,17 @@ def _closed_loop(insts: list[_Inst], pairs, lin) -> NDArray:
     return A + B @ P[None] @ Y
 
 
-def _cache_key(system, info, times: NDArray) -> str:
+def cache_key(system, info, times: NDArray) -> str:
+    """The points' cache key: models, parameters (step_hint aside: one set for every motor rate), connections,
+    times, tolerances and the sources of the model math and of this module."""
     from . import composition
     h = hashlib.sha256()
     for inst in system.instances:
         params = {k: v for k, v in sorted(inst.parameters.items()) if k != "step_hint"}
         h.update(repr((inst.name, _model(inst, info), params)).encode())
     h.update(repr(sorted((c.source, c.target) for c in system.connections)).encode())
-    h.update(repr((float(system.start_time), times.size, float(times[-1]) if times.size else 0.0,
+    h.update(repr((float(system.start_time), times.size, float(times[0]) if times.size else 0.0,
+                   float(times[-1]) if times.size else 0.0,
                    RTOL, ATOL, REL_STEP)).encode())
     src = Path(blocks.__file__).parent
     for f in sorted(src.glob("*.py")):
@@ -228,9 +251,10 @@ def _model(inst, info) -> str:
     return Path(inst.fmu).stem
 
 
-def point_times(start: float, stop: float) -> NDArray:
-    """The points' times: every DT_START up to START_WINDOW after the start, every DT_LATE after, the
-    stop time last."""
+def point_times(start: float, stop: float, after: float | None = None) -> tuple[float, NDArray]:
+    """(t0, times): the points every DT_START up to START_WINDOW after the start, every DT_LATE after it,
+    the stop time last; with `after` (= START_WINDOW, the levels whose start is co-simulated) only those
+    after it, the first interval starting there (none if the run ends before)."""
     span = stop - start
     a = DT_START * np.arange(1, int(math.floor(min(span, START_WINDOW) / DT_START + 1e-9)) + 1)
     b = START_WINDOW + DT_LATE * np.arange(1, int(math.floor((span - START_WINDOW) / DT_LATE + 1e-9)) + 1) \
@@ -238,17 +262,20 @@ def point_times(start: float, stop: float) -> NDArray:
     t = np.concatenate([a, b])
     if not t.size or span - t[-1] > 1e-9:
         t = np.append(t, span)
-    return start + t
+    if after is not None:
+        t = t[t > after - start + 1e-9]
+        return start + min(after - start, span), start + t
+    return start, start + t
 
 
-def points(system, info, cache_dir: Path | None = None) -> Points:
+def _points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
     """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there)."""
     from scipy.integrate import solve_ivp
     from .composition import compose
 
     started = time.perf_counter()
     models = {i.name: _model(i, info) for i in system.instances}
-    times = point_times(float(system.start_time), float(system.stop_time))
+    t0, times = point_times(float(system.start_time), float(system.stop_time), after)
     consumed = {c.source for c in system.connections}
     connected = {c.target for c in system.connections}
     insts = []
@@ -264,7 +291,7 @@ def points(system, info, cache_dir: Path | None = None) -> Points:
     pairs = [(c.source, c.target) for c in system.connections]
     path = None
     if cache_dir is not None:
-        path = Path(cache_dir) / f"tangent-{_cache_key(system, info, times)}.npz"
+        path = Path(cache_dir) / f"tangent-{cache_key(system, info, times)}.npz"
         if path.exists():
             try:
                 data = np.load(path)
@@ -272,9 +299,16 @@ def points(system, info, cache_dir: Path | None = None) -> Points:
                 motor = {i.name: {"x": data[f"{i.name}:x"], "u": data[f"{i.name}:u"]}
                          for i in insts if i.model == "MotorController"}
                 return Points(system, info, data["t"], insts, lin, pairs, motor,
-                              time.perf_counter() - started, cached=True)
+                              time.perf_counter() - started, cached=True, t0=t0)
             except (OSError, KeyError, ValueError):
                 pass                       # unreadable: computed again below
+    if not times.size:                    # nothing after `after`: no interval to judge
+        empty = {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
+                          np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))]
+                 for i in insts}
+        motor0 = {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
+                  for i in insts if i.model == "MotorController"}
+        return Points(system, info, times, insts, empty, pairs, motor0, time.perf_counter() - started, t0=t0)
     comp = compose(system, models)
     sol = solve_ivp(lambda t, x: comp.rhs(t, x), (float(system.start_time), float(times[-1])),
                     comp.initial_state(), method="BDF", rtol=RTOL, atol=ATOL, dense_output=True)
@@ -294,7 +328,7 @@ def points(system, info, cache_dir: Path | None = None) -> Points:
             u = [table[s] if s is not None else comp.starts[f"{inst.name}.{n}"]
                  for s, n in zip(comp.sources[order[inst.name]], part.inputs)]
             mats[inst.name].append(linearize_block(part.rhs, part.outputs, float(tk), x[a:b], u,
-                                                   inst.inputs, inst.outputs))
+                                                   inst.inputs, inst.outputs, inst.model in CENTRAL))
             if inst.name in motor:
                 motor[inst.name]["x"].append(np.asarray(x[a:b], float))
                 motor[inst.name]["u"].append(np.asarray(u, float))
@@ -310,7 +344,7 @@ def points(system, info, cache_dir: Path | None = None) -> Points:
         tmp = path.with_name(path.stem + f".{id(arrays)}.tmp.npz")
         np.savez_compressed(tmp, **arrays)
         tmp.replace(path)
-    return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started)
+    return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started, t0=t0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,6 +388,8 @@ class Growth:
     sampled_rate: NDArray | None = None
     """Per interval: the sampled loop's leading exponent [1/s]."""
     continuous_rate: NDArray | None = None
+    judged: NDArray | None = None
+    """Per interval: whether it was judged (the continuous loop stable there, ABSCISSA_MAX)."""
     peak_rate: float = math.nan
     """The largest excess rate of the leading direction [1/s] over the counted intervals, and where."""
     t_peak: float = math.nan
@@ -379,7 +415,7 @@ def _kadane(e: NDArray, t_end: NDArray, t_start: NDArray, thresholds: Sequence[f
     return best, span, cross
 
 
-def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
+def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
            thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
            after: float | None = None) -> Growth:
     """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
@@ -390,6 +426,11 @@ def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel"
     started = time.perf_counter()
     insts = pts.insts
     names = [i.name for i in insts]
+    if not pts.t.size:                     # no interval to judge
+        return Growth({i.name: float(rates.get(i.name, 1.0 / s.step)) for i, s in zip(insts, pts.system.instances)},
+                      scheme, 0.0, math.nan, math.nan, 0, {th: math.nan for th in thresholds},
+                      t=pts.t, excess=np.zeros(0), sampled_rate=np.zeros(0), continuous_rate=np.zeros(0),
+                      judged=np.zeros(0, bool))
     steps = [1.0 / float(rates[i.name]) if i.name in rates else
              next(s.step for s in pts.system.instances if s.name == i.name) for i in insts]
     grid = event_steps(steps, names)
@@ -426,7 +467,7 @@ def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel"
         mats[i.name] = (Ad, Bd, C, D)
     K = pts.t.size
     K_end = np.rint((pts.t - pts.system.start_time) / h).astype(np.int64)
-    K_start = np.concatenate([[0], K_end[:-1]])
+    K_start = np.concatenate([[int(round((pts.t0 - pts.system.start_time) / h))], K_end[:-1]])
     tk = np.asarray(ticks, np.int64)
     ops_of: dict[tuple, tuple] = {}
     P = min(P_DIRECTIONS, max(1, nx_total))
@@ -490,8 +531,10 @@ def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel"
         Qc, R = np.linalg.qr(Phi[j] @ Qc)
         lc[j, :Pc] = np.log(np.maximum(np.abs(np.diag(R)), 1e-300))
     t_end = pts.t
-    t_start = np.concatenate([[float(pts.system.start_time)], t_end[:-1]])
+    t_start = np.concatenate([[pts.t0], t_end[:-1]])
     excess = ls - np.maximum(lc, 0.0)       # direction by direction, rank for rank
+    abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
+    excess[abscissa > ABSCISSA_MAX] = 0.0   # the continuous loop itself unstable there: not judged
     best = Growth(dict(zip(names, (1.0 / s for s in steps))), scheme, 0.0, math.nan, math.nan, 0,
                   {th: math.nan for th in thresholds})
     counted = t_start >= (after - 1e-9) if after is not None else np.ones(K, bool)
@@ -510,6 +553,7 @@ def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel"
         best.peak_rate, best.t_peak = float(best.excess[jp]), float(t_end[jp])
     best.sampled_rate = ls[:, 0] / dts
     best.continuous_rate = lc[:, 0] / dts
+    best.judged = abscissa <= ABSCISSA_MAX
     best.events = int(n_events)
     best.seconds = time.perf_counter() - started
     return best
@@ -519,3 +563,30 @@ def _events(a: int, b: int, ticks: NDArray) -> NDArray:
     """The base ticks in [a, b) at which some instance is due (a step event of the master)."""
     parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in ticks]
     return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+
+def _one_thread():
+    """BLAS on one thread: the check multiplies thousands of small matrices, where OpenBLAS's threads only
+    contend (a verdict of paper-regulation-1 at the motor level took 25 s with them on a loaded 2-core
+    machine, 1.6 s on one)."""
+    from threadpoolctl import threadpool_limits
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
+    """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there);
+    `after`: only the intervals after this time (`point_times`)."""
+    with _one_thread():
+        return _points(system, info, cache_dir, after)
+
+
+def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
+           thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
+           after: float | None = None) -> Growth:
+    """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
+    with `scheme`, along the points (module docstring). `thresholds`: e-folds whose first passing
+    time to report. `gains`: a gain on the connections from these source ports ("instance.variable").
+    `after`: count only the intervals that start at or after this time [s] (the perturbations are
+    composed from the start all the same)."""
+    with _one_thread():
+        return _growth(pts, rates, scheme, thresholds, gains, after)

@@ -239,7 +239,7 @@ def interval_growth(points, period: float, threshold: float = math.inf) -> tuple
     """The largest growth a perturbation of the sampling modes gains over an interval of consecutive
     points, decay counted: per point (t, rho, growth_c, dt), in time order, the frozen-time growth
     (ln rho - T growth_c) dt / T (0 where rho is 0: no sampling mode), summed and maximised over
-    intervals (`horizon` after the start, `saturation_gain` at each actuation gain). Returns
+    intervals. Returns
     (growth, interval start, interval end, the time the running sum passes `threshold` or nan)."""
     best, cur, a = 0.0, 0.0, math.nan
     span = (math.nan, math.nan)

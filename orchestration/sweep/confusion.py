@@ -19,14 +19,14 @@ import pandas as pd
 from .outcome import OUTCOMES, reclassify
 
 __all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "misses", "report", "reclassified",
-           "main"]
+           "with_predictions", "main"]
 
 PREDICTIONS = ("stable", "unstable")
 MAX_UNSTABLE_SETTLED = 0.10
 """Issue 12: at most this share of the runs predicted unstable may settle."""
-_MISS = (("stable", "diverged"), ("unstable", "settled"))
+_MISS = (("stable", "diverged"), ("stable", "chatter-locked"), ("unstable", "settled"))
 _RUN_COLUMNS = ("scenario", "level", "coupling", "label", "status", "outcome", "predicted", "predicted_first_time",
-                "predicted_mode", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
+                "predicted_mode", "predicted_growth", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
                 "late_alternation", "t_fail", "predicted_reason")
 
 
@@ -49,6 +49,11 @@ class Confusion:
         return int(self.total.loc["stable", "diverged"])
 
     @property
+    def stable_locked(self) -> int:
+        """Runs predicted stable that locked into chatter (issue 20: none)."""
+        return int(self.total.loc["stable", "chatter-locked"])
+
+    @property
     def unstable_settled_share(self) -> float:
         """Share of the runs predicted unstable that settled (issue 12: at most 10 %); NaN if there are none."""
         n = int(self.total.loc["unstable"].sum())
@@ -56,9 +61,10 @@ class Confusion:
 
     @property
     def done(self) -> bool:
-        """Issue 12's "done when" on this study."""
+        """The "done when" on this study: no run predicted stable diverges (issue 12) or locks (issue 20), at most
+        MAX_UNSTABLE_SETTLED of the runs predicted unstable settle."""
         share = self.unstable_settled_share
-        return self.stable_diverged == 0 and not share > MAX_UNSTABLE_SETTLED
+        return self.stable_diverged == 0 and self.stable_locked == 0 and not share > MAX_UNSTABLE_SETTLED
 
 
 def _read(source: str | Path | pd.DataFrame) -> pd.DataFrame:
@@ -126,7 +132,8 @@ def report(source: str | Path | pd.DataFrame) -> str:
         table["runs"] = matrix.sum(axis=1).to_numpy()
         lines += [f"**{level}** ({int(matrix.to_numpy().sum())} runs)", "", _markdown(table), ""]
     share = conf.unstable_settled_share
-    lines.append(f"Predicted stable and diverged: {conf.stable_diverged} (issue 12: 0); predicted unstable and "
+    lines.append(f"Predicted stable and diverged: {conf.stable_diverged} (issue 12: 0); predicted stable and "
+                 f"locked: {conf.stable_locked} (issue 20: 0); predicted unstable and "
                  f"settled: {share:.1%} (issue 12: at most {MAX_UNSTABLE_SETTLED:.0%}); done: "
                  f"{'yes' if conf.done else 'no'}. Rows without a verdict: {conf.unchecked}; without an outcome "
                  f"(not run, crashed): {conf.unfinished}.")
@@ -145,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="class the rows again with the bounds runs.json (beside runs.csv) records per run, as "
                              "the last --resume of the study wrote it (orchestration.sweep.outcome.reclassify)")
     parser.add_argument("--write", action="store_true", help="with --reclassify: write the classes into runs.csv")
+    parser.add_argument("--predictions", type=Path, default=None,
+                        help="verdicts written down before the runs (orchestration.sweep.predictions), joined to the "
+                             "rows by run hash in place of a verdict column")
     args = parser.parse_args(argv)
     path = args.runs / "runs.csv" if args.runs.is_dir() else args.runs
     try:
@@ -153,12 +163,35 @@ def main(argv: Sequence[str] | None = None) -> int:
             df = reclassified(df, path.with_name("runs.json"))
             if args.write:
                 df.to_csv(path, index=False)
+        if args.predictions is not None:
+            df = with_predictions(df, args.predictions)
         text = report(df)
     except (OSError, ValueError, KeyError) as exc:
         print(f"error: {path}: {exc}")
         return 2
     print(text, end="")
     return 0 if confusion(df).done else 1
+
+
+def with_predictions(df: pd.DataFrame, predictions: str | Path) -> pd.DataFrame:
+    """The rows of a ``runs.csv`` with the ``predicted`` columns of a predictions file, joined by run hash; a row
+    without a prediction gets none (counted as without a verdict).
+
+    Raises
+    ------
+    ValueError
+        If the runs have no ``run_id`` or the file no ``run_hash`` column.
+    """
+    pred = _read(predictions)
+    if "run_id" not in df.columns or "run_hash" not in pred.columns:
+        raise ValueError("joining predictions needs the runs' run_id and the predictions' run_hash columns")
+    by = pred.set_index("run_hash")
+    out = df.copy()
+    out["predicted"] = out["run_id"].map(by["predicted"]).fillna("")
+    out["predicted_reason"] = out["run_id"].map(by["reason"]).fillna("")
+    out["predicted_first_time"] = out["run_id"].map(by["first_time"]).fillna("")
+    out["predicted_growth"] = out["run_id"].map(by["growth"]).fillna("")
+    return out
 
 
 def reclassified(df: pd.DataFrame, sidecar: Path) -> pd.DataFrame:

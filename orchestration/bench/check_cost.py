@@ -1,0 +1,94 @@
+"""What the rate check costs against the run it guards, per level (``ssmr-cosim bench``'s last table).
+
+For each level, in one process and on one machine: the scenario's whole run at its default rates (its own wall
+time, FMU set-up included), the first-time verdict at those rates (the points computed in a fresh cache, the
+growth, the co-simulated start of a limited level), the same verdict read back from the book, and, at rates
+predicted unstable (`UNSTABLE`), the verdict with the slowest-rate search that `ssmr-cosim run` prints after it.
+Ratios are to the run's wall time measured in the same call.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["UNSTABLE", "CheckCost", "check_costs", "print_check_costs"]
+
+UNSTABLE = {
+    "kinematic": ({"kinematic": 80.0}, (), "gauss_seidel"),
+    "dynamic": ({"dynamic": 2000.0}, (("dynamic", "k3", 15.0),), "jacobi"),
+    "motor": ({k: 700.0 for k in ("reference", "kinematic", "dynamic", "motor", "drive", "plant")}, (), "gauss_seidel"),
+}
+"""Per level: rates, parameter sets and coupling of a run predicted unstable (issue 20's examples)."""
+
+
+@dataclass(frozen=True)
+class CheckCost:
+    level: str
+    run_s: float
+    first_s: float
+    cached_s: float
+    verdict: str
+    unstable_s: float
+    slowest_hz: float
+
+
+def _system(scenario: str, level: str, sets=(), fmu_dir: Path | None = None, stop_time: float | None = None):
+    from ..runspec import RunOptions, resolve_run
+    r = resolve_run(scenario, RunOptions(level=level, sets=tuple(sets), fmu_dir=fmu_dir, stop_time=stop_time))
+    return r.system, r.info
+
+
+def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("kinematic", "dynamic", "motor"),
+                fmu_dir: Path | None = None, stop_time: float | None = None) -> list[CheckCost]:
+    """The costs of the module docstring, per level (`stop_time`: another than the scenario's, for tests)."""
+    from ..analysis import horizon as H
+    from ..analysis.horizon_rates import slowest_cached
+    from ..master import run_system
+    out = []
+    for level in levels:
+        system, info = _system(scenario, level, fmu_dir=fmu_dir, stop_time=stop_time)
+        t0 = time.perf_counter()
+        run = run_system(system)
+        run_s = time.perf_counter() - t0 if run.success else float("nan")
+        with tempfile.TemporaryDirectory() as cache:
+            H._MEMO.clear()
+            t0 = time.perf_counter()
+            v = H.horizon_verdict(system, info, cache_dir=cache)
+            first = time.perf_counter() - t0
+            H._MEMO.clear()
+            t0 = time.perf_counter()
+            H.horizon_verdict(system, info, cache_dir=cache)
+            cached = time.perf_counter() - t0
+        rates, sets, scheme = UNSTABLE[level]
+        bad, bad_info = _system(scenario, level, sets, fmu_dir, stop_time)
+        bad = replace(bad, scheme=scheme, instances=tuple(
+            replace(i, step=1.0 / rates[i.name]) if i.name in rates else i for i in bad.instances))
+        with tempfile.TemporaryDirectory() as cache:
+            H._MEMO.clear()
+            t0 = time.perf_counter()
+            vb = H.horizon_verdict(bad, bad_info, cache_dir=cache)
+            common = len(set(1.0 / i.step for i in bad.instances)) == 1
+            slow = slowest_cached(bad, bad_info, cache_dir=cache,
+                                  fails_at=max(rates.values()) if common and not vb.stable else None) \
+                if not vb.stable else float("nan")
+            unstable = time.perf_counter() - t0
+        out.append(CheckCost(level, run_s, first, cached, v.predicted, unstable, slow))
+    return out
+
+
+def print_check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("kinematic", "dynamic", "motor"),
+                      fmu_dir: Path | None = None) -> None:
+    """Print `check_costs` as a table."""
+    print(f"\nthe rate check against the run ({scenario}, default rates, the whole stop time; one process):")
+    print(f"  {'level':10s} {'run s':>7s} {'first s':>8s} {'x run':>6s} {'cached s':>9s}  {'unstable+slowest s':>18s} "
+          f"{'x run':>6s}  slowest safe")
+    for c in check_costs(scenario, levels, fmu_dir):
+        print(f"  {c.level:10s} {c.run_s:7.2f} {c.first_s:8.2f} {c.first_s / c.run_s:6.2f} {c.cached_s:9.3f}  "
+              f"{c.unstable_s:18.2f} {c.unstable_s / c.run_s:6.2f}  {c.slowest_hz:.4g} Hz (verdict at the default "
+              f"rates: {c.verdict})", flush=True)
+    print("  (unstable: " + "; ".join(f"{lv}: {', '.join(f'{k} {v:g} Hz' for k, v in r.items()) if len(r) < 6 else f'all {next(iter(r.values())):g} Hz'}"
+                                     f"{''.join(f', {i}.{p} = {v:g}' for i, p, v in s)}, {sch}"
+                                     for lv, (r, s, sch) in UNSTABLE.items()) + ")")

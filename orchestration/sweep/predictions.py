@@ -1,0 +1,105 @@
+"""Write down the rate check's verdict of every run of a study before any run is looked at.
+
+``python -m orchestration.sweep.predictions STUDY [--out FILE.csv]``
+
+One row per run of the study in its order: the run's hash (`engine.run_hash`, the key ``runs.csv`` has too), its
+scenario, level, coupling and label, and the whole-horizon verdict of the resolved run
+(`orchestration.analysis.horizon.horizon_verdict`: predicted, growth, first time, reason), with the commit of the
+check and the time written. The runs themselves are not started: the verdict depends on the resolved run only
+(the co-simulated start of a limited level is the check's own short co-simulation). `confusion --predictions`
+joins the file to a sweep's ``runs.csv`` by hash.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["COLUMNS", "write_predictions", "main"]
+
+COLUMNS = ("run_hash", "index", "scenario", "level", "coupling", "label", "predicted", "growth", "first_time",
+           "kinds", "reason", "seconds", "check_commit", "written")
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+        dirty = subprocess.run(["git", "status", "--porcelain", "orchestration", "components"], capture_output=True,
+                               text=True, timeout=10, cwd=Path(__file__).resolve().parents[2]).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def write_predictions(study_path: str | Path, out: str | Path, progress: bool = True) -> int:
+    """The predictions file of a study (see the module docstring); returns the number of rows. Rows already in
+    `out` (by hash) are kept, so an interrupted call goes on where it stopped."""
+    from ..analysis.horizon import horizon_verdict
+    from ..runspec import resolve_run
+    from .engine import run_hash
+    from .study import expand_study, load_study
+
+    study = load_study(study_path)
+    runs = expand_study(study)
+    out = Path(out)
+    done: dict[str, dict] = {}
+    if out.exists():
+        with out.open(newline="") as fh:
+            done = {r["run_hash"]: r for r in csv.DictReader(fh)}
+    commit = _commit()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    new = not out.exists()
+    with out.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, COLUMNS)
+        if new:
+            w.writeheader()
+        for n, run in enumerate(runs):
+            resolved = resolve_run(run.source, run.options)
+            key = run_hash(resolved.system)
+            if key in done:
+                continue
+            t0 = time.perf_counter()
+            v = horizon_verdict(resolved.system, resolved.info)
+            row = dict(run_hash=key, index=run.index, scenario=run.values.get("scenario", resolved.name),
+                       level=resolved.level, coupling=run.values.get("coupling", resolved.system.scheme),
+                       label=run.values.get("label", ""), predicted=v.predicted, growth=f"{v.growth:.6g}",
+                       first_time=f"{v.first_time:.6g}", kinds=" ".join(v.kinds), reason=" ".join(v.reason.split()),
+                       seconds=f"{time.perf_counter() - t0:.2f}", check_commit=commit,
+                       written=time.strftime("%Y-%m-%dT%H:%M:%S"))
+            w.writerow(row)
+            fh.flush()
+            if progress:
+                print(f"[{n + 1}/{len(runs)}] {row['level']} {row['scenario']} {row['coupling']}: {v.predicted} "
+                      f"(growth {v.growth:.3g}, {row['seconds']} s)", file=sys.stderr, flush=True)
+    return len(runs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from ..errors import ConfigError
+    from . import STUDY_DIR
+    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.predictions", description=__doc__.split("\n")[0])
+    parser.add_argument("study", help="a study file, or the name of a shipped study")
+    parser.add_argument("--out", type=Path, default=None, help="the CSV (default: STUDY.predictions.csv beside it)")
+    args = parser.parse_args(argv)
+    path = Path(args.study)
+    if not path.exists():
+        path = STUDY_DIR / f"{args.study}.toml"
+    try:
+        n = write_predictions(path, args.out or path.with_suffix(".predictions.csv"))
+    except (ConfigError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    print(f"{n} verdicts written")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
