@@ -97,12 +97,17 @@ class CallTable:
     """
 
     def __init__(self, reads: list[tuple[Call, ...]], sets: list[tuple[Call, ...]],
-                 steps: list[tuple[Any, Any]], base_step: float, keep: list[Any] | None = None) -> None:
+                 steps: list[tuple[Any, Any]], base_step: float, keep: list[Any] | None = None,
+                 read_one: list[dict[str, Call]] | None = None, set_one: list[dict[str, Call]] | None = None) -> None:
         self.reads = reads
         self.sets = sets
         self.steps = steps
         self.base_step = base_step
         self.keep = keep if keep is not None else []
+        self.read_one = read_one if read_one is not None else [{} for _ in reads]
+        """Per instance, per output: the call reading that output alone (`Read` with ``variables``)."""
+        self.set_one = set_one if set_one is not None else [{} for _ in sets]
+        """Per instance, per input: the call setting that input alone (`Set` with ``variables``)."""
 
     @classmethod
     def for_instances(cls, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> CallTable:
@@ -122,10 +127,14 @@ class CallTable:
         all_reads: list[tuple[Call, ...]] = []
         all_sets: list[tuple[Call, ...]] = []
         steps: list[tuple[Any, ctypes.c_void_p]] = []
+        read_one: list[dict[str, Call]] = []
+        set_one: list[dict[str, Call]] = []
         for ii, slave in enumerate(slaves):
             comp = ctypes.c_void_p(slave.component)
             model = layout.models[ii]
             reads, sets = [], []
+            one_r: dict[str, Call] = {}
+            one_s: dict[str, Call] = {}
             for kind in KINDS:
                 ctype = CTYPE[kind]
                 table = tables[STORAGE[kind]]
@@ -137,6 +146,12 @@ class CallTable:
                     ptr = ctypes.cast(table.ctypes.data + first * table.itemsize, pointer(ctype))
                     reads.append(Call(fn, comp, vrs, ctypes.c_size_t(len(names)), ptr, None, ii))
                     keep.append(vrs)
+                    for v in names:
+                        vr1 = (ctypes.c_uint * 1)(model.variables[v].valueReference)
+                        at = layout.slots[(ii, v)][1]
+                        p1 = ctypes.cast(table.ctypes.data + at * table.itemsize, pointer(ctype))
+                        one_r[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii)
+                        keep.append(vr1)
                 entries = layout.inputs[ii][kind]
                 if entries:
                     fn = c_function(slave, f"fmi2Set{FMI_NAME[kind]}")
@@ -152,16 +167,26 @@ class CallTable:
                         keep.append(buf)
                     sets.append(Call(fn, comp, vrs, ctypes.c_size_t(len(entries)), ptr, gather, ii))
                     keep.append(vrs)
+                    for v, slot in entries:
+                        vr1 = (ctypes.c_uint * 1)(model.variables[v].valueReference)
+                        p1 = ctypes.cast(table.ctypes.data + slot * table.itemsize, pointer(ctype))
+                        one_s[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii)
+                        keep.append(vr1)
             all_reads.append(tuple(reads))
             all_sets.append(tuple(sets))
+            read_one.append(one_r)
+            set_one.append(one_s)
             steps.append((c_function(slave, "fmi2DoStep"), comp))
-        return cls(all_reads, all_sets, steps, layout.grid.base_step, keep)
+        return cls(all_reads, all_sets, steps, layout.grid.base_step, keep, read_one, set_one)
 
     def compile_ops(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order."""
         calls: list[tuple[Any, ...]] = []
         for op in ops:
-            if isinstance(op, Read):
+            if isinstance(op, (Read, Set)) and op.variables is not None:
+                one = (self.read_one if isinstance(op, Read) else self.set_one)[op.instance]
+                calls.extend(tuple(one[v]) for v in op.variables if v in one)
+            elif isinstance(op, Read):
                 calls.extend(tuple(c) for c in self.reads[op.instance])
             elif isinstance(op, Set):
                 calls.extend(tuple(c) for c in self.sets[op.instance])

@@ -50,6 +50,8 @@ class Model:
     order: dict[str, int]
     feedthrough: frozenset[str]
     """Names of the inputs some output depends on."""
+    dependencies: dict[str, frozenset[str]] | None = None
+    """Per output, the inputs it depends on directly (all inputs where ``dependencies`` is absent)."""
 
     def names(self, causality: str) -> list[str]:
         return [v.name for v in self.md.modelVariables if v.causality == causality]
@@ -81,14 +83,17 @@ def read_model(path: Path, instance: str) -> Model:
     check_archive(path, md, instance)
     variables = {v.name: v for v in md.modelVariables}
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-    feedthrough: set[str] = set()
+    dependencies: dict[str, frozenset[str]] = {}
     for unknown in md.outputs:
         if unknown.dependencies is None:  # FMI 2.0: absent attribute = depends on all knowns
-            feedthrough.update(inputs)
+            dependencies[unknown.variable.name] = frozenset(inputs)
         else:
-            feedthrough.update(d.name for d in unknown.dependencies if d.causality == "input")
+            dependencies[unknown.variable.name] = frozenset(
+                d.name for d in unknown.dependencies if d.causality == "input")
+    feedthrough = frozenset().union(*dependencies.values()) if dependencies else frozenset()
     order = {v.name: i for i, v in enumerate(md.modelVariables)}
-    return Model(path=path, md=md, variables=variables, order=order, feedthrough=frozenset(feedthrough))
+    return Model(path=path, md=md, variables=variables, order=order, feedthrough=feedthrough,
+                 dependencies=dependencies)
 
 
 def check_archive(path: Path, md: ModelDescription, instance: str) -> None:
@@ -302,7 +307,9 @@ def compile_layout(system: System) -> Layout:
                 "and its FMU cannot shorten its last step (canHandleVariableCommunicationStepSize=false)"
             )
     recorded = _recorded_variables(system, models)
-    schedule = build_schedule(names, grid.instance_ticks, [model.feedthrough for model in models],
+    schedule = build_schedule(names, grid.instance_ticks,
+                              [model.dependencies if model.dependencies is not None else model.feedthrough
+                               for model in models],
                               [(conn.source, conn.target) for conn in system.connections], system.scheme)
 
     # read = recorded or connected; per storage table, kind after kind, instance after instance, model order

@@ -32,8 +32,20 @@ and for Jacobi the initial values are then resolved through the feedthrough grap
 At stop time (`Schedule.final`) the value table is brought to the stop time as in ``sample`` with every
 instance due (nothing steps any more).
 
-An algebraic loop (a cycle in the direct-feedthrough graph) raises `AlgebraicLoopError`, naming its instances
-and connections.
+The container scheme (``"container"``) is the coupling of the container FMU of `orchestration.container` (fmpy's
+container binary): as Gauss-Seidel, except that no instance is read right after its step, so an instance
+without feedthrough never sees another one's post-step outputs in the same tick (both step with each other's
+outputs of ``t_k``, as in Jacobi), while the feedthrough instances are evaluated at ``t_k`` from the newest
+outputs.
+
+Loops are judged per variable. The feedthrough graph of the instances (an edge where a connection enters an
+input that some output of the target depends on) orders the evaluations when it is acyclic. When it has a
+cycle, the graph of the variables decides: a connection joins an output to an input, and an instance joins
+each input to the outputs that declare a direct dependency on it (FMI 2.0 ``<ModelStructure><Outputs>``; an
+output without ``dependencies`` depends on every input). Only a cycle there is an algebraic loop
+(`AlgebraicLoopError`, naming the variables on it); otherwise the feedthrough instances are evaluated
+variable by variable in topological order of that graph (`Schedule.sequence`: ``Set``/``Read`` of named
+variables), then read whole.
 """
 
 from __future__ import annotations
@@ -41,27 +53,31 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import NamedTuple, Sequence, Union
+from typing import Mapping, NamedTuple, Sequence, Union
 
 from .errors import ConfigError
 
 __all__ = ["SCHEMES", "Read", "Set", "Step", "Op", "TickPlan", "Schedule", "build_schedule",
-           "AlgebraicLoopError", "feedthrough_graph", "strongly_connected", "topological_order"]
+           "AlgebraicLoopError", "Dependencies", "feedthrough_graph", "strongly_connected", "topological_order"]
 
-SCHEMES = ("gauss_seidel", "jacobi")
-"""The coupling schemes the master implements."""
+SCHEMES = ("gauss_seidel", "jacobi", "container")
+"""The coupling schemes the master implements (``container``: the container FMU's, `orchestration.container`)."""
 
 
 class Read(NamedTuple):
-    """Read every connected or recorded output of instance ``instance`` into the value table."""
+    """Read the connected or recorded outputs of instance ``instance`` into the value table (``variables``:
+    only these outputs; None: every one)."""
 
     instance: int
+    variables: tuple[str, ...] | None = None
 
 
 class Set(NamedTuple):
-    """Set every connected input of instance ``instance`` from the value table."""
+    """Set the connected inputs of instance ``instance`` from the value table (``variables``: only these
+    inputs; None: every one)."""
 
     instance: int
+    variables: tuple[str, ...] | None = None
 
 
 class Step(NamedTuple):
@@ -165,22 +181,138 @@ def topological_order(n: int, edges: dict[int, set[int]]) -> list[int]:
     return order
 
 
+Dependencies = Union[frozenset, Mapping]
+"""Per instance, its direct feedthrough: a mapping of each output to the inputs it depends on directly, or
+(coarser) a frozenset of inputs on which every output is taken to depend."""
+
+
+def _inputs_of(dependencies: Dependencies) -> frozenset[str]:
+    if isinstance(dependencies, Mapping):
+        return frozenset().union(*dependencies.values()) if dependencies else frozenset()
+    return frozenset(dependencies)
+
+
+def _depends(dependencies: Dependencies, output: str, input_: str) -> bool:
+    if isinstance(dependencies, Mapping):
+        return input_ in dependencies.get(output, ())
+    return input_ in dependencies
+
+
+def _cycle(start: tuple, edges: dict[tuple, list[tuple]], members: set[tuple]) -> list[tuple]:
+    """A cycle through `start` inside the strongly connected set `members` (depth-first, first found)."""
+    path, seen = [start], {start}
+
+    def visit(v: tuple) -> bool:
+        for w in edges.get(v, ()):
+            if w == start:
+                return True
+            if w in members and w not in seen:
+                seen.add(w)
+                path.append(w)
+                if visit(w):
+                    return True
+                path.pop()
+        return False
+
+    visit(start)
+    return path
+
+
+def _plan(
+    names: Sequence[str], dependencies: Sequence[Dependencies], connections: Sequence[tuple[str, str]]
+) -> tuple[list[bool], list[int], list[bool], list[bool], tuple[Op, ...]]:
+    """`feedthrough_graph`'s result and the variable-level `Schedule.sequence` (empty unless needed)."""
+    n = len(names)
+    if len(dependencies) != n:
+        raise ConfigError(f"feedthrough inputs are given for {len(dependencies)} instances, expected {n}")
+    conns = [(*_split(s, names, "connection source"), *_split(t, names, "connection target"))
+             for s, t in connections]
+    ft_inputs = [_inputs_of(d) for d in dependencies]
+    edges: dict[int, set[int]] = {}
+    feedthrough = [False] * n
+    for si, _, ti, tv in conns:
+        if tv in ft_inputs[ti]:
+            edges.setdefault(si, set()).add(ti)
+            feedthrough[ti] = True
+    cyclic = [c for c in strongly_connected(n, edges) if len(c) > 1 or c[0] in edges.get(c[0], ())]
+    if not cyclic:
+        position = {ii: p for p, ii in enumerate(topological_order(n, edges))}
+        order = sorted((ii for ii in range(n) if feedthrough[ii]), key=position.__getitem__)
+        read_early = [True] * n
+        set_late = [True] * n
+        for ii in order:
+            read_early[ii] = any(
+                si == ii and feedthrough[ti] and position[ti] <= position[ii] for si, _, ti, _ in conns
+            )
+            set_late[ii] = any(
+                ti == ii and feedthrough[si] and position[si] >= position[ii] for si, _, ti, _ in conns
+            )
+        return feedthrough, order, read_early, set_late, ()
+    # the instances form a cycle: the variables decide (nodes ("o"|"i", instance, variable))
+    outputs_of: dict[int, list[str]] = {}
+    for si, sv, _, _ in conns:
+        if sv not in outputs_of.setdefault(si, []):
+            outputs_of[si].append(sv)
+    var_edges: dict[tuple, list[tuple]] = {}
+    nodes: list[tuple] = []
+    for si, sv, ti, tv in conns:
+        for node in (("o", si, sv), ("i", ti, tv)):
+            if node not in var_edges:
+                var_edges[node] = []
+                nodes.append(node)
+        var_edges[("o", si, sv)].append(("i", ti, tv))
+    for node in list(nodes):
+        if node[0] == "i":
+            ti, tv = node[1], node[2]
+            var_edges[node] = [("o", ti, y) for y in outputs_of.get(ti, ()) if _depends(dependencies[ti], y, tv)]
+    nodes.sort(key=lambda v: (v[1], v[0] == "i", v[2]))
+    number = {v: j for j, v in enumerate(nodes)}
+    numbered = {number[v]: {number[w] for w in ws} for v, ws in var_edges.items()}
+    for component in strongly_connected(len(nodes), numbered):
+        if len(component) > 1 or component[0] in numbered.get(component[0], ()):
+            members = {nodes[j] for j in component}
+            loop = _cycle(nodes[component[0]], var_edges, members)
+            text = " -> ".join(f"{names[v[1]]}.{v[2]}" for v in loop + [loop[0]])
+            involved = sorted({v[1] for v in loop})
+            raise AlgebraicLoopError(
+                f"algebraic loop between instances {', '.join(names[i] for i in involved)}: the variables "
+                f"{text} form a cycle of connections and direct dependencies (an output's <Dependencies> on an "
+                "input); break it with an output that does not depend directly on that input"
+            )
+    sequence: list[Op] = []
+    for j in topological_order(len(nodes), numbered):
+        kind, ii, var = nodes[j]
+        if not feedthrough[ii]:
+            continue  # read in the sample's first part, set just before its step
+        op_type = Set if kind == "i" else Read
+        if sequence and type(sequence[-1]) is op_type and sequence[-1].instance == ii:
+            sequence[-1] = op_type(ii, sequence[-1].variables + (var,))
+        else:
+            sequence.append(op_type(ii, (var,)))
+    order = list(dict.fromkeys(op.instance for op in sequence))
+    order += [ii for ii in range(n) if feedthrough[ii] and ii not in order]
+    sequence += [Read(ii) for ii in order]  # every read output, from the inputs of t_k
+    return feedthrough, order, [True] * n, [True] * n, tuple(sequence)
+
+
 def feedthrough_graph(
-    names: Sequence[str], feedthrough_inputs: Sequence[frozenset[str]], connections: Sequence[tuple[str, str]]
+    names: Sequence[str], feedthrough_inputs: Sequence[Dependencies], connections: Sequence[tuple[str, str]]
 ) -> tuple[list[bool], list[int], list[bool], list[bool]]:
     """Feedthrough flags, topological order of the feedthrough instances, and the Gauss-Seidel shortcuts.
 
     An instance has feedthrough if one of its connected inputs reaches an output directly. ``read_early[i]`` is
     False when its first read of a tick is useless (nothing reads it before its evaluation in topological
     order); ``set_late[i]`` is False when its inputs of that evaluation are still current at its step (every
-    source was updated before it).
+    source was updated before it). When the instances form a cycle whose variables do not, ``order`` is the
+    order of first evaluation in the variable-level sequence (`build_schedule`), and every flag is True.
 
     Parameters
     ----------
     names : sequence of str
         Instance names, in instance order.
-    feedthrough_inputs : sequence of frozenset of str
-        Per instance, the inputs some output depends on directly.
+    feedthrough_inputs : sequence of (frozenset of str or mapping of str to frozenset of str)
+        Per instance, each output's direct dependencies (output -> inputs), or the inputs some output depends
+        on directly (every output then counts as depending on all of them).
     connections : sequence of (str, str)
         ``(source, target)`` as ``"instance.output"``, ``"instance.input"``.
 
@@ -192,43 +324,9 @@ def feedthrough_graph(
     Raises
     ------
     AlgebraicLoopError
-        If the direct-feedthrough graph has a cycle (the message names its instances and connections).
+        If the variables form a cycle of direct feedthrough (the message names its instances and variables).
     """
-    n = len(names)
-    if len(feedthrough_inputs) != n:
-        raise ConfigError(f"feedthrough inputs are given for {len(feedthrough_inputs)} instances, expected {n}")
-    conns = [(*_split(s, names, "connection source"), *_split(t, names, "connection target"))
-             for s, t in connections]
-    edges: dict[int, set[int]] = {}
-    feedthrough = [False] * n
-    for si, _, ti, tv in conns:
-        if tv in feedthrough_inputs[ti]:
-            edges.setdefault(si, set()).add(ti)
-            feedthrough[ti] = True
-    for component in strongly_connected(n, edges):
-        if len(component) > 1 or component[0] in edges.get(component[0], ()):
-            members = set(component)
-            links = [
-                f"{names[si]}.{sv} -> {names[ti]}.{tv}"
-                for si, sv, ti, tv in conns
-                if si in members and ti in members and tv in feedthrough_inputs[ti]
-            ]
-            raise AlgebraicLoopError(
-                f"algebraic loop between instances {', '.join(names[i] for i in component)}: "
-                f"the direct-feedthrough connections {'; '.join(links)} form a cycle"
-            )
-    position = {ii: p for p, ii in enumerate(topological_order(n, edges))}
-    order = sorted((ii for ii in range(n) if feedthrough[ii]), key=position.__getitem__)
-    read_early = [True] * n
-    set_late = [True] * n
-    for ii in order:
-        read_early[ii] = any(
-            si == ii and feedthrough[ti] and position[ti] <= position[ii] for si, _, ti, _ in conns
-        )
-        set_late[ii] = any(
-            ti == ii and feedthrough[si] and position[si] >= position[ii] for si, _, ti, _ in conns
-        )
-    return feedthrough, order, read_early, set_late
+    return _plan(names, feedthrough_inputs, connections)[:4]
 
 
 @dataclass(frozen=True)
@@ -254,6 +352,10 @@ class Schedule:
     order: tuple[int, ...]
     read_early: tuple[bool, ...]
     set_late: tuple[bool, ...]
+    sequence: tuple[Op, ...] = ()
+    """When the instances form a feedthrough cycle whose variables do not: the evaluation of the feedthrough
+    instances variable by variable (``Set``/``Read`` of named variables, then a whole ``Read`` of each), used in
+    place of ``Set``/``Read`` of each instance in `order`; empty otherwise."""
     _plans: dict[tuple[bool, ...], TickPlan] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -267,7 +369,18 @@ class Schedule:
 
     def read_after_step(self, ii: int) -> bool:
         """Gauss-Seidel reads instance `ii` right after its step (no feedthrough, one-tick step)."""
-        return self.scheme != "jacobi" and not self.feedthrough[ii] and self.ticks[ii] == 1
+        return self.scheme == "gauss_seidel" and not self.feedthrough[ii] and self.ticks[ii] == 1
+
+    def evaluation(self, due: Sequence[bool]) -> list[Op]:
+        """The feedthrough instances due, evaluated in order: ``Set`` then ``Read`` of each (per instance, or
+        per variable from `sequence`)."""
+        if self.sequence:
+            return [op for op in self.sequence if due[op.instance]]
+        ops: list[Op] = []
+        for ii in self.order:
+            if due[ii]:
+                ops += [Set(ii), Read(ii)]
+        return ops
 
     def _sample(self, due: tuple[bool, ...], stepping: bool) -> list[Op]:
         n = len(self.names)
@@ -280,10 +393,7 @@ class Schedule:
             if due[ii] and (not self.feedthrough[ii] or self.read_early[ii]) and not (
                     stepping and self.read_after_step(ii)):
                 ops.append(Read(ii))
-        for ii in self.order:
-            if due[ii]:
-                ops += [Set(ii), Read(ii)]
-        return ops
+        return ops + self.evaluation(due)
 
     def _advance(self, due: tuple[bool, ...]) -> list[Op]:
         n = len(self.names)
@@ -321,8 +431,7 @@ class Schedule:
         ops: list[Op] = [Read(ii) for ii in range(len(self.names))]
         if self.scheme == "jacobi":
             # initial values made consistent (as libcosim's initialization does) before Jacobi's first step
-            for ii in self.order:
-                ops += [Set(ii), Read(ii)]
+            ops += self.evaluation((True,) * len(self.names))
         return tuple(ops)
 
     @property
@@ -335,7 +444,9 @@ class Schedule:
         text = []
         for op in ops:
             word = type(op).__name__.lower()
-            text.append(f"{word} {self.names[op.instance]}" + (f" {op.ticks}" if isinstance(op, Step) else ""))
+            extra = f" {op.ticks}" if isinstance(op, Step) else (
+                f" {','.join(op.variables)}" if getattr(op, "variables", None) else "")
+            text.append(f"{word} {self.names[op.instance]}{extra}")
         return text
 
 
@@ -354,11 +465,12 @@ def build_schedule(
         Instance names, in instance order (the order breaks ties of the schedule).
     ticks : sequence of int
         Per instance, its communication step as a whole number (>= 1) of base ticks.
-    feedthrough_inputs : sequence of frozenset of str
-        Per instance, the inputs some output depends on directly (FMI ``ModelStructure`` dependencies).
+    feedthrough_inputs : sequence of (mapping of str to frozenset of str, or frozenset of str)
+        Per instance, each output's direct dependencies on inputs (FMI ``ModelStructure`` dependencies), or the
+        inputs some output depends on directly (then every output counts as depending on all of them).
     connections : sequence of (str, str)
         ``(source, target)`` pairs, ``"instance.output"`` to ``"instance.input"``.
-    scheme : {"gauss_seidel", "jacobi"}
+    scheme : {"gauss_seidel", "jacobi", "container"}
         Coupling scheme.
 
     Returns
@@ -370,7 +482,7 @@ def build_schedule(
     ConfigError
         If a tick count is not a positive integer, the scheme is unknown or a connection names an unknown instance.
     AlgebraicLoopError
-        If the direct-feedthrough graph has a cycle.
+        If the variables form a cycle of direct feedthrough (a cycle of instances alone is no loop).
     """
     names = tuple(names)
     if len(set(names)) != len(names):
@@ -383,6 +495,6 @@ def build_schedule(
         if isinstance(nt, bool) or not isinstance(nt, numbers.Integral) or nt < 1:
             raise ConfigError(f"instance {name!r}: ticks per step must be a positive integer, got {nt!r}")
     ticks = tuple(int(nt) for nt in ticks)
-    feedthrough, order, read_early, set_late = feedthrough_graph(names, feedthrough_inputs, connections)
+    feedthrough, order, read_early, set_late, sequence = _plan(names, feedthrough_inputs, connections)
     return Schedule(names, ticks, scheme, tuple(feedthrough), tuple(order), tuple(read_early),
-                    tuple(set_late))
+                    tuple(set_late), sequence)

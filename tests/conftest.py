@@ -113,6 +113,57 @@ def patch_fmu_xml() -> Callable[..., Path]:
     return patch_fmu
 
 
+def declare_types(src: Path, dest: Path, enumerations: tuple[str, ...], starts: Mapping[str, str]) -> Path:
+    """Copy the FMU `src` to `dest`, declaring the Integer variables `enumerations` as the Enumeration
+    ``Speed`` (items slow = 1, fast = 2) and adding Real start values `starts` (pythonfmu writes none for a
+    local variable)."""
+    with zipfile.ZipFile(src) as zf:
+        entries = {name: zf.read(name) for name in zf.namelist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    types = ET.Element("TypeDefinitions")
+    simple = ET.SubElement(types, "SimpleType", name="Speed")
+    enum = ET.SubElement(simple, "Enumeration")
+    ET.SubElement(enum, "Item", name="slow", value="1")
+    ET.SubElement(enum, "Item", name="fast", value="2")
+    root.insert(list(root).index(root.find("LogCategories")), types)
+    for sv in root.find("ModelVariables").findall("ScalarVariable"):
+        name = sv.get("name")
+        if name in enumerations:
+            integer = sv.find("Integer")
+            integer.tag = "Enumeration"
+            integer.set("declaredType", "Speed")
+        if name in starts:
+            sv.find("Real").set("start", starts[name])
+    entries["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return dest
+
+
+@pytest.fixture(scope="session")
+def tfmu_foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Test FMUs for FMI semantics foreign FMUs rely on (issue 21), by short name:
+
+    - ``cross``: ``y1 = u1 + k u2`` (depends on u1, u2), ``y2 = x + u2`` (on u2 only), ``x' = u1``;
+    - ``cross_loop``: the same FMU declaring ``y2`` dependent on u1 too (a real loop when cross-wired);
+    - ``ender``: ends the simulation itself at ``end_time`` (Discard + fmi2Terminated);
+    - ``types``: a parameter and an input of every type (Enumerations ``mode``, ``e_in``), a local state ``x``
+      with a start value, and a DefaultExperiment (stop 0.3 s, step 0.1 s).
+    """
+    raw = tmp_path_factory.mktemp("tfmu21_raw")
+    out = tmp_path_factory.mktemp("tfmu21")
+    built = {name: build_fmu_fresh(TFMU_SOURCES / f"tfmu_{name}.py", raw) for name in ("cross", "ender", "types")}
+    types = declare_types(built["types"], out / "TfmuTypesRaw.fmu", ("mode", "e_in"), {"x": "0.5"})
+    return {
+        "cross": patch_fmu(built["cross"], out / "TfmuCross.fmu", {"y1": ("u1", "u2"), "y2": ("u2",)}),
+        "cross_loop": patch_fmu(built["cross"], out / "TfmuCrossLoop.fmu", {"y1": ("u1", "u2"), "y2": ("u1", "u2")}),
+        "ender": patch_fmu(built["ender"], out / "TfmuEnder.fmu", {"y": ()}),
+        "types": patch_fmu(types, out / "TfmuTypes.fmu", {"x_out": (), "label_len": (), "s_len": ("s_in",),
+                                                           "mode_out": (), "e_out": ("e_in",), "b_out": ("b_in",)}),
+    }
+
+
 # END master test FMUs
 # ---------------------------------------------------------------------------------------------------------------
 

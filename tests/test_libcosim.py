@@ -232,3 +232,24 @@ def test_libcosim_agrees_with_the_orchestrator_at_motor_level(runs: dict, scheme
     frame, libcosim = run["frames"][scheme], run["libcosim"]
     report = compare_frames(frame, libcosim.iloc[2:].reset_index(drop=True), method="tube", tol=TOL)
     assert report.passed, report.to_text()
+
+
+def test_cycle_of_instances_not_of_variables_equals_libcosim(tfmu_foreign, tmp_path: Path) -> None:
+    """Two cross-wired feedthrough FMUs (``a.y1 -> b.u1``, ``b.y2 -> a.u2``; ``y2`` does not depend on ``u1``):
+    a cycle of instances, none of variables. This master runs it under both couplings; libcosim's run of the
+    same system equals this master's Jacobi."""
+    from orchestration.system import Connection, Instance
+
+    fmu = tfmu_foreign["cross"]
+    system = System(instances=(Instance("a", fmu, 0.1, {"u1": 1.0, "k": -1.0}), Instance("b", fmu, 0.1, {"x0": 0.25})),
+                    connections=(Connection("a.y1", "b.u1"), Connection("b.y2", "a.u2")), stop_time=1.0)
+    frames = {s: run_system(dataclasses.replace(system, scheme=s)).check().frame for s in ("gauss_seidel", "jacobi")}
+    ssp = tmp_path / "cross.ssp"
+    export_ssp(dataclasses.replace(system, scheme="jacobi"), ssp)
+    run_libcosim(ssp, tmp_path / "cross-libcosim.csv")
+    libcosim = pd.read_csv(tmp_path / "cross-libcosim.csv")
+    jacobi = frames["jacobi"]
+    assert len(libcosim) == len(jacobi) == 11
+    for column in jacobi.columns:
+        np.testing.assert_allclose(libcosim[column], jacobi[column], rtol=0, atol=1e-12, err_msg=column)
+    assert np.abs(frames["gauss_seidel"]["b.y2"] - jacobi["b.y2"]).max() > 1e-3   # the couplings do differ

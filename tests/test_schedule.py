@@ -133,7 +133,7 @@ def test_a_loop_through_an_input_without_feedthrough_is_no_algebraic_loop():
     ((0, 1), "gauss_seidel", [], "instance 'a': ticks per step must be a positive integer, got 0"),
     ((1.5, 1), "gauss_seidel", [], "ticks per step must be a positive integer, got 1.5"),
     ((1,), "gauss_seidel", [], "1 tick counts for 2 instances"),
-    ((1, 1), "seidel", [], "scheme must be one of gauss_seidel, jacobi, got 'seidel'"),
+    ((1, 1), "seidel", [], "scheme must be one of gauss_seidel, jacobi, container, got 'seidel'"),
     ((1, 1), "jacobi", [("a.y", "z.u")], r"connection target 'z.u': unknown instance 'z' \(instances: a, b\)"),
     ((1, 1), "jacobi", [("a", "b.u")], "connection source 'a' must be 'instance.variable'"),
 ])
