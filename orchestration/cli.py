@@ -27,6 +27,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 from .errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
 from .master import DEFAULT_MAX_TICKS
+from .schedule import SCHEMES
 from .runspec import ResolvedRun, RunOptions, resolve_run
 from .scenarios import LEVELS
 
@@ -67,12 +68,21 @@ def cmd_list(args) -> int:
     return EXIT_OK
 
 
+def _scheme(args: argparse.Namespace) -> str | None:
+    """The coupling of ``--scheme`` or ``--jacobi`` (None: the scenario's); both, disagreeing, are refused."""
+    from .errors import ConfigError
+    scheme = getattr(args, "scheme", None)
+    if args.jacobi and scheme not in (None, "jacobi"):
+        raise ConfigError(f"--jacobi and --scheme {scheme} name two couplings; give one")
+    return "jacobi" if args.jacobi else scheme
+
+
 def _run_options(args: argparse.Namespace) -> RunOptions:
     """The typed `RunOptions` of the parsed run options (`_run_parent`)."""
     from .scenarios import parse_assignment, parse_rate
     return RunOptions(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
                       rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
-                      output_interval=args.output_interval, scheme="jacobi" if args.jacobi else None,
+                      output_interval=args.output_interval, scheme=_scheme(args),
                       fmu_dir=args.fmu_dir, build=not args.no_build, max_ticks=args.max_ticks)
 
 
@@ -265,9 +275,10 @@ def cmd_export_fmu(args) -> int:
     from .container import export_container
     from .errors import ConfigError
     options = _run_options(args)
-    if options.scheme == "jacobi":
-        raise ConfigError("--jacobi: the container FMU has one coupling of its own (feedthrough resolved at each "
-                          "step, as Gauss-Seidel; docs/interop.md section 7); drop --jacobi")
+    if options.scheme in ("jacobi", "gauss_seidel"):
+        flag = "--jacobi" if options.scheme == "jacobi" else "--scheme gauss_seidel"
+        raise ConfigError(f"{flag}: the container FMU has one coupling of its own, the master's --scheme container "
+                          "(docs/interop.md section 7); drop it")
     resolved = resolve_run(args.scenario, options)
     export = export_container(resolved.system, args.out, resolved.info, requested_rates=options.rates)
     for line in export.notes():
@@ -341,6 +352,8 @@ def _run_parent() -> argparse.ArgumentParser:
     g.add_argument("--stop-time", type=float, help="stop time [s]")
     g.add_argument("--output-interval", type=float, help="output interval [s]")
     g.add_argument("--jacobi", action="store_true", help="Jacobi coupling instead of Gauss-Seidel")
+    g.add_argument("--scheme", choices=SCHEMES, help="coupling scheme (default: the scenario's, gauss_seidel); "
+                   "container: the coupling of the container FMU of export-fmu")
     g.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
     g.add_argument("--max-ticks", type=_positive_int, default=DEFAULT_MAX_TICKS, metavar="N",
                    help=f"refuse a run estimated above N master ticks or FMU-internal steps "

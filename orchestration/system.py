@@ -236,8 +236,8 @@ class System:
     base_step : float or None
         Tick length [s]; None uses the greatest common divisor of the instance steps (`orchestration.ticks`:
         80 Hz beside 1 kHz ticks at 0.5 ms).
-    scheme : {"gauss_seidel", "jacobi"}
-        Coupling scheme.
+    scheme : {"gauss_seidel", "jacobi", "container"}
+        Coupling scheme (``container``: the container FMU's coupling, `orchestration.schedule`).
     outputs : tuple of str or None
         ``"instance.variable"`` to record; None records every output of every instance.
 
@@ -255,7 +255,7 @@ class System:
     stop_time: float = 1.0
     output_interval: float | None = None
     base_step: float | None = None
-    scheme: Literal["gauss_seidel", "jacobi"] = "gauss_seidel"
+    scheme: Literal["gauss_seidel", "jacobi", "container"] = "gauss_seidel"
     outputs: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:

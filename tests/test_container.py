@@ -82,8 +82,9 @@ def test_probe_measures_the_container_coupling(tfmu: dict[str, Path], tmp_path: 
     export = export_container(system, tmp_path / "probe.fmu")
     assert export.step == H and not export.promoted
     container = fmpy_simulate(export.path, tmp_path / "probe.csv")
-    frames = {s: run_system(dataclasses.replace(system, scheme=s)).check().frame for s in (same, other)}
+    frames = {s: run_system(dataclasses.replace(system, scheme=s)).check().frame for s in (same, other, "container")}
     _assert_same(frames[same], container)
+    _assert_same(frames["container"], container)   # the master's named scheme, on both probes
     assert _max_difference(frames[other], container) > 1e-3
     x = container["plant.x" if kind == "gain-loop" else "a.x"].to_numpy()
     if kind == "gain-loop":   # Gauss-Seidel: x_(k+1) = x_k + h k x_k
@@ -116,7 +117,7 @@ def level_runs(ssmr_fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> 
         runs[level] = {"stderr": proc.stderr, "step": step, "resolved": resolved, "fmu": fmu,
                        "container": fmpy_simulate(fmu, out / f"{level}.csv"),
                        "frames": {s: run_system(dataclasses.replace(system, scheme=s)).check().frame
-                                  for s in ("gauss_seidel", "jacobi")}}
+                                  for s in ("gauss_seidel", "jacobi", "container")}}
     return runs
 
 
@@ -155,14 +156,19 @@ def test_container_applies_set_values(ssmr_fmu_dir: Path, tmp_path: Path) -> Non
     assert frame["reference.v_r"].abs().max() > 0   # kind 2 (a curve) moves; kind 0 (set-point) would not
 
 
-@pytest.mark.parametrize("scheme", [
-    pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=(
-        "semantics, not error: the container hands the drive torque to the plant one step later than "
-        "Gauss-Seidel and evaluates the controllers from the newest plant outputs, unlike Jacobi "
-        "(docs/interop.md section 7)"))) for s in ("gauss_seidel", "jacobi")])
-def test_container_at_motor_level(level_runs: dict, scheme: str) -> None:
+@pytest.mark.parametrize("level", ["kinematic", "dynamic", "motor"])
+def test_container_equals_the_container_scheme(level_runs: dict, level: str) -> None:
+    """`fmpy simulate` of the container equals this master's ``--scheme container``, bit for bit, every level."""
+    run = level_runs[level]
+    _assert_same(run["frames"]["container"], run["container"])
+
+
+def test_container_at_motor_level_is_neither_gauss_seidel_nor_jacobi(level_runs: dict) -> None:
+    """Semantics, not error: the container hands the drive torque to the plant one step later than Gauss-Seidel
+    and evaluates the controllers from the newest plant outputs, unlike Jacobi (docs/interop.md section 7)."""
     run = level_runs["motor"]
-    _assert_same(run["frames"][scheme], run["container"])
+    for scheme in ("gauss_seidel", "jacobi"):
+        assert _max_difference(run["frames"][scheme], run["container"]) > 1e-2, scheme
 
 
 def test_fmpy_start_values_override_the_parameters(level_runs: dict, tmp_path: Path) -> None:
