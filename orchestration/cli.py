@@ -142,7 +142,9 @@ def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_t
     from .results import sidecar_path, write_result
     system, name, lv = resolved.system, resolved.name, resolved.level
     _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
-    _precheck(resolved, quiet)
+    from .interrupts import stop_on_signal
+    with stop_on_signal():   # a signal during the rate check (its co-simulated start included) stops the command
+        _precheck(resolved, quiet)
     if not quiet:
         print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "
               + ", ".join(f"{i.name} {1 / i.step:g} Hz" for i in system.instances), file=sys.stderr)

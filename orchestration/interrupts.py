@@ -4,6 +4,11 @@ The stepping loop raises `CallFailed`, `NonFinite` or `UserInterrupt`; `orchestr
 turns them into the public `orchestration.errors.StepFailed` / `Interrupted` carried by the result. They
 never leave the master. `stop_flag` also guards the command line's writing of a result (a signal then takes
 effect once the files are written).
+
+`stop_on_signal` marks work during which a stop signal must stop the whole command, not only the
+co-simulation it arrives in: the rate check of `ssmr-cosim run` runs co-simulations of its own
+(`orchestration.analysis.chatter`); a signal inside one stops that run at its next check, and its
+`stop_flag` then raises `KeyboardInterrupt` when it is left, so the check does not go on to the real run.
 """
 
 from __future__ import annotations
@@ -14,15 +19,17 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-__all__ = ["CallFailed", "NonFinite", "UserInterrupt", "STOP_SIGNALS", "stop_flag", "sigint_flag", "interrupt_message"]
+__all__ = ["CallFailed", "NonFinite", "UserInterrupt", "STOP_SIGNALS", "stop_flag", "stop_on_signal", "sigint_flag",
+           "interrupt_message"]
 
 
 class CallFailed(Exception):
-    """An FMU call returned discard, error or fatal (instance index, what was called, status, time)."""
+    """An FMU call returned discard, error or fatal (instance index, what was called, status, time; ``step``:
+    the call was fmi2DoStep)."""
 
-    def __init__(self, instance: int, what: str, status: int, time: float) -> None:
+    def __init__(self, instance: int, what: str, status: int, time: float, step: bool = False) -> None:
         super().__init__(what)
-        self.instance, self.what, self.status, self.time = instance, what, status, time
+        self.instance, self.what, self.status, self.time, self.step = instance, what, status, time, step
 
 
 class NonFinite(Exception):
@@ -80,6 +87,36 @@ def stop_flag() -> Iterator[list[Any]]:
         yield flag
     finally:
         restore()
+        if flag[0] and _raising[0]:   # inside `stop_on_signal`: the whole command stops
+            raise KeyboardInterrupt(flag[0])
+
+
+_raising = [0]
+"""Depth of `stop_on_signal` scopes (main thread)."""
+
+
+@contextmanager
+def stop_on_signal() -> Iterator[None]:
+    """A stop signal (SIGINT, SIGTERM, SIGHUP) raises `KeyboardInterrupt` (its name as the message), also when
+    it arrives inside a nested `stop_flag` (a co-simulation run by the work inside): that run stops at its next
+    check and `KeyboardInterrupt` is raised as it is left. Outside the main thread nothing is installed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, handler)
+    _raising[0] += 1
+    try:
+        yield
+    finally:
+        _raising[0] -= 1
+        for sig, old in previous.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
 
 
 sigint_flag = stop_flag

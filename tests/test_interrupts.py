@@ -1,0 +1,48 @@
+"""A stop signal during the rate check of a first `ssmr-cosim run` stops the command (issue 21).
+
+The check co-simulates the start of the run (`orchestration.analysis.chatter`) before the real run; a signal
+inside that co-simulation used to stop only it, and the run then started and completed with exit code 0."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_the_checks_cosimulation_stops_the_command(ssmr_fmu_dir: Path, tmp_path: Path, sig) -> None:
+    tmp = tmp_path / "tmp"        # the master extracts the FMUs here when the check's co-simulation starts
+    tmp.mkdir()
+    out = tmp_path / "r.csv"
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    env.pop("SSMR_COSIM_HORIZON", None)
+    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "run",
+                             "paper-regulation-1", "--level", "motor", "--stop-time", "2", "--no-plot",
+                             "--out", str(out)],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not any(p.name.startswith("ssmr-cosim-fmus-") for p in tmp.iterdir()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the check's co-simulation did not start"
+            time.sleep(0.05)
+        sent = time.monotonic()
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=30)
+        waited = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert waited < 2.0, f"exit {waited:.2f} s after the signal"
+    assert stderr.strip().splitlines()[-1].startswith("interrupted"), stderr
+    assert "co-simulated" in stderr and "running paper-regulation-1" not in stderr   # the run never started
+    assert not out.exists() and "CSV" not in stdout
