@@ -172,6 +172,8 @@ def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_t
 
 def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
     if result.success:
+        if result.status == "ended_by_fmu":   # a success, said under --quiet too
+            print(f"note: {result.message}; the {len(result.frame)} rows up to then are kept", file=sys.stderr)
         if not quiet:
             print(f"ok: {result.steps and sum(result.steps.values())} FMU steps in {result.wall_seconds:.1f} s "
                   f"(FMU calls {result.fmu_seconds:.1f} s)")

@@ -133,6 +133,12 @@ class FmuLog:
             texts = [self._last[ii][1]]
         return " ".join("; ".join(t for t in texts if t).split())
 
+    def erred_since_mark(self, ii: int) -> bool:
+        """Instance `ii` logged a message of status error or fatal since `mark`."""
+        name = self.names[ii]
+        return any(inst == name and label in ("error", "fatal") and seq > self.mark
+                   for (inst, label, _), seq in zip(self.messages, self._message_seq))
+
     def last_error(self, ii: int) -> str | None:
         """The last message of status error or fatal (else discard) instance `ii` logged, if any."""
         name = self.names[ii]

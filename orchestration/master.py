@@ -51,9 +51,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from fmpy.fmi2 import fmi2True
+from fmpy.fmi2 import fmi2Terminated, fmi2True
 
-from .calls import CallTable
+from .calls import CallTable, c_function
 from .errors import ConfigError, Interrupted, StepFailed
 from .fmulog import STATUS_LABELS, FmuLog, MessageCallback
 from .interrupts import CallFailed, NonFinite, UserInterrupt, interrupt_message, stop_flag
@@ -84,11 +84,14 @@ class CosimResult:
         Recorded signals: ``time`` then ``<instance>.<variable>`` in instance order, then variable order. After
         a failure it holds the rows recorded before it.
     success : bool
-        True if the run reached stop time.
+        True if the run reached stop time, or an FMU ended it (status ``"ended_by_fmu"``).
     status : str
-        ``"ok"``, or why the run stopped: ``"error"``, ``"discard"``, ``"fatal"``, ``"nan"``, ``"interrupted"``.
+        ``"ok"``; ``"ended_by_fmu"`` when an FMU's doStep returned discard and it then reported fmi2Terminated
+        (FMI 2.0: the FMU asks to end the simulation; the frame ends with the row at that time); or why the run
+        failed: ``"error"``, ``"discard"``, ``"fatal"``, ``"nan"``, ``"interrupted"``.
     message : str
-        Empty on success, else one line ``"instance <name> at t=<time>: <what>, <FMU log message>"``.
+        Empty on ``"ok"``; for ``"ended_by_fmu"`` one line naming the instance and time; else one line
+        ``"instance <name> at t=<time>: <what>, <FMU log message>"``.
     messages : list of tuple of str
         ``(instance, status, text)`` of every FMU log message with status warning or worse.
     wall_seconds : float
@@ -163,6 +166,23 @@ class _Runner:
         self.fmu_seconds_loop = 0.0
         self.interrupted = [False]
         self.steps = [0] * len(layout.names)
+        self.ended: tuple[int, float] | None = None
+        """(instance, time) when an FMU ended the simulation itself (Discard, then fmi2Terminated)."""
+
+    def terminated(self, ii: int) -> bool:
+        """Instance `ii` just discarded a step and reports fmi2Terminated (it asks the master to end the
+        simulation, FMI 2.0 section 4.2.3), and logged no message of status error or fatal in that step (then
+        it failed, whatever it reports)."""
+        if self.interrupted[0] or self.log.erred_since_mark(ii):
+            return False
+        slave = self.instances.slaves[ii]
+        value = ctypes.c_int(0)
+        try:
+            st = c_function(slave, "fmi2GetBooleanStatus")(ctypes.c_void_p(slave.component), fmi2Terminated,
+                                                            ctypes.byref(value))
+        except Exception:  # no such function: not terminated
+            return False
+        return st == 0 and bool(value.value)
 
     def setup(self) -> None:
         """Instantiate and initialize the instances, then build their call tables."""
@@ -239,6 +259,8 @@ class _Runner:
                         raise CallFailed(ii, f"{fn.__name__} returned {STATUS_LABELS[min(st, 5)]}", st, t)
                 if check_nan and not isfinite(dot(table_real)):
                     check_finite(t)
+                rec_k = snap_k = -1
+                snap: list[np.ndarray] = []
                 next_row = 0
                 k_begin = 0
                 while k_begin <= K:
@@ -267,6 +289,7 @@ class _Runner:
                                 rec[r] = tab
                             r += 1
                             next_row += every
+                            rec_k = k
                         # phase B (the plan's advance): `calls.StepCall` tuples: sets, doStep, post-step reads
                         for sets, fn, comp, size, nt, ii, post in phase_b:
                             for sfn, scomp, vr, nv, ptr, gather, _ in sets:
@@ -287,9 +310,12 @@ class _Runner:
                                 raise CallFailed(
                                     ii,
                                     f"doStep(t={t:.12g}, h={size.value:.12g}) returned {STATUS_LABELS[min(st, 5)]}",
-                                    st, t,
+                                    st, t, True,
                                 )
                             steps[ii] += 1
+                            if post and rec_k != k and snap_k != k:  # the row at t_k, should an FMU end here
+                                snap = [tab.copy() for _, tab in record_pairs]
+                                snap_k = k
                             for rfn, rcomp, vr, nv, ptr, _, _ in post:  # newest outputs for later instances
                                 t1 = pc()
                                 st = rfn(rcomp, vr, nv, ptr)
@@ -304,6 +330,16 @@ class _Runner:
                         shown = min(k_end, K)
                         bar.update((shown - shown_tick) * h)
                         shown_tick, last_shown = shown, pc()
+            except CallFailed as exc:
+                if not (exc.step and exc.status == 2 and self.terminated(exc.instance)):
+                    raise
+                # the FMU ended the simulation: the row at t_k (the values before this tick's steps) is the last
+                if rec_k != k:
+                    for (rec, tab), old in zip(record_pairs, snap if snap_k == k else [tab for _, tab in record_pairs]):
+                        rec[r] = old
+                    r += 1
+                    recording.end_time = t
+                self.ended = (exc.instance, t)
             except KeyboardInterrupt:  # a second Ctrl-C while the loop was in Python code
                 interrupted[0] = interrupted[0] or "SIGINT"
                 raise UserInterrupt(t) from None
@@ -471,7 +507,14 @@ def _run(system: System, layout: Layout, on_message: MessageCallback | None, pro
     frame = runner.recording.frame()
     fmu_loop = runner.fmu_seconds_loop
     wall = time.perf_counter() - started
-    if error is None:
+    if error is None and runner.ended is not None:
+        ii, t_end = runner.ended
+        status = "ended_by_fmu"
+        said = runner.log.recent(ii)
+        message = (f"instance {layout.names[ii]} ended the simulation at t={t_end:.12g} (doStep returned discard "
+                   f"and fmi2Terminated is true)" + (f": {said}" if said else ""))
+        logger.info("run ended: %s", message)
+    elif error is None:
         status, message = "ok", ""
     elif isinstance(error, Interrupted):
         status, message = "interrupted", str(error)

@@ -32,6 +32,8 @@ class Recording:
         }
         self.rows = 0
         """Rows recorded so far."""
+        self.end_time: float | None = None
+        """The time of the last row when it is off the output grid (an FMU ended the run there)."""
 
     def pairs(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(record buffer, value table) of each non-empty table: ``record[r] = table`` records row r."""
@@ -52,7 +54,10 @@ class Recording:
     def frame(self) -> pd.DataFrame:
         """The recorded rows as a DataFrame (``time`` first)."""
         r = self.rows
-        data: dict[str, Any] = {"time": self.grid.row_times(r)}
+        times = self.grid.row_times(r)
+        if self.end_time is not None and r:
+            times = np.append(self.grid.row_times(r - 1), self.end_time)
+        data: dict[str, Any] = {"time": times}
         for name, kind, slot in self.layout.columns:
             data[name] = self.records[STORAGE[kind]][:r, slot].astype(FRAME_DTYPE[kind])
         return pd.DataFrame(data)

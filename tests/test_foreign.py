@@ -53,3 +53,61 @@ def test_a_cycle_of_variables_is_refused_naming_the_variables(tfmu_foreign, sche
     with pytest.raises(AlgebraicLoopError, match=r"algebraic loop between instances a, b: the variables "
                                                  r"a\.y1 -> b\.u1 -> b\.y2 -> a\.u2 -> a\.y1 form a cycle"):
         run_system(cross_system(tfmu_foreign["cross_loop"], scheme))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# An FMU that ends the simulation itself
+
+
+def ender_system(tfmu, tfmu_foreign, output_interval=None, **ender) -> System:
+    return System(instances=(Instance("plant", tfmu["integrator"], 0.01, {"u": 1.0, "x0": 0.0}),
+                             Instance("e", tfmu_foreign["ender"], 0.01, {"end_time": 0.05, **ender})),
+                  stop_time=0.1, output_interval=output_interval)
+
+
+def test_an_fmu_that_ends_the_simulation_ends_the_run_as_a_success(tfmu, tfmu_foreign):
+    result = run_system(ender_system(tfmu, tfmu_foreign))
+    assert result.success and result.status == "ended_by_fmu" and result.error is None
+    assert result.message == ("instance e ended the simulation at t=0.05 (doStep returned discard and "
+                              "fmi2Terminated is true): reached the end at t=0.05")
+    np.testing.assert_array_equal(result.frame["time"], np.arange(6) * 0.01)   # the row at t = 0.05 kept
+    np.testing.assert_array_equal(result.frame["e.y"], np.arange(6) * 0.01)
+    assert result.check() is result
+
+
+def test_the_row_at_the_end_is_kept_off_the_output_grid(tfmu, tfmu_foreign):
+    """Rows every 0.02 s; the FMU ends at 0.05: the last row is at 0.05, with the values of that time (the
+    integrator, stepped before the ender in the tick and read after its step, is not at 0.06)."""
+    result = run_system(ender_system(tfmu, tfmu_foreign, output_interval=0.02))
+    assert result.status == "ended_by_fmu"
+    np.testing.assert_allclose(result.frame["time"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(result.frame["plant.x"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(result.frame["e.y"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-15)
+
+
+def test_a_discard_with_an_error_logged_stays_a_failure(tfmu, tfmu_foreign):
+    result = run_system(ender_system(tfmu, tfmu_foreign, as_error=True))
+    assert not result.success and result.status == "discard"
+    assert result.message.startswith("instance e at t=0.05: doStep(t=0.05, h=0.01) returned discard")
+
+
+def test_a_discard_without_terminated_stays_a_failure(tfmu, tfmu_foreign, monkeypatch):
+    """fmi2GetBooleanStatus(fmi2Terminated) false (pythonfmu always pairs a discard with true: answered here)."""
+    from orchestration import master
+
+    monkeypatch.setattr(master._Runner, "terminated", lambda self, ii: False if self.log.names[ii] == "e" else True)
+    result = run_system(ender_system(tfmu, tfmu_foreign))
+    assert not result.success and result.status == "discard" and len(result.frame) == 6
+
+
+def test_cli_ended_by_fmu_exits_0_with_a_note_and_the_sidecar_status(tfmu, tfmu_foreign, tmp_path, capsys):
+    from orchestration.cli import main
+    from orchestration.system import system_toml
+
+    path = tmp_path / "ender.toml"
+    path.write_text(system_toml(ender_system(tfmu, tfmu_foreign)))
+    assert main(["run", str(path), "--out", str(tmp_path / "r.csv"), "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "note: instance e ended the simulation at t=0.05" in err and "6 rows up to then are kept" in err
+    side = json.loads((tmp_path / "r.json").read_text())
+    assert side["status"] == "ended_by_fmu" and side["success"] is True and side["rows"] == 6

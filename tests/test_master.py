@@ -345,7 +345,7 @@ def test_discard_stops_the_run_and_keeps_the_rows(tfmu):
     assert not result.success and result.status == "discard"
     assert result.message.startswith("instance f at t=0.05: doStep(t=0.05, h=0.01) returned discard")
     assert "giving up at t=0.05" in result.message
-    assert received == [("f", "warning", "giving up at t=0.05")] and result.messages == received
+    assert received == [("f", "error", "giving up at t=0.05")] and result.messages == received
     np.testing.assert_array_equal(result.frame["time"], np.arange(6) * 0.01)  # rows up to the failing tick
     np.testing.assert_array_equal(result.frame["f.y"], [0.0, 0.01, 0.02, 0.03, 0.04, 0.05])
     assert result.steps == {"plant": 6, "f": 5}
@@ -397,7 +397,7 @@ def test_partial_result_is_written_with_its_status(tfmu, tmp_path):
     assert info["scenario"] == "failing" and info["status"] == "discard" and info["success"] is False
     assert info["message"] == result.message and info["rows"] == 6
     assert info["steps"] == {"plant": 6, "f": 5}
-    assert info["messages"] == [["f", "warning", "giving up at t=0.05"]]
+    assert info["messages"] == [["f", "error", "giving up at t=0.05"]]
     assert set(info["versions"]) >= {"numpy", "pandas", "fmpy", "pythonfmu"} and info["versions"]["fmpy"]
     assert info["fmus"]["f"]["guid"] == result.fmus["f"]["guid"] and "version" in info["fmus"]["f"]
     assert sorted(p.name for p in csv_path.parent.iterdir()) == ["run.csv", "run.json"]  # no temporary left

@@ -528,7 +528,7 @@ def test_fmu_messages_are_tagged_with_their_instance(tfmu):
     from orchestration.master import run_system
     received = []
     result = run_system(_two_failers(tfmu, 1), on_message=lambda *m: received.append(m))
-    assert received == [("f1", "warning", "giving up at t=0.05")]
+    assert received == [("f1", "error", "giving up at t=0.05")]
     assert result.status == "discard" and result.message.startswith("instance f1 at t=0.05")
     assert "giving up at t=0.05" in result.message
 

@@ -40,7 +40,7 @@ class TfmuFailer(Fmi2Slave):
     def do_step(self, current_time, step_size):
         if current_time >= self.fail_time - 1e-12:
             if self.mode == DISCARD:
-                self.log(f"giving up at t={current_time}", Fmi2Status.warning)
+                self.log(f"giving up at t={current_time}", Fmi2Status.error)  # a failure: not an end it asks for
                 return False
             if self.mode == RAISE:
                 raise RuntimeError(f"boom at t={current_time}")
