@@ -80,7 +80,9 @@ def _scheme(args: argparse.Namespace) -> str | None:
 def _run_options(args: argparse.Namespace) -> RunOptions:
     """The typed `RunOptions` of the parsed run options (`_run_parent`)."""
     from .scenarios import parse_assignment, parse_rate
-    return RunOptions(level=args.level, sets=tuple(parse_assignment(s) for s in args.set or []),
+    sets = tuple(parse_assignment(s) for s in args.set or [])
+    texts = {f"{i}.{p}": text.partition("=")[2].strip() for (i, p, _), text in zip(sets, args.set or [])}
+    return RunOptions(level=args.level, sets=sets, texts=texts,
                       rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
                       output_interval=args.output_interval, scheme=_scheme(args),
                       fmu_dir=args.fmu_dir, build=not args.no_build, max_ticks=args.max_ticks)

@@ -25,7 +25,7 @@ from .system import System, TimeGrid, split_port
 from .validation import nearest
 
 __all__ = ["KINDS", "KIND_OF_TYPE", "STORAGE", "DTYPE", "FRAME_DTYPE", "FMI_NAME", "Model", "Layout",
-           "read_model", "check_archive", "compile_layout"]
+           "read_model", "check_archive", "compile_layout", "unsettable_reason", "typed_value"]
 
 KINDS = ("real", "int", "bool")
 """Kinds of connectable variables."""
@@ -57,14 +57,78 @@ class Model:
         return [v.name for v in self.md.modelVariables if v.causality == causality]
 
     def settable(self) -> list[str]:
-        """Variables that can be given a start value before initialization."""
-        names = []
-        for v in self.md.modelVariables:
-            if v.variability == "constant" or v.causality in ("calculatedParameter", "independent"):
-                continue
-            if v.causality == "parameter" or (v.start is not None and v.initial != "calculated"):
-                names.append(v.name)
-        return names
+        """Variables that can be given a start value before initialization (`unsettable_reason` is None)."""
+        return [v.name for v in self.md.modelVariables if unsettable_reason(v) is None]
+
+
+def unsettable_reason(var: ModelVariable) -> str | None:
+    """Why a master may not set `var` before initialization, or None if it may (FMI 2.0, section 3.2.3: a
+    parameter, an input, or a variable with a start value whose ``initial`` is exact or approx)."""
+    if var.variability == "constant":
+        return "it is a constant"
+    if var.causality in ("calculatedParameter", "independent"):
+        return f"a {var.causality} is computed by the FMU, never set"
+    if var.causality in ("parameter", "input"):
+        return None
+    if var.start is None:
+        return "it has no start value"
+    if var.initial == "calculated":
+        return "its initial is calculated (the FMU computes it)"
+    return None
+
+
+def typed_value(port: str, var: ModelVariable, value: Any) -> float | int | bool | str:
+    """`value` as the type of `var`, from a number, a bool or a text (``--set``, a file).
+
+    Real: a number; Integer: a whole number; Enumeration: its integer or an item name; Boolean: true/false or
+    1/0; String: the text as it is (a number is written back as text).
+
+    Raises
+    ------
+    ConfigError
+        Naming the variable, its type and what it takes.
+    """
+    kind = var.type
+    got = value
+    if isinstance(value, str) and kind != "String":
+        text = value.strip()
+        if kind == "Boolean":
+            value = {"true": True, "false": False, "1": True, "0": False}.get(text.lower(), value)
+        elif kind == "Enumeration":
+            items = {item.name: int(item.value) for item in getattr(var.declaredType, "items", None) or ()}
+            if text in items:
+                value = items[text]
+            else:
+                try:
+                    value = int(text)
+                except ValueError:
+                    raise ConfigError(f"{port} is an Enumeration ({var.declaredType.name}): got {got!r}; give one "
+                                      f"of its items {', '.join(f'{n} ({v})' for n, v in items.items())} "
+                                      "or its integer") from None
+        else:
+            for conv in ((int, float) if kind == "Integer" else (float,)):
+                try:
+                    value = conv(text)
+                    break
+                except ValueError:
+                    pass
+    if kind == "String":
+        return value if isinstance(value, str) else str(value).lower() if isinstance(value, bool) else str(value)
+    if kind == "Boolean" and isinstance(value, int) and not isinstance(value, bool) and value in (0, 1):
+        value = bool(value)
+    if kind == "Enumeration" and isinstance(value, int) and not isinstance(value, bool):
+        values = [int(item.value) for item in getattr(var.declaredType, "items", None) or ()]
+        if values and value not in values:
+            raise ConfigError(f"{port} is an Enumeration ({var.declaredType.name}): {value} is none of its items "
+                              + ", ".join(f"{item.name} ({item.value})" for item in var.declaredType.items))
+    what = {"Real": "a number", "Integer": "a whole number", "Boolean": "true, false, 1 or 0",
+            "Enumeration": "an item name or its integer"}.get(kind, "a value")
+    try:
+        return _parameter_value(port, var, value)
+    except ConfigError as exc:
+        if "is of type" not in str(exc):
+            raise
+        raise ConfigError(f"{port} is of type {kind}: got {got!r}; give {what}") from None
 
 
 def read_model(path: Path, instance: str) -> Model:
@@ -232,6 +296,10 @@ def _check_parameters(system: System, models: list[Model]) -> list[list[tuple[st
         settable = model.settable()
         entries = []
         for key, value in inst.parameters.items():
+            if key in model.variables and key not in settable:
+                var = model.variables[key]
+                raise ConfigError(f"parameter {inst.name}.{key}: causality {var.causality}, it cannot be set before "
+                                  f"initialization: {unsettable_reason(var)} (settable: {_list(settable)})")
             if key not in settable:
                 guess = nearest(key, settable)
                 raise ConfigError(
@@ -239,7 +307,7 @@ def _check_parameters(system: System, models: list[Model]) -> list[list[tuple[st
                     + (f"; did you mean {guess!r}?" if guess else "")
                 )
             var = model.variables[key]
-            entries.append((KIND_OF_TYPE.get(var.type, "str"), key, _parameter_value(f"{inst.name}.{key}", var, value)))
+            entries.append((KIND_OF_TYPE.get(var.type, "str"), key, typed_value(f"{inst.name}.{key}", var, value)))
         parameters.append(entries)
     return parameters
 

@@ -60,7 +60,12 @@ class RunOptions:
     level : str, optional
         Modelling level (``--level``); None uses the scenario's. Refused for a system file.
     sets : tuple of (instance, parameter, value)
-        Parameter overrides (``--set instance.parameter=value``), applied in order.
+        Start values (``--set instance.variable=value``), applied in order: any variable a master may set before
+        initialization (parameters, inputs, variables with a start value whose ``initial`` is exact or approx),
+        typed by the FMU's model description (`orchestration.layout.typed_value`).
+    texts : mapping of str to str
+        ``"instance.variable"`` -> the text given on the command line, which a String variable takes as it is
+        (``--set ft.s=0123``); the value of `sets` otherwise.
     rates : mapping of instance to Hz
         Communication rates (``--rate instance=HZ``).
     stop_time, output_interval : float, optional
@@ -88,6 +93,7 @@ class RunOptions:
 
     level: str | None = None
     sets: tuple[tuple[str, str, Any], ...] = ()
+    texts: Mapping[str, str] = field(default_factory=dict)
     rates: Mapping[str, float] = field(default_factory=dict)
     stop_time: float | None = None
     output_interval: float | None = None
@@ -204,38 +210,59 @@ def _resolve(source: str | Path, options: RunOptions) -> ResolvedRun:
                                 scheme=options.scheme, fmu_dir=options.fmu_dir, build=options.build,
                                 outputs=options.outputs)
     if options.sets:
-        _check_set_names(system, options.sets, _variables(system))
+        _typed_sets(system, options)   # checked; the scenario's own records typed them
     return ResolvedRun(system, info, scenario.name, info["level"], scenario, MappingProxyType(dict(scenario.paper)))
 
 
-def _model_variables(fmu: Path, instance: str) -> tuple[str, dict[str, str]]:
-    """(model identifier, {variable: causality}) of an FMU's modelDescription."""
+def _model_variables(fmu: Path, instance: str) -> tuple[str, dict[str, Any]]:
+    """(model identifier, {variable name: fmpy ModelVariable}) of an FMU's modelDescription."""
     import fmpy
     try:
         md = fmpy.read_model_description(str(fmu), validate=False)
     except Exception as exc:  # zip or XML problems
         raise ConfigError(f"instance {instance!r}: cannot read the model description of {fmu}: {exc}") from exc
     ident = md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName
-    return ident, {v.name: v.causality for v in md.modelVariables}
+    return ident, {v.name: v for v in md.modelVariables}
 
 
-def _variables(system: System) -> dict[str, tuple[str, dict[str, str]]]:
-    """Per instance whose FMU file exists: (model identifier, {variable: causality})."""
+def _variables(system: System) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Per instance whose FMU file exists: (model identifier, {variable: ModelVariable})."""
     return {inst.name: _model_variables(inst.fmu, inst.name) for inst in system.instances if inst.fmu.is_file()}
 
 
-def _check_set_names(system: System, sets, variables: Mapping[str, tuple[str, Mapping[str, str]]]) -> None:
-    """Refuse a --set of a variable its FMU cannot be given a value of (its modelDescription is the truth)."""
-    for inst, param, value in sets:
+def _typed_sets(system: System, options: RunOptions,
+                variables: Mapping[str, tuple[str, Mapping[str, Any]]] | None = None) -> dict[tuple[str, str], Any]:
+    """Each --set value typed by its variable (`layout.typed_value`); a variable its FMU cannot be given a
+    value of before initialization is refused, naming it, its causality and why (the modelDescription is the
+    truth)."""
+    from .layout import typed_value, unsettable_reason
+    variables = _variables(system) if variables is None else variables
+    typed = {}
+    for inst, param, value in options.sets:
         if inst not in variables:
+            typed[(inst, param)] = value
             continue
-        settable = sorted(n for n, c in variables[inst][1].items() if c in ("parameter", "input"))
-        if param not in settable:
+        flag = f"--set {inst}.{param}={options.texts.get(f'{inst}.{param}', value)}"
+        model_vars = variables[inst][1]
+        settable = sorted(n for n, v in model_vars.items() if unsettable_reason(v) is None)
+        var = model_vars.get(param)
+        if var is None:
             guess = nearest(param, settable)
-            raise ConfigError(f"--set {inst}.{param}={value}: the FMU of instance {inst!r} "
-                              f"({system.instance(inst).fmu.name}) has no parameter or input {param!r}"
-                              + (f" (did you mean {guess!r}?)" if guess else "") + "; "
-                              f"parameters and inputs: {', '.join(settable) or 'none'}")
+            raise ConfigError(f"{flag}: the FMU of instance {inst!r} ({system.instance(inst).fmu.name}) has no "
+                              f"variable {param!r}" + (f" (did you mean {guess!r}?)" if guess else "") + "; "
+                              f"variables it can be given: {', '.join(settable) or 'none'}")
+        why = unsettable_reason(var)
+        if why is not None:
+            raise ConfigError(f"{flag}: {inst}.{param} has causality {var.causality} and cannot be set before "
+                              f"initialization: {why}; a master sets parameters, inputs and variables with a start "
+                              f"value whose initial is exact or approx ({inst!r}: {', '.join(settable) or 'none'})")
+        if var.type == "String":
+            value = options.texts.get(f"{inst}.{param}", value)
+        try:
+            typed[(inst, param)] = typed_value(f"{inst}.{param}", var, value)
+        except ConfigError as exc:
+            raise ConfigError(f"{flag}: {exc}") from None
+    return typed
 
 
 def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
@@ -256,8 +283,8 @@ def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
         flag = f"--set {inst}.{param}={value}"
         if inst not in params:
             raise ConfigError(f"{flag}: no instance {inst!r} in {path}; instances: {', '.join(names)}")
+    for (inst, param), value in _typed_sets(system, options, variables).items():
         params[inst][param] = value
-    _check_set_names(system, options.sets, variables)
     steps = {inst.name: inst.step for inst in system.instances}
     for inst, hz in options.rates.items():
         if inst not in steps:

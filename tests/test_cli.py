@@ -156,7 +156,7 @@ def test_run_system_file_rate(system_file, tmp_path):
 @pytest.mark.parametrize("flags,needle", [
     (["--level", "motor"], "--level motor: a system file has no levels"),
     (["--set", "ghost.k1=1"], "--set ghost.k1=1: no instance 'ghost'"),
-    (["--set", "kinematic.k9=1"], "has no parameter or input 'k9'; parameters and inputs:"),
+    (["--set", "kinematic.k9=1"], "has no variable 'k9'; variables it can be given:"),
     (["--rate", "ghost=10"], "--rate ghost=10: no instance 'ghost'"),
     (["--stop-time", "-1"], "--stop-time must be > 0, got -1.0, e.g. --stop-time 2"),
 ])

@@ -111,3 +111,62 @@ def test_cli_ended_by_fmu_exits_0_with_a_note_and_the_sidecar_status(tfmu, tfmu_
     assert "note: instance e ended the simulation at t=0.05" in err and "6 rows up to then are kept" in err
     side = json.loads((tmp_path / "r.json").read_text())
     assert side["status"] == "ended_by_fmu" and side["success"] is True and side["rows"] == 6
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# --set: every variable a master may set before initialization, typed by the model description
+
+
+def types_file(tfmu_foreign, tmp_path: Path, stop_time: str = "stop_time = 0.2\n") -> Path:
+    path = tmp_path / "types.toml"
+    path.write_text(f'{stop_time}[instances.ft]\nfmu = "{tfmu_foreign["types"]}"\nstep = 0.1\n')
+    return path
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str]:
+    from orchestration.cli import main
+    code = main(args)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("assignment, column, expected", [
+    ("ft.x=2", "ft.x_out", 2.0),                 # a local state with a start value (initial exact)
+    ("ft.s_in=123", "ft.s_len", 3),              # a String input: the text as it is, not a number
+    ("ft.s_in=0123", "ft.s_len", 4),
+    ("ft.label=hello world", "ft.label_len", 11),
+    ("ft.mode=fast", "ft.mode_out", 2),          # an Enumeration by item name ...
+    ("ft.e_in=2", "ft.e_out", 2),                # ... or by its integer
+    ("ft.flag=1", "ft.b_out", True),             # a Boolean as 1/0 ...
+    ("ft.b_in=true", "ft.b_out", True),          # ... or true/false
+])
+def test_set_takes_every_settable_variable_typed_by_the_model(tfmu_foreign, tmp_path, capsys, assignment, column,
+                                                              expected):
+    out = tmp_path / "r.csv"
+    code, err = run_cli(["run", str(types_file(tfmu_foreign, tmp_path)), "--set", assignment, "--out", str(out),
+                         "--no-plot", "--quiet"], capsys)
+    assert code == 0, err
+    side = json.loads(out.with_suffix(".json").read_text())
+    frame = __import__("pandas").read_csv(out)
+    assert frame.loc[0, column] == expected
+    inst, _, rest = assignment.partition(".")
+    name, _, text = rest.partition("=")
+    assert side["parameters"]["ft"][name] == (text if name in ("s_in", "label") else expected)
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ("ft.x_out=1", r"--set ft\.x_out=1: ft\.x_out has causality output and cannot be set before initialization: "
+                   r"it has no start value"),
+    ("ft.mode=medium", r"--set ft\.mode=medium: ft\.mode is an Enumeration \(Speed\): got 'medium'; give one of its "
+                       r"items slow \(1\), fast \(2\) or its integer"),
+    ("ft.mode=3", r"ft\.mode is an Enumeration \(Speed\): 3 is none of its items slow \(1\), fast \(2\)"),
+    ("ft.flag=yes", r"--set ft\.flag=yes: ft\.flag is of type Boolean: got 'yes'; give true, false, 1 or 0"),
+    ("ft.gain=abc", r"ft\.gain is of type Real: got 'abc'; give a number"),
+    ("ft.nosuch=1", r"has no variable 'nosuch'; variables it can be given: .*b_in"),
+])
+def test_set_refusals_name_the_variable_its_causality_and_why(tfmu_foreign, tmp_path, capsys, assignment, message):
+    import re
+    code, err = run_cli(["run", str(types_file(tfmu_foreign, tmp_path)), "--set", assignment,
+                         "--out", str(tmp_path / "r.csv"), "--no-plot"], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and re.search(message, lines[0]), err

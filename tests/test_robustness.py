@@ -260,7 +260,7 @@ def test_bad_flags_are_usage_errors(cli, argv, needles):
 @pytest.mark.parametrize("extra, needles", [
     (["--set", "plant.Y0=0.5"], ()),
     (["--set", "plant.Y0=nan"], ("plant.Y0", "finite")),
-    (["--set", "plant.nosuch=1"], ("has no parameter or input 'nosuch'",)),
+    (["--set", "plant.nosuch=1"], ("has no variable 'nosuch'",)),
     (["--set", "other.x=1"], ("no instance 'other'",)),
     (["--rate", "other=10"], ("no instance 'other'",)),
     (["--level", "motor"], ("a system file has no levels",)),

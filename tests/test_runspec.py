@@ -67,7 +67,7 @@ def test_set_of_an_unknown_instance_is_refused(system_file):
 
 def test_set_of_an_unknown_parameter_is_refused_with_the_fmus_parameters(system_file):
     with pytest.raises(ConfigError, match=r"--set kinematic\.k9=1: the FMU of instance 'kinematic' "
-                                          r"\(KinematicController\.fmu\) has no parameter or input 'k9'; parameters and inputs: .*k1"):
+                                          r"\(KinematicController\.fmu\) has no variable 'k9'; variables it can be given: .*k1"):
         resolve_run(system_file, RunOptions(sets=(("kinematic", "k9", 1),)))
 
 
