@@ -273,7 +273,7 @@ def _resolve_system_file(path: Path, options: RunOptions) -> ResolvedRun:
         raise ConfigError(f"--level {options.level}: a system file has no levels ({path} lists its instances "
                           "itself); drop --level, or give a scenario instead "
                           f"(shipped: {', '.join(list_scenarios())})")
-    system = load_system(path)
+    system = load_system(path, stop_time=options.stop_time)
     names = [inst.name for inst in system.instances]
     check_same_stamp({inst.name: inst.fmu for inst in system.instances if inst.fmu.is_file()})
     variables = _variables(system)

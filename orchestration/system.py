@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from os import PathLike
@@ -48,6 +48,7 @@ __all__ = [
     "Instance",
     "Connection",
     "SCHEMES",
+    "default_stop_time",
     "System",
     "TimeGrid",
     "load_system",
@@ -403,13 +404,52 @@ def _instance_from_toml(name: str, table: Any, folder: Path) -> Instance:
     return Instance(name=name, fmu=fmu, step=step, parameters=dict(parameters))
 
 
-def load_system(path: str | PathLike[str]) -> System:
+def default_stop_time(instances: Sequence[Instance]) -> tuple[float | None, dict[str, float]]:
+    """The stop time the FMUs' ``<DefaultExperiment stopTime>`` agree on, and each one's value.
+
+    Returns
+    -------
+    stop_time : float or None
+        Their common value; None when none declares one.
+    declared : dict of str to float
+        Per instance whose FMU declares a stop time, its value.
+
+    Raises
+    ------
+    ConfigError
+        If they declare different stop times (naming each instance and its value).
+    """
+    import fmpy
+    declared: dict[str, float] = {}
+    for inst in instances:
+        if not inst.fmu.is_file():
+            continue
+        try:
+            experiment = fmpy.read_model_description(str(inst.fmu), validate=False).defaultExperiment
+        except Exception:   # an unreadable FMU is named by the layout's check
+            continue
+        if experiment is not None and experiment.stopTime is not None:
+            declared[inst.name] = float(experiment.stopTime)
+    values = sorted(set(declared.values()))
+    if len(values) > 1:
+        raise ConfigError("no stop_time in the file, and the FMUs' DefaultExperiment stop times differ ("
+                          + ", ".join(f"{name} {value:g} s" for name, value in declared.items())
+                          + "); set stop_time in the file or give --stop-time")
+    return (values[0] if values else None), declared
+
+
+def load_system(path: str | PathLike[str], stop_time: float | None = None) -> System:
     """Read a system from a TOML file.
+
+    Without ``stop_time`` in the file, the stop time is `stop_time` if given (``--stop-time``), else the one
+    the FMUs' DefaultExperiment declare (`default_stop_time`; they must agree), else 1 s.
 
     Parameters
     ----------
     path : str or path-like
         The TOML file. Relative ``fmu`` paths are resolved against its folder.
+    stop_time : float, optional
+        The stop time to take when the file has none (the FMUs' DefaultExperiment are then not asked).
 
     Returns
     -------
@@ -462,6 +502,10 @@ def load_system(path: str | PathLike[str]) -> System:
         for key in ("start_time", "stop_time", "output_interval", "base_step", "scheme"):
             if key in data:
                 kwargs[key] = data[key]
+        if "stop_time" not in data:
+            default = stop_time if stop_time is not None else default_stop_time(instances)[0]
+            if default is not None:
+                kwargs["stop_time"] = default
         return System(
             instances=instances,
             connections=tuple(connections),

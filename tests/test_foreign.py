@@ -170,3 +170,40 @@ def test_set_refusals_name_the_variable_its_causality_and_why(tfmu_foreign, tmp_
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and re.search(message, lines[0]), err
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# stop_time from the FMUs' DefaultExperiment
+
+
+def test_stop_time_comes_from_the_default_experiment_when_the_file_has_none(tfmu_foreign, tmp_path, capsys):
+    from orchestration.runspec import RunOptions, resolve_run
+
+    path = types_file(tfmu_foreign, tmp_path, stop_time="")
+    assert resolve_run(path, RunOptions()).system.stop_time == 0.3          # DefaultExperiment stopTime="0.3"
+    assert resolve_run(path, RunOptions(stop_time=0.5)).system.stop_time == 0.5
+    code, err = run_cli(["run", str(path), "--out", str(tmp_path / "r.csv"), "--no-plot"], capsys)
+    assert code == 0 and "stop 0.3 s" in err
+    assert len(__import__("pandas").read_csv(tmp_path / "r.csv")) == 4
+
+
+def test_default_experiments_that_disagree_are_refused_naming_them(tfmu, tfmu_foreign, tmp_path, capsys,
+                                                                   patch_fmu_xml):
+    import zipfile
+    other = tmp_path / "TypesLong.fmu"
+    with zipfile.ZipFile(tfmu_foreign["types"]) as zin, zipfile.ZipFile(other, "w") as zout:
+        for name in zin.namelist():
+            data = zin.read(name)
+            if name == "modelDescription.xml":
+                data = data.replace(b'stopTime="0.3"', b'stopTime="2.0"')
+            zout.writestr(name, data)
+    path = tmp_path / "two.toml"
+    path.write_text(f'[instances.a]\nfmu = "{tfmu_foreign["types"]}"\nstep = 0.1\n'
+                    f'[instances.b]\nfmu = "{other}"\nstep = 0.1\n'
+                    f'[instances.c]\nfmu = "{tfmu["integrator"]}"\nstep = 0.1\n')
+    code, err = run_cli(["run", str(path), "--out", str(tmp_path / "r.csv"), "--no-plot"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert ("no stop_time in the file, and the FMUs' DefaultExperiment stop times differ (a 0.3 s, b 2 s); set "
+            "stop_time in the file or give --stop-time") in err
+    assert run_cli(["run", str(path), "--stop-time", "0.2", "--out", str(tmp_path / "r.csv"), "--no-plot"],
+                   capsys)[0] == 0
