@@ -5,10 +5,12 @@ the system. The SSD (SSP 1.0, namespaces ``ssd``/``ssc``/``ssv``) has
 
 - one ``ssd:Component`` per instance (``type="application/x-fmu-sharedlibrary"``,
   ``source="resources/<Model>.fmu"``), with its ``ssd:Connectors``: every input and output of the FMU, in model
-  description order, then the parameters the system sets (``kind="parameter"``), each typed ``ssc:Real`` (with
-  its ``unit``), ``ssc:Integer``, ``ssc:Boolean`` or ``ssc:String``;
+  description order (connected or not), then the parameters the system sets (``kind="parameter"``), each typed
+  ``ssc:Real`` (with its ``unit``), ``ssc:Integer``, ``ssc:Boolean``, ``ssc:String`` or ``ssc:Enumeration``
+  (naming its type, declared once in the SSD's ``ssd:Enumerations`` with the FMU's items);
 - the parameter values as an ``ssd:ParameterBindings`` with an inline ``ssv:ParameterSet`` (SSV 1.0) whose
-  names are the FMU variable names (relative to the component, as SSP prescribes). Every component's set has
+  names are the FMU variable names (relative to the component, as SSP prescribes); an Enumeration's value is its
+  item name (``ssv:Enumeration``). Every component's set has
   the same name, `PARAMETER_SET_NAME`: libcosim applies every binding whatever its name, Ecos collects the
   components' sets by name and applies the one named at initialization, so one name makes both apply every
   parameter (Ecos reads no system-level ``ssd:ParameterBindings``; docs/interop.md section 3);
@@ -76,7 +78,8 @@ SSD_NAME = "SystemStructure.ssd"
 _NSMAP = {"ssd": SSD_NS, "ssc": SSC_NS, "ssv": SSV_NS, "osp": OSP_NS}
 _CONNECTOR_KINDS = {"input": "input", "output": "output", "parameter": "parameter",
                     "calculatedParameter": "calculatedParameter"}
-_SSC_TYPE = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String"}
+_SSC_TYPE = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
+             "Enumeration": "Enumeration"}
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 
@@ -181,10 +184,22 @@ def _unit_table(models: Mapping[Path, ModelDescription]) -> dict[str, dict[str, 
     return table
 
 
+def _enumeration_items(var: ModelVariable) -> list[tuple[str, int]]:
+    """(name, value) of the items of an Enumeration variable's declared type."""
+    return [(item.name, int(item.value)) for item in getattr(var.declaredType, "items", None) or ()]
+
+
 def _parameter_element(parent: etree._Element, port: str, var: ModelVariable, value: Any) -> None:
     """Append the ssv:<Type value=...> of one parameter, checking the value against the variable's type."""
+    from .layout import typed_value
     kind = var.type
     ok = True
+    value = typed_value(f"parameter {port}", var, value)   # an Enumeration's item name, a Boolean's 1/0, ... as in a run
+    if kind == "Enumeration" and var.declaredType is not None:
+        names = [name for name, number in _enumeration_items(var) if number == value]
+        etree.SubElement(parent, _q(SSV_NS, "Enumeration"), value=names[0] if names else str(value),
+                         name=var.declaredType.name)
+        return
     if kind == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         text = _double(value) if ok else ""
@@ -206,12 +221,24 @@ def _parameter_element(parent: etree._Element, port: str, var: ModelVariable, va
 
 
 def _connector(parent: etree._Element, var: ModelVariable, kind: str, units: dict[str, dict[str, str]],
-               used_units: set[str], port: str) -> None:
+               used_units: set[str], port: str, enumerations: dict[str, list[tuple[str, int]]] | None = None) -> None:
     if var.type not in _SSC_TYPE:
         raise ConfigError(f"{port} has type {var.type}, which this export does not support "
-                          "(Real, Integer, Boolean and String only)")
+                          "(FMI 2.0's Real, Integer, Boolean, String and Enumeration only)")
     connector = etree.SubElement(parent, _q(SSD_NS, "Connector"), name=var.name, kind=kind)
     typed = etree.SubElement(connector, _q(SSC_NS, _SSC_TYPE[var.type]))
+    if var.type == "Enumeration":
+        if var.declaredType is None:
+            raise ConfigError(f"{port} is an Enumeration without a declared type; its FMU is not valid FMI 2.0")
+        items = _enumeration_items(var)
+        name = var.declaredType.name
+        if enumerations is not None:
+            if enumerations.get(name, items) != items:
+                raise ConfigError(f"enumeration {name!r} is declared differently by two FMUs ({port}: {items}, "
+                                  f"another: {enumerations[name]}); an SSD can declare it only once")
+            enumerations[name] = items
+        typed.set("name", name)
+        return
     unit = _unit_of(var) if var.type == "Real" else None
     if unit is None:
         return
@@ -223,19 +250,21 @@ def _connector(parent: etree._Element, var: ModelVariable, kind: str, units: dic
 
 
 def _component(elements: etree._Element, inst: Any, md: ModelDescription, source: str,
-               units: dict[str, dict[str, str]], used_units: set[str]) -> etree._Element:
+               units: dict[str, dict[str, str]], used_units: set[str],
+               enumerations: dict[str, list[tuple[str, int]]] | None = None) -> etree._Element:
     variables = {v.name: v for v in md.modelVariables}
     component = etree.SubElement(elements, _q(SSD_NS, "Component"), name=inst.name, type=FMU_TYPE, source=source)
     connectors = etree.SubElement(component, _q(SSD_NS, "Connectors"))
     for var in md.modelVariables:
         if var.causality in ("input", "output"):
-            _connector(connectors, var, var.causality, units, used_units, f"{inst.name}.{var.name}")
+            _connector(connectors, var, var.causality, units, used_units, f"{inst.name}.{var.name}", enumerations)
     for name in inst.parameters:
         if name not in variables:
             raise ConfigError(f"unknown parameter {inst.name}.{name} (FMU {inst.fmu.name} has no variable {name!r})")
         var = variables[name]
         if var.causality in ("parameter", "calculatedParameter"):
-            _connector(connectors, var, _CONNECTOR_KINDS[var.causality], units, used_units, f"{inst.name}.{name}")
+            _connector(connectors, var, _CONNECTOR_KINDS[var.causality], units, used_units, f"{inst.name}.{name}",
+                       enumerations)
     if not len(connectors):
         component.remove(connectors)
     if inst.parameters:
@@ -278,9 +307,10 @@ def _ssd(system: System, models: Mapping[Path, ModelDescription], sources: Mappi
     if description:
         sys_el.set("description", description)
     elements = etree.SubElement(sys_el, _q(SSD_NS, "Elements"))
+    enumerations: dict[str, list[tuple[str, int]]] = {}
     for inst in system.instances:
         key = inst.fmu.resolve()
-        _component(elements, inst, models[key], sources[key], units, used_units)
+        _component(elements, inst, models[key], sources[key], units, used_units, enumerations)
     if system.connections:
         connections = etree.SubElement(sys_el, _q(SSD_NS, "Connections"))
         for conn in system.connections:
@@ -288,6 +318,12 @@ def _ssd(system: System, models: Mapping[Path, ModelDescription], sources: Mappi
             t_inst, t_var = split_port(conn.target, "connection target")
             etree.SubElement(connections, _q(SSD_NS, "Connection"), startElement=s_inst, startConnector=s_var,
                              endElement=t_inst, endConnector=t_var)
+    if enumerations:
+        enums_el = etree.SubElement(root, _q(SSD_NS, "Enumerations"))
+        for enum_name, items in enumerations.items():
+            enum_el = etree.SubElement(enums_el, _q(SSC_NS, "Enumeration"), name=enum_name)
+            for item_name, number in items:
+                etree.SubElement(enum_el, _q(SSC_NS, "Item"), name=item_name, value=str(number))
     if used_units:
         units_el = etree.SubElement(root, _q(SSD_NS, "Units"))
         for unit in sorted(used_units):

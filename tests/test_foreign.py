@@ -207,3 +207,49 @@ def test_default_experiments_that_disagree_are_refused_naming_them(tfmu, tfmu_fo
             "stop_time in the file or give --stop-time") in err
     assert run_cli(["run", str(path), "--stop-time", "0.2", "--out", str(tmp_path / "r.csv"), "--no-plot"],
                    capsys)[0] == 0
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# SSP export of every FMI 2.0 type and of unconnected inputs
+
+
+def test_ssp_export_of_every_type_and_unconnected_inputs(tfmu_foreign, tmp_path):
+    import zipfile
+
+    import fmpy
+    from fmpy.ssp.ssd import read_ssd
+    from lxml import etree
+
+    from orchestration.ssp import export_ssp
+
+    fmu = tfmu_foreign["types"]
+    system = System(instances=(Instance("ft", fmu, 0.1, {"gain": 2.0, "label": "123", "mode": "fast", "flag": 1,
+                                                         "e_in": 2, "b_in": True, "s_in": "text"}),
+                               Instance("g", fmu, 0.1)), stop_time=0.3)   # every input of g unconnected
+    out = export_ssp(system, tmp_path / "types.ssp")
+    out = getattr(out, "path", out)
+    with zipfile.ZipFile(out) as zf:
+        root = etree.fromstring(zf.read("SystemStructure.ssd"))
+    schema_dir = Path(fmpy.__file__).parent / "ssp" / "schema"
+    schema = etree.XMLSchema(etree.parse(str(schema_dir / "SystemStructureDescription.xsd")))
+    assert schema.validate(etree.ElementTree(root)), schema.error_log
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    ssv = etree.XMLSchema(etree.parse(str(schema_dir / "SystemStructureParameterValues.xsd")))
+    for pset in root.iterfind(".//ssv:ParameterSet", ns):
+        assert ssv.validate(etree.ElementTree(pset)), ssv.error_log
+    g = root.find(".//ssd:Component[@name='g']", ns)
+    types = {c.get("name"): (c.get("kind"), etree.QName(c[0]).localname, c[0].get("name"))
+             for c in g.iterfind("ssd:Connectors/ssd:Connector", ns)}
+    assert types["s_in"] == ("input", "String", None) and types["e_in"] == ("input", "Enumeration", "Speed")
+    assert types["b_in"] == ("input", "Boolean", None) and types["x_out"] == ("output", "Real", None)
+    assert types["e_out"] == ("output", "Integer", None)
+    items = [(i.get("name"), i.get("value")) for i in root.iterfind("ssd:Enumerations/ssc:Enumeration[@name='Speed']/ssc:Item", ns)]
+    assert items == [("slow", "1"), ("fast", "2")]
+    values = {p.get("name"): (etree.QName(p[0]).localname, p[0].get("value"))
+              for p in root.iterfind(".//ssd:Component[@name='ft']//ssv:Parameter", ns)}
+    assert values == {"gain": ("Real", "2.0"), "label": ("String", "123"), "mode": ("Enumeration", "fast"),
+                      "flag": ("Boolean", "true"), "e_in": ("Enumeration", "fast"), "b_in": ("Boolean", "true"),
+                      "s_in": ("String", "text")}
+    read_ssd(str(out), validate=True)
