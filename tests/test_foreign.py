@@ -253,3 +253,21 @@ def test_ssp_export_of_every_type_and_unconnected_inputs(tfmu_foreign, tmp_path)
                       "flag": ("Boolean", "true"), "e_in": ("Enumeration", "fast"), "b_in": ("Boolean", "true"),
                       "s_in": ("String", "text")}
     read_ssd(str(out), validate=True)
+
+
+def test_cli_scheme_container_runs_the_named_scheme(tfmu_foreign, tmp_path, capsys):
+    from orchestration.system import system_toml
+
+    path = tmp_path / "cross.toml"
+    path.write_text(system_toml(cross_system(tfmu_foreign["cross"], "gauss_seidel")))
+    frames = {}
+    for scheme in ("container", "gauss_seidel"):
+        out = tmp_path / f"{scheme}.csv"
+        code, err = run_cli(["run", str(path), "--scheme", scheme, "--out", str(out), "--no-plot"], capsys)
+        assert code == 0, err
+        assert json.loads(out.with_suffix(".json").read_text())["scheme"] == scheme
+        frames[scheme] = __import__("pandas").read_csv(out)
+    library = run_system(cross_system(tfmu_foreign["cross"], "container")).frame
+    np.testing.assert_array_equal(frames["container"].to_numpy(), library.to_numpy())
+    code, err = run_cli(["run", str(path), "--scheme", "container", "--jacobi", "--no-plot"], capsys)
+    assert code == 2 and "--jacobi and --scheme container name two couplings" in err
