@@ -128,7 +128,7 @@ def typed_value(port: str, var: ModelVariable, value: Any) -> float | int | bool
     except ConfigError as exc:
         if "is of type" not in str(exc):
             raise
-        raise ConfigError(f"{port} is of type {kind}: got {got!r}; give {what}") from None
+        raise ConfigError(f"{port} is of type {kind}, got {got!r}; give {what}") from None
 
 
 def read_model(path: Path, instance: str) -> Model:
@@ -307,7 +307,7 @@ def _check_parameters(system: System, models: list[Model]) -> list[list[tuple[st
                     + (f"; did you mean {guess!r}?" if guess else "")
                 )
             var = model.variables[key]
-            entries.append((KIND_OF_TYPE.get(var.type, "str"), key, typed_value(f"{inst.name}.{key}", var, value)))
+            entries.append((KIND_OF_TYPE.get(var.type, "str"), key, typed_value(f"parameter {inst.name}.{key}", var, value)))
         parameters.append(entries)
     return parameters
 

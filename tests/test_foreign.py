@@ -159,8 +159,8 @@ def test_set_takes_every_settable_variable_typed_by_the_model(tfmu_foreign, tmp_
     ("ft.mode=medium", r"--set ft\.mode=medium: ft\.mode is an Enumeration \(Speed\): got 'medium'; give one of its "
                        r"items slow \(1\), fast \(2\) or its integer"),
     ("ft.mode=3", r"ft\.mode is an Enumeration \(Speed\): 3 is none of its items slow \(1\), fast \(2\)"),
-    ("ft.flag=yes", r"--set ft\.flag=yes: ft\.flag is of type Boolean: got 'yes'; give true, false, 1 or 0"),
-    ("ft.gain=abc", r"ft\.gain is of type Real: got 'abc'; give a number"),
+    ("ft.flag=yes", r"--set ft\.flag=yes: ft\.flag is of type Boolean, got 'yes'; give true, false, 1 or 0"),
+    ("ft.gain=abc", r"ft\.gain is of type Real, got 'abc'; give a number"),
     ("ft.nosuch=1", r"has no variable 'nosuch'; variables it can be given: .*b_in"),
 ])
 def test_set_refusals_name_the_variable_its_causality_and_why(tfmu_foreign, tmp_path, capsys, assignment, message):

@@ -256,8 +256,9 @@ def test_unknown_parameter_lists_parameter_names(tfmu):
         feedback_loop_with(tfmu, [], m=1.0)
     with pytest.raises(ConfigError, match=r"parameter plant\.x0 is of type Real, got 'one'"):
         feedback_loop_with(tfmu, [], x0="one")
-    with pytest.raises(ConfigError, match=r"unknown parameter plant\.x \(parameters"):
-        feedback_loop_with(tfmu, [], x=1.0)  # an output without start value cannot be set
+    with pytest.raises(ConfigError, match=r"parameter plant\.x: causality output, it cannot be set before "
+                                          r"initialization: it has no start value \(settable: u, x0\)"):
+        feedback_loop_with(tfmu, [], x=1.0)  # an output without start value cannot be set: said why
 
 
 def test_type_mismatch(tfmu):
