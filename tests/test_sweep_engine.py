@@ -138,7 +138,7 @@ def test_failing_run_is_a_row_and_resume_runs_only_what_is_missing(tmp_path, ssm
 def test_a_run_that_does_not_resolve_is_refused_before_any_run(tmp_path, ssmr_fmu_dir):
     study = load_study(_write(tmp_path, MINIMAL.replace('"rate.kinematic"', '"kinematic.no_such_gain"')))
     with pytest.raises(ConfigError, match=r"run 0 \(kinematic.phi = 0.0, kinematic.no_such_gain = 500\).*"
-                                          r"no parameter or input 'no_such_gain'"):
+                                          r"has no variable 'no_such_gain'"):
         run_sweep(study, tmp_path / "out", workers=1, progress=False, plot=False, fmu_dir=ssmr_fmu_dir)
     assert not (tmp_path / "out").exists()
 
