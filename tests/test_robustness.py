@@ -260,7 +260,7 @@ def test_bad_flags_are_usage_errors(cli, argv, needles):
 @pytest.mark.parametrize("extra, needles", [
     (["--set", "plant.Y0=0.5"], ()),
     (["--set", "plant.Y0=nan"], ("plant.Y0", "finite")),
-    (["--set", "plant.nosuch=1"], ("has no parameter or input 'nosuch'",)),
+    (["--set", "plant.nosuch=1"], ("has no variable 'nosuch'",)),
     (["--set", "other.x=1"], ("no instance 'other'",)),
     (["--rate", "other=10"], ("no instance 'other'",)),
     (["--level", "motor"], ("a system file has no levels",)),
@@ -528,7 +528,7 @@ def test_fmu_messages_are_tagged_with_their_instance(tfmu):
     from orchestration.master import run_system
     received = []
     result = run_system(_two_failers(tfmu, 1), on_message=lambda *m: received.append(m))
-    assert received == [("f1", "warning", "giving up at t=0.05")]
+    assert received == [("f1", "error", "giving up at t=0.05")]
     assert result.status == "discard" and result.message.startswith("instance f1 at t=0.05")
     assert "giving up at t=0.05" in result.message
 
