@@ -263,9 +263,14 @@ class _Runner:
                 snap: list[np.ndarray] = []
                 next_row = 0
                 k_begin = 0
+                chunk = _CHUNK if plans is not None else _CHUNK * max(1, min(*schedule.ticks, every))
                 while k_begin <= K:
-                    k_end = min(K + 1, k_begin + _CHUNK)
-                    for k in range(k_begin, k_end):
+                    k_end = min(K + 1, k_begin + chunk)
+                    # a long hyperperiod (79 Hz beside 1 kHz: a base tick of 1/79000 s): only the ticks where an
+                    # instance is due or a row is recorded do anything; the others are skipped, not looped over
+                    span = range(k_begin, k_end) if plans is not None else _busy_ticks(
+                        k_begin, k_end, schedule.ticks, every, K)
+                    for k in span:
                         t = t0 + k * h
                         t_c.value = t
                         log.mark = log.seq
@@ -348,6 +353,16 @@ class _Runner:
                 recording.rows = r
                 if bar is not None:
                     bar.close()
+
+
+def _busy_ticks(a: int, b: int, ticks: tuple[int, ...], every: int, last: int) -> list[int]:
+    """The ticks in [a, b) at which some instance is due or a row is recorded (multiples of `every`), and
+    `last` (the stop time) when in range, ascending. A tick with nothing due changes nothing: no call is
+    made there, and the value table, hence its NaN check, is the one of the tick before."""
+    parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in (*ticks, every)]
+    if a <= last < b:
+        parts.append(np.array([last], np.int64))
+    return np.unique(np.concatenate(parts)).tolist()
 
 
 DEFAULT_MAX_TICKS = 50_000_000

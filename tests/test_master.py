@@ -412,3 +412,22 @@ def test_results_round_trip_exactly_and_replace_old_files(tfmu, tmp_path):
     frame = read_result(path)
     assert frame.equals(result.frame)
     assert path.read_text().splitlines()[0] == "time,plant.x,ctrl.y"
+
+
+def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monkeypatch):
+    """79 Hz beside 1 kHz ticks at 1/79000 s and repeats every 79000 ticks: the loop visits only the ticks where
+    an instance is due or a row is recorded (`master._busy_ticks`). The result equals the tick-by-tick loop's
+    (forced here with the plan table of a short hyperperiod turned off) bit for bit."""
+    from orchestration import master as M
+    from orchestration.scenarios import build_system, load_scenario
+    system, _ = build_system(load_scenario("paper-tracking-2"), level="kinematic", rates={"kinematic": 79.0},
+                             stop_time=2.0, output_interval=0.01, fmu_dir=ssmr_fmu_dir)
+    fast = M.run_system(system)
+    calls = []
+    real = M._busy_ticks
+    monkeypatch.setattr(M, "_busy_ticks", lambda a, b, *rest: calls.append((a, b)) or list(range(a, b)))
+    slow = M.run_system(system)
+    assert calls and fast.success and slow.success and fast.steps == slow.steps
+    assert fast.frame.equals(slow.frame)
+    assert real(0, 200, (79, 1000), 790, 10_000) == [0, 79, 158]
+    assert real(9_990, 10_001, (79, 1000), 790, 10_000) == [10_000]
