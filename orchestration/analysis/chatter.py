@@ -8,12 +8,14 @@ between its limits. Whether that dies out is a large-signal question no lineariz
 itself answers it cheaply: the first WINDOW = 16 s of a motor-level run cost 2-8 s.
 
 Method. `master.run_system` on the system with the candidate rates, stop time
-min(WINDOW, the run's), a row every base step. In the last LAST = 1 s, per actuation
+min(WINDOW, the run's), a row at every step of the instance computing the actuation (its output changes
+there only; a row every base tick cost 12.9 million rows over 16 s with a drive at 404.5 Hz beside 1 kHz, a
+base tick of 1.24 us). In the last LAST = 1 s, per actuation
 channel (the limited output: MotorController u_L, u_R against u_max; DynamicController tau_L,
 tau_R against tau_max): the fraction of its changes that reverse the change before by more than
-BAND = 4 % of the limit on both sides (the chatter; counted over the rows where it changed: the
-rows are every base tick, and an actuation computed from a slower instance's output is held
-between that instance's steps, which a count over every row would take for calm), and the
+BAND = 4 % of the limit on both sides (the chatter; counted over the rows where it changed: an
+actuation computed from a slower instance's output is held between that instance's steps, which a
+count over every row would take for calm), and the
 fraction of rows at the limit (within 1 %). The start is *locked* if either channel chatters on more than CHATTER_MAX = 10 %
 of its steps or sits at the limit more than PINNED_MAX = 50 % of the time, else *recovered*.
 A run that fails (NaN, an FMU error) is *failed*. The standstill limit cycle of
@@ -98,7 +100,10 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
         return None
     cols, limit = act
     window = min(float(window), float(system.stop_time - system.start_time))
-    short = replace(with_rates(system, rates, span=window), outputs=tuple(cols))
+    short = with_rates(system, rates, span=window)
+    owner = cols[0].split(".", 1)[0]        # the actuation changes only at its instance's steps: a row at each
+    step = next(i.step for i in short.instances if i.name == owner)
+    short = replace(short, outputs=tuple(cols), output_interval=step)
     window = short.stop_time - short.start_time      # a whole number of the base tick at these rates
     t0 = time.perf_counter()
     res = run_system(short)
