@@ -25,6 +25,9 @@ Method (docs/analysis.md 3.4, 3.5).
      default 1 kHz every motor-level start chatters briefly, its linear growth is hundreds of e-folds
      over 0.5 s, and the runs recover (docs/analysis.md 3.2).
 
+   * ``trajectory``: where the continuous closed loop slides along a limit, its integration stops
+     (`tangent.MAX_EVALUATIONS`) and the growth after it is not judged; the verdict says so (not a failure).
+
    Each verdict is kept in a JSON book beside the points, by scheme and rates.
 3. `horizon_rates.slowest_stable_rate`: the slowest rate of some instances with verdict "stable".
 """
@@ -193,6 +196,11 @@ def findings(hp: HorizonPoints, system, info, rates: Mapping[str, float],
         out = [Finding("growth", False, math.nan,
                        f"{where} a perturbation grows at most {g.growth:.3g} e-folds more than in the continuous "
                        f"loop (< {GROWTH_MAX:g})")]
+    if pts.reached < float(system.stop_time) - 1e-9:
+        out.append(Finding("trajectory", False, math.nan,
+                           f"the continuous closed loop slides along a limit from t = {pts.reached:.4g} s (its "
+                           f"integration stopped after {Tg.MAX_EVALUATIONS} evaluations): the growth after it is "
+                           "not judged"))
     if limited and co_simulate and not out[0].unstable:
         run = start_run(system, info, rates)
         locked = run is not None and run.outcome != "recovered"

@@ -141,11 +141,14 @@ class Points:
 
     def __init__(self, system, info, t: NDArray, insts: list[_Inst], lin: dict[str, list[NDArray]],
                  pairs: list[tuple[str, str]], motor: dict[str, dict], seconds: float = 0.0, cached: bool = False,
-                 t0: float | None = None):
+                 t0: float | None = None, reached: float | None = None):
         self.system, self.info = system, info
         self.t = t
         self.t0 = float(system.start_time) if t0 is None else float(t0)
         """Where the first interval starts [s] (the first point stands for [t0, t[0]])."""
+        self.reached = float(system.stop_time) if reached is None else float(reached)
+        """How far the continuous closed loop was integrated [s]: the stop time, or where it crawled
+        (`MAX_EVALUATIONS`); no point after it."""
         self.insts = insts
         self.lin = lin
         """By instance: [A, B, C, D] stacked over the points (continuous laws, L_a for the motor)."""
@@ -268,9 +271,33 @@ def point_times(start: float, stop: float, after: float | None = None) -> tuple[
     return start, start + t
 
 
+MAX_EVALUATIONS = 30_000
+"""Right-hand sides the continuous trajectory may cost (a paper scenario's motor level takes 4-5 thousand over
+40 s). Drawn gains can make the continuous loop slide along a limit, where an implicit solver crawls (the
+held-out study's run 76: k3 4.88, k4 3.55 at the motor level, 200 thousand evaluations to reach 3.6 s): the
+trajectory then ends there and the intervals after it are not judged (the verdict says so)."""
+
+
+def _integrate(comp, t0: float, t1: float):
+    """(dense output, time reached) of the composition's trajectory by scipy's BDF, stopped after
+    MAX_EVALUATIONS right-hand sides."""
+    from scipy.integrate import BDF, OdeSolution
+    solver = BDF(comp.rhs, t0, comp.initial_state(), t1, rtol=RTOL, atol=ATOL)
+    ts, interpolants = [t0], []
+    while solver.status == "running" and solver.nfev < MAX_EVALUATIONS:
+        message = solver.step()
+        if solver.status == "failed":
+            raise RuntimeError(f"the continuous closed loop could not be integrated: {message}")
+        ts.append(solver.t)
+        interpolants.append(solver.dense_output())
+    if not interpolants:
+        raise RuntimeError("the continuous closed loop could not be integrated: no step taken")
+    sol = OdeSolution(ts, interpolants)
+    return (lambda t: sol(t)), float(solver.t)
+
+
 def _points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
     """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there)."""
-    from scipy.integrate import solve_ivp
     from .composition import compose
 
     started = time.perf_counter()
@@ -299,7 +326,7 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
                 motor = {i.name: {"x": data[f"{i.name}:x"], "u": data[f"{i.name}:u"]}
                          for i in insts if i.model == "MotorController"}
                 return Points(system, info, data["t"], insts, lin, pairs, motor,
-                              time.perf_counter() - started, cached=True, t0=t0)
+                              time.perf_counter() - started, cached=True, t0=t0, reached=float(data["reached"]))
             except (OSError, KeyError, ValueError):
                 pass                       # unreadable: computed again below
     if not times.size:                    # nothing after `after`: no interval to judge
@@ -310,11 +337,16 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
                   for i in insts if i.model == "MotorController"}
         return Points(system, info, times, insts, empty, pairs, motor0, time.perf_counter() - started, t0=t0)
     comp = compose(system, models)
-    sol = solve_ivp(lambda t, x: comp.rhs(t, x), (float(system.start_time), float(times[-1])),
-                    comp.initial_state(), method="BDF", rtol=RTOL, atol=ATOL, dense_output=True)
-    if not sol.success:
-        raise RuntimeError(f"the continuous closed loop could not be integrated: {sol.message}")
-    states = sol.sol(times)
+    dense, reached = _integrate(comp, float(system.start_time), float(times[-1]))
+    if reached < times[-1]:      # the points the trajectory reached; the rest is not judged (`Points.reached`)
+        times = times[times <= reached + 1e-12]
+        if not times.size:
+            return Points(system, info, times, insts, {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
+                          np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))]
+                          for i in insts}, pairs, {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
+                          for i in insts if i.model == "MotorController"}, time.perf_counter() - started, t0=t0,
+                          reached=reached)
+    states = dense(times)
     order = {p.name: k for k, p in enumerate(comp.parts)}
     slices = {p.name: comp.slices[k] for k, p in enumerate(comp.parts)}
     mats: dict[str, list[list[NDArray]]] = {i.name: [] for i in insts}
@@ -340,11 +372,13 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
             arrays.update({f"{n}:{m}": a for m, a in zip("ABCD", ms)})
         for n, v in motor.items():
             arrays.update({f"{n}:x": v["x"], f"{n}:u": v["u"]})
+        arrays["reached"] = np.array(reached)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.stem + f".{id(arrays)}.tmp.npz")
         np.savez_compressed(tmp, **arrays)
         tmp.replace(path)
-    return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started, t0=t0)
+    return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started, t0=t0,
+                  reached=reached)
 
 
 # ---------------------------------------------------------------------------------------------
