@@ -452,11 +452,7 @@ def _kadane(e: NDArray, t_end: NDArray, t_start: NDArray, thresholds: Sequence[f
 def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
            thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
            after: float | None = None) -> Growth:
-    """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
-    with `scheme`, along the points (module docstring). `thresholds`: e-folds whose first passing
-    time to report. `gains`: a gain on the connections from these source ports ("instance.variable").
-    `after`: count only the intervals that start at or after this time [s] (the perturbations are
-    composed from the start all the same)."""
+    """`growth`, BLAS threads as they are."""
     started = time.perf_counter()
     insts = pts.insts
     names = [i.name for i in insts]

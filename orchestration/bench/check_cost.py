@@ -17,11 +17,13 @@ from typing import Sequence
 __all__ = ["UNSTABLE", "CheckCost", "check_costs", "print_check_costs"]
 
 UNSTABLE = {
-    "kinematic": ({"kinematic": 80.0}, (), "gauss_seidel"),
-    "dynamic": ({"dynamic": 2000.0}, (("dynamic", "k3", 15.0),), "jacobi"),
-    "motor": ({k: 700.0 for k in ("reference", "kinematic", "dynamic", "motor", "drive", "plant")}, (), "gauss_seidel"),
+    "kinematic": ("paper-tracking-2", {"kinematic": 80.0}, (), "gauss_seidel"),
+    "dynamic": ("paper-tracking-2", {"dynamic": 2000.0}, (("dynamic", "k3", 15.0),), "jacobi"),
+    "motor": ("paper-tracking-2", {k: 700.0 for k in ("reference", "kinematic", "dynamic", "motor", "drive", "plant")},
+              (), "gauss_seidel"),
 }
-"""Per level: rates, parameter sets and coupling of a run predicted unstable (issue 20's examples)."""
+"""Per level: scenario, rates, parameter sets and coupling of a run predicted unstable (issue 20's examples; its
+ratio is to that run's own wall time, the run stopping where it fails)."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,9 @@ class CheckCost:
     first_s: float
     cached_s: float
     verdict: str
+    unstable_verdict: str
     unstable_s: float
+    unstable_run_s: float
     slowest_hz: float
 
 
@@ -62,8 +66,8 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
             t0 = time.perf_counter()
             H.horizon_verdict(system, info, cache_dir=cache)
             cached = time.perf_counter() - t0
-        rates, sets, scheme = UNSTABLE[level]
-        bad, bad_info = _system(scenario, level, sets, fmu_dir, stop_time)
+        bad_scenario, rates, sets, scheme = UNSTABLE[level]
+        bad, bad_info = _system(bad_scenario, level, sets, fmu_dir, stop_time)
         bad = replace(bad, scheme=scheme, instances=tuple(
             replace(i, step=1.0 / rates[i.name]) if i.name in rates else i for i in bad.instances))
         with tempfile.TemporaryDirectory() as cache:
@@ -75,7 +79,10 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
                                   fails_at=max(rates.values()) if common and not vb.stable else None) \
                 if not vb.stable else float("nan")
             unstable = time.perf_counter() - t0
-        out.append(CheckCost(level, run_s, first, cached, v.predicted, unstable, slow))
+        t0 = time.perf_counter()
+        run_system(bad)
+        bad_run = time.perf_counter() - t0
+        out.append(CheckCost(level, run_s, first, cached, v.predicted, vb.predicted, unstable, bad_run, slow))
     return out
 
 
@@ -83,12 +90,14 @@ def print_check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str
                       fmu_dir: Path | None = None) -> None:
     """Print `check_costs` as a table."""
     print(f"\nthe rate check against the run ({scenario}, default rates, the whole stop time; one process):")
-    print(f"  {'level':10s} {'run s':>7s} {'first s':>8s} {'x run':>6s} {'cached s':>9s}  {'unstable+slowest s':>18s} "
-          f"{'x run':>6s}  slowest safe")
+    print(f"  {'level':10s} {'run s':>7s} {'first s':>8s} {'x run':>6s} {'cached s':>9s}  {'unstable run s':>14s} "
+          f"{'+slowest s':>10s} {'x run':>6s}  slowest safe")
     for c in check_costs(scenario, levels, fmu_dir):
         print(f"  {c.level:10s} {c.run_s:7.2f} {c.first_s:8.2f} {c.first_s / c.run_s:6.2f} {c.cached_s:9.3f}  "
-              f"{c.unstable_s:18.2f} {c.unstable_s / c.run_s:6.2f}  {c.slowest_hz:.4g} Hz (verdict at the default "
-              f"rates: {c.verdict})", flush=True)
-    print("  (unstable: " + "; ".join(f"{lv}: {', '.join(f'{k} {v:g} Hz' for k, v in r.items()) if len(r) < 6 else f'all {next(iter(r.values())):g} Hz'}"
-                                     f"{''.join(f', {i}.{p} = {v:g}' for i, p, v in s)}, {sch}"
-                                     for lv, (r, s, sch) in UNSTABLE.items()) + ")")
+              f"{c.unstable_run_s:14.2f} {c.unstable_s:10.2f} {c.unstable_s / c.unstable_run_s:6.2f}  "
+              f"{c.slowest_hz:.4g} Hz (verdicts: default "
+              f"rates {c.verdict}, the unstable case {c.unstable_verdict})", flush=True)
+    print("  (unstable: " + "; ".join(f"{lv}: {sc} " + (", ".join(f"{k} {v:g} Hz" for k, v in r.items()) if len(r) < 6
+                                                         else f"all {next(iter(r.values())):g} Hz")
+                                     + "".join(f", {i}.{p} = {v:g}" for i, p, v in s) + f", {sch}"
+                                     for lv, (sc, r, s, sch) in UNSTABLE.items()) + ")")
