@@ -388,3 +388,4 @@ def test_bench_times_the_rate_check_against_the_run(ssmr_fmu_dir):
     (c,) = check_costs("paper-tracking-2", ["kinematic"], fmu_dir=ssmr_fmu_dir)
     assert c.run_s > 0 and c.first_s > 0 and c.cached_s < c.first_s and c.verdict == "stable"
     assert c.unstable_s > 0 and 80.0 < c.slowest_hz < 1000.0
+    assert float(f"{c.slowest_hz:.4g}") == c.slowest_hz      # a rate the master has a base tick for (141.42... had none)

@@ -45,7 +45,7 @@ from . import tangent as Tg
 from .chatter import actuation, start_run
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
-           "findings", "decide", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
+           "findings", "decide", "forget", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
            "resolve_rates"]
 
 START_WINDOW = Tg.START_WINDOW
@@ -158,6 +158,11 @@ def horizon_points(system, info, *, cache_dir: Path | str | bool | None = True) 
         _MEMO.clear()            # one resolved run at a time is enough to keep in memory
         _MEMO[key] = hp
     return _MEMO[key]
+
+
+def forget() -> None:
+    """Drop the points this process holds (a later verdict reads them from the cache, or computes them)."""
+    _MEMO.clear()
 
 
 def is_prepared(system, info, *, cache_dir: Path | str | bool | None = True) -> bool:

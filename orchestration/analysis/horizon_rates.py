@@ -69,6 +69,7 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
         seen: dict[float, bool] = {}
 
         def passes(f: float) -> bool:
+            f = float(f"{f:.4g}")     # as a user types a rate: the master has a base tick for it (141.42... has none)
             if f not in seen:
                 seen[f] = candidate({**base, **{n: float(f) for n in names}})
             return seen[f]
@@ -76,8 +77,10 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
             top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
             while top < hi and not passes(top):
                 lo, top = top, min(hi, 2.0 * top)
-            return slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
-        return slowest_passing(passes, lo, hi, rtol)
+            found = slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
+        else:
+            found = slowest_passing(passes, lo, hi, rtol)
+        return float(f"{found:.4g}") if math.isfinite(found) else found     # the rate `passes` judged
 
     if fails_at is None:   # bracket upwards from the instances' own rate: a candidate costs its step events
         fails_at = max(base[n] for n in names)

@@ -58,11 +58,11 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
         run = run_system(system)
         run_s = time.perf_counter() - t0 if run.success else float("nan")
         with tempfile.TemporaryDirectory() as cache:
-            H._MEMO.clear()
+            H.forget()
             t0 = time.perf_counter()
             v = H.horizon_verdict(system, info, cache_dir=cache)
             first = time.perf_counter() - t0
-            H._MEMO.clear()
+            H.forget()
             t0 = time.perf_counter()
             H.horizon_verdict(system, info, cache_dir=cache)
             cached = time.perf_counter() - t0
@@ -71,7 +71,7 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
         bad = replace(bad, scheme=scheme, instances=tuple(
             replace(i, step=1.0 / rates[i.name]) if i.name in rates else i for i in bad.instances))
         with tempfile.TemporaryDirectory() as cache:
-            H._MEMO.clear()
+            H.forget()
             t0 = time.perf_counter()
             vb = H.horizon_verdict(bad, bad_info, cache_dir=cache)
             common = len(set(1.0 / i.step for i in bad.instances)) == 1
