@@ -63,7 +63,7 @@ from .recording import Recording
 from .system import System
 from .ticks import MAX_PERIOD
 
-__all__ = ["CosimResult", "run_system", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
+__all__ = ["CosimResult", "run_system", "due_ticks", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
            "estimate_work", "check_work"]
 
 logger = logging.getLogger(__name__)
@@ -355,14 +355,21 @@ class _Runner:
                     bar.close()
 
 
+def due_ticks(a: int, b: int, counts) -> np.ndarray:
+    """The ticks in [a, b) at which an instance stepping every `counts[i]` ticks is due (a step event of the
+    master), ascending (the rate check composes its maps at these: `analysis.tangent`)."""
+    parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in counts]
+    return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+
 def _busy_ticks(a: int, b: int, ticks: tuple[int, ...], every: int, last: int) -> list[int]:
     """The ticks in [a, b) at which some instance is due or a row is recorded (multiples of `every`), and
     `last` (the stop time) when in range, ascending. A tick with nothing due changes nothing: no call is
     made there, and the value table, hence its NaN check, is the one of the tick before."""
-    parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in (*ticks, every)]
+    busy = due_ticks(a, b, (*ticks, every))
     if a <= last < b:
-        parts.append(np.array([last], np.int64))
-    return np.unique(np.concatenate(parts)).tolist()
+        busy = np.union1d(busy, np.array([last], np.int64))
+    return busy.tolist()
 
 
 DEFAULT_MAX_TICKS = 50_000_000

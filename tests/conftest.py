@@ -41,6 +41,23 @@ def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = 
 TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer")
 
 
+def _read_fmu(src: Path):
+    """(every file of the FMU `src` by name, its parsed modelDescription.xml)."""
+    with zipfile.ZipFile(src) as zf:
+        entries = {name: zf.read(name) for name in zf.namelist()}
+    return entries, ET.fromstring(entries["modelDescription.xml"])
+
+
+def _write_fmu(dest: Path, entries: dict, root) -> Path:
+    """The FMU `dest` from `entries` with the model description `root`."""
+    entries["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return dest
+
+
 def patch_fmu(
     src: Path,
     dest: Path,
@@ -58,9 +75,7 @@ def patch_fmu(
     units : mapping of str to str, optional
         Variable name -> unit; the units are also declared in ``<UnitDefinitions>``.
     """
-    with zipfile.ZipFile(src) as zf:
-        entries = {name: zf.read(name) for name in zf.namelist()}
-    root = ET.fromstring(entries["modelDescription.xml"])
+    entries, root = _read_fmu(src)
     variables = root.find("ModelVariables").findall("ScalarVariable")
     index = {sv.get("name"): i + 1 for i, sv in enumerate(variables)}
     for name, unit in (units or {}).items():
@@ -76,12 +91,7 @@ def patch_fmu(
         name = variables[int(unknown.get("index")) - 1].get("name")
         if name in dependencies:
             unknown.set("dependencies", " ".join(str(index[d]) for d in dependencies[name]))
-    entries["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, data in entries.items():
-            zf.writestr(name, data)
-    return dest
+    return _write_fmu(dest, entries, root)
 
 
 @pytest.fixture(scope="session")
@@ -117,9 +127,7 @@ def declare_types(src: Path, dest: Path, enumerations: tuple[str, ...], starts: 
     """Copy the FMU `src` to `dest`, declaring the Integer variables `enumerations` as the Enumeration
     ``Speed`` (items slow = 1, fast = 2) and adding Real start values `starts` (pythonfmu writes none for a
     local variable)."""
-    with zipfile.ZipFile(src) as zf:
-        entries = {name: zf.read(name) for name in zf.namelist()}
-    root = ET.fromstring(entries["modelDescription.xml"])
+    entries, root = _read_fmu(src)
     types = ET.Element("TypeDefinitions")
     simple = ET.SubElement(types, "SimpleType", name="Speed")
     enum = ET.SubElement(simple, "Enumeration")
@@ -134,11 +142,7 @@ def declare_types(src: Path, dest: Path, enumerations: tuple[str, ...], starts: 
             integer.set("declaredType", "Speed")
         if name in starts:
             sv.find("Real").set("start", starts[name])
-    entries["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
-    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, data in entries.items():
-            zf.writestr(name, data)
-    return dest
+    return _write_fmu(dest, entries, root)
 
 
 @pytest.fixture(scope="session")

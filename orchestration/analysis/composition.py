@@ -21,7 +21,17 @@ import numpy as np
 from modelmath import blocks
 from modelmath.interfaces import INTERFACES
 
-__all__ = ["Composition", "compose"]
+__all__ = ["Composition", "compose", "model_of"]
+
+
+def model_of(instance, info: Mapping[str, Any] | None = None) -> str:
+    """FMU model identifier of a System instance: from `build_system`'s info if it names it
+    (``"models"``, formerly ``"fmus"``), else the FMU file name (model identifier = file name)."""
+    for key in ("models", "fmus"):
+        table = (info or {}).get(key)
+        if isinstance(table, Mapping) and isinstance(table.get(instance.name), str):
+            return table[instance.name]
+    return Path(instance.fmu).stem
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from typing import Any, Mapping
 
 from . import tangent as Tg
 from .chatter import actuation, start_run
+from .sampled import rates_of, rates_text
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
            "findings", "decide", "forget", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
@@ -68,24 +69,11 @@ _MEMO: dict[str, "HorizonPoints"] = {}
 """Points already read in this process, by cache file (a study asks for many rates)."""
 
 
-def rates_of(system) -> dict[str, float]:
-    """Communication rates [Hz] of a System's instances."""
-    return {i.name: 1.0 / i.step for i in system.instances}
-
-
-def rates_text(rates: Mapping[str, float]) -> str:
-    """``reference 1000 Hz, kinematic 80 Hz, ...`` (or ``all 1000 Hz``)."""
-    vals = set(round(float(v), 9) for v in rates.values())
-    if len(vals) == 1:
-        return f"all {float(next(iter(rates.values()))):.6g} Hz"
-    return ", ".join(f"{k} {float(v):.6g} Hz" for k, v in rates.items())
-
-
 def _book_digest() -> str:
     from . import chatter, composition
     h = hashlib.sha256()
-    for m in (Tg, chatter, composition, __import__(__name__, fromlist=["x"])):
-        h.update(Path(m.__file__).read_bytes())
+    for path in (Tg.__file__, chatter.__file__, composition.__file__, __file__):
+        h.update(Path(path).read_bytes())
     return h.hexdigest()[:8]
 
 

@@ -9,22 +9,9 @@ from pathlib import Path
 from typing import Sequence
 
 from .horizon import horizon_points, horizon_verdict, judge, rates_of
+from .sampled import slowest_passing
 
 __all__ = ["slowest_stable_rate", "slowest_cached"]
-
-
-def slowest_passing(passes, lo: float, hi: float, rtol: float = 0.01) -> float:
-    """Smallest f in [lo, hi] with passes(f) (assumed monotone), bisection on log(f) to `rtol`;
-    nan if hi fails, lo if lo passes."""
-    if not passes(hi):
-        return math.nan
-    if passes(lo):
-        return lo
-    a, b = lo, hi
-    while b / a > 1.0 + rtol:
-        mid = math.sqrt(a * b)
-        a, b = (a, mid) if passes(mid) else (mid, b)
-    return b
 
 
 class _Candidate:

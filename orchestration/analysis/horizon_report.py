@@ -94,9 +94,8 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
     lo = float(np.nanpercentile(np.r_[res.sampled_rate, res.continuous_rate], 1))
     hi = float(np.nanmax(np.r_[res.sampled_rate, res.continuous_rate, [1.0]]))
     top.set_ylim(max(lo, -5 * max(hi, 1.0)) * 1.1, hi * 1.1 + 1.0)
-    dts = np.diff(np.concatenate([[0.0], t]))
     run, cur = np.zeros_like(t), 0.0
-    for k, e in enumerate(np.asarray(res.excess, float) * dts):
+    for k, e in enumerate(np.asarray(res.excess, float) * res.dt):   # back to e-folds per interval
         cur = max(0.0, cur) + e
         run[k] = cur
     bot.plot(t, np.maximum(run, 0.0), "-", lw=1.0, color="C3", label="excess growth since it last fell to 0")
@@ -109,6 +108,7 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
         ax.legend(loc="upper left", fontsize=8)
     if np.nanmax(run, initial=0.0) > 10 * GROWTH_MAX:
         bot.set_yscale("symlog", linthresh=GROWTH_MAX)
+    bot.set_ylim(bottom=0.0)             # the running growth is never below 0
     bot.set_ylabel("excess growth [e-folds]")
     bot.set_xlabel(f"t [s] (dotted: end of the start, {START_WINDOW:g} s; dashed: first time predicted unstable)")
     top.set_title((title or f"rate check over the whole run, rates {rates_text(res.rates)} ({res.scheme})")

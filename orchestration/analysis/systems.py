@@ -58,11 +58,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import control as ct
 import numpy as np
 from numpy.typing import NDArray
+
+from .composition import model_of
 
 from modelmath import blocks as B
 from modelmath import dynamic_law as dl
@@ -348,17 +350,6 @@ class Model:
     @property
     def outputs(self) -> list[str]:
         return list(self.system.output_labels)
-
-
-def model_of(instance, info: Mapping[str, Any] | None = None) -> str:
-    """FMU model identifier of a System instance: from `build_system`'s info if it names it
-    (``"models"``, formerly ``"fmus"``), else the FMU file name (model identifier = file name)."""
-    for key in ("models", "fmus"):
-        table = (info or {}).get(key)
-        if isinstance(table, Mapping) and isinstance(table.get(instance.name), str):
-            return table[instance.name]
-    from pathlib import Path
-    return Path(instance.fmu).stem
 
 
 def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = True, limits: bool = True,

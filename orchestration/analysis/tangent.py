@@ -22,16 +22,15 @@ Method (docs/analysis.md 3.5).
    set of P_DIRECTIONS perturbations is pushed through the product and re-orthonormalized (QR) once per
    interval: the log of R's diagonal is the growth of the leading 1, 2, ... directions over the interval (the
    finite-time Lyapunov exponents of the sampled loop). The same is done for the continuous closed loop
-   (expm of its Jacobian over the interval). The excess of interval j for k directions is
-   E_k(j) = sum_{i<=k} ls_i(j) - sum_{i<=k} max(0, lc_i(j)): what sampling adds to the growth, where the
-   continuous loop's own growth (the standstill friction pair of 2.4) is not charged to the rates, and no
-   credit is taken for its decay. The *growth* is the largest sum of E_k over consecutive intervals, decay
-   counted (max over k and over intervals).
+   (expm of its Jacobian over the interval; rate-independent, `Points.continuous`). The excess of interval j
+   for direction k, rank for rank, is E_k(j) = ls_k(j) - max(0, lc_k(j)): what sampling adds to the growth,
+   where the continuous loop's own growth is not charged to the rates, and no credit is taken for its decay;
+   0 where the continuous loop itself is unstable (ABSCISSA_MAX). The *growth* is the largest sum of E_k over
+   consecutive intervals, decay counted (max over k and over intervals).
 """
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -45,8 +44,10 @@ from numpy.typing import NDArray
 from modelmath import blocks
 from modelmath.interfaces import INTERFACES
 
-from ..schedule import Read, Set, Step, build_schedule
+from ..master import due_ticks
+from ..schedule import Read, Set, build_schedule
 from ..ticks import base_tick
+from .composition import model_of
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
            "linearize_block", "event_steps", "point_times", "cache_key"]
@@ -158,11 +159,39 @@ class Points:
         self.seconds = seconds
         self.cached = cached
         self._acl: NDArray | None = None
+        self._continuous: tuple[NDArray, NDArray] | None = None
         self._motor_lin: dict = {}
 
     @property
     def dts(self) -> NDArray:
         return np.diff(np.concatenate([[self.t0], self.t]))
+
+    @property
+    def n_states(self) -> int:
+        return sum(i.nx for i in self.insts)
+
+    @property
+    def directions(self) -> int:
+        """The perturbation directions pushed along the run: P_DIRECTIONS, at most the states."""
+        return min(P_DIRECTIONS, max(1, self.n_states))
+
+    def continuous(self) -> tuple[NDArray, NDArray]:
+        """(lc, judged), rate-independent, computed once: the continuous closed loop's exponents over each
+        interval for its `directions` leading directions (QR of the product of expm(A dt)), and whether the
+        interval is judged (no pole of the continuous loop right of ABSCISSA_MAX)."""
+        if self._continuous is None:
+            Acl = self.continuous_jacobians()
+            Phi = sla.expm(Acl * self.dts[:, None, None])
+            P, n = self.directions, self.n_states
+            Pc = min(P, n)
+            Qc = np.eye(n)[:, :Pc]
+            lc = np.zeros((self.t.size, P))
+            for j in range(self.t.size):
+                Qc, R = np.linalg.qr(Phi[j] @ Qc)
+                lc[j, :Pc] = np.log(np.maximum(np.abs(np.diag(R)), 1e-300))
+            abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
+            self._continuous = (lc, abscissa <= ABSCISSA_MAX)
+        return self._continuous
 
     def motor_lin(self, name: str, gain: float) -> list[NDArray]:
         """The MotorController `name` linearized at every point with the inductance gain `gain`."""
@@ -233,7 +262,7 @@ def cache_key(system, info, times: NDArray) -> str:
     h = hashlib.sha256()
     for inst in system.instances:
         params = {k: v for k, v in sorted(inst.parameters.items()) if k != "step_hint"}
-        h.update(repr((inst.name, _model(inst, info), params)).encode())
+        h.update(repr((inst.name, model_of(inst, info), params)).encode())
     h.update(repr(sorted((c.source, c.target) for c in system.connections)).encode())
     h.update(repr((float(system.start_time), times.size, float(times[0]) if times.size else 0.0,
                    float(times[-1]) if times.size else 0.0,
@@ -244,14 +273,6 @@ def cache_key(system, info, times: NDArray) -> str:
     h.update(Path(__file__).read_bytes())
     h.update(Path(composition.__file__).read_bytes())
     return h.hexdigest()[:16]
-
-
-def _model(inst, info) -> str:
-    for key in ("models", "fmus"):
-        table = (info or {}).get(key)
-        if isinstance(table, Mapping) and isinstance(table.get(inst.name), str):
-            return table[inst.name]
-    return Path(inst.fmu).stem
 
 
 def point_times(start: float, stop: float, after: float | None = None) -> tuple[float, NDArray]:
@@ -296,20 +317,29 @@ def _integrate(comp, t0: float, t1: float):
     return (lambda t: sol(t)), float(solver.t)
 
 
+def _no_points(system, info, insts: list[_Inst], pairs, t0: float, reached: float | None, started: float) -> Points:
+    """`Points` without a point (no interval to judge)."""
+    lin = {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
+                    np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))] for i in insts}
+    motor = {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
+             for i in insts if i.model == "MotorController"}
+    return Points(system, info, np.zeros(0), insts, lin, pairs, motor, time.perf_counter() - started, t0=t0,
+                  reached=reached)
+
+
 def _points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
     """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there)."""
     from .composition import compose
 
     started = time.perf_counter()
-    models = {i.name: _model(i, info) for i in system.instances}
+    models = {i.name: model_of(i, info) for i in system.instances}
     t0, times = point_times(float(system.start_time), float(system.stop_time), after)
     consumed = {c.source for c in system.connections}
     connected = {c.target for c in system.connections}
     insts = []
     for inst in system.instances:
         iface = INTERFACES[models[inst.name]]
-        p = iface.params({**iface.parameter_starts, **inst.parameters})
-        nx = len(blocks.block(iface.model, p).states)
+        nx = len(blocks.block(iface.model, _record(system, inst.name, iface.model)).states)
         insts.append(_Inst(inst.name, iface.model, nx,
                            [k for k, n in enumerate(iface.input_names) if f"{inst.name}.{n}" in connected],
                            [k for k, n in enumerate(iface.output_names) if f"{inst.name}.{n}" in consumed],
@@ -330,22 +360,13 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
             except (OSError, KeyError, ValueError):
                 pass                       # unreadable: computed again below
     if not times.size:                    # nothing after `after`: no interval to judge
-        empty = {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
-                          np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))]
-                 for i in insts}
-        motor0 = {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
-                  for i in insts if i.model == "MotorController"}
-        return Points(system, info, times, insts, empty, pairs, motor0, time.perf_counter() - started, t0=t0)
+        return _no_points(system, info, insts, pairs, t0, None, started)
     comp = compose(system, models)
     dense, reached = _integrate(comp, float(system.start_time), float(times[-1]))
     if reached < times[-1]:      # the points the trajectory reached; the rest is not judged (`Points.reached`)
         times = times[times <= reached + 1e-12]
         if not times.size:
-            return Points(system, info, times, insts, {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
-                          np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))]
-                          for i in insts}, pairs, {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
-                          for i in insts if i.model == "MotorController"}, time.perf_counter() - started, t0=t0,
-                          reached=reached)
+            return _no_points(system, info, insts, pairs, t0, reached, started)
     states = dense(times)
     order = {p.name: k for k, p in enumerate(comp.parts)}
     slices = {p.name: comp.slices[k] for k, p in enumerate(comp.parts)}
@@ -417,6 +438,8 @@ class Growth:
     first_over: dict = field(default_factory=dict)
     """By threshold [e-folds] asked for: the first time the running excess passes it (nan if never)."""
     t: NDArray | None = None
+    dt: NDArray | None = None
+    """Per interval: its length [s] (the first one starts at `Points.t0`)."""
     excess: NDArray | None = None
     """Per interval: the excess rate of the leading direction [1/s] (the figure's curve)."""
     sampled_rate: NDArray | None = None
@@ -450,8 +473,7 @@ def _kadane(e: NDArray, t_end: NDArray, t_start: NDArray, thresholds: Sequence[f
 
 
 def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
-           thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
-           after: float | None = None) -> Growth:
+            thresholds: Sequence[float] = ()) -> Growth:
     """`growth`, BLAS threads as they are."""
     started = time.perf_counter()
     insts = pts.insts
@@ -459,16 +481,14 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     if not pts.t.size:                     # no interval to judge
         return Growth({i.name: float(rates.get(i.name, 1.0 / s.step)) for i, s in zip(insts, pts.system.instances)},
                       scheme, 0.0, math.nan, math.nan, 0, {th: math.nan for th in thresholds},
-                      t=pts.t, excess=np.zeros(0), sampled_rate=np.zeros(0), continuous_rate=np.zeros(0),
+                      t=pts.t, dt=np.zeros(0), excess=np.zeros(0), sampled_rate=np.zeros(0), continuous_rate=np.zeros(0),
                       judged=np.zeros(0, bool))
     steps = [1.0 / float(rates[i.name]) if i.name in rates else
              next(s.step for s in pts.system.instances if s.name == i.name) for i in insts]
     grid = event_steps(steps, names)
     h, ticks = grid.h, grid.counts
-    gains = dict(gains or {})
     pairs = pts.pairs
     schedule = build_schedule(names, ticks, [i.feedthrough for i in insts], pairs, scheme)
-    out_pos, in_pos = _port_index(insts)
     # layout: states, connected inputs, table of connected source outputs
     xs, us, k = {}, {}, 0
     for i in insts:
@@ -484,8 +504,6 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     src_of = {t: s for s, t in pairs}
     rows_out = {i.name: [tpos[f"{i.name}.{i.output_names[j]}"] for j in i.outputs] for i in insts}
     set_src = {i.name: [tpos[src_of[f"{i.name}.{i.input_names[j]}"]] for j in i.inputs] for i in insts}
-    set_gain = {i.name: np.array([gains.get(src_of[f"{i.name}.{i.input_names[j]}"], 1.0) for j in i.inputs])
-                for i in insts}
     # per instance: continuous (C, D), discretized (Ad, Bd) stacked over points
     mats = {}
     for i, nt in zip(insts, ticks):
@@ -500,7 +518,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     K_start = np.concatenate([[int(round((pts.t0 - pts.system.start_time) / h))], K_end[:-1]])
     tk = np.asarray(ticks, np.int64)
     ops_of: dict[tuple, tuple] = {}
-    P = min(P_DIRECTIONS, max(1, nx_total))
+    P = pts.directions
     eye = np.eye(N)
 
     def compose_ops(plan, j, M):
@@ -510,7 +528,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
             if isinstance(op, Read):
                 M[rows_out[inst.name]] = C[j] @ M[xs[inst.name]] + D[j] @ M[us[inst.name]]
             elif isinstance(op, Set):
-                M[us[inst.name]] = set_gain[inst.name][:, None] * M[set_src[inst.name]]
+                M[us[inst.name]] = M[set_src[inst.name]]
             elif inst.nx:
                 M[xs[inst.name]] = Ad[j] @ M[xs[inst.name]] + Bd[j] @ M[us[inst.name]]
         return M
@@ -524,7 +542,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     n_events = 0
     for j in range(K):
         a, b = int(K_start[j]), int(K_end[j])
-        ev = _events(a, b, tk)
+        ev = due_ticks(a, b, tk)
         n_events += ev.size
         if ev.size == 0:
             Z = Q
@@ -550,49 +568,31 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
         Q, R = np.linalg.qr(Z)
         d = np.abs(np.diag(R))
         ls[j] = np.log(np.maximum(d, 1e-300))
-    # the continuous loop over the same intervals
-    Acl = pts.continuous_jacobians()
+    lc, judged = pts.continuous()           # the continuous loop over the same intervals
     dts = pts.dts
-    Phi = sla.expm(Acl * dts[:, None, None])
-    Pc = min(P, nx_total)
-    Qc = np.eye(nx_total)[:, :Pc]
-    lc = np.zeros((K, P))
-    for j in range(K):
-        Qc, R = np.linalg.qr(Phi[j] @ Qc)
-        lc[j, :Pc] = np.log(np.maximum(np.abs(np.diag(R)), 1e-300))
     t_end = pts.t
     t_start = np.concatenate([[pts.t0], t_end[:-1]])
     excess = ls - np.maximum(lc, 0.0)       # direction by direction, rank for rank
-    abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
-    excess[abscissa > ABSCISSA_MAX] = 0.0   # the continuous loop itself unstable there: not judged
+    excess[~judged] = 0.0                   # the continuous loop itself unstable there: not judged
     best = Growth(dict(zip(names, (1.0 / s for s in steps))), scheme, 0.0, math.nan, math.nan, 0,
                   {th: math.nan for th in thresholds})
-    counted = t_start >= (after - 1e-9) if after is not None else np.ones(K, bool)
     for kdir in range(P):
-        g, span, cross = _kadane(np.where(counted, excess[:, kdir], 0.0), t_end, t_start, thresholds)
+        g, span, cross = _kadane(excess[:, kdir], t_end, t_start, thresholds)
         if g > best.growth:
             best.growth, (best.t_from, best.t_to), best.directions = g, span, kdir + 1
-        for th, tc in cross.items():
-            if math.isfinite(tc) and not (tc >= best.first_over.get(th, math.inf)):
-                best.first_over[th] = tc
-    best.t = t_end
+        for th, tc in cross.items():        # the earliest over the directions
+            best.first_over[th] = float(np.fmin(best.first_over[th], tc))
+    best.t, best.dt = t_end, dts
     best.excess = excess[:, 0] / dts
-    rate = np.where(counted, best.excess, -np.inf)
-    if K and np.isfinite(rate).any():
-        jp = int(np.argmax(rate))
+    if np.isfinite(best.excess).any():
+        jp = int(np.argmax(best.excess))
         best.peak_rate, best.t_peak = float(best.excess[jp]), float(t_end[jp])
     best.sampled_rate = ls[:, 0] / dts
     best.continuous_rate = lc[:, 0] / dts
-    best.judged = abscissa <= ABSCISSA_MAX
+    best.judged = judged
     best.events = int(n_events)
     best.seconds = time.perf_counter() - started
     return best
-
-
-def _events(a: int, b: int, ticks: NDArray) -> NDArray:
-    """The base ticks in [a, b) at which some instance is due (a step event of the master)."""
-    parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in ticks]
-    return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
 
 def _one_thread():
@@ -611,12 +611,9 @@ def points(system, info, cache_dir: Path | None = None, after: float | None = No
 
 
 def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
-           thresholds: Sequence[float] = (), gains: Mapping[str, float] | None = None,
-           after: float | None = None) -> Growth:
+           thresholds: Sequence[float] = ()) -> Growth:
     """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
     with `scheme`, along the points (module docstring). `thresholds`: e-folds whose first passing
-    time to report. `gains`: a gain on the connections from these source ports ("instance.variable").
-    `after`: count only the intervals that start at or after this time [s] (the perturbations are
-    composed from the start all the same)."""
+    time to report."""
     with _one_thread():
-        return _growth(pts, rates, scheme, thresholds, gains, after)
+        return _growth(pts, rates, scheme, thresholds)

@@ -24,13 +24,11 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import STUDY_DIR
+from .rate_grid import ACTUATION, COUPLINGS, LEVELS, MAX_ROW_HZ, SCENARIOS   # the rate-validation study's own
 
 __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "RATE_SPAN", "PARAMETERS", "MAX_TICKS", "boundaries", "draw", "study_toml",
            "main"]
 
-LEVELS = ("kinematic", "motor", "dynamic")
-SCENARIOS = ("paper-tracking-1", "paper-tracking-2", "paper-regulation-1", "paper-regulation-2")
-COUPLINGS = ("gauss-seidel", "jacobi")
 RATE_SPAN = (0.3, 3.0)
 """Multipliers of the predicted boundary the rates are drawn between (log-uniform)."""
 PARAMETERS = {  # parameter -> (levels, factor range)
@@ -43,10 +41,6 @@ PARAMETERS = {  # parameter -> (levels, factor range)
     "plant.m": (("motor", "dynamic"), (0.8, 1.25)),
 }
 """What is varied, where and by how much (the kinematic level's plant is kinematic: no mass)."""
-ACTUATION = {"kinematic": "kinematic", "dynamic": "dynamic", "motor": "motor"}
-"""Per level, the instance whose output the outcome's chatter criterion reads; rows every k of its steps, k the
-smallest odd number with rows no faster than MAX_ROW_HZ."""
-MAX_ROW_HZ = 2000.0
 MAX_TICKS = 50_000_000
 """The command line's default limit on a run's base ticks (`orchestration.master.DEFAULT_MAX_TICKS`)."""
 _LINE = re.compile(r"#\s+(\w+)/([\w-]+)/([\w-]+): boundaries \[Hz\]: (.*)$")
@@ -71,14 +65,14 @@ def _sig(x: float, digits: int = 4) -> float:
 def _defaults(scenario: str, level: str) -> tuple[dict[str, float], dict[str, float]]:
     """(rates [Hz] by instance, parameter values by "instance.parameter") of a scenario at a level."""
     from ..scenarios import build_system, load_scenario
-    system, _ = build_system(load_scenario(scenario), level=level, build=False)
+    system, info = build_system(load_scenario(scenario), level=level, build=False)
     rates = {i.name: 1.0 / i.step for i in system.instances}
     params = {f"{i.name}.{k}": float(v) for i in system.instances for k, v in i.parameters.items()
               if isinstance(v, (int, float)) and not isinstance(v, bool)}
     from modelmath.interfaces import INTERFACES
-    from pathlib import Path as P
+    from ..analysis.composition import model_of
     for i in system.instances:       # the FMU defaults where the scenario sets none
-        for k, v in INTERFACES[P(i.fmu).stem].parameter_starts.items():
+        for k, v in INTERFACES[model_of(i, info)].parameter_starts.items():
             params.setdefault(f"{i.name}.{k}", float(v))
     return rates, params
 
