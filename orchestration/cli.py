@@ -300,11 +300,10 @@ def cmd_analyze(args) -> int:
     resolved = resolve_run(args.scenario, _run_options(args))
     out_dir = args.out_dir or RESULTS_DIR / resolved.name
     _check_outputs(_folder_outputs(out_dir, "output", [f"{resolved.level}_report.md"]), _inputs(resolved))
-    if args.start_window is not None and not (args.start_window > 0 and args.start_window < float("inf")):
-        raise ConfigError(f"--start-window {args.start_window:g}: expected a length in seconds > 0, e.g. 8")
-    return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
-                       rate_limits=not args.no_rates, start=not args.no_start, start_window=args.start_window,
-                       quiet=args.quiet)
+    from .interrupts import stop_on_signal
+    with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
+        return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
+                           rate_limits=not args.no_rates, horizon=not args.no_horizon, quiet=args.quiet)
 
 
 def cmd_bench(args) -> int:
@@ -432,11 +431,8 @@ def _parser() -> argparse.ArgumentParser:
                         "turn:R[,V][@T], reference:T, start, csv:FILE@T (repeatable)")
     p.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
     p.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
-    p.add_argument("--no-start", action="store_true",
-                   help="skip the checks along the continuous-time start and the whole horizon "
-                        "(1-3 min at the motor level the first time)")
-    p.add_argument("--start-window", type=float, metavar="S",
-                   help="length of the start to check [s] (default 8, at most the stop time)")
+    p.add_argument("--no-horizon", "--no-start", dest="no_horizon", action="store_true",
+                   help="skip the whole-horizon rate check (the verdict `run` gives) and its slowest rates")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("compare", help="compare two result CSVs (tube or band)")

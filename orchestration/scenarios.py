@@ -177,18 +177,20 @@ def parse_rate(text: str) -> tuple[str, float]:
     return inst.strip(), hz
 
 
-def _reference_start(fmu: Path, params: Mapping[str, Any]) -> tuple[float, float, float]:
-    """q_r(0) from the Reference FMU itself (theta_r(0) by the docs/paper-notes.md convention)."""
-    from .master import run_system
-    system = System(instances=(Instance("reference", fmu, 1e-3, params),), stop_time=1e-3,
-                    output_interval=1e-3)
-    result = run_system(system)
-    if result.status == "interrupted":
-        raise result.error
-    if not result.success:
-        raise ConfigError(f"cannot evaluate the reference at t = 0: {result.message}")
-    row = result.frame.iloc[0]
-    return (float(row["reference.X_r"]), float(row["reference.Y_r"]), float(row["reference.theta_r"]))
+def _reference_start(params: Mapping[str, Any]) -> tuple[float, float, float]:
+    """q_r(0) from the Reference's model math (`modelmath.blocks`, the functions its FMU evaluates at t = 0:
+    the same floats; theta_r(0) by the docs/paper-notes.md convention). No FMU is built or run here."""
+    from modelmath import blocks
+    from modelmath.interfaces import REFERENCE
+    from modelmath.params import ParameterError
+    start = {**REFERENCE.parameter_starts, **params}
+    try:
+        p = REFERENCE.params(start)
+    except (ParameterError, ValueError, TypeError) as exc:
+        raise ConfigError(f"cannot evaluate the reference at t = 0: {exc}") from None
+    x = blocks.initial_state("Reference", start, p)
+    X, Y, theta = blocks.reference_outputs(0.0, x, (), p)[:3]
+    return float(X), float(Y), float(theta)
 
 
 def build_system(scenario: Scenario, *, level: str | None = None, sets=(), rates=None,
@@ -246,7 +248,7 @@ def build_system(scenario: Scenario, *, level: str | None = None, sets=(), rates
     pose = scenario.q0
     if scenario.q_tilde0 is not None:
         ref = next((i for i in present if models[i] == "Reference"), None)
-        q_r = _reference_start(paths["Reference"], params[ref]) if ref else (0.0, 0.0, 0.0)
+        q_r = _reference_start(params[ref]) if ref else (0.0, 0.0, 0.0)
         pose = tuple(a + b for a, b in zip(q_r, scenario.q_tilde0))
     plant = next((i for i in present if models[i] in ("Plant", "KinematicPlant")), None)
     if pose is not None and plant is not None:

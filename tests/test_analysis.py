@@ -320,23 +320,19 @@ def test_torque_loop_cancellation_margin(resolve):
 # CLI
 
 def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypatch):
-    from orchestration.analysis import transient as Tr
-    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     # a 2 s run: the whole-horizon rate searches (common and per instance) take minutes over 40 s
     assert main(["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-2", "--level", "kinematic",
                  "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build",
                  "--stop-time", "2"]) == 0
     out = capsys.readouterr().out
-    assert "pose" in out and "slowest common rate" in out and "start over 2 s: stays linear" in out
-    assert "quasi-steady points and frozen-time start at these rates: stable" in out
+    assert "pose" in out and "slowest common rate" in out
     report = (tmp_path / "kinematic_report.md").read_text()
     assert "Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): **stable**" in report
-    assert "whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
-    assert len(list((tmp_path / "cache").glob("transient-*.npz"))) == 1   # the start's trajectory
-    assert len(list((tmp_path / "cache").glob("tangent-*.npz"))) == 1    # the whole horizon's points
+    assert "verdict, whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
+    assert [p.name.split("-")[0] for p in (tmp_path / "cache").glob("*.npz")] == ["tangent"]   # one trajectory
     for name in ("kinematic_report.md", "kinematic_margins.csv", "kinematic_poles.csv", "kinematic_rates.csv",
-                 "kinematic_start.csv", "kinematic_start.png", "kinematic_horizon.png",
+                 "kinematic_horizon.csv", "kinematic_horizon.png",
                  "kinematic_standstill_2_pose_bode.png", "kinematic_standstill_2_pose_nyquist.png",
                  "kinematic_standstill_2_poles.png"):
         assert (tmp_path / name).is_file(), name
@@ -346,7 +342,7 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
 
 
 # ---------------------------------------------------------------------------------------------
-# the start (transient.py)
+# the drive's continuous stand-in
 
 def test_continuous_current_limit_holds_i_max():
     """The drive's continuous stand-in with the current-limited amplifier: a saturating voltage
@@ -366,34 +362,6 @@ def test_continuous_current_limit_holds_i_max():
     assert exact == p.i_max and abs(i[0, -1] - exact) <= S.I_LAYER * p.i_max
 
 
-def test_start_growth_is_the_frozen_time_sum(resolve, tmp_path):
-    """paper-tracking-2 at the dynamic level, 500 Hz (its velocity loop needs 1.5 kHz): the
-    start's growth is the sum over the points of max(0, ln max|z_ringing| - T max Re s_c)
-    dt / T, recomputed here from `sampled.lift` and the continuous poles; the trajectory is
-    cached on the second call (same arrays), and 5 kHz keeps the start linear."""
-    from orchestration.analysis import transient as Tr
-    system, info = resolve("paper-tracking-2", "dynamic")
-    traj = Tr.trajectory(system, info, window=1.0, dt=0.05, cache_dir=tmp_path)
-    again = Tr.trajectory(system, info, window=1.0, dt=0.05, cache_dir=tmp_path)
-    assert not traj.cached and again.cached and np.array_equal(traj.states, again.states)
-    assert Tr.is_cached(system, info, 1.0, 0.05, cache_dir=tmp_path)
-    ops = Tr.points(traj)
-    rates = {i.name: 500.0 for i in system.instances}
-    res = Tr.check(ops, rates)
-    total = 0.0
-    for op in ops:
-        comps = O.linear_components(op)
-        lifted = Sm.lift(op, rates, components=comps)
-        z = lifted.poles()
-        z = z[np.abs(np.angle(z)) > Sm.ARG_MIN]
-        s_c = np.linalg.eigvals(np.asarray(O.linear_closed_loop(op, components=comps).A))
-        e = math.log(np.max(np.abs(z))) - max(0.0, s_c.real.max()) * lifted.period if z.size else 0.0
-        total += max(0.0, e) * 0.05 / lifted.period
-    assert res.growth == pytest.approx(total, rel=1e-9)
-    assert res.growth > Tr.GROWTH_MAX and not res.linear
-    assert Tr.check(ops, {i.name: 5000.0 for i in system.instances}).linear
-
-
 def test_run_warnings_check_the_whole_horizon_once_cached(resolve, tmp_path, monkeypatch):
     """`analysis.predict_unstable` (what `ssmr-cosim run` prints): without the computation
     (compute=False) and nothing cached it says how to get the run checked (a `note:`, not a
@@ -401,8 +369,6 @@ def test_run_warnings_check_the_whole_horizon_once_cached(resolve, tmp_path, mon
     verdict), the next call reads the verdict from the cache. The kinematic level of
     paper-regulation-2 at its default 1 kHz is stable over the whole horizon: notes only."""
     from orchestration import analysis
-    from orchestration.analysis import transient as Tr
-    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path)
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path)
     system, info = resolve("paper-regulation-2", "kinematic")
     first = analysis.predict_unstable(system, info, compute=False)
@@ -486,3 +452,48 @@ def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
     assert again.cached
     same = [{k: v for k, v in d.to_dict().items() if k not in ("cached", "seconds")} for d in (first, again)]
     assert json.dumps(same[0], sort_keys=True) == json.dumps(same[1], sort_keys=True)
+
+
+def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, monkeypatch):
+    """The slowest-rate search, its decisions stubbed (growth stable from 300 Hz, the co-simulated start from
+    700 Hz): the growth's boundary to 1 %, then the whole verdict bracketed upwards from it (doubling) and
+    resolved to START_RTOL. No candidate above twice the start's boundary is judged (before session 8 the second
+    phase bisected from 100 kHz down: a 100 kHz candidate co-simulated 16 s at the motor level took minutes),
+    and none is judged twice."""
+    from types import SimpleNamespace
+    from orchestration.analysis import horizon_rates as HRt
+    system, info = resolve("paper-regulation-1", "motor")
+    judged = []
+
+    def fake_judge(hp, system, info, rates, co_simulate=True):
+        f = rates["motor"]
+        judged.append((f, co_simulate))
+        return SimpleNamespace(stable=f >= 300.0 and (not co_simulate or f >= 700.0))
+    monkeypatch.setattr(HRt, "judge", fake_judge)
+    monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
+    f = HRt.slowest_stable_rate(system, info, ["motor"], cache_dir=None)
+    assert 700.0 <= f <= 700.0 * math.exp(HRt.START_RTOL) * 1.001, f
+    growth_phase = [r for r, c in judged if not c]
+    start_phase = [r for r, c in judged if c]
+    assert min(r for r in growth_phase if r >= 300.0) <= 300.0 * 1.0101
+    assert max(start_phase) <= 2 * 2 * 300.0 * 1.02 and len(start_phase) <= 6, start_phase
+    assert len(set(judged)) == len(judged), judged
+
+
+def test_slowest_rate_search_stops_at_the_instances_own_stable_rate(resolve, monkeypatch):
+    """Per instance, when the verdict at the instance's own rate is stable, the co-simulated phase never judges
+    above it (the growth passes from 50 Hz, the start only at the own 1 kHz: the answer is 1 kHz, and no
+    candidate above it; before, it doubled up to 97 kHz, each a 16 s co-simulation)."""
+    from types import SimpleNamespace
+    from orchestration.analysis import horizon_rates as HRt
+    system, info = resolve("paper-regulation-1", "motor")
+    judged = []
+
+    def fake_judge(hp, system, info, rates, co_simulate=True):
+        f = rates["dynamic"]
+        judged.append((f, co_simulate))
+        return SimpleNamespace(stable=f >= 50.0 and (not co_simulate or f >= 1000.0))
+    monkeypatch.setattr(HRt, "judge", fake_judge)
+    monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
+    assert HRt.slowest_stable_rate(system, info, ["dynamic"], cache_dir=None) == 1000.0
+    assert max(f for f, _ in judged) == 1000.0, judged

@@ -22,7 +22,6 @@ from orchestration.analysis import loops as Lp
 from orchestration.analysis import operating as O
 from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
-from orchestration.analysis import transient as Tr
 from orchestration.master import run_system
 from orchestration.scenarios import build_system, load_scenario
 from orchestration.system import Connection, Instance, System
@@ -172,28 +171,14 @@ def _zigzags(frame, dv: float = 0.5) -> int:
     return n
 
 
-@pytest.fixture(scope="module")
-def start_cache(tmp_path_factory) -> Path:
-    """Cache folder of the continuous-time starts (transient.trajectory) of this module."""
-    return tmp_path_factory.mktemp("start_cache")
-
-
 def _rates(system, f):
     return {i.name: f for i in system.instances}
 
 
-def test_rate_check_right_in_both_directions(ssmr_fmu_dir, start_cache):
-    """paper-tracking-2 at the motor level, all instances at one rate.
-
-    Unstable: the quasi-steady points (sampled.default_points) call 600 Hz unstable; the run hits
-    the 12 V / 1.2 A limits most of the time and the errors leave the paper's bounds by far.
-    Start not linear: at the default 1 kHz the quasi-steady loops are fine, but along the
-    continuous-time start (transient.py) the frozen-time sampled loop is unstable around
-    t = 5 s (peak max|z| at 4.99 s); the 1 kHz run's voltage chatters step to step right
-    there (measured 246 reversals between 4.89 and 5.13 s), then recovers.
-    Stable: the slowest rate called stable (the quasi-steady points with the 1.25x margin, the
-    start linear with every rate divided by 1.25; rounded up to 50 Hz: 1850 Hz) has no chatter
-    and converges to the paper's bounds over the whole 40 s run."""
+def test_quasi_steady_points_call_a_diverging_rate_unstable(ssmr_fmu_dir):
+    """paper-tracking-2 at the motor level, all instances at one rate: the quasi-steady points
+    (sampled.default_points) call 600 Hz unstable; the run hits the 12 V / 1.2 A limits most of the time and
+    the errors leave the paper's bounds by far."""
     sc = load_scenario("paper-tracking-2")
     system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
     ops = Sm.default_points(system, info)
@@ -211,36 +196,14 @@ def test_rate_check_right_in_both_directions(ssmr_fmu_dir, start_cache):
     assert (np.abs(late["motor.u_L"]) >= 11.999).mean() > 0.5
     assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
 
-    prep = Tr.prepare(Tr.points(Tr.trajectory(system, info, cache_dir=start_cache)))
-    default = Tr.check(prep, _rates(system, 1000.0))
-    assert not default.linear and 4.8 < default.t_peak < 5.2
-    run_1k, _ = build_system(sc, level="motor", stop_time=6.0, output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
-    fr = run_system(run_1k).frame
-    chatter = fr[(fr["time"] > default.t_peak - 0.3) & (fr["time"] < default.t_peak + 0.3)]
-    assert _zigzags(chatter) > 50 and _zigzags(fr[fr["time"] < default.t_peak - 0.3]) == 0
 
-    f_lin = Tr.rate_limit(prep)
-    good = 50.0 * math.ceil(max(f_ok, Sm.RATE_MARGIN * f_lin) / 50.0)
-    assert 1400 < f_lin < 1600 and Tr.check(prep, _rates(system, good / Sm.RATE_MARGIN)).linear
-    fast, fast_info = build_system(sc, level="motor", rates=_rates(system, good), output_interval=20.0 / good,
-                                   fmu_dir=ssmr_fmu_dir)
-    assert Sm.predict_unstable(fast, fast_info) == []
-    assert Tr.start_messages(fast, fast_info, True, cache_dir=start_cache) == []
-    result = run_system(fast).check()
-    assert _errors_within(result.frame, sc.paper)
-    assert (np.abs(result.frame["motor.u_L"]) >= 11.999).mean() < 0.01
-
-
-def test_start_check_where_the_quasi_steady_points_are_optimistic(ssmr_fmu_dir, start_cache):
-    """paper-tracking-1 at the motor level, all instances at one rate. The quasi-steady points
-    call 700 Hz stable with the 1.25x margin, but the 700 Hz run locks into chattering between the
-    12 V limits for good (measured: runs at 750 and 800 Hz too; 850 Hz and faster converge). The
-    start check sees it: along the continuous-time start the frozen-time sampled loop at 700 Hz
-    grows by far more than one e-fold (around t = 0.26 s, where ||Y_d|| reaches 45), and
-    `ssmr-cosim run` says so. At the default 1 kHz the start is still not linear: the run's
-    voltage chatters in the first half second (79 reversals measured), then recovers. At the
-    slowest rate called stable (the start linear with the rates divided by 1.25, 1300 Hz) the
-    chatter falls more than tenfold (7 measured) and the 40 s run is within the paper's bounds."""
+def test_the_verdict_sees_a_lock_the_quasi_steady_points_miss(ssmr_fmu_dir, tmp_path, monkeypatch):
+    """paper-tracking-1 at the motor level, all instances at 700 Hz: the quasi-steady points call it stable
+    with the 1.25x margin, but the run locks into chattering between the 12 V limits for good (runs at 750
+    and 800 Hz too; 850 Hz and faster converge). The whole-horizon verdict (the one `ssmr-cosim run` gives)
+    calls it unstable, by its co-simulated start."""
+    from orchestration.analysis import horizon as H
+    monkeypatch.setattr(H, "CACHE_DIR", tmp_path)
     sc = load_scenario("paper-tracking-1")
     system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
     ops = Sm.default_points(system, info)
@@ -249,29 +212,15 @@ def test_start_check_where_the_quasi_steady_points_are_optimistic(ssmr_fmu_dir, 
     bad = 700.0
     assert f_ok < bad and all(Sm.check(op, {m.name: bad for m in op.models}, components=c).ok
                               for op, c in zip(ops, comps))
-    prep = Tr.prepare(Tr.points(Tr.trajectory(system, info, cache_dir=start_cache)))
-    at_bad = Tr.check(prep, _rates(system, bad))
-    assert at_bad.growth > 20 and 0.2 < at_bad.t_peak < 0.6
-    slow, slow_info = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
-                                   output_interval=6 / bad, fmu_dir=ssmr_fmu_dir)
-    messages = Tr.start_messages(slow, slow_info, True, cache_dir=start_cache)
-    assert len(messages) == 1 and "leaves the small-signal regime" in messages[0]
-    fr = run_system(slow).frame
-    late = fr[fr["time"] > 3.0]
+    slow, slow_info = build_system(sc, level="motor", rates=_rates(system, bad), fmu_dir=ssmr_fmu_dir)
+    verdict = H.horizon_verdict(slow, slow_info)
+    assert not verdict.stable and "start" in verdict.kinds, verdict
+    short, _ = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
+                            output_interval=6 / bad, fmu_dir=ssmr_fmu_dir)
+    late = run_system(short).frame
+    late = late[late["time"] > 3.0]
     assert ((np.abs(late["motor.u_L"]) >= 11.999) | (np.abs(late["motor.u_R"]) >= 11.999)).mean() > 0.9
     assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
-
-    assert not Tr.check(prep, _rates(system, 1000.0)).linear
-    run_1k, _ = build_system(sc, level="motor", stop_time=2.0, output_interval=1e-3, fmu_dir=ssmr_fmu_dir)
-    n_default = _zigzags(run_system(run_1k).frame)
-    f_lin = Tr.rate_limit(prep)
-    good = 50.0 * math.ceil(max(f_ok, Sm.RATE_MARGIN * f_lin) / 50.0)
-    assert 950 < f_lin < 1150 and Tr.check(prep, _rates(system, good / Sm.RATE_MARGIN)).linear
-    fast, _ = build_system(sc, level="motor", rates=_rates(system, good), output_interval=1.0 / good,
-                           fmu_dir=ssmr_fmu_dir)
-    result = run_system(fast).check()
-    assert n_default > 40 and _zigzags(result.frame[result.frame["time"] < 2.0]) < n_default / 10
-    assert _errors_within(result.frame, sc.paper)
 
 
 def test_free_body_late_in_a_tracking_run(ssmr_fmu_dir):
@@ -456,7 +405,6 @@ def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_p
     itself shows the pinned voltage. At the default rates the start chatters for half a second and recovers:
     stable."""
     from orchestration.analysis import horizon as H
-    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     sc = load_scenario("paper-tracking-1")
     slow, info = build_system(sc, level="motor", rates={"kinematic": 50.0}, stop_time=3.0, output_interval=1e-3,
@@ -483,3 +431,45 @@ def test_co_simulated_start_counts_a_held_bang_bang_as_chatter(ssmr_fmu_dir):
     system, info = build_system(sc, level="dynamic", rates={"plant": 1e6 / 2400}, fmu_dir=ssmr_fmu_dir)
     run = start_run(system, info, Sm.rates_of(system), window=3.0)
     assert run.outcome == "locked" and run.chatter > 2 * CHATTER_MAX and run.pinned < 0.5, run.summary()
+
+
+@pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
+def test_lift_of_a_long_hyperperiod_composes_its_events(tfmu, scheme):
+    """79 Hz beside 300 Hz and 1 kHz: a hyperperiod of 1 s in 237000 base ticks (above the 65536 the lift once
+    refused: the quasi-steady check said "skipped") with 1278 step events. The lift composes the events (the
+    idle ticks between them change nothing); the master's run of the linear test FMUs is its prediction, second
+    after second, to rounding."""
+    k, x0, n = -20.0, 1.0, 3
+    steps = {"ctrl": 1 / 79, "slow": 1 / 300, "plant": 1 / 1000}
+    lifted = Sm.lift(_linear_point(k, steps), None, scheme)
+    assert lifted.period == pytest.approx(1.0, rel=1e-12) and lifted.ticks == {"ctrl": 3000, "slow": 790, "plant": 237}
+    assert Sm.hyperperiod_events(tuple(lifted.ticks.values())) == 79 + 300 + 1000 - 1 - 1 - 100 + 1   # ctrl&slow, ctrl&plant, slow&plant, all
+    system_run = run_system(System(
+        instances=(Instance("ctrl", tfmu["gain"], steps["ctrl"], {"k": k}),
+                   Instance("slow", tfmu["integrator"], steps["slow"], {"x0": 0.0}),
+                   Instance("plant", tfmu["integrator"], steps["plant"], {"x0": x0})),
+        connections=tuple(Connection(s, t) for s, t in (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"),
+                                                          ("slow.x", "plant.u"))),
+        stop_time=float(n), output_interval=1.0, scheme=scheme)).check()
+    v = np.zeros(lifted.Phi.shape[0])
+    v[lifted.layout["x:plant"]] = x0
+    v[lifted.layout["u:ctrl"]] = x0
+    predicted = []
+    for _ in range(n + 1):
+        predicted.append(v[lifted.layout["x:plant"]][0])
+        v = math.exp(lifted.log_scale) * (lifted.Phi @ v)
+    frame = system_run.frame
+    assert np.max(np.abs(frame["plant.x"].to_numpy() - x0)) > 0.5      # the loop moves: the comparison can fail
+    np.testing.assert_allclose(frame["plant.x"], predicted, rtol=1e-9, atol=1e-12)
+
+
+def test_due_runs_are_the_schedules_ticks_built_from_events():
+    """`_due_runs` from the step events alone is `Schedule.due` tick by tick (idle ticks included), and
+    `hyperperiod_events` counts what it enumerates; over MAX_EVENTS it says so and names the steps."""
+    import math as m
+    for ticks in ((75, 20, 6), (1000, 79), (2, 25), (1, 3), (7,)):
+        runs = Sm._due_runs(ticks)
+        assert [d for d, n in runs for _ in range(n)] == [tuple(k % t == 0 for t in ticks) for k in range(m.lcm(*ticks))]
+        assert Sm.hyperperiod_events(ticks) == sum(1 for k in range(m.lcm(*ticks)) if any(k % t == 0 for t in ticks))
+    with pytest.raises(ValueError, match=r"steps 3, 1000003 .* repeat only after 1000005 step events"):
+        Sm._due_runs((3, 1000003))

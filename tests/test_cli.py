@@ -283,12 +283,10 @@ def test_analyze_system_file_refuses_level(system_file, analyzed, capsys):
 
 
 def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypatch):
-    from orchestration.analysis import transient as Tr
-    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     out = tmp_path / "an"
     assert main(["analyze", str(system_file), "--rate", "kinematic=500", "--at", "standstill", "--no-rates",
-                 "--no-start", "--no-plot", "--out-dir", str(out)]) == EXIT_OK
+                 "--no-horizon", "--no-plot", "--out-dir", str(out)]) == EXIT_OK
     report = (out / "system_report.md").read_text()
     assert "kinematic 500 Hz" in report or "kinematic 500" in report, report[:400]
 

@@ -46,3 +46,33 @@ def test_a_signal_during_the_checks_cosimulation_stops_the_command(ssmr_fmu_dir:
     assert stderr.strip().splitlines()[-1].startswith("interrupted"), stderr
     assert "co-simulated" in stderr and "running paper-regulation-1" not in stderr   # the run never started
     assert not out.exists() and "CSV" not in stdout
+
+
+def test_a_signal_during_analyzes_cosimulated_start_stops_the_command(ssmr_fmu_dir: Path, tmp_path: Path) -> None:
+    """`ssmr-cosim analyze` at the motor level co-simulates starts (the verdict, the slowest-rate searches): a
+    SIGTERM inside one stops the command with 130 (it used to stop that start only, which counted as a failed
+    start, an unstable candidate, and the search went on with the next)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "analyze",
+                             "paper-regulation-1", "--level", "motor", "--stop-time", "10", "--no-plot",
+                             "--out-dir", str(tmp_path / "an")],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not any(p.name.startswith("ssmr-cosim-fmus-") for p in tmp.iterdir()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the check's co-simulation did not start"
+            time.sleep(0.05)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=30)
+        waited = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert waited < 5.0, f"exit {waited:.2f} s after the signal"
+    assert stderr.strip().splitlines()[-1].startswith("interrupted"), stderr
+    assert "Traceback" not in stderr and not (tmp_path / "an" / "motor_report.md").exists()

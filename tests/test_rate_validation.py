@@ -10,7 +10,6 @@ import tomllib
 
 import pytest
 
-from orchestration.analysis import transient as Tr
 from orchestration.sweep import STUDY_DIR
 from orchestration.sweep.engine import read_runs, run_sweep
 from orchestration.sweep.study import parse_study
@@ -37,7 +36,6 @@ FOUND = {
 
 
 def test_study_subset_classes_and_verdicts(tmp_path, ssmr_fmu_dir, monkeypatch):
-    monkeypatch.setattr(Tr, "CACHE_DIR", tmp_path / "cache")
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     with open(STUDY_DIR / "rate-validation.toml", "rb") as fh:
         data = tomllib.load(fh)

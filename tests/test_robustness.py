@@ -468,11 +468,7 @@ AT_CASES = [
 @pytest.mark.parametrize("point, needles", AT_CASES, ids=[c[0] for c in AT_CASES])
 def test_analyze_refuses_points_outside_the_domain(cli, bad_inputs, point, needles):
     cli(["analyze", "paper-tracking-2", "--level", "motor", "--at", point, "--no-plot", "--no-rates",
-         "--no-start", "--quiet"], 2, *needles)
-
-
-def test_analyze_refuses_a_negative_start_window(cli):
-    cli(["analyze", "paper-tracking-2", "--level", "kinematic", "--start-window", "-1"], 2, "--start-window")
+         "--no-horizon", "--quiet"], 2, *needles)
 
 
 # ------------------------------------------------------------------------------------------------------------

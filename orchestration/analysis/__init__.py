@@ -3,10 +3,11 @@
 Modules: `systems` (a `ct.nlsys` per FMU model from the modelmath functions, the closed loop of
 a level with `ct.interconnect`), `operating` (operating points, linearization), `loops` (loop
 transfer functions, margins, bandwidth, poles, figures), `sampled` (the master's sampled-data
-loop at the chosen rates, slowest rates, `predict_unstable`), `transient` (the same check along
-the continuous-time start of a run), `horizon` (along the whole run, the verdict of
-``ssmr-cosim run``; `horizon_rates` its slowest stable rates, `horizon_report` its messages and
-figure), `chatter` (a short co-simulation of the start), `report` (tables and markdown), `cli`
+loop at the chosen rates at quasi-steady points, slowest rates, `predict_unstable`), `composition` (the
+continuous closed loop of a level from `modelmath.blocks`), `tangent` (its trajectory and linearizations,
+composed at the master's step events), `horizon` (the verdict of ``ssmr-cosim run`` over the whole run;
+`horizon_rates` its slowest stable rates, `horizon_report` its messages and figure), `chatter` (a short
+co-simulation of the start), `report` (tables and markdown), `cli`
 (`ssmr-cosim analyze`).
 """
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 
-__all__ = ["systems", "operating", "loops", "sampled", "transient", "horizon", "horizon_rates", "horizon_report",
+__all__ = ["systems", "operating", "loops", "sampled", "composition", "tangent", "horizon", "horizon_rates", "horizon_report",
            "chatter", "report", "cli", "HORIZON_ENV", "HORIZON_MODES", "horizon_mode", "precheck_messages",
            "predict_unstable"]
 

@@ -1,8 +1,8 @@
 """Does a chattering start die out or lock? A short co-simulation of the start at the candidate
 rates, and the actuation's chatter in its last second.
 
-Why. When the start leaves the small-signal regime (`transient.check`: frozen-time growth of
-the sampling modes >= 1 e-fold), the voltage (motor level) or torque (dynamic level) chatters
+Why. When the start leaves the small-signal regime (the linearized growth of a perturbation is
+hundreds of e-folds over a saturated start), the voltage (motor level) or torque (dynamic level) chatters
 between its limits. Whether that dies out is a large-signal question no linearization settles
 (docs/analysis.md 3.2): paper-tracking-1 recovers at 850 Hz and locks at 700 Hz. The master
 itself answers it cheaply: the first WINDOW = 16 s of a motor-level run cost 2-8 s.
@@ -36,8 +36,8 @@ from . import systems as S
 __all__ = ["WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "actuation", "start_run"]
 
 WINDOW = 16.0
-"""Length of the co-simulated start [s]: twice the frozen-time start (`transient.DEFAULT_WINDOW`,
-8 s). The validation study had it at 8 s first: 3 runs still chattered at 8 s and settled
+"""Length of the co-simulated start [s]: twice the frozen-time start the analysis once had (8 s,
+`horizon.START_WINDOW`). The validation study had it at 8 s first: 3 runs still chattered at 8 s and settled
 later (dynamic regulation at half its boundary, Jacobi; tracking-1 with a 24 Hz kinematic
 controller, pinned until 9.6 s), and 1 recovered at 8 s and locked at 12.9 s (motor tracking-2,
 Jacobi, 3125 Hz); at 16 s each is judged as its run ends, and none of the other 192 study runs
@@ -108,6 +108,8 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
     t0 = time.perf_counter()
     res = run_system(short)
     seconds = time.perf_counter() - t0
+    if res.status == "interrupted":     # a stop signal: the command stops, the start is not judged "failed"
+        raise res.error
     if not res.success:
         return StartRun("failed", window, math.nan, math.nan, "", seconds, res.message)
     frame = res.frame

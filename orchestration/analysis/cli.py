@@ -2,13 +2,12 @@
 
     ssmr-cosim analyze SCENARIO|SYSTEM.toml [--at straight:0.2|turn:0.5|csv:FILE@T ...]
                                 [the run options: --level --set --rate --stop-time --output-interval --jacobi]
-                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--no-start]
-                                [--start-window S]
+                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--no-horizon]
 
 resolves the run with `orchestration.runspec.resolve_run` (as `ssmr-cosim run` does) and
 writes results/analysis/<scenario>/ (``<level>_report.md``, ``<level>_margins.csv``,
-``<level>_poles.csv``, ``<level>_rates.csv``, ``<level>_start.csv`` and the Bode, Nyquist, pole-map
-and start PNGs) and prints a short summary.
+``<level>_poles.csv``, ``<level>_rates.csv``, ``<level>_horizon.csv`` and the Bode, Nyquist, pole-map
+and whole-horizon PNGs) and prints a short summary.
 """
 from __future__ import annotations
 
@@ -36,8 +35,7 @@ def _write(path: Path, text: str) -> None:
 
 
 def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None = None, plot: bool = True,
-                rate_limits: bool = True, start: bool = True, start_window: float | None = None,
-                quiet: bool = False) -> int:
+                rate_limits: bool = True, horizon: bool = True, quiet: bool = False) -> int:
     """Analyze a resolved run, write its report, tables and figures, and print a summary.
 
     Parameters
@@ -49,8 +47,8 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
     out_dir : pathlib.Path, optional
         Output folder; default results/analysis/<name>.
     plot : bool
-        Write the Bode, Nyquist, pole-map and start PNGs.
-    rate_limits, start, start_window
+        Write the Bode, Nyquist, pole-map and whole-horizon PNGs.
+    rate_limits, horizon
         See `report.analyze_scenario`.
     quiet : bool
         Print only where the report and tables are, not the summary.
@@ -67,7 +65,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
     """
     from ..errors import EXIT_OK, ConfigError
     from . import loops as Lp
-    from .report import (analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, start_frame,
+    from .report import (analyze_scenario, horizon_frame, margins_frame, markdown, poles_frame, rates_frame, slug,
                          summary_lines)
 
     from .operating import check_at
@@ -79,8 +77,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
         except ValueError as exc:
             raise ConfigError(f"analyze: {exc}") from None
     try:
-        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
-                              start=start, start_window=start_window, horizon=start)
+        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits, horizon=horizon)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
     out = Path(out_dir) if out_dir else RESULTS_DIR / name
@@ -102,11 +99,6 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
                                              pa.sampled.period, title=f"{pa.op.name}: closed-loop poles"),
                                out / f"{base}_poles.png"))
             figures[pa.op.name] = names
-        if an.start is not None:
-            from .transient import plot_start
-            figures["start"] = [_save(plot_start(an.start, an.start_at_limit,
-                                                 f"{name} {lv}: sampled-data check along the start"),
-                                      out / f"{lv}_start.png")]
         if an.horizon_profile is not None:
             from .horizon_report import plot_horizon
             figures["horizon"] = [_save(plot_horizon(an.horizon_profile, an.horizon,
@@ -114,8 +106,8 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
                                         out / f"{lv}_horizon.png")]
     paths = []
     tables = [("margins", margins_frame(an)), ("poles", poles_frame(an)), ("rates", rates_frame(an))]
-    if an.start is not None:
-        tables.append(("start", start_frame(an)))
+    if an.horizon_profile is not None:
+        tables.append(("horizon", horizon_frame(an)))
     for name, frame in tables:
         path = out / f"{lv}_{name}.csv"
         tmp = path.with_name(path.name + ".tmp")

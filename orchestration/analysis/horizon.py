@@ -1,8 +1,7 @@
 """The whole horizon: frozen-time sampled-data checks along the continuous closed loop of a run,
 from t = 0 to the stop time, and the verdict ``ssmr-cosim run`` prints before it starts.
 
-Why. `sampled.default_points` are a few quasi-steady points and `transient.py` looks at the
-first 8 s. A loop can lose stability later: at the kinematic level the oscillator's gains
+Why. `sampled.default_points` are a few quasi-steady points, frozen in time. A loop can lose stability later: at the kinematic level the oscillator's gains
 1/delta_d^2 grow as delta_d approaches eps1, late in a tracking run (issue 12). This module
 looks at every part of the run.
 

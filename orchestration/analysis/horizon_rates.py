@@ -11,7 +11,12 @@ from typing import Sequence
 from .horizon import horizon_points, horizon_verdict, judge, rates_of
 from .sampled import slowest_passing
 
-__all__ = ["slowest_stable_rate", "slowest_cached"]
+__all__ = ["START_RTOL", "slowest_stable_rate", "slowest_cached"]
+
+START_RTOL = 0.1
+"""Relative width [log rate] to which the search resolves a boundary that the co-simulated start decides (each
+candidate there is 16 s of co-simulation, 2-3 s at the motor level; the growth's own boundary is resolved to
+`rtol`): a rate the search returns is one the whole verdict called stable, at most 10 % above the boundary."""
 
 
 class _Candidate:
@@ -20,12 +25,15 @@ class _Candidate:
 
     def __init__(self, hp, system, info, co_simulate: bool = True):
         self.hp, self.system, self.info, self.co_simulate = hp, system, info, co_simulate
+        self.seen: dict[str, bool] = {}
 
     def __call__(self, rates: dict) -> bool:
-        entry = self.hp.known().get(self.hp.key(rates, self.system.scheme))
-        if entry is not None:
-            return entry["predicted"] == "stable"
-        return judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate).stable
+        key = self.hp.key(rates, self.system.scheme)
+        if key not in self.seen:
+            entry = self.hp.known().get(key)
+            self.seen[key] = (entry["predicted"] == "stable" if entry is not None else
+                              judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate).stable)
+        return self.seen[key]
 
 
 def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo: float = 20.0, hi: float = 1e5,
@@ -52,7 +60,7 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     hp = horizon_points(system, info, cache_dir=cache_dir)
     base = rates_of(system)
 
-    def search(candidate, lo, hi, fails_at):
+    def search(candidate, lo, hi, fails_at, rtol=rtol):
         seen: dict[float, bool] = {}
 
         def passes(f: float) -> bool:
@@ -60,7 +68,7 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
             if f not in seen:
                 seen[f] = candidate({**base, **{n: float(f) for n in names}})
             return seen[f]
-        if fails_at is not None and lo < fails_at < hi:
+        if fails_at is not None and lo <= fails_at < hi:
             top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
             while top < hi and not passes(top):
                 lo, top = top, min(hi, 2.0 * top)
@@ -77,7 +85,11 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     if math.isfinite(found) and hp.after is not None:
         full = _Candidate(hp, system, info)
         if not full({**base, **{n: found for n in names}}):
-            found = search(full, found, hi, found)
+            # upwards from `found`, and no higher than the instances' own rate when the verdict there is stable
+            # (read from the book when judged): a rate far above it costs a 16 s co-simulation at that rate
+            own = max(base[n] for n in names)
+            top = own if found < own and all(base[n] == own for n in names) and full(dict(base)) else hi
+            found = search(full, found, top, found, max(rtol, START_RTOL))
     if math.isfinite(found):
         horizon_verdict(system, info, {n: found for n in names}, cache_dir=cache_dir)
     return found

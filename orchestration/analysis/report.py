@@ -17,9 +17,10 @@ import pandas as pd
 from . import loops as Lp
 from . import sampled as Sm
 from .operating import OperatingPoint, linear_components, operating_point
+from .tangent import START_WINDOW as H_START
 
 __all__ = ["PointAnalysis", "Analysis", "analyze_scenario", "margins_frame", "poles_frame",
-           "rates_frame", "start_frame", "markdown", "summary_lines", "slug"]
+           "rates_frame", "horizon_frame", "markdown", "summary_lines", "slug"]
 
 
 def slug(text: str) -> str:
@@ -53,62 +54,43 @@ class Analysis:
     per_instance: pd.DataFrame
     rate_points: list[str]
     parameters: dict[str, dict[str, Any]]
-    start: Any = None
-    """transient.TransientCheck along the continuous-time start at the scenario's rates (or None)."""
-    start_linear_hz: float = math.nan
-    """Slowest common rate for which the start stays linear (transient.rate_limit)."""
-    start_at_limit: Any = None
-    """transient.TransientCheck at the next 50 Hz above start_linear_hz (for the figure)."""
-    start_margin: Any = None
-    """transient.TransientCheck with every rate divided by RATE_MARGIN (None if `start` fails)."""
     horizon: Any = None
-    """horizon.HorizonVerdict at the scenario's rates (or None)."""
+    """horizon.HorizonVerdict at the scenario's rates (or None): the verdict, the one `ssmr-cosim run` gives."""
     horizon_profile: Any = None
-    """transient.TransientCheck over the whole horizon at the scenario's rates (for the figure)."""
+    """tangent.Growth over the whole horizon at the scenario's rates (for the figure and the table)."""
     horizon_slowest: dict = field(default_factory=dict)
     """Slowest rate stable over the whole horizon: "(all)" for the common rate, then per instance
     (the others at the scenario's rates)."""
 
     @property
     def verdict(self) -> str:
-        """unstable / start not linear / stable (docs/analysis.md 3.2), at the scenario's rates."""
-        checks = [pa.sampled for pa in self.points]
-        if any(not c.stable for c in checks):
-            return "unstable"
-        if any(not c.ok for c in checks):
-            return "stable without the rate margin"
-        if self.start is not None and not self.start.linear:
-            return "start not linear"
-        if self.start_margin is not None and not self.start_margin.linear:
-            return "start linear without the rate margin"
-        return "stable"
+        """The whole-horizon verdict at the scenario's rates (`horizon.decide`; "not checked" without it).
+        The quasi-steady points' sampled checks are information per point, not a second verdict."""
+        return self.horizon.predicted if self.horizon is not None else "not checked"
 
     @property
     def slowest_safe_hz(self) -> float:
-        """Slowest common rate with the quasi-steady margin and the start linear with it."""
-        vals = [v for v in (self.uniform_ok_hz, Sm.RATE_MARGIN * self.start_linear_hz) if math.isfinite(v)]
-        return max(vals) if vals else math.nan
+        """Slowest common rate stable over the whole horizon (nan if not searched or none up to 100 kHz)."""
+        return float(self.horizon_slowest.get("(all)", math.nan))
 
 
 def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
-                     rate_limits: bool = True, responses: bool = True, start: bool = True,
-                     start_window: float | None = None, horizon: bool = True) -> Analysis:
-    """Analyze a resolved scenario (`build_system`'s System and info).
+                     rate_limits: bool = True, responses: bool = True, horizon: bool = True) -> Analysis:
+    """Analyze a resolved scenario (`build_system`'s System and info), stage by stage.
 
     Parameters
     ----------
     at : sequence of str
-        Operating points (`operating.parse_at`), each analysed in full.
+        Operating points (`operating.parse_at`), each analysed in full: loops, margins, poles (python-control)
+        and the sampled-data check at the scenario's rates.
     rate_limits : bool
-        Also search the slowest rates (uniform and per instance) over `sampled.default_points`.
+        Also search the slowest rates: over the quasi-steady points (uniform and per instance), and with
+        `horizon` over the whole horizon (common and per instance).
     responses : bool
         Compute the sampled loop responses for the Bode plots (single-rate systems only).
-    start, start_window : bool, float
-        Also check the continuous-time start (`transient`, over `start_window` seconds, default
-        transient.DEFAULT_WINDOW) and, with `rate_limits`, the common rate from which it is linear.
     horizon : bool
-        Also give the whole-horizon verdict (`horizon.horizon_verdict`) and its profile and, with
-        `rate_limits`, the slowest rates stable over the whole horizon (common and per instance).
+        Also give the whole-horizon verdict (`horizon.horizon_verdict`, the one `ssmr-cosim run` gives: one
+        trajectory, one cache, shared with it) and its profile.
     """
     rates = Sm.rates_of(system)
     points = []
@@ -138,19 +120,6 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
     params = {i.name: dict(i.parameters) for i in system.instances}
     an = Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points,
                   uni_stable, uni_ok, per, names, params)
-    if start:
-        from . import transient as Tr
-        # through StartVerdicts, so that `ssmr-cosim run` later reads these verdicts from the cache
-        verdicts = Tr.StartVerdicts(system, info, window=start_window or Tr.DEFAULT_WINDOW)
-        prep = verdicts.prepared
-        an.start = verdicts.store(Tr.check(prep, rates, system.scheme))   # with its profile, for the table
-        if an.start.linear:
-            an.start_margin = verdicts.verdict({k: v / Sm.RATE_MARGIN for k, v in rates.items()})
-        if rate_limits:
-            an.start_linear_hz = Tr.rate_limit(prep, scheme=system.scheme)
-            if math.isfinite(an.start_linear_hz):
-                f = 50.0 * math.ceil(an.start_linear_hz / 50.0)
-                an.start_at_limit = Tr.check(prep, {k: f for k in rates}, system.scheme)
     if horizon:
         from . import horizon as H
         from .horizon_rates import slowest_cached
@@ -193,26 +162,19 @@ def rates_frame(an: Analysis) -> pd.DataFrame:
     rows = [{"instance": "(all, same rate)", "rate_hz": float("nan"),
              "slowest_stable_hz": an.uniform_stable_hz, "slowest_ok_hz": an.uniform_ok_hz,
              "first_failing_hz": float("nan"), "why": f"rates / {Sm.RATE_MARGIN:g} must stay stable"}]
-    if math.isfinite(an.start_linear_hz):
-        rows.append({"instance": "(all, same rate: the start)", "rate_hz": float("nan"),
-                     "slowest_stable_hz": an.start_linear_hz, "slowest_ok_hz": an.start_linear_hz,
-                     "first_failing_hz": float("nan"),
-                     "why": "frozen-time growth along the continuous-time start < 1 e-fold"})
     per = an.per_instance.to_dict("records") if len(an.per_instance) else []
     return pd.DataFrame(rows + per)
 
 
-def start_frame(an: Analysis) -> pd.DataFrame:
-    """Per point of the start: t, max|z| and excess growth per period at the scenario's rates
-    (and at the slowest linear rate, rounded up to 50 Hz)."""
-    if an.start is None:
+def horizon_frame(an: Analysis) -> pd.DataFrame:
+    """Per interval of the whole-horizon check at the scenario's rates: its end t, the leading growth rates of
+    the sampled and the continuous loop and the excess [1/s] (`tangent.Growth`)."""
+    g = an.horizon_profile
+    if g is None:
         return pd.DataFrame()
-    df = an.start.profile[["t", "rho", "excess", "growth_c"]].copy()
-    if an.start_at_limit is not None:
-        f = next(iter(an.start_at_limit.rates.values()))
-        other = an.start_at_limit.profile.set_index("t")
-        df[f"rho_at_{f:g}Hz"] = other["rho"].reindex(df["t"]).to_numpy()
-    return df
+    return pd.DataFrame({"t": np.asarray(g.t, float), "sampled_rate": np.asarray(g.sampled_rate, float),
+                         "continuous_rate": np.asarray(g.continuous_rate, float),
+                         "excess_rate": np.asarray(g.excess, float)})
 
 
 def _fmt(x: float, nd: int = 3) -> str:
@@ -254,20 +216,9 @@ def summary_lines(an: Analysis) -> list[str]:
     for _, row in an.per_instance.iterrows():
         lines.append(f"  {row['instance']:10s} at {row['rate_hz']:g} Hz: slowest ok {_fmt(row['slowest_ok_hz'], 4)} Hz"
                      f" (others unchanged)")
-    if an.start is not None:
-        lines.append(f"  {an.start.summary()}"
-                     + (f"; linear from {_fmt(an.start_linear_hz, 4)} Hz (common rate)"
-                        if math.isfinite(an.start_linear_hz) else ""))
-    if an.start_margin is not None:
-        lines.append(f"  start with every rate / {Sm.RATE_MARGIN:g}: "
-                     + ("linear" if an.start_margin.linear else "not linear"))
-    lines.append(f"  quasi-steady points and frozen-time start at these rates: {an.verdict}"
-                 + (f"; slowest safe common rate {_fmt(an.slowest_safe_hz, 4)} Hz"
-                    if math.isfinite(an.slowest_safe_hz) else "")
-                 + ("  (a partial grade: the whole-horizon verdict below is the one `ssmr-cosim run` gives)"
-                    if an.horizon is not None else ""))
     if an.horizon is not None:
-        lines.append(f"  whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}")
+        lines.append(f"  verdict, whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}"
+                     + (f"; the start: {an.horizon.start}" if an.horizon.start else ""))
     if an.horizon_slowest:
         lines.append("  slowest rates stable over the whole horizon: "
                      + ", ".join(f"{k} {_fmt(v, 4)} Hz" for k, v in an.horizon_slowest.items()))
@@ -319,38 +270,18 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
                        "next slower fails [Hz]", "why"]), "",
                "Per instance: the others at the scenario's rates; candidates are whole divisors of the "
                "fastest rate (the master's tick rule).", ""]
-    if an.start is not None:
-        st = an.start
-        md += ["## The start", "",
-               f"The sampled-data check along the continuous-time start (0-{st.window:g} s, the level's "
-               "nonlinear closed loop with its limits, frozen-time points every "
-               f"{(st.profile['t'].diff().median() if len(st.profile) > 1 else 0):.3g} s; module "
-               "orchestration/analysis/transient.py): growth = sum of the excess ln max|z| per period "
-               "weighted by the time each point stands for.", "",
-               f"At the scenario's rates: **{st.summary()}**.", ""]
-        if math.isfinite(an.start_linear_hz):
-            md += [f"The start stays linear (growth < 1 e-fold) from **{_fmt(an.start_linear_hz, 4)} Hz** "
-                   f"(all instances at one rate), with the {Sm.RATE_MARGIN:g}x margin from "
-                   f"{_fmt(Sm.RATE_MARGIN * an.start_linear_hz, 4)} Hz.", ""]
-        top = st.profile.sort_values("excess", ascending=False).head(8)
-        top = top[top["excess"] > 0]
-        if len(top):
-            md += ["Points with the largest growth per period at the scenario's rates:", "",
-                   _table(top, ["t", "rho", "excess"], ["t [s]", "max abs(z)", "excess ln max abs(z)"]), ""]
-        for f in figures.get("start", []):
-            md.append(f"![{f}]({f})")
-        md.append("")
     if an.horizon is not None:
         hv = an.horizon
         md += ["## The whole horizon", "",
-               "Frozen-time sampled-data checks along the continuous closed loop from 0 to the stop time "
-               "(module orchestration/analysis/horizon.py, docs/analysis.md 3.4), the quasi-steady points, "
-               "and a short co-simulation of a chattering start.", "",
+               "The sampled-data loop's tangent map composed at the master's step events along the continuous "
+               "closed loop from 0 to the stop time (modules orchestration/analysis/tangent.py and horizon.py, "
+               "docs/analysis.md 3.5); at the levels with an actuation limit the first "
+               f"{H_START:g} s co-simulated at the rates.", "",
                f"At the scenario's rates: **{hv.predicted}**: {hv.reason}." + (f" Mode: {hv.mode}." if hv.mode else ""),
-               "", f"The start: {hv.start}.", ""]
+               ""] + ([f"The start: {hv.start}.", ""] if hv.start else [])
         if an.horizon_slowest:
             md += ["Slowest rates stable over the whole horizon (per instance: the others at the scenario's "
-                   "rates, candidates whole divisors of their fastest rate):", "",
+                   "rates; any rate, to 4 significant digits):", "",
                    "| instance | slowest stable [Hz] |", "|---|---|"]
             md += [f"| {k} | {_fmt(v, 4)} |" for k, v in an.horizon_slowest.items()] + [""]
         for f in figures.get("horizon", []):
@@ -359,15 +290,10 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
     md += ["## Verdict", ""]
     if an.horizon is not None:
         md += [f"Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): "
-               f"**{an.horizon.predicted}**: {an.horizon.reason}.", "",
-               "The quasi-steady points and the frozen-time start alone (a partial grade, docs/analysis.md 3.2):", ""]
-    md += [f"At the scenario's rates: **{an.verdict}**"
-           + (f"; the slowest common rate with the quasi-steady margin and a linear start is "
-              f"{_fmt(an.slowest_safe_hz, 4)} Hz." if math.isfinite(an.slowest_safe_hz) else "."), "",
-           "unstable: a quasi-steady loop is destabilized (the run cannot settle); stable without the "
-           "rate margin: the runs show the boundary within 5-30 % of the frozen-time one; start not "
-           "linear: the voltage chatters step to step during the start and the run may recover or lock "
-           "into it; start linear without the rate margin: as before, the frozen-time boundary is "
-           f"optimistic; stable: both hold with every rate divided by {Sm.RATE_MARGIN:g} "
-           "(docs/analysis.md 3.2).", ""]
+               f"**{an.horizon.predicted}**: {an.horizon.reason}."
+               + (f" The slowest common rate stable over the whole horizon: {_fmt(an.slowest_safe_hz, 4)} Hz."
+                  if math.isfinite(an.slowest_safe_hz) else ""), ""]
+    else:
+        md += ["Not checked over the whole horizon (`--no-horizon`); the sampled-data checks at the operating "
+               "points above are frozen-time information, not a verdict on the run.", ""]
     return "\n".join(md)

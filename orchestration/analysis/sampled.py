@@ -48,6 +48,7 @@ stay unpaired).
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -57,6 +58,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from ..master import due_ticks
 from ..schedule import Read, Schedule, Set, Step, build_schedule
 from ..ticks import MAX_PERIOD, base_tick
 from . import systems as S
@@ -78,17 +80,54 @@ _RESCALE_ABOVE = 1e100
 """`lift` divides the product of tick maps by its largest entry once that passes this."""
 
 
+MAX_EVENTS = 1 << 18
+"""Most step events (base ticks at which some instance is due) in a hyperperiod that `lift` composes. The
+ticks between events change nothing (identity maps), so rates whose steps repeat only after many base ticks
+cost their events, not their ticks: 79 Hz beside 1 kHz repeats after 79000 ticks of 1/79000 s and has 1079
+events. About a second of products at this limit."""
+
+
+def hyperperiod_events(ticks: Sequence[int]) -> int:
+    """Step events in one hyperperiod of instances stepping every `ticks[i]` base ticks (inclusion-exclusion
+    over the instances' common multiples; counted, not enumerated)."""
+    period = math.lcm(*ticks)
+    total = 0
+    for r in range(1, len(ticks) + 1):
+        for combo in itertools.combinations(ticks, r):
+            total += (-1) ** (r + 1) * (period // math.lcm(*combo))
+    return total
+
+
 @functools.lru_cache(maxsize=256)
 def _due_runs(ticks: tuple[int, ...]) -> tuple[tuple[tuple[bool, ...], int], ...]:
     """The hyperperiod of `Schedule.due` (instances due at each tick) as runs of equal due
-    sets: ((due, number of consecutive ticks), ...), in tick order."""
+    sets: ((due, number of consecutive ticks), ...), in tick order; the idle ticks between step events
+    as runs with nobody due. Built from the events (`master.due_ticks`), never tick by tick.
+
+    Raises
+    ------
+    ValueError
+        If the hyperperiod has more than MAX_EVENTS step events.
+    """
     period = math.lcm(*ticks)
-    k = np.arange(period)
-    due = np.stack([k % nt == 0 for nt in ticks], axis=1)
-    change = np.flatnonzero(np.any(due[1:] != due[:-1], axis=1)) + 1
-    starts = np.concatenate([[0], change])
-    lengths = np.diff(np.concatenate([starts, [period]]))
-    return tuple((tuple(bool(b) for b in due[a]), int(n)) for a, n in zip(starts, lengths))
+    n_events = hyperperiod_events(ticks)
+    if n_events > MAX_EVENTS:
+        raise ValueError(f"the steps {', '.join(map(str, ticks))} (base ticks) repeat only after {n_events} step "
+                         f"events, more than the {MAX_EVENTS} the hyperperiod lift composes")
+    events = due_ticks(0, period, ticks)
+    due = np.stack([events % nt == 0 for nt in ticks], axis=1)
+    gaps = np.diff(np.append(events, period)) - 1
+    idle = tuple(False for _ in ticks)
+    runs: list[list] = []
+    for k in range(len(events)):
+        d = tuple(bool(b) for b in due[k])
+        if runs and runs[-1][0] == d and (k == 0 or gaps[k - 1] == 0):
+            runs[-1][1] += 1
+        else:
+            runs.append([d, 1])
+        if gaps[k]:
+            runs.append([idle, int(gaps[k])])
+    return tuple((d, n) for d, n in runs)
 
 
 _RENORM_EVERY = 8
@@ -133,6 +172,7 @@ class Lifted:
     ticks: dict[str, int]
     layout: dict[str, slice]
     tick_maps: list[NDArray[np.float64]] = field(default_factory=list)
+    """The map of every base tick of the hyperperiod, in order (empty when it is over MAX_PERIOD ticks)."""
     inputs: NDArray[np.float64] | None = None
     """Per tick (single-rate only): the map of the external injection d."""
     probe: NDArray[np.float64] | None = None
@@ -237,7 +277,7 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
     rates = dict(rates or {})
     gains = dict(gains or {})
     steps = [1.0 / rates.get(m.name, 1.0 / m.step) for m in op.models]
-    grid = base_tick(steps, names=[m.name for m in op.models], max_period=MAX_PERIOD)  # the master's rule
+    grid = base_tick(steps, names=[m.name for m in op.models])  # the master's rule; `_due_runs` bounds the events
     base, ticks = grid.h, grid.counts
     lin = dict(components) if components is not None else linear_components(op, method)
     parts: list[_Part] = []
@@ -338,6 +378,7 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
     cache: dict[tuple, tuple[NDArray, NDArray]] = {}
     period = schedule.period
     tick_maps = []
+    keep_ticks = has_d or period <= MAX_PERIOD
     Phi = np.eye(N)
     Ein = np.zeros((N, 1))
     log_scale, unnormed = 0.0, 0
@@ -350,7 +391,10 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
                 M, E = Mi @ M, Mi @ E + Ei
             cache[due] = (M, E)
         M, E = cache[due]
-        tick_maps.extend([M] * run_len)
+        if keep_ticks:
+            tick_maps.extend([M] * run_len)
+        if not any(due):                   # idle ticks: identity
+            continue
         if has_d:                          # single rate: the injection's map tick by tick
             for _ in range(run_len):
                 Phi, Ein = M @ Phi, M @ Ein + E
@@ -459,7 +503,9 @@ def check(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: 
         rows.append({"z_real": zi.real, "z_imag": zi.imag, "abs_z": abs(zi), "s_d_real": sd.real,
                      "s_d_imag": sd.imag, "zeta_d": zeta_d, "s_c_real": np.real(sc), "s_c_imag": np.imag(sc),
                      "zeta_c": zeta_c, "zeta_lost": zeta_c - zeta_d, "ringing": ringing})
-    poles = pd.DataFrame(rows).sort_values("abs_z", ascending=False).reset_index(drop=True)
+    columns = ["z_real", "z_imag", "abs_z", "s_d_real", "s_d_imag", "zeta_d", "s_c_real", "s_c_imag", "zeta_c",
+               "zeta_lost", "ringing"]   # no row when every mode decays below `poles`' tol over a long hyperperiod
+    poles = pd.DataFrame(rows, columns=columns).sort_values("abs_z", ascending=False).reset_index(drop=True)
     stable = n_d <= n_c
     margin_ok = stable
     if stable and margin > 1.0:
@@ -582,7 +628,7 @@ def default_points(system, info, points: Sequence[str] = DEFAULT_POINTS, extreme
     |omega_r| and |v_r| peak (`reference_extremes`).
 
     Not covered here: the start of a run with large initial errors, where the velocity loop is
-    faster for a moment; `transient.py` checks it along the continuous-time start
+    faster for a moment; `horizon.py` checks the whole run, its start included
     (docs/analysis.md 3.2)."""
     from .operating import operating_point
     paper = dict(info.get("paper") or {})
@@ -658,11 +704,12 @@ def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
         would not stay stable with every rate 20 % lower (RATE_MARGIN); empty if all pass.
     """
     messages = []
-    try:     # once, not at every point: rates whose hyperperiod is too long to lift
-        base_tick([i.step for i in system.instances], names=[i.name for i in system.instances],
-                  max_period=MAX_PERIOD)
-    except ValueError as exc:
-        return [f"rate check skipped: {exc}"]
+    ticks = base_tick([i.step for i in system.instances], names=[i.name for i in system.instances]).counts
+    events = hyperperiod_events(ticks)       # once, not at every point
+    if events > MAX_EVENTS:
+        return [f"note: the quasi-steady points are not checked at rates {rates_text(rates_of(system))}: their "
+                f"steps repeat only after {events} step events (the lift composes up to {MAX_EVENTS}); the "
+                f"whole-horizon check (SSMR_COSIM_HORIZON=on) judges any rates"]
     try:
         ops = default_points(system, info)
     except Exception as exc:  # the analysis must never stop a run

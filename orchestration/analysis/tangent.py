@@ -161,6 +161,7 @@ class Points:
         self._acl: NDArray | None = None
         self._continuous: tuple[NDArray, NDArray] | None = None
         self._motor_lin: dict = {}
+        self._discrete: dict = {}
 
     @property
     def dts(self) -> NDArray:
@@ -192,6 +193,19 @@ class Points:
             abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
             self._continuous = (lc, abscissa <= ABSCISSA_MAX)
         return self._continuous
+
+    def discrete(self, inst: "_Inst", step: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(Ad, Bd, C, D) of `inst` stacked over the points, zero-order hold over its `step` [s] (the
+        MotorController with the wrapper's gain for that step, step_hint aside); kept by instance and step, so
+        a rate search that changes one instance's rate discretizes only that one again."""
+        key = (inst.name, step)
+        if key not in self._discrete:
+            A, B, C, D = self.lin[inst.name]
+            if inst.model == "MotorController":
+                g = blocks.motor_gain_L(_record(self.system, inst.name, inst.model), step)
+                A, B, C, D = self.motor_lin(inst.name, g)
+            self._discrete[key] = (*_zoh(A, B, step), C, D)
+        return self._discrete[key]
 
     def motor_lin(self, name: str, gain: float) -> list[NDArray]:
         """The MotorController `name` linearized at every point with the inductance gain `gain`."""
@@ -507,12 +521,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     # per instance: continuous (C, D), discretized (Ad, Bd) stacked over points
     mats = {}
     for i, nt in zip(insts, ticks):
-        A, B, C, D = pts.lin[i.name]
-        if i.model == "MotorController":      # the wrapper's gain for the step it takes (step_hint aside)
-            g = blocks.motor_gain_L(_record(pts.system, i.name, i.model), nt * h)
-            A, B, C, D = pts.motor_lin(i.name, g)
-        Ad, Bd = _zoh(A, B, nt * h)
-        mats[i.name] = (Ad, Bd, C, D)
+        mats[i.name] = pts.discrete(i, nt * h)
     K = pts.t.size
     K_end = np.rint((pts.t - pts.system.start_time) / h).astype(np.int64)
     K_start = np.concatenate([[int(round((pts.t0 - pts.system.start_time) / h))], K_end[:-1]])
