@@ -303,7 +303,8 @@ def cmd_analyze(args) -> int:
     from .interrupts import stop_on_signal
     with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
         return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
-                           rate_limits=not args.no_rates, horizon=not args.no_horizon, quiet=args.quiet)
+                           rate_limits=not args.no_rates, per_instance=args.per_instance,
+                           horizon=not args.no_horizon, quiet=args.quiet)
 
 
 def cmd_bench(args) -> int:
@@ -431,6 +432,9 @@ def _parser() -> argparse.ArgumentParser:
                         "turn:R[,V][@T], reference:T, start, csv:FILE@T (repeatable)")
     p.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
     p.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
+    p.add_argument("--per-instance", action="store_true",
+                   help="also the slowest rate of each instance, the others at theirs (a search each; about two "
+                        "minutes at the motor level)")
     p.add_argument("--no-horizon", "--no-start", dest="no_horizon", action="store_true",
                    help="skip the whole-horizon rate check (the verdict `run` gives) and its slowest rates")
     p.set_defaults(func=cmd_analyze)

@@ -324,9 +324,9 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
     # a 2 s run: the whole-horizon rate searches (common and per instance) take minutes over 40 s
     assert main(["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-2", "--level", "kinematic",
                  "--at", "standstill", "--at", "straight:0.1", "--out-dir", str(tmp_path), "--no-build",
-                 "--stop-time", "2"]) == 0
+                 "--stop-time", "2", "--per-instance"]) == 0
     out = capsys.readouterr().out
-    assert "pose" in out and "slowest common rate" in out
+    assert "pose" in out
     report = (tmp_path / "kinematic_report.md").read_text()
     assert "Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): **stable**" in report
     assert "verdict, whole horizon (gauss_seidel): stable" in out and "slowest rates stable over the whole horizon" in out
@@ -339,6 +339,9 @@ def test_analyze_command_writes_report(tmp_path, ssmr_fmu_dir, capsys, monkeypat
     import pandas as pd
     margins = pd.read_csv(tmp_path / "kinematic_margins.csv")
     assert set(margins["loop"]) == {"pose"} and len(margins) == 4
+    rates = pd.read_csv(tmp_path / "kinematic_rates.csv")      # the whole horizon's slowest rates, nothing else
+    assert list(rates["instance"]) == ["(all, same rate)", "reference", "kinematic", "plant"], rates
+    assert (rates["slowest_stable_hz"] > 0).all() and list(rates["rate_hz"].iloc[1:]) == [1000.0] * 3
 
 
 # ---------------------------------------------------------------------------------------------

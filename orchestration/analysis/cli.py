@@ -2,7 +2,7 @@
 
     ssmr-cosim analyze SCENARIO|SYSTEM.toml [--at straight:0.2|turn:0.5|csv:FILE@T ...]
                                 [the run options: --level --set --rate --stop-time --output-interval --jacobi]
-                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--no-horizon]
+                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--per-instance] [--no-horizon]
 
 resolves the run with `orchestration.runspec.resolve_run` (as `ssmr-cosim run` does) and
 writes results/analysis/<scenario>/ (``<level>_report.md``, ``<level>_margins.csv``,
@@ -35,7 +35,8 @@ def _write(path: Path, text: str) -> None:
 
 
 def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None = None, plot: bool = True,
-                rate_limits: bool = True, horizon: bool = True, quiet: bool = False) -> int:
+                rate_limits: bool = True, per_instance: bool = False, horizon: bool = True,
+                quiet: bool = False) -> int:
     """Analyze a resolved run, write its report, tables and figures, and print a summary.
 
     Parameters
@@ -48,7 +49,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
         Output folder; default results/analysis/<name>.
     plot : bool
         Write the Bode, Nyquist, pole-map and whole-horizon PNGs.
-    rate_limits, horizon
+    rate_limits, per_instance, horizon
         See `report.analyze_scenario`.
     quiet : bool
         Print only where the report and tables are, not the summary.
@@ -77,7 +78,8 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
         except ValueError as exc:
             raise ConfigError(f"analyze: {exc}") from None
     try:
-        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits, horizon=horizon)
+        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
+                              per_instance=per_instance, horizon=horizon)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
     out = Path(out_dir) if out_dir else RESULTS_DIR / name

@@ -100,7 +100,11 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
         run[k] = cur
     bot.plot(t, np.maximum(run, 0.0), "-", lw=1.0, color="C3", label="excess growth since it last fell to 0")
     bot.axhline(GROWTH_MAX, color="r", ls=":", lw=0.9, label=f"unstable from {GROWTH_MAX:g} e-folds")
+    skipped = ~np.asarray(res.judged, bool) if res.judged is not None else np.zeros(t.size, bool)
     for ax in (top, bot):
+        if skipped.any():               # the continuous loop itself unstable there (ABSCISSA_MAX): not judged
+            ax.fill_between(t, 0, 1, where=skipped, step="pre", transform=ax.get_xaxis_transform(), color="0.88",
+                            lw=0, label="not judged: the continuous loop itself unstable")
         ax.axvline(START_WINDOW, color="0.5", ls=":", lw=1.0)
         if verdict is not None and math.isfinite(verdict.first_time):
             ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0)
@@ -110,7 +114,10 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
         bot.set_yscale("symlog", linthresh=GROWTH_MAX)
     bot.set_ylim(bottom=0.0)             # the running growth is never below 0
     bot.set_ylabel("excess growth [e-folds]")
-    bot.set_xlabel(f"t [s] (dotted: end of the start, {START_WINDOW:g} s; dashed: first time predicted unstable)")
+    limited = verdict is not None and bool(verdict.start)
+    bot.set_xlabel(f"t [s] (dotted: {START_WINDOW:g} s, "
+                   + (f"the growth judged from here, the first {WINDOW:g} s co-simulated" if limited else
+                      "end of the start") + "; dashed: first time predicted unstable)")
     top.set_title((title or f"rate check over the whole run, rates {rates_text(res.rates)} ({res.scheme})")
                   + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
     bot.set_xlim(0.0, float(t.max()) if t.size else 1.0)

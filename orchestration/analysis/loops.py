@@ -238,6 +238,12 @@ def analyze_loops(op: OperatingPoint, omega: NDArray = FREQUENCIES, method: str 
 # ---------------------------------------------------------------------------------------------
 # figures (matplotlib; the caller saves them)
 
+def _db(resp) -> NDArray:
+    """20 log10 |resp|, nan where it is exactly 0 (a sampled loop's zero on the unit circle: no point to draw)."""
+    mag = np.abs(np.asarray(resp))
+    return 20 * np.log10(np.where(mag > 0, mag, np.nan))
+
+
 def plot_bode(result: LoopResult, omega: NDArray = FREQUENCIES, sampled: Mapping[str, tuple] | None = None,
               measured: Mapping[str, tuple] | None = None, title: str = ""):
     """Bode plot of each channel's L: continuous, optionally sampled (omega, resp) and measured."""
@@ -246,15 +252,15 @@ def plot_bode(result: LoopResult, omega: NDArray = FREQUENCIES, sampled: Mapping
     import matplotlib.pyplot as plt
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for key, resp in result.responses.items():
-        line, = ax1.semilogx(omega, 20 * np.log10(np.abs(resp)), label=f"{key} (continuous)")
+        line, = ax1.semilogx(omega, _db(resp), label=f"{key} (continuous)")
         ax2.semilogx(omega, np.unwrap(np.angle(resp)) * 180 / np.pi, color=line.get_color())
         if sampled and key in sampled:
             w, r = sampled[key]
-            ax1.semilogx(w, 20 * np.log10(np.abs(r)), "--", color=line.get_color(), label=f"{key} (sampled)")
+            ax1.semilogx(w, _db(r), "--", color=line.get_color(), label=f"{key} (sampled)")
             ax2.semilogx(w, np.unwrap(np.angle(r)) * 180 / np.pi, "--", color=line.get_color())
         if measured and key in measured:
             w, r = measured[key]
-            ax1.semilogx(w, 20 * np.log10(np.abs(r)), "o", color=line.get_color(), label=f"{key} (FMUs)")
+            ax1.semilogx(w, _db(r), "o", color=line.get_color(), label=f"{key} (FMUs)")
             ax2.semilogx(w, np.angle(r) * 180 / np.pi, "o", color=line.get_color())
         m = result.margins[key]
         if math.isfinite(m.get("w_gc", math.nan)):

@@ -49,18 +49,14 @@ class Analysis:
     rates: dict[str, float]
     scheme: str
     points: list[PointAnalysis]
-    uniform_stable_hz: float
-    uniform_ok_hz: float
-    per_instance: pd.DataFrame
-    rate_points: list[str]
     parameters: dict[str, dict[str, Any]]
     horizon: Any = None
     """horizon.HorizonVerdict at the scenario's rates (or None): the verdict, the one `ssmr-cosim run` gives."""
     horizon_profile: Any = None
     """tangent.Growth over the whole horizon at the scenario's rates (for the figure and the table)."""
     horizon_slowest: dict = field(default_factory=dict)
-    """Slowest rate stable over the whole horizon: "(all)" for the common rate, then per instance
-    (the others at the scenario's rates)."""
+    """Slowest rate stable over the whole horizon: "(all)" for the common rate, then (with ``per_instance``) per
+    instance, the others at the scenario's rates."""
 
     @property
     def verdict(self) -> str:
@@ -75,22 +71,26 @@ class Analysis:
 
 
 def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
-                     rate_limits: bool = True, responses: bool = True, horizon: bool = True) -> Analysis:
+                     rate_limits: bool = True, per_instance: bool = False, responses: bool = True,
+                     horizon: bool = True) -> Analysis:
     """Analyze a resolved scenario (`build_system`'s System and info), stage by stage.
 
     Parameters
     ----------
     at : sequence of str
         Operating points (`operating.parse_at`), each analysed in full: loops, margins, poles (python-control)
-        and the sampled-data check at the scenario's rates.
+        and the sampled-data check frozen at the point, at the scenario's rates (information, not a verdict).
+    horizon : bool
+        The whole-horizon verdict (`horizon.horizon_verdict`, the one `ssmr-cosim run` gives: one trajectory,
+        one cache, shared with it) and its profile.
     rate_limits : bool
-        Also search the slowest rates: over the quasi-steady points (uniform and per instance), and with
-        `horizon` over the whole horizon (common and per instance).
+        With `horizon`, the slowest common rate stable over the whole horizon (`horizon_rates.slowest_cached`).
+    per_instance : bool
+        With `rate_limits`, also the slowest rate of each instance with the others at the scenario's rates (a
+        search each: at the levels with an actuation limit each candidate the growth passes is a co-simulated
+        start of 16 s; about two minutes at the motor level).
     responses : bool
         Compute the sampled loop responses for the Bode plots (single-rate systems only).
-    horizon : bool
-        Also give the whole-horizon verdict (`horizon.horizon_verdict`, the one `ssmr-cosim run` gives: one
-        trajectory, one cache, shared with it) and its profile.
     """
     rates = Sm.rates_of(system)
     points = []
@@ -107,19 +107,8 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
                                                                  components=comps)
                     for ch in r.loop.channels}
         points.append(pa)
-    uni_stable = uni_ok = math.nan
-    per = pd.DataFrame()
-    names: list[str] = []
-    if rate_limits:
-        ops = Sm.default_points(system, info)
-        names = [op.name for op in ops]
-        comps = [linear_components(op) for op in ops]
-        uni_stable = Sm.uniform_rate_limit(ops, criterion="stable", components=comps, scheme=system.scheme)
-        uni_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps, scheme=system.scheme)
-        per = Sm.slowest_rates(ops, rates, system.scheme, components=comps)
     params = {i.name: dict(i.parameters) for i in system.instances}
-    an = Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points,
-                  uni_stable, uni_ok, per, names, params)
+    an = Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points, params)
     if horizon:
         from . import horizon as H
         from .horizon_rates import slowest_cached
@@ -128,8 +117,9 @@ def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto
         an.horizon_profile = horizon_profile(system, info)
         if rate_limits:
             an.horizon_slowest["(all)"] = slowest_cached(system, info)
-            for i in system.instances:
-                an.horizon_slowest[i.name] = slowest_cached(system, info, [i.name])
+            if per_instance:
+                for i in system.instances:
+                    an.horizon_slowest[i.name] = slowest_cached(system, info, [i.name])
     return an
 
 
@@ -158,12 +148,14 @@ def poles_frame(an: Analysis) -> pd.DataFrame:
 
 
 def rates_frame(an: Analysis) -> pd.DataFrame:
-    """Slowest rates: uniform, then per instance."""
-    rows = [{"instance": "(all, same rate)", "rate_hz": float("nan"),
-             "slowest_stable_hz": an.uniform_stable_hz, "slowest_ok_hz": an.uniform_ok_hz,
-             "first_failing_hz": float("nan"), "why": f"rates / {Sm.RATE_MARGIN:g} must stay stable"}]
-    per = an.per_instance.to_dict("records") if len(an.per_instance) else []
-    return pd.DataFrame(rows + per)
+    """The slowest rates stable over the whole horizon: the common rate, then per instance (the others at the
+    scenario's rates), with each instance's rate in the scenario."""
+    rows = []
+    for k, v in an.horizon_slowest.items():
+        rows.append({"instance": "(all, same rate)" if k == "(all)" else k,
+                     "rate_hz": float("nan") if k == "(all)" else an.rates.get(k, float("nan")),
+                     "slowest_stable_hz": float(v)})
+    return pd.DataFrame(rows, columns=["instance", "rate_hz", "slowest_stable_hz"])
 
 
 def horizon_frame(an: Analysis) -> pd.DataFrame:
@@ -209,16 +201,8 @@ def summary_lines(an: Analysis) -> list[str]:
                 lines.append(f"    {r.loop.name:10s} {ch:16s} crossover {_fmt(m['w_gc'])} rad/s, "
                              f"PM {_fmt(m['pm_deg'])} deg, GM {_fmt(m['gm_db'])} dB, "
                              f"min|1+L| {_fmt(m['sm'])}, bandwidth {_fmt(m['bandwidth'])} rad/s")
-    if math.isfinite(an.uniform_stable_hz) or math.isfinite(an.uniform_ok_hz):
-        lines.append(f"  slowest common rate: stable from {_fmt(an.uniform_stable_hz, 4)} Hz, with the "
-                     f"{Sm.RATE_MARGIN:g}x margin from {_fmt(an.uniform_ok_hz, 4)} Hz "
-                     f"(points {', '.join(an.rate_points)})")
-    for _, row in an.per_instance.iterrows():
-        lines.append(f"  {row['instance']:10s} at {row['rate_hz']:g} Hz: slowest ok {_fmt(row['slowest_ok_hz'], 4)} Hz"
-                     f" (others unchanged)")
     if an.horizon is not None:
-        lines.append(f"  verdict, whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}"
-                     + (f"; the start: {an.horizon.start}" if an.horizon.start else ""))
+        lines.append(f"  verdict, whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}")
     if an.horizon_slowest:
         lines.append("  slowest rates stable over the whole horizon: "
                      + ", ".join(f"{k} {_fmt(v, 4)} Hz" for k, v in an.horizon_slowest.items()))
@@ -259,17 +243,6 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
         for f in figures.get(op.name, []):
             md.append(f"![{f}]({f})")
         md.append("")
-    if math.isfinite(an.uniform_stable_hz) or len(an.per_instance):
-        md += ["## Slowest rates", "",
-               f"Over the quasi-steady points {', '.join(f'`{n}`' for n in an.rate_points)} "
-               f"(linearized without the limits). Margin: the loops must stay stable with every rate divided "
-               f"by {Sm.RATE_MARGIN:g}.", "",
-               _table(rates_frame(an), ["instance", "rate_hz", "slowest_stable_hz", "slowest_ok_hz",
-                                        "first_failing_hz", "why"],
-                      ["instance", "rate [Hz]", "slowest stable [Hz]", "slowest with margin [Hz]",
-                       "next slower fails [Hz]", "why"]), "",
-               "Per instance: the others at the scenario's rates; candidates are whole divisors of the "
-               "fastest rate (the master's tick rule).", ""]
     if an.horizon is not None:
         hv = an.horizon
         md += ["## The whole horizon", "",
@@ -278,7 +251,7 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
                "docs/analysis.md 3.5); at the levels with an actuation limit the first "
                f"{H_START:g} s co-simulated at the rates.", "",
                f"At the scenario's rates: **{hv.predicted}**: {hv.reason}." + (f" Mode: {hv.mode}." if hv.mode else ""),
-               ""] + ([f"The start: {hv.start}.", ""] if hv.start else [])
+               ""]
         if an.horizon_slowest:
             md += ["Slowest rates stable over the whole horizon (per instance: the others at the scenario's "
                    "rates; any rate, to 4 significant digits):", "",
