@@ -300,6 +300,9 @@ def cmd_analyze(args) -> int:
     resolved = resolve_run(args.scenario, _run_options(args))
     out_dir = args.out_dir or RESULTS_DIR / resolved.name
     _check_outputs(_folder_outputs(out_dir, "output", [f"{resolved.level}_report.md"]), _inputs(resolved))
+    if args.per_instance and (args.no_horizon or args.no_rates):
+        raise ConfigError("--per-instance searches the slowest rates over the whole horizon: drop "
+                          + ("--no-horizon" if args.no_horizon else "--no-rates") + ", or --per-instance")
     from .interrupts import stop_on_signal
     with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
         return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,

@@ -500,3 +500,21 @@ def test_slowest_rate_search_stops_at_the_instances_own_stable_rate(resolve, mon
     monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
     assert HRt.slowest_stable_rate(system, info, ["dynamic"], cache_dir=None) == 1000.0
     assert max(f for f, _ in judged) == 1000.0, judged
+
+
+@pytest.mark.parametrize("book", ["{garbage", "[1, 2]", '{"gauss_seidel|x": {"predicted": 1}, "slowest|y": {"rate": "fast"}}'])
+def test_a_damaged_cache_is_computed_again(resolve, tmp_path, book):
+    """A truncated points file and a book that is not one (bad JSON, not a mapping, entries of the wrong shape):
+    the verdict is computed again, the same as from a clean cache, and the cache is whole again after it."""
+    from orchestration.analysis import horizon as H
+    system, info = resolve("paper-regulation-2", "kinematic")
+    clean = H.horizon_verdict(system, info, cache_dir=tmp_path)
+    for f in tmp_path.glob("tangent-*.npz"):
+        f.write_bytes(f.read_bytes()[:100])
+    for f in tmp_path.glob("tangent-*.json"):
+        f.write_text(book)
+    H.forget()
+    again = H.horizon_verdict(system, info, cache_dir=tmp_path)
+    assert not again.cached and (again.predicted, again.growth) == (clean.predicted, clean.growth)
+    H.forget()
+    assert H.horizon_verdict(system, info, cache_dir=tmp_path).cached

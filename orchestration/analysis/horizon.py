@@ -120,9 +120,15 @@ class HorizonPoints:
         if self.book_path is None or not self.book_path.exists():
             return {}
         try:
-            return json.loads(self.book_path.read_text())
+            data = json.loads(self.book_path.read_text())
         except (OSError, ValueError):
             return {}
+        if not isinstance(data, dict):       # not a book (damaged or written by something else): none
+            return {}
+        fields = set(HorizonVerdict.__dataclass_fields__)
+        return {k: v for k, v in data.items() if isinstance(v, dict) and (
+            ("predicted" in v and {"predicted", "reason", "first_time"} <= set(v) and set(v) <= fields)
+            or (set(v) == {"rate"} and isinstance(v["rate"], (int, float))))}
 
     def store(self, key: str, entry: dict) -> None:
         if self.book_path is None:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -371,7 +372,7 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
                          for i in insts if i.model == "MotorController"}
                 return Points(system, info, data["t"], insts, lin, pairs, motor,
                               time.perf_counter() - started, cached=True, t0=t0, reached=float(data["reached"]))
-            except (OSError, KeyError, ValueError):
+            except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
                 pass                       # unreadable: computed again below
     if not times.size:                    # nothing after `after`: no interval to judge
         return _no_points(system, info, insts, pairs, t0, None, started)
