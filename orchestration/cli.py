@@ -595,6 +595,8 @@ def console_main() -> None:
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
+    from .unzip import remove_root
+    remove_root()           # the unzip folders' exit handler does not run under os._exit (they were left in TMPDIR)
     os._exit(code)
 
 

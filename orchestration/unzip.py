@@ -20,7 +20,7 @@ from pathlib import Path
 
 import fmpy
 
-__all__ = ["extracted", "archive_key", "cached_folders"]
+__all__ = ["extracted", "archive_key", "cached_folders", "root", "remove_root"]
 
 _LOCK = threading.Lock()
 _ROOT: list[str] = []
@@ -32,6 +32,22 @@ def archive_key(path: Path | str) -> tuple[str, int, int, int, int, int]:
     resolved = Path(path).resolve()
     st = resolved.stat()
     return (str(resolved), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def root() -> str | None:
+    """The temporary folder this process extracts FMUs under (None before the first extraction). A forked
+    process that extracts into a folder of its own removes it itself: it ends without the exit handlers."""
+    return _ROOT[0] if _ROOT else None
+
+
+def remove_root() -> None:
+    """Remove the extraction folder now (what the exit handler does; for a process that leaves with `os._exit`,
+    which runs no exit handler: the console script, a forked child). The mapped libraries stay loaded."""
+    with _LOCK:
+        if _ROOT:
+            shutil.rmtree(_ROOT[0], ignore_errors=True)
+            _ROOT.clear()
+            _FOLDERS.clear()
 
 
 def _root() -> str:

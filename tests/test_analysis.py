@@ -417,7 +417,16 @@ def test_each_coupling_co_simulates_its_own_start(resolve, horizon_cache, monkey
     system, info = resolve("paper-tracking-2", "dynamic")
     system = replace(system, stop_time=2.0)
     seen = []
-    monkeypatch.setattr(H, "start_run", lambda system, info, rates: seen.append((system.scheme, rates["kinematic"])))
+    class Recorded:                 # the co-simulated start, recorded instead of run
+        def __init__(self, system, info, rates):
+            seen.append((system.scheme, rates["kinematic"]))
+
+        def result(self):
+            return None
+
+        def close(self):
+            pass
+    monkeypatch.setattr(H, "StartInBackground", Recorded)
     for scheme in ("gauss_seidel", "jacobi"):
         H.horizon_verdict(replace(system, scheme=scheme), info, {"kinematic": 125.0}, cache_dir=horizon_cache)
     assert seen == [("gauss_seidel", 125.0), ("jacobi", 125.0)]

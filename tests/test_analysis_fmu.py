@@ -473,3 +473,45 @@ def test_due_runs_are_the_schedules_ticks_built_from_events():
         assert Sm.hyperperiod_events(ticks) == sum(1 for k in range(m.lcm(*ticks)) if any(k % t == 0 for t in ticks))
     with pytest.raises(ValueError, match=r"steps 3, 1000003 .* repeat only after 1000005 step events"):
         Sm._due_runs((3, 1000003))
+
+
+@pytest.mark.parametrize("fork", [True, False])
+def test_the_start_in_the_background_is_the_start_in_process(ssmr_fmu_dir, monkeypatch, fork):
+    """`chatter.StartInBackground` (a forked process while this one computes the growth; in this process where it
+    cannot fork) gives the StartRun that `start_run` gives here, field for field but the time it took."""
+    from orchestration.analysis import chatter as Ch
+    monkeypatch.setattr(Ch, "_can_fork", lambda: fork)
+    system, info = build_system(load_scenario("paper-tracking-1"), level="motor", stop_time=3.0, fmu_dir=ssmr_fmu_dir)
+    rates = {i.name: 700.0 for i in system.instances}
+    background = Ch.StartInBackground(system, info, rates)
+    assert (background.proc is not None) == fork
+    got = background.result()
+    here = Ch.start_run(system, info, rates)
+    strip = lambda r: {k: v for k, v in r.to_dict().items() if k != "seconds"}
+    assert strip(got) == strip(here) and got.outcome in ("locked", "recovered"), (got, here)
+    assert background.proc is None          # closed once read
+
+
+def test_a_start_in_the_background_stopped_unread_leaves_nothing(ssmr_fmu_dir, tmp_path, monkeypatch):
+    """Closed while it co-simulates (the growth decided, or a stop signal here): the child stops within seconds,
+    its FMUs torn down (no unzipped FMU folder left in TMPDIR)."""
+    import tempfile
+    import time
+    from orchestration import unzip
+    from orchestration.analysis import chatter as Ch
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setattr(unzip, "_ROOT", [])        # as in a process that has extracted nothing yet
+    monkeypatch.setattr(unzip, "_FOLDERS", {})
+    system, info = build_system(load_scenario("paper-regulation-1"), level="motor", fmu_dir=ssmr_fmu_dir)
+    background = Ch.StartInBackground(system, info, {i.name: 1000.0 for i in system.instances})
+    deadline = time.monotonic() + 60
+    while not any(tmp_path.glob("ssmr-cosim-fmus-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc = background.proc
+    assert proc is not None and any(tmp_path.glob("ssmr-cosim-fmus-*"))
+    t0 = time.monotonic()
+    background.close()
+    assert time.monotonic() - t0 < 5.0 and not proc.is_alive() and background.proc is None
+    assert not list(tmp_path.glob("ssmr-cosim-fmus-*"))
+    background.close()                      # idempotent

@@ -387,3 +387,23 @@ def test_bench_times_the_rate_check_against_the_run(ssmr_fmu_dir):
     assert c.run_s > 0 and c.first_s > 0 and c.cached_s < c.first_s and c.verdict == "stable"
     assert c.unstable_s > 0 and 80.0 < c.slowest_hz < 1000.0
     assert float(f"{c.slowest_hz:.4g}") == c.slowest_hz      # a rate the master has a base tick for (141.42... had none)
+
+
+def test_a_run_leaves_no_unzipped_fmus_in_tmpdir(ssmr_fmu_dir, tmp_path):
+    """The console script leaves with os._exit (pythonfmu's heap at finalization), which runs no exit handler: the
+    folders the FMUs were extracted into were left in TMPDIR by every run (317 of them in /tmp here). The
+    rate check's co-simulated start, forked, removes its own. A first run at the motor level (check included)
+    and a check-less run leave TMPDIR as they found it."""
+    import os
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    for extra in ({}, {"SSMR_COSIM_HORIZON": "off"}):
+        env = {**os.environ, "TMPDIR": str(tmp), **extra}
+        if not extra:
+            env.pop("SSMR_COSIM_HORIZON", None)
+        proc = subprocess.run([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "run",
+                               "paper-regulation-1", "--level", "motor", "--stop-time", "9", "--no-plot", "--out",
+                               str(tmp_path / "r.csv")], cwd=tmp_path, env=env, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        assert not list(tmp.iterdir()), (extra, list(tmp.iterdir()))

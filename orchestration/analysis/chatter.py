@@ -33,7 +33,8 @@ import numpy as np
 
 from . import systems as S
 
-__all__ = ["WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "actuation", "start_run"]
+__all__ = ["WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "StartInBackground", "actuation",
+           "start_run"]
 
 WINDOW = 16.0
 """Length of the co-simulated start [s]: twice the frozen-time start the analysis once had (8 s,
@@ -127,3 +128,83 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
             worst = (chatter, pinned, c)
     locked = worst[0] > CHATTER_MAX or worst[1] > PINNED_MAX
     return StartRun("locked" if locked else "recovered", window, worst[0], worst[1], worst[2], seconds)
+
+
+class StartInBackground:
+    """`start_run` in a forked process on the machine's other core while this one computes the growth; `result`
+    waits for it. Where a process cannot be forked here (a daemonic Dask worker, not the main thread, no ``fork``
+    start method, one core) it runs `start_run` in this process when `result` is called: the same StartRun.
+
+    A stop signal (or any exception) in this process while it runs stops the child (SIGINT, so that its
+    co-simulation tears its FMUs down; SIGKILL after 5 s); `close` does it too and is idempotent."""
+
+    def __init__(self, system, info, rates: Mapping[str, float], window: float = WINDOW):
+        self.args = (system, info, dict(rates), window)
+        self.proc = self.conn = None
+        if actuation(system, info) is None or not _can_fork():
+            return
+        import multiprocessing as mp
+        ctx = mp.get_context("fork")
+        self.conn, child = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_start_child, args=(child, *self.args), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def result(self) -> StartRun | None:
+        """The StartRun (raises what `start_run` raised, an `errors.Interrupted` for a stop signal)."""
+        if self.proc is None:
+            return start_run(*self.args)
+        try:
+            try:
+                kind, value = self.conn.recv()
+            except EOFError:          # the child died without a word (killed)
+                raise RuntimeError(f"the co-simulated start's process ended with code {self.proc.exitcode}") from None
+            self.proc.join(5.0)          # it ends by itself once it has sent (its FMU folders removed)
+            if kind == "ok":
+                return value
+            from ..errors import Interrupted
+            raise Interrupted(value) if kind == "interrupted" else RuntimeError(value)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self.proc is None:
+            return
+        import os
+        import signal as sg
+        proc, self.proc = self.proc, None
+        if proc.is_alive():             # unread: stopped
+            os.kill(proc.pid, sg.SIGINT)
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+        proc.join()
+        self.conn.close()
+
+
+def _can_fork() -> bool:
+    import multiprocessing as mp
+    import os
+    import threading
+    return ("fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+            and threading.current_thread() is threading.main_thread() and (os.cpu_count() or 1) > 1)
+
+
+def _start_child(conn, system, info, rates, window) -> None:
+    """The forked process: `start_run`, its StartRun (or what stopped it) sent back. The FMU folders it
+    extracts are removed as it ends (a forked process ends without the interpreter's exit handlers)."""
+    from .. import unzip
+    from ..errors import Interrupted
+    inherited = unzip.root()
+    try:
+        conn.send(("ok", start_run(system, info, rates, window)))
+    except Interrupted as exc:
+        conn.send(("interrupted", str(exc)))
+    except KeyboardInterrupt as exc:
+        conn.send(("interrupted", str(exc) or "interrupted by the user"))
+    except Exception as exc:           # sent back whole: the parent raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+        if unzip.root() not in (None, inherited):
+            unzip.remove_root()

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from . import tangent as Tg
-from .chatter import actuation, start_run
+from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
@@ -179,8 +179,19 @@ class Finding:
 
 def findings(hp: HorizonPoints, system, info, rates: Mapping[str, float],
              co_simulate: bool = True) -> tuple[list[Finding], Tg.Growth]:
-    """The checks of the module docstring at `rates`, in order of cost (the co-simulated start last,
-    and only when the growth has not already decided)."""
+    """The checks of the module docstring at `rates`. The co-simulated start decides only when the growth has
+    not already: it runs in a forked process on the other core while this one computes the points and the
+    growth (`chatter.StartInBackground`), and is stopped unread when the growth decides."""
+    limited = actuation(system, info) is not None
+    background = StartInBackground(system, info, rates) if limited and co_simulate else None
+    try:
+        return _findings(hp, system, info, rates, background)
+    finally:
+        if background is not None:
+            background.close()
+
+
+def _findings(hp: HorizonPoints, system, info, rates: Mapping[str, float], background):
     pts = hp.points
     limited = actuation(system, info) is not None
     g = Tg.growth(pts, rates, system.scheme, thresholds=(GROWTH_MAX,))
@@ -199,8 +210,8 @@ def findings(hp: HorizonPoints, system, info, rates: Mapping[str, float],
                            f"the continuous closed loop slides along a limit from t = {pts.reached:.4g} s (its "
                            f"integration stopped after {Tg.MAX_EVALUATIONS} evaluations): the growth after it is "
                            "not judged"))
-    if limited and co_simulate and not out[0].unstable:
-        run = start_run(system, info, rates)
+    if background is not None and not out[0].unstable:
+        run = background.result()
         locked = run is not None and run.outcome != "recovered"
         out.append(Finding("start", locked, float(system.start_time) if locked else math.nan,
                            ("the co-simulated start " if locked else "co-simulated, the start ") + run.summary()
