@@ -1,1 +1,1 @@
-"""Co-simulation orchestration: system, master, recording, comparison and CLI."""
+"""Co-simulation orchestration: the generic engine (`engine`), export to other tools (`export`), the robot's scenarios and runs, results, figures, comparison, analysis, sweeps and the command line."""

@@ -3,7 +3,7 @@
 All argument parsing of the project is here; the library functions behind the commands take typed arguments
 (`runspec.RunOptions` for the shared run options). A run (`run`, `paper`, `analyze`, `export-ssp`, `bench`,
 `reference`) is resolved by `runspec.resolve_run`, for a scenario and for a plain system file alike.
-Exit codes follow `orchestration.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
+Exit codes follow `orchestration.engine.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
 130 interrupted.
 """
 from __future__ import annotations
@@ -24,10 +24,10 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from .errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
+from .engine.errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
-from .master import DEFAULT_MAX_TICKS
-from .schedule import SCHEMES
+from .engine.master import DEFAULT_MAX_TICKS
+from .engine.schedule import SCHEMES
 from .runspec import ResolvedRun, RunOptions, resolve_run
 from .scenarios import LEVELS
 
@@ -70,7 +70,7 @@ def cmd_list(args) -> int:
 
 def _scheme(args: argparse.Namespace) -> str | None:
     """The coupling of ``--scheme`` or ``--jacobi`` (None: the scenario's); both, disagreeing, are refused."""
-    from .errors import ConfigError
+    from .engine.errors import ConfigError
     scheme = getattr(args, "scheme", None)
     if args.jacobi and scheme not in (None, "jacobi"):
         raise ConfigError(f"--jacobi and --scheme {scheme} name two couplings; give one")
@@ -140,11 +140,11 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
 
 def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
     """Check the outputs, pre-check, run and write CSV, sidecar and figures of a resolved run."""
-    from .master import run_system
+    from .engine.master import run_system
     from .results import sidecar_path, write_result
     system, name, lv = resolved.system, resolved.name, resolved.level
     _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
-    from .interrupts import stop_on_signal
+    from .engine.interrupts import stop_on_signal
     with stop_on_signal():   # a signal during the rate check (its co-simulated start included) stops the command
         _precheck(resolved, quiet)
     if not quiet:
@@ -155,7 +155,7 @@ def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_t
     info = dict(resolved.info)
     info["command"] = " ".join(sys.argv)
     info["scheme"] = system.scheme
-    from .interrupts import stop_flag
+    from .engine.interrupts import stop_flag
     with stop_flag() as late:   # a signal while the result is written: written first, then interrupted
         csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
     if late[0]:
@@ -267,7 +267,7 @@ def cmd_reference(args) -> int:
 
 
 def cmd_export_ssp(args) -> int:
-    from .ssp import export_ssp
+    from .export.ssp import export_ssp
     resolved = resolve_run(args.scenario, _run_options(args))
     _check_outputs([("SSP package", args.out)], _inputs(resolved))
     system = resolved.system
@@ -278,8 +278,8 @@ def cmd_export_ssp(args) -> int:
 
 
 def cmd_export_fmu(args) -> int:
-    from .container import export_container
-    from .errors import ConfigError
+    from .export.container import export_container
+    from .engine.errors import ConfigError
     options = _run_options(args)
     if options.scheme in ("jacobi", "gauss_seidel"):
         flag = "--jacobi" if options.scheme == "jacobi" else "--scheme gauss_seidel"
@@ -509,7 +509,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of `ssmr-cosim`; returns the exit code (orchestration.errors: 0, 1, 2 or 130)."""
+    """Entry point of `ssmr-cosim`; returns the exit code (orchestration.engine.errors: 0, 1, 2 or 130)."""
     parser = _parser()
     try:
         args = parser.parse_args(argv)

@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, ConfigError
+from orchestration.engine.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, ConfigError
 
 __all__ = [
     "BAND_FRACTION",

@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
 
-from .errors import ConfigError
+from .engine.errors import ConfigError
 
 __all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module",
            "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath", "check_same_stamp"]

@@ -29,7 +29,7 @@ def check_plottable(frame: pd.DataFrame, source: Path | str) -> None:
         If it has no rows, no known signal (`KNOWN_SIGNALS`), or a non-numeric cell in the time column or a
         known signal (the message names the column, the data row and the value).
     """
-    from .errors import ConfigError
+    from .engine.errors import ConfigError
     if len(frame) == 0:
         raise ConfigError(f"{source} has no data rows: nothing to plot")
     known = [c for c in frame.columns if c in KNOWN_SIGNALS]

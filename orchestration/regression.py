@@ -27,7 +27,7 @@ def reference_path(scenario: str, level: str, folder: Path | None = None) -> Pat
 
 def write_references(folder: Path | None = None, scenarios=None, levels=None, fmu_dir=None) -> list[Path]:
     """Run the scenarios at the levels and write the gzipped reference CSVs; return their paths."""
-    from .master import run_system
+    from .engine.master import run_system
     from .results import write_result
     from .runspec import RunOptions, resolve_run
     from .scenarios import LEVELS, list_scenarios

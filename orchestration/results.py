@@ -25,8 +25,8 @@ from typing import Any
 
 import pandas as pd
 
-from .errors import ConfigError
-from .master import CosimResult
+from .engine.errors import ConfigError
+from .engine.master import CosimResult
 
 __all__ = ["write_result", "read_result", "sidecar_path", "package_versions", "atomic_write", "check_outputs",
            "clean_stale_temporaries", "fallback_path"]

@@ -33,13 +33,13 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from .errors import ConfigError
+from .engine.errors import ConfigError
 from .fmus import check_same_stamp
-from .master import DEFAULT_MAX_TICKS
+from .engine.master import DEFAULT_MAX_TICKS
 from .scenarios import LEVELS, Scenario, build_system, list_scenarios, load_scenario
-from .system import SCHEMES, System, load_system
-from .ticks import check_time
-from .validation import nearest
+from .engine.system import SCHEMES, System, load_system
+from .engine.ticks import check_time
+from .engine.validation import nearest
 
 __all__ = ["RunOptions", "ResolvedRun", "is_system_file", "resolve_run", "SYSTEM_LEVEL"]
 
@@ -62,7 +62,7 @@ class RunOptions:
     sets : tuple of (instance, parameter, value)
         Start values (``--set instance.variable=value``), applied in order: any variable a master may set before
         initialization (parameters, inputs, variables with a start value whose ``initial`` is exact or approx),
-        typed by the FMU's model description (`orchestration.layout.typed_value`).
+        typed by the FMU's model description (`orchestration.engine.layout.typed_value`).
     texts : mapping of str to str
         ``"instance.variable"`` -> the text given on the command line, which a String variable takes as it is
         (``--set ft.s=0123``); the value of `sets` otherwise.
@@ -195,8 +195,8 @@ def resolve_run(source: str | Path, options: RunOptions = RunOptions()) -> Resol
     """
     resolved = _resolve(source, options)
     if options.max_ticks is not None:
-        from .layout import compile_layout
-        from .master import check_work
+        from .engine.layout import compile_layout
+        from .engine.master import check_work
         check_work(compile_layout(resolved.system), resolved.system, options.max_ticks)
     return resolved
 
@@ -235,7 +235,7 @@ def _typed_sets(system: System, options: RunOptions,
     """Each --set value typed by its variable (`layout.typed_value`); a variable its FMU cannot be given a
     value of before initialization is refused, naming it, its causality and why (the modelDescription is the
     truth)."""
-    from .layout import typed_value, unsettable_reason
+    from .engine.layout import typed_value, unsettable_reason
     variables = _variables(system) if variables is None else variables
     typed = {}
     for inst, param, value in options.sets:

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import ConfigError
+from .engine.errors import ConfigError
 from .fmus import ensure_fmus
-from .system import SCHEMES, Connection, Instance, System
-from .validation import Choice, Number, Numbers, Scalar, Table, Tables, Text, check_file, nearest
+from .engine.system import SCHEMES, Connection, Instance, System
+from .engine.validation import Choice, Number, Numbers, Scalar, Table, Tables, Text, check_file, nearest
 
 __all__ = ["SCENARIO_DIR", "LEVELS", "Scenario", "Level", "list_scenarios", "load_scenario",
            "load_level", "build_system", "parse_assignment", "parse_rate"]
@@ -95,7 +95,7 @@ def _all_instances() -> set[str]:
 
 
 def _scenario_schema() -> Table:
-    """The typed schema of a scenario file (`orchestration.validation`)."""
+    """The typed schema of a scenario file (`orchestration.engine.validation`)."""
     instances = tuple(sorted(_all_instances()))
     seconds = Number(positive=True, what="a time in seconds > 0")
     bound = Number(positive=True, what="a bound > 0")
@@ -179,7 +179,7 @@ def parse_rate(text: str) -> tuple[str, float]:
 
 def _reference_start(fmu: Path, params: Mapping[str, Any]) -> tuple[float, float, float]:
     """q_r(0) from the Reference FMU itself (theta_r(0) by the docs/paper-notes.md convention)."""
-    from .master import run_system
+    from .engine.master import run_system
     system = System(instances=(Instance("reference", fmu, 1e-3, params),), stop_time=1e-3,
                     output_interval=1e-3)
     result = run_system(system)

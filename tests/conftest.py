@@ -209,7 +209,7 @@ def ssmr_fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def scenario_run(ssmr_fmu_dir):
     """run(name, level) -> (Scenario, CosimResult), each run done once per session and shared."""
-    from orchestration.master import run_system
+    from orchestration.engine.master import run_system
     from orchestration.scenarios import build_system, load_scenario
 
     cache = {}

@@ -23,9 +23,9 @@ from orchestration.analysis import operating as O
 from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
 from orchestration.analysis import transient as Tr
-from orchestration.master import run_system
+from orchestration.engine.master import run_system
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.system import Connection, Instance, System
+from orchestration.engine.system import Connection, Instance, System
 
 pytestmark = pytest.mark.fmu
 

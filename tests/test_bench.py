@@ -7,9 +7,9 @@ import pytest
 
 from orchestration.bench import floor_fmu, late_error_gap
 from orchestration.bench.monolithic import compose, monolithic_run
-from orchestration.master import run_system
+from orchestration.engine.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
-from orchestration.system import Instance, System
+from orchestration.engine.system import Instance, System
 
 pytestmark = pytest.mark.fmu
 

@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.master import run_system
-from orchestration.system import Instance, System
+from orchestration.engine.master import run_system
+from orchestration.engine.system import Instance, System
 
 pytestmark = pytest.mark.fmu
 

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from orchestration.cli import main
-from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from orchestration.engine.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from test_runspec import kinematic_system_file, restamp, two_references
 
 pytestmark = pytest.mark.fmu

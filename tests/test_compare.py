@@ -361,7 +361,7 @@ def test_frame_with_nan_names_column() -> None:
 
 
 def test_compare_error_is_a_config_error() -> None:
-    from orchestration.errors import ConfigError, CosimError
+    from orchestration.engine.errors import ConfigError, CosimError
 
     assert issubclass(CompareError, ConfigError)
     assert issubclass(CompareError, CosimError) and issubclass(CompareError, ValueError)

@@ -26,10 +26,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.container import ContainerRateError, container_step, export_container, single_rate
-from orchestration.master import run_system
+from orchestration.export.container import ContainerRateError, container_step, export_container, single_rate
+from orchestration.engine.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
-from orchestration.system import Connection, Instance, System
+from orchestration.engine.system import Connection, Instance, System
 
 pytestmark = pytest.mark.fmu
 

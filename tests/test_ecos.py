@@ -5,7 +5,7 @@ Ecos 0.7 (src/ecos/simulation.cpp, algorithm/fixed_step_algorithm.cpp) steps eve
 so each level is run at one rate (the dynamic level at 5 kHz for every component) and compared with this
 master's ``--jacobi`` run of the same single-rate system. It applies one named parameter set at
 initialization, assembled from the components' ``ssv:ParameterSet`` of that name; the export gives every
-component's set the name `orchestration.ssp.PARAMETER_SET_NAME`, so Ecos applies every parameter.
+component's set the name `orchestration.export.ssp.PARAMETER_SET_NAME`, so Ecos applies every parameter.
 
 What is compared: every output of the components without direct feedthrough (reference, plants, drive) at every
 step, to 1e-9 (measured: 1.1e-14 kinematic, 9.1e-11 motor, from Ecos's accumulated time ``t += h``). The
@@ -31,10 +31,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.container import container_step, feedthrough_instances, single_rate
-from orchestration.master import run_system
+from orchestration.export.container import container_step, feedthrough_instances, single_rate
+from orchestration.engine.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
-from orchestration.ssp import export_ssp
+from orchestration.export.ssp import export_ssp
 
 if importlib.util.find_spec("ecospy") is None:
     pytest.skip("ecospy is not installed (pip install ecospy tbb: the project's test extra)", allow_module_level=True)

@@ -12,7 +12,7 @@ from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
 from orchestration.fmus import MODELS, build_module, ensure_fmus, fmu_stamp
-from orchestration.errors import ConfigError
+from orchestration.engine.errors import ConfigError
 
 pytestmark = pytest.mark.fmu
 

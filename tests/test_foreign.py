@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestration.errors import ConfigError
-from orchestration.master import run_system
-from orchestration.schedule import AlgebraicLoopError
-from orchestration.system import Connection, Instance, System
+from orchestration.engine.errors import ConfigError
+from orchestration.engine.master import run_system
+from orchestration.engine.schedule import AlgebraicLoopError
+from orchestration.engine.system import Connection, Instance, System
 
 pytestmark = pytest.mark.fmu
 
@@ -93,7 +93,7 @@ def test_a_discard_with_an_error_logged_stays_a_failure(tfmu, tfmu_foreign):
 
 def test_a_discard_without_terminated_stays_a_failure(tfmu, tfmu_foreign, monkeypatch):
     """fmi2GetBooleanStatus(fmi2Terminated) false (pythonfmu always pairs a discard with true: answered here)."""
-    from orchestration import master
+    from orchestration.engine import master
 
     monkeypatch.setattr(master._Runner, "terminated", lambda self, ii: False if self.log.names[ii] == "e" else True)
     result = run_system(ender_system(tfmu, tfmu_foreign))
@@ -102,7 +102,7 @@ def test_a_discard_without_terminated_stays_a_failure(tfmu, tfmu_foreign, monkey
 
 def test_cli_ended_by_fmu_exits_0_with_a_note_and_the_sidecar_status(tfmu, tfmu_foreign, tmp_path, capsys):
     from orchestration.cli import main
-    from orchestration.system import system_toml
+    from orchestration.engine.system import system_toml
 
     path = tmp_path / "ender.toml"
     path.write_text(system_toml(ender_system(tfmu, tfmu_foreign)))
@@ -220,7 +220,7 @@ def test_ssp_export_of_every_type_and_unconnected_inputs(tfmu_foreign, tmp_path)
     from fmpy.ssp.ssd import read_ssd
     from lxml import etree
 
-    from orchestration.ssp import export_ssp
+    from orchestration.export.ssp import export_ssp
 
     fmu = tfmu_foreign["types"]
     system = System(instances=(Instance("ft", fmu, 0.1, {"gain": 2.0, "label": "123", "mode": "fast", "flag": 1,
@@ -256,7 +256,7 @@ def test_ssp_export_of_every_type_and_unconnected_inputs(tfmu_foreign, tmp_path)
 
 
 def test_cli_scheme_container_runs_the_named_scheme(tfmu_foreign, tmp_path, capsys):
-    from orchestration.system import system_toml
+    from orchestration.engine.system import system_toml
 
     path = tmp_path / "cross.toml"
     path.write_text(system_toml(cross_system(tfmu_foreign["cross"], "gauss_seidel")))

@@ -1,6 +1,6 @@
 """libcosim as a second master: the exported SSP run in libcosim, against the orchestrator and libcosim's algorithm.
 
-libcosim (libcosimpy 0.0.6, libcosim 0.11.2) loads the package written by `orchestration.ssp.export_ssp` and
+libcosim (libcosimpy 0.0.6, libcosim 0.11.2) loads the package written by `orchestration.export.ssp.export_ssp` and
 runs it in a subprocess (tests/libcosim/run_libcosim.py: an exception inside libcosim during initialization
 aborts the process). Three checks:
 
@@ -39,10 +39,10 @@ import pytest
 from fmpy.fmi2 import FMU2Slave
 
 from orchestration.compare import compare_frames
-from orchestration.master import run_system
+from orchestration.engine.master import run_system
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.ssp import export_ssp
-from orchestration.system import System, split_port
+from orchestration.export.ssp import export_ssp
+from orchestration.engine.system import System, split_port
 
 pytest.importorskip("libcosimpy")
 pytestmark = pytest.mark.fmu
@@ -238,7 +238,7 @@ def test_cycle_of_instances_not_of_variables_equals_libcosim(tfmu_foreign, tmp_p
     """Two cross-wired feedthrough FMUs (``a.y1 -> b.u1``, ``b.y2 -> a.u2``; ``y2`` does not depend on ``u1``):
     a cycle of instances, none of variables. This master runs it under both couplings; libcosim's run of the
     same system equals this master's Jacobi."""
-    from orchestration.system import Connection, Instance
+    from orchestration.engine.system import Connection, Instance
 
     fmu = tfmu_foreign["cross"]
     system = System(instances=(Instance("a", fmu, 0.1, {"u1": 1.0, "k": -1.0}), Instance("b", fmu, 0.1, {"x0": 0.25})),

@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.errors import ConfigError, StepFailed
-from orchestration.master import CosimResult, run_system
+from orchestration.engine.errors import ConfigError, StepFailed
+from orchestration.engine.master import CosimResult, run_system
 from orchestration.results import read_result, write_result
-from orchestration.system import Connection, Instance, System, tick_time
+from orchestration.engine.system import Connection, Instance, System, tick_time
 
 pytestmark = pytest.mark.fmu
 
@@ -418,7 +418,7 @@ def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monke
     """79 Hz beside 1 kHz ticks at 1/79000 s and repeats every 79000 ticks: the loop visits only the ticks where
     an instance is due or a row is recorded (`master._busy_ticks`). The result equals the tick-by-tick loop's
     (forced here with the plan table of a short hyperperiod turned off) bit for bit."""
-    from orchestration import master as M
+    from orchestration.engine import master as M
     from orchestration.scenarios import build_system, load_scenario
     system, _ = build_system(load_scenario("paper-tracking-2"), level="kinematic", rates={"kinematic": 79.0},
                              stop_time=2.0, output_interval=0.01, fmu_dir=ssmr_fmu_dir)

@@ -13,7 +13,7 @@ import pytest
 
 from orchestration.analysis import horizon as H
 from orchestration.analysis import tangent as T
-from orchestration.master import run_system
+from orchestration.engine.master import run_system
 from orchestration.scenarios import build_system, load_scenario
 
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]

@@ -1,6 +1,6 @@
 """Robustness suite (issue 10): bad input and faults across the command line, data-driven.
 
-Every case asserts the exit code (orchestration.errors: 0, 1, 2, 130), that the message names the cause, that
+Every case asserts the exit code (orchestration.engine.errors: 0, 1, 2, 130), that the message names the cause, that
 no Python traceback reaches the terminal, and that nothing was lost: the files present before the command
 (inputs, an earlier result) are byte-identical afterwards, and a run that stops early keeps its rows. The CLI
 runs in-process (`orchestration.cli.main`) except for signals, SIGKILL and crashes (subprocesses).
@@ -22,7 +22,7 @@ import pytest
 
 from orchestration import results as results_module
 from orchestration.cli import main
-from orchestration.system import system_toml
+from orchestration.engine.system import system_toml
 
 pytestmark = pytest.mark.fmu
 
@@ -518,14 +518,14 @@ def test_a_broken_fmu_archive_is_named_before_loading(cli, tmp_path, system_file
 
 
 def _two_failers(tfmu, first_mode: int, second_mode: int = 0, **first):
-    from orchestration.system import Instance, System
+    from orchestration.engine.system import Instance, System
     return System(instances=(Instance("f1", tfmu["failer"], 0.01, {"mode": first_mode, "fail_time": 0.05, **first}),
                              Instance("f2", tfmu["failer"], 0.01, {"mode": second_mode})), stop_time=0.1)
 
 
 def test_fmu_messages_are_tagged_with_their_instance(tfmu):
     """fmpy's logger proxy keeps one global callback: the message of f1 must not be tagged f2."""
-    from orchestration.master import run_system
+    from orchestration.engine.master import run_system
     received = []
     result = run_system(_two_failers(tfmu, 1), on_message=lambda *m: received.append(m))
     assert received == [("f1", "error", "giving up at t=0.05")]

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestration.errors import ConfigError
+from orchestration.engine.errors import ConfigError
 from orchestration.runspec import SYSTEM_LEVEL, RunOptions, is_system_file, resolve_run
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.system import load_system, system_toml
+from orchestration.engine.system import load_system, system_toml
 
 pytestmark = pytest.mark.fmu
 

@@ -1,7 +1,7 @@
-"""Tests of the coupling schedule (orchestration.schedule) and of its two compilers, without FMUs.
+"""Tests of the coupling schedule (orchestration.engine.schedule) and of its two compilers, without FMUs.
 
 The plans are derived by hand from the rules in the schedule's module docstring. The master compiles a plan
-into ctypes calls (`orchestration.calls.CallTable`, given stand-in calls here); the sampled-data analysis
+into ctypes calls (`orchestration.engine.calls.CallTable`, given stand-in calls here); the sampled-data analysis
 composes the same plan into matrices (`orchestration.analysis.sampled.lift`).
 """
 
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from orchestration.calls import Call, CallTable, StepCall
-from orchestration.errors import ConfigError
-from orchestration.schedule import AlgebraicLoopError, Read, Set, Step, build_schedule
+from orchestration.engine.calls import Call, CallTable, StepCall
+from orchestration.engine.errors import ConfigError
+from orchestration.engine.schedule import AlgebraicLoopError, Read, Set, Step, build_schedule
 
 
 def plant_and_controller(scheme="gauss_seidel", ticks=(1, 1)):

@@ -1,4 +1,4 @@
-"""SSP 1.0 export (orchestration.ssp): schema validity, content against the System, fmpy's SSP reader."""
+"""SSP 1.0 export (orchestration.export.ssp): schema validity, content against the System, fmpy's SSP reader."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 from lxml import etree
 
 from orchestration.cli import main
-from orchestration.errors import EXIT_OK, EXIT_USAGE, ConfigError
+from orchestration.engine.errors import EXIT_OK, EXIT_USAGE, ConfigError
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.ssp import (
+from orchestration.export.ssp import (
     PARAMETER_SET_NAME,
     OSP_NS,
     SSC_NS,
@@ -23,7 +23,7 @@ from orchestration.ssp import (
     SSV_NS,
     export_ssp,
 )
-from orchestration.system import Instance, System
+from orchestration.engine.system import Instance, System
 
 pytestmark = pytest.mark.fmu
 

@@ -18,7 +18,7 @@ import pytest
 from conftest import build_fmu_fresh
 from test_sweep_study import MINIMAL
 from orchestration.cli import main
-from orchestration.errors import EXIT_FAILED, EXIT_OK, ConfigError
+from orchestration.engine.errors import EXIT_FAILED, EXIT_OK, ConfigError
 from orchestration.sweep.engine import read_runs, run_sweep
 from orchestration.sweep.study import load_study
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.errors import ConfigError
+from orchestration.engine.errors import ConfigError
 from orchestration.sweep.metrics import compute_metrics, metric_columns, metric_settings
 from orchestration.sweep.outcome import alternation_share, classify_outcome, late_ratio, limit_chatter
 from orchestration.sweep.rate_grid import (MULTIPLIERS, estimate, estimate_seconds, grid_runs, output_interval,

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.errors import ConfigError
+from orchestration.engine.errors import ConfigError
 from orchestration.sweep import list_studies
 from orchestration.sweep.metrics import (compute_metrics, direction_reversals, electrical_energy, failure_time,
                                          late_errors, metric_columns, metric_settings, peak_abs,

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestration.errors import ConfigError
-from orchestration.system import (Connection, Instance, System, load_system, split_port, system_toml, tick_count,
+from orchestration.engine.errors import ConfigError
+from orchestration.engine.system import (Connection, Instance, System, load_system, split_port, system_toml, tick_count,
                                   tick_time)
 
 GOOD_TOML = """\

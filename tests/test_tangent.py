@@ -56,7 +56,7 @@ def _event_times(h_ctrl: float, h_plant: float, stop: float):
 
 def _direct(k: float, h_ctrl: float, h_plant: float, stop: float) -> float:
     """ln |x(stop) / x(0)| of the sampled-data recurrence written out by hand, Gauss-Seidel as the master
-    runs it (orchestration/schedule.py): at each event in time order, a due plant's output is read into the
+    runs it (orchestration/engine/schedule.py): at each event in time order, a due plant's output is read into the
     table (y = x), then a due controller computes u = -k y from the table, then a due plant integrates
     x += h_plant u with u held. Between the plant's events the table keeps its last read: with a base tick
     shorter than the plant's step, a controller due alone sees the output read before the plant's last step."""

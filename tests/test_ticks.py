@@ -1,4 +1,4 @@
-"""Tests of the base tick rule (`orchestration.ticks`): the exact GCD of the steps, and what it refuses."""
+"""Tests of the base tick rule (`orchestration.engine.ticks`): the exact GCD of the steps, and what it refuses."""
 from __future__ import annotations
 
 import math
@@ -6,8 +6,8 @@ from fractions import Fraction
 
 import pytest
 
-from orchestration.errors import ConfigError
-from orchestration.ticks import MAX_PERIOD, as_fraction, base_tick
+from orchestration.engine.errors import ConfigError
+from orchestration.engine.ticks import MAX_PERIOD, as_fraction, base_tick
 
 
 @pytest.mark.parametrize("x, fraction", [(1 / 300, Fraction(1, 300)), (0.0125, Fraction(1, 80)),

@@ -1,4 +1,4 @@
-"""The per-process FMU extraction cache (`orchestration.unzip`) as the master uses it."""
+"""The per-process FMU extraction cache (`orchestration.engine.unzip`) as the master uses it."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestration import unzip
-from orchestration.master import run_system
-from orchestration.system import Instance, System
+from orchestration.engine import unzip
+from orchestration.engine.master import run_system
+from orchestration.engine.system import Instance, System
 
 from conftest import TFMU_SOURCES, build_fmu_fresh
 

@@ -33,7 +33,7 @@ def horizon_mode() -> str:
     ConfigError
         For another value, naming the variable and the values it takes.
     """
-    from ..errors import ConfigError
+    from ..engine.errors import ConfigError
     raw = os.environ.get(HORIZON_ENV, "on")
     mode = raw.strip().lower()
     if mode not in HORIZON_MODES:

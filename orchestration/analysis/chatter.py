@@ -93,7 +93,7 @@ def actuation(system, info) -> tuple[list[str], float] | None:
 def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) -> StartRun | None:
     """Co-simulate the start of `system` at `rates` [Hz] and classify its actuation (module
     docstring); None if the level has no limited actuation."""
-    from ..master import run_system
+    from ..engine.master import run_system
     from .sampled import with_rates
     act = actuation(system, info)
     if act is None:

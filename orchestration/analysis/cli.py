@@ -65,7 +65,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
     ConfigError
         If an operating point cannot be parsed or computed.
     """
-    from ..errors import EXIT_OK, ConfigError
+    from ..engine.errors import EXIT_OK, ConfigError
     from . import loops as Lp
     from .report import (analyze_scenario, margins_frame, markdown, poles_frame, rates_frame, slug, start_frame,
                          summary_lines)

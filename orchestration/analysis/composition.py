@@ -65,7 +65,7 @@ class Composition:
 
     Parameters
     ----------
-    system : orchestration.system.System
+    system : orchestration.engine.system.System
         Instances (their FMU file names give the models), parameters and connections.
     models : mapping, optional
         instance -> model, where the FMU's file name is not the model (`build_system`'s info).

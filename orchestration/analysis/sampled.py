@@ -8,7 +8,7 @@ takes, for discretization 0), not the continuous L_a: a step_hint other than the
 gain only until its first step.
 
 The master's ordering is modelled exactly: the lifted map is composed along the master's own
-coupling schedule (`orchestration.schedule`, the one description of it, which the master compiles
+coupling schedule (`orchestration.engine.schedule`, the one description of it, which the master compiles
 into its FMI calls). A lifted linear map over one base tick is the product of the schedule's
 operations acting on the vector [instance states, instance inputs as set in the FMU, value table
 of connected outputs]:
@@ -57,8 +57,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from ..schedule import Read, Schedule, Set, Step, build_schedule
-from ..ticks import MAX_PERIOD, base_tick
+from ..engine.schedule import Read, Schedule, Set, Step, build_schedule
+from ..engine.ticks import MAX_PERIOD, base_tick
 from . import systems as S
 from .operating import OperatingPoint, linear_closed_loop, linear_components, linearize
 
@@ -137,7 +137,7 @@ class Lifted:
     """Per tick (single-rate only): the map of the external injection d."""
     probe: NDArray[np.float64] | None = None
     schedule: Schedule | None = None
-    """The master's coupling schedule the map was composed from (`orchestration.schedule`)."""
+    """The master's coupling schedule the map was composed from (`orchestration.engine.schedule`)."""
     log_scale: float = 0.0
     """The hyperperiod map is exp(log_scale) * Phi: a product of many ticks of a strongly unstable
     frozen-time loop overflows float64 (the dynamic level with a 41 ms kinematic step beside
@@ -174,8 +174,8 @@ def with_rates(system, rates: Mapping[str, float], span: float | None = None):
     is not one (any rates a search tries can be co-simulated: 16 s at 11892.07 Hz is 190272 ticks,
     15.99996 s); None keeps the system's stop time, which must then be commensurate with them."""
     from dataclasses import replace
-    from ..errors import ConfigError
-    from ..ticks import base_tick, tick_count
+    from ..engine.errors import ConfigError
+    from ..engine.ticks import base_tick, tick_count
     insts = []
     for inst in system.instances:
         if inst.name in rates:
@@ -646,7 +646,7 @@ def predict_unstable(system, info: Mapping[str, Any]) -> list[str]:
 
     Parameters
     ----------
-    system : orchestration.system.System
+    system : orchestration.engine.system.System
         As `build_system` resolved it (rates, parameters, scheme).
     info : mapping
         `build_system`'s info.

@@ -358,7 +358,7 @@ def level_models(system, info: Mapping[str, Any], *, continuous_motor: bool = Tr
 
     Parameters
     ----------
-    system : orchestration.system.System
+    system : orchestration.engine.system.System
         Instances (steps, parameters) in instance order.
     info : mapping
         `build_system`'s info (see `model_of`).
@@ -398,7 +398,7 @@ def closed_loop(models: Sequence[Model], connections, *, open_at: Sequence[tuple
     ----------
     models : sequence of Model
     connections : iterable of Connection or (source, target)
-        ``"instance.variable"`` pairs, source first (orchestration.system.Connection).
+        ``"instance.variable"`` pairs, source first (orchestration.engine.system.Connection).
     open_at : sequence of (source, target)
         Connections to cut: the target becomes the external input ``"in:<target>"`` and the
         source the external output ``"out:<source>"`` (a loop broken there).

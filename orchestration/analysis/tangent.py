@@ -5,7 +5,7 @@ beside 1 kHz repeats every 79000: "skipped"), and its frozen-time eigenvalues, f
 depend on how the rates divide each other (at 80 Hz beside 1 kHz a mode that flips sign every 12.5 ms is
 squared by the 25 ms hyperperiod and passes for a slow one: the check said "stable" and the run diverged).
 Here the verdict comes from the growth of a perturbation along the run, composed step event by step event
-with the schedule the master runs (`orchestration.schedule`), whatever the rates.
+with the schedule the master runs (`orchestration.engine.schedule`), whatever the rates.
 
 Method (docs/analysis.md 3.5).
 
@@ -44,9 +44,9 @@ from numpy.typing import NDArray
 from modelmath import blocks
 from modelmath.interfaces import INTERFACES
 
-from ..master import due_ticks
-from ..schedule import Read, Set, build_schedule
-from ..ticks import base_tick
+from ..engine.master import due_ticks
+from ..engine.schedule import Read, Set, build_schedule
+from ..engine.ticks import base_tick
 from .composition import model_of
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",

@@ -77,8 +77,8 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
     int
         `errors.EXIT_OK`, or `errors.EXIT_FAILED` if a run failed.
     """
-    from ..errors import EXIT_FAILED, EXIT_OK
-    from ..master import run_system
+    from ..engine.errors import EXIT_FAILED, EXIT_OK
+    from ..engine.master import run_system
     from ..runspec import RunOptions, resolve_run
     print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level", flush=True)
     print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'master':>8s}  rates [Hz]")

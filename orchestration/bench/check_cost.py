@@ -50,7 +50,7 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
     """The costs of the module docstring, per level (`stop_time`: another than the scenario's, for tests)."""
     from ..analysis import horizon as H
     from ..analysis.horizon_rates import slowest_cached
-    from ..master import run_system
+    from ..engine.master import run_system
     out = []
     for level in levels:
         system, info = _system(scenario, level, fmu_dir=fmu_dir, stop_time=stop_time)

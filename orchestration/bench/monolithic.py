@@ -44,7 +44,7 @@ def monolithic_run(system, *, method: str = "Radau", rtol: float = 1e-8, atol: f
 
     Parameters
     ----------
-    system : orchestration.system.System
+    system : orchestration.engine.system.System
         The resolved system (its instances' models, parameters and connections).
     method, rtol, atol : str, float, float
         `solve_ivp`'s method and tolerances.

@@ -1,7 +1,7 @@
 """This master and libcosim side by side on the same exported system (`ssmr-cosim bench`'s libcosim ratio).
 
 `side_by_side` resolves a scenario at a level with the Jacobi scheme (libcosim's fixed-step algorithm is
-Jacobi), writes it as an SSP package (`orchestration.ssp.export_ssp`, ``numWorkerThreads = 0``: libcosim
+Jacobi), writes it as an SSP package (`orchestration.export.ssp.export_ssp`, ``numWorkerThreads = 0``: libcosim
 steps the FMUs in its calling thread; pythonfmu calls serialize on the interpreter lock anyway), then runs it,
 alternately, in this master and in libcosim (libcosimpy), each in a fresh interpreter (``python -m
 orchestration.bench.sidebyside master|libcosim ...``), so neither finds the FMU libraries already loaded.
@@ -70,7 +70,7 @@ def side_by_side(scenario: str = "paper-tracking-2", level: str = "motor", stop_
         If a run fails (the message ends with its standard error).
     """
     from ..runspec import RunOptions, resolve_run
-    from ..ssp import export_ssp
+    from ..export.ssp import export_ssp
     resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, scheme="jacobi", fmu_dir=fmu_dir))
     master: list[tuple[float, float]] = []
     libcosim: list[tuple[float, float]] = []
@@ -88,7 +88,7 @@ def side_by_side(scenario: str = "paper-tracking-2", level: str = "motor", stop_
 
 
 def _run_master(scenario: str, level: str, stop_time: float, fmu_dir: str) -> None:
-    from ..master import run_system
+    from ..engine.master import run_system
     from ..runspec import RunOptions, resolve_run
     resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, scheme="jacobi",
                                                 fmu_dir=Path(fmu_dir) if fmu_dir else None, build=False))

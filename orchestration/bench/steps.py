@@ -6,7 +6,7 @@ outputs, doStep. Two call paths are timed, each for every FMU and for the floor 
 output, an empty doStep) in the same process:
 
 - ``fmpy``: fmpy's Python API (``FMU2Slave.setReal / getReal / doStep``), as the issue's numbers were taken;
-- ``ctypes``: the master's own calls (`orchestration.calls.c_function` on ready-made ctypes arrays).
+- ``ctypes``: the master's own calls (`orchestration.engine.calls.c_function` on ready-made ctypes arrays).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ _SCRIPT = Path(__file__).with_name("bench_floor.py")
 def floor_fmu(fmu_dir: Path | None = None) -> Path:
     """``BenchFloor.fmu`` in `fmu_dir` (default: `orchestration.fmus.default_fmu_dir`), built when missing or
     when its bundled script differs from ``bench_floor.py`` (in a fresh interpreter, as every FMU build)."""
-    from ..errors import ConfigError
+    from ..engine.errors import ConfigError
     from ..fmus import default_fmu_dir
     dest = Path(fmu_dir) if fmu_dir is not None else default_fmu_dir()
     fmu = dest / "BenchFloor.fmu"
@@ -50,8 +50,8 @@ def floor_fmu(fmu_dir: Path | None = None) -> Path:
 def _load(fmu: Path, name: str, parameters):
     import fmpy
     from fmpy.fmi2 import FMU2Slave
-    from ..lifecycle import forget_stale_slave_module
-    from ..unzip import extracted
+    from ..engine.lifecycle import forget_stale_slave_module
+    from ..engine.unzip import extracted
     md = fmpy.read_model_description(str(fmu))
     unzip = extracted(fmu)
     forget_stale_slave_module(unzip)
@@ -80,7 +80,7 @@ def _time_fmpy(slave, in_vrs, in_vals, out_vrs, h: float, n_steps: int) -> float
 
 
 def _time_ctypes(slave, in_vrs, in_vals, out_vrs, h: float, n_steps: int) -> float:
-    from ..calls import c_function
+    from ..engine.calls import c_function
     comp = ctypes.c_void_p(slave.component)
     set_real, get_real, do_step = (c_function(slave, n) for n in ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep"))
     ivr, ival = (ctypes.c_uint * len(in_vrs))(*in_vrs), (ctypes.c_double * len(in_vrs))(*in_vals)
@@ -117,7 +117,7 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
     dict of str to dict
         ``{instance: {"fmpy": us, "ctypes": us}}``, with `FLOOR` first.
     """
-    from ..master import run_system
+    from ..engine.master import run_system
     from ..runspec import RunOptions, resolve_run
     system = resolve_run(scenario, RunOptions(level=level, stop_time=1.0, fmu_dir=fmu_dir)).system
     row = run_system(system).check().frame.iloc[-1]

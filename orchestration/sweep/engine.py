@@ -3,7 +3,7 @@
 Each run of a study is resolved here, on the client, by `orchestration.runspec.resolve_run` (the same
 resolution as ``ssmr-cosim run``; missing or stale FMUs are built then, in a fresh interpreter, before anything
 is submitted). The resolved `System` is shipped to a worker, which runs it with
-`orchestration.master.run_system` and returns the metrics, a short trace for the figures and, with
+`orchestration.engine.master.run_system` and returns the metrics, a short trace for the figures and, with
 ``keep_runs``, the whole `CosimResult`; the client writes every file.
 
 Cluster. By default a `dask.distributed.LocalCluster` of process workers with one thread each (pythonfmu
@@ -20,7 +20,7 @@ no queued run with it (an existing cluster should be started with the same two s
 Ctrl-C cancels what is queued and keeps the finished rows. ``resume`` skips the runs already in ``runs.csv``,
 identified by `run_hash` of the resolved run.
 
-Worker processes. pythonfmu libraries are never unloaded (`orchestration.master`), and a process that hosts
+Worker processes. pythonfmu libraries are never unloaded (`orchestration.engine.master`), and a process that hosts
 them can abort at interpreter finalization (PythonFMU #228); `FmuPlugin` therefore ends each worker process
 with ``os._exit`` from an ``atexit`` hook, after Dask's own close has run and the logs are flushed.
 """
@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 from distributed import WorkerPlugin
 
-from ..errors import ConfigError
+from ..engine.errors import ConfigError
 from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
-from ..system import System
+from ..engine.system import System
 from .metrics import MetricSettings, TORQUE, VERDICT_COLUMNS, VOLTAGE, compute_metrics, metric_columns
 from .outcome import reachable_bounds
 from .study import Study, StudyRun, expand_study
@@ -243,7 +243,7 @@ def run_task(task: SweepTask) -> RunOutcome:
     A run that fails gives its status (``discard``, ``error``, ``fatal``, ``nan``, ``interrupted``); an
     exception (e.g. a `ConfigError` of the master) gives ``exception`` with its type and message.
     """
-    from ..master import run_system
+    from ..engine.master import run_system
     address = _worker_address()
     started = time.perf_counter()
     try:

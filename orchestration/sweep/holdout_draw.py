@@ -42,7 +42,7 @@ PARAMETERS = {  # parameter -> (levels, factor range)
 }
 """What is varied, where and by how much (the kinematic level's plant is kinematic: no mass)."""
 MAX_TICKS = 50_000_000
-"""The command line's default limit on a run's base ticks (`orchestration.master.DEFAULT_MAX_TICKS`)."""
+"""The command line's default limit on a run's base ticks (`orchestration.engine.master.DEFAULT_MAX_TICKS`)."""
 _LINE = re.compile(r"#\s+(\w+)/([\w-]+)/([\w-]+): boundaries \[Hz\]: (.*)$")
 
 
@@ -78,8 +78,8 @@ def _defaults(scenario: str, level: str) -> tuple[dict[str, float], dict[str, fl
 
 
 def _accepted(rates: dict[str, float], stop: float) -> bool:
-    from ..errors import ConfigError
-    from ..ticks import base_tick, tick_count
+    from ..engine.errors import ConfigError
+    from ..engine.ticks import base_tick, tick_count
     try:
         g = base_tick([1.0 / r for r in rates.values()], names=list(rates))
         return tick_count(stop, g.h, "stop time") <= MAX_TICKS

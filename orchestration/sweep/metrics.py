@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import ConfigError
+from ..engine.errors import ConfigError
 
 __all__ = ["METRICS", "OPTIONAL_METRICS", "OUTCOME_COLUMNS", "VERDICT_COLUMNS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
            "peak_abs", "direction_reversals", "sign_changes_per_second", "electrical_energy", "compute_metrics",

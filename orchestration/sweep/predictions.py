@@ -80,7 +80,7 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ..errors import ConfigError
+    from ..engine.errors import ConfigError
     from . import STUDY_DIR
     parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.predictions", description=__doc__.split("\n")[0])
     parser.add_argument("study", help="a study file, or the name of a shipped study")

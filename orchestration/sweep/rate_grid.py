@@ -129,7 +129,7 @@ def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, l
     rates = [1e6 / s for s in reversed(candidate_steps(others, 1e6 / lo)) if lo <= 1e6 / s <= hi]
     trial = lambda f: passes(dict(own, **{k: f for k in names}))   # noqa: E731
     # the stable rates need not be "from some rate up": at the motor level a single instance faster than the
-    # others changes the Gauss-Seidel order (one-tick instances, orchestration/schedule.py) and is predicted
+    # others changes the Gauss-Seidel order (one-tick instances, orchestration/engine/schedule.py) and is predicted
     # unstable. So the search is on the side of the default rate: below it if it passes, else above it.
     mine = own[names[0]]
     default = min(range(len(rates)), key=lambda k: abs(math.log(rates[k] / mine)), default=0)

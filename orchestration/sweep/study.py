@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..engine.errors import ConfigError
 from ..runspec import RunOptions
 from ..scenarios import LEVELS
 from .metrics import MetricSettings, metric_settings
@@ -67,7 +67,7 @@ from .metrics import MetricSettings, metric_settings
 __all__ = ["Axis", "FigureSpec", "Study", "StudyRun", "COUPLINGS", "load_study", "parse_study", "expand_study"]
 
 COUPLINGS = {"gauss-seidel": "gauss_seidel", "gauss_seidel": "gauss_seidel", "jacobi": "jacobi"}
-"""Coupling names of a study file -> `orchestration.system.SCHEMES`."""
+"""Coupling names of a study file -> `orchestration.engine.system.SCHEMES`."""
 _SPECIAL_AXES = ("coupling", "level", "scenario", "stop_time", "output_interval", "label")
 _TOP_KEYS = ("scenario", "level", "stop_time", "output_interval", "coupling", "name", "description", "set",
              "rates", "axes", "zip", "runs", "metrics", "figures")

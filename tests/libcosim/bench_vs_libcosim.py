@@ -6,8 +6,8 @@ Usage::
                                                [--fmu-dir DIR] [--repeat 1]
 
 Builds the seven FMUs into a temporary folder (unless ``--fmu-dir`` is given), resolves the scenario, runs it
-with `orchestration.master.run_system` (its own scheme, Gauss-Seidel for the shipped scenarios), exports it
-with `orchestration.ssp.export_ssp` and runs the package in libcosim through tests/libcosim/run_libcosim.py
+with `orchestration.engine.master.run_system` (its own scheme, Gauss-Seidel for the shipped scenarios), exports it
+with `orchestration.export.ssp.export_ssp` and runs the package in libcosim through tests/libcosim/run_libcosim.py
 (a subprocess), twice: with libcosim's default worker threads (one fewer than the cores) and with
 ``numWorkerThreads = 0`` (the FMUs stepped in libcosim's calling thread). Both wall times cover loading the
 FMUs, instantiating, initializing and stepping to the stop time, and exclude the interpreter start; the
@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from orchestration.fmus import build_fmus
-    from orchestration.master import run_system
+    from orchestration.engine.master import run_system
     from orchestration.scenarios import build_system, load_scenario
-    from orchestration.ssp import export_ssp
+    from orchestration.export.ssp import export_ssp
 
     with tempfile.TemporaryDirectory(prefix="bench_libcosim_") as tmp:
         tmp = Path(tmp)

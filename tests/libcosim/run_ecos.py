@@ -7,7 +7,7 @@ Usage::
 The simulation is created from the package (``EcosSimulation(step_size, ssp_path=...)``: components, connections
 and the components' parameter sets come from the SSD). Ecos steps every component with the one step given
 here (it reads no ``osp:StepSizeHint``), and at initialization applies the parameter set named by
-``--parameter-set`` (default: the export's `orchestration.ssp.PARAMETER_SET_NAME`, ``parameters``), which
+``--parameter-set`` (default: the export's `orchestration.export.ssp.PARAMETER_SET_NAME`, ``parameters``), which
 Ecos assembles from the sets of that name of every component. Values are read with ``get_real`` /
 ``get_integer`` (full double precision) after initialization and after every step. Columns: ``time`` [s], then
 ``<component>.<output>`` in SSD order, the order of the orchestrator's result frames. Prints
@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_libcosim import read_layout  # noqa: E402  (the SSD reader of the libcosim runner, same folder)
 
 DEFAULT_PARAMETER_SET = "parameters"
-"""orchestration.ssp.PARAMETER_SET_NAME (not imported: this script needs only the package and ecospy)."""
+"""orchestration.export.ssp.PARAMETER_SET_NAME (not imported: this script needs only the package and ecospy)."""
 
 
 def tbb_candidates() -> list[Path]:

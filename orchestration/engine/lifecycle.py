@@ -3,7 +3,7 @@
 FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): unloading a pythonfmu 0.7 library
 corrupts the heap of the importing process, which then aborts at exit ("corrupted double-linked list",
 PythonFMU issue #228). Instances are freed with fmi2FreeInstance only. Each archive is therefore extracted
-once per process (`orchestration.unzip.extracted`): later runs instantiate the library already loaded, and a
+once per process (`orchestration.engine.unzip.extracted`): later runs instantiate the library already loaded, and a
 rebuilt archive gets a folder (and a library) of its own.
 """
 
@@ -27,7 +27,7 @@ from .unzip import extracted
 
 __all__ = ["KEEP_LOADED", "Instances", "forget_stale_slave_module"]
 
-logger = logging.getLogger("orchestration.master")
+logger = logging.getLogger("orchestration.engine.master")
 
 KEEP_LOADED = True
 """FMU libraries stay loaded for good (see the module docstring)."""
@@ -122,7 +122,7 @@ class Instances:
 
     def teardown(self) -> None:
         """Terminate every healthy instance and free the instantiated ones (the extracted files stay for the
-        next run of the same archives, `orchestration.unzip`).
+        next run of the same archives, `orchestration.engine.unzip`).
 
         An instance that returned fmi2Fatal is not freed (FMI 2.0 forbids any further call to it) and its
         library stays loaded. This also avoids a pythonfmu 0.7 bug: after a Python exception it has already

@@ -25,7 +25,7 @@ from .errors import StepFailed
 
 __all__ = ["STATUS_LABELS", "MessageCallback", "FmuLog", "status_label"]
 
-logger = logging.getLogger("orchestration.master")
+logger = logging.getLogger("orchestration.engine.master")
 fmu_logger = logging.getLogger("orchestration.fmu")
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")

@@ -2,7 +2,7 @@
 
 Per instance, `CallTable` holds ready-made ctypes calls: the fmi2Get<Kind> calls that read its outputs into
 the value tables, the fmi2Set<Kind> calls that set its inputs from them, and its fmi2DoStep. `compile_tick`
-turns a tick's `orchestration.schedule.TickPlan` into the two phases the stepping loop executes:
+turns a tick's `orchestration.engine.schedule.TickPlan` into the two phases the stepping loop executes:
 
 - phase A, the plan's ``sample``: a tuple of calls in `Call` field order;
 - phase B, the plan's ``advance``: a tuple of steps in `StepCall` field order, each with the sets just before

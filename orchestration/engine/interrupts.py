@@ -1,7 +1,7 @@
 """How a run stops early: the master's internal failure signals and the stop flag (Ctrl-C, SIGTERM, SIGHUP).
 
-The stepping loop raises `CallFailed`, `NonFinite` or `UserInterrupt`; `orchestration.master.run_system`
-turns them into the public `orchestration.errors.StepFailed` / `Interrupted` carried by the result. They
+The stepping loop raises `CallFailed`, `NonFinite` or `UserInterrupt`; `orchestration.engine.master.run_system`
+turns them into the public `orchestration.engine.errors.StepFailed` / `Interrupted` carried by the result. They
 never leave the master. `stop_flag` also guards the command line's writing of a result (a signal then takes
 effect once the files are written).
 

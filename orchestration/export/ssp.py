@@ -43,9 +43,9 @@ import fmpy
 from fmpy.model_description import ModelDescription, ModelVariable
 from lxml import etree
 
-from .errors import ConfigError
-from .results import atomic_write
-from .system import System, split_port
+from ..engine.errors import ConfigError
+from ..results import atomic_write
+from ..engine.system import System, split_port
 
 __all__ = [
     "SSD_NS",
@@ -191,7 +191,7 @@ def _enumeration_items(var: ModelVariable) -> list[tuple[str, int]]:
 
 def _parameter_element(parent: etree._Element, port: str, var: ModelVariable, value: Any) -> None:
     """Append the ssv:<Type value=...> of one parameter, checking the value against the variable's type."""
-    from .layout import typed_value
+    from ..engine.layout import typed_value
     kind = var.type
     ok = True
     value = typed_value(f"parameter {port}", var, value)   # an Enumeration's item name, a Boolean's 1/0, ... as in a run

@@ -3,7 +3,7 @@
 A file is checked against a schema (`Spec` objects): every message names the file, the key path, what was
 expected (type and range) and the value found, e.g. ``s.toml: rates.plant: expected a rate in Hz > 0, found
 'fast'``; an unknown key names the nearest known one (`difflib`) and lists the valid keys. An empty file is an
-error. `orchestration.scenarios.load_scenario` and `orchestration.system.load_system` call `check_file`;
+error. `orchestration.scenarios.load_scenario` and `orchestration.engine.system.load_system` call `check_file`;
 `orchestration.runspec.resolve_run` therefore validates every file of every command.
 """
 from __future__ import annotations

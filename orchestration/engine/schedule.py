@@ -1,6 +1,6 @@
 """The coupling schedule: which outputs are read, which inputs set and which instances stepped, in which order.
 
-This module is the one description of the master's ordering. `orchestration.master` compiles it into ctypes
+This module is the one description of the master's ordering. `orchestration.engine.master` compiles it into ctypes
 calls; `orchestration.analysis.sampled.lift` compiles the same plan into matrices, so the rate verdicts
 describe the master that runs. It is pure: no FMI, no fmpy, no numpy.
 
@@ -32,7 +32,7 @@ and for Jacobi the initial values are then resolved through the feedthrough grap
 At stop time (`Schedule.final`) the value table is brought to the stop time as in ``sample`` with every
 instance due (nothing steps any more).
 
-The container scheme (``"container"``) is the coupling of the container FMU of `orchestration.container` (fmpy's
+The container scheme (``"container"``) is the coupling of the container FMU of `orchestration.export.container` (fmpy's
 container binary): as Gauss-Seidel, except that no instance is read right after its step, so an instance
 without feedthrough never sees another one's post-step outputs in the same tick (both step with each other's
 outputs of ``t_k``, as in Jacobi), while the feedthrough instances are evaluated at ``t_k`` from the newest
@@ -61,7 +61,7 @@ __all__ = ["SCHEMES", "Read", "Set", "Step", "Op", "TickPlan", "Schedule", "buil
            "AlgebraicLoopError", "Dependencies", "feedthrough_graph", "strongly_connected", "topological_order"]
 
 SCHEMES = ("gauss_seidel", "jacobi", "container")
-"""The coupling schemes the master implements (``container``: the container FMU's, `orchestration.container`)."""
+"""The coupling schemes the master implements (``container``: the container FMU's, `orchestration.export.container`)."""
 
 
 class Read(NamedTuple):

@@ -1,8 +1,8 @@
 """The master's view of a system: model descriptions, validation and the layout of the value tables.
 
-`compile_layout` validates a `orchestration.system.System` against the FMUs' model descriptions (no FMU is
+`compile_layout` validates a `orchestration.engine.system.System` against the FMUs' model descriptions (no FMU is
 loaded) and returns a `Layout`: what each instance reads and sets, where each value lives in the value tables,
-what is recorded, the start values, and the coupling schedule (`orchestration.schedule`). An output whose
+what is recorded, the start values, and the coupling schedule (`orchestration.engine.schedule`). An output whose
 model structure entry has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0
 prescribes.
 """

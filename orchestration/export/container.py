@@ -57,8 +57,8 @@ from fmpy.model_description import (
     Unknown,
 )
 
-from .errors import ConfigError
-from .system import System, split_port
+from ..engine.errors import ConfigError
+from ..engine.system import System, split_port
 
 __all__ = ["ContainerRateError", "ContainerExport", "container_step", "feedthrough_instances",
            "export_container", "single_rate"]

@@ -2,7 +2,7 @@
 
 A `System` knows nothing about what the FMUs model. It is validated when it is built (names, steps, the
 integer-tick time grid); the checks that need the FMUs' model descriptions (variables, types, units,
-feedthrough) are done by `orchestration.master.run_system`.
+feedthrough) are done by `orchestration.engine.master.run_system`.
 
 Examples
 --------
@@ -235,10 +235,10 @@ class System:
     output_interval : float or None
         Time between recorded rows [s]; None records every base step.
     base_step : float or None
-        Tick length [s]; None uses the greatest common divisor of the instance steps (`orchestration.ticks`:
+        Tick length [s]; None uses the greatest common divisor of the instance steps (`orchestration.engine.ticks`:
         80 Hz beside 1 kHz ticks at 0.5 ms).
     scheme : {"gauss_seidel", "jacobi", "container"}
-        Coupling scheme (``container``: the container FMU's coupling, `orchestration.schedule`).
+        Coupling scheme (``container``: the container FMU's coupling, `orchestration.engine.schedule`).
     outputs : tuple of str or None
         ``"instance.variable"`` to record; None records every output of every instance.
 
@@ -306,7 +306,7 @@ class System:
     @property
     def resolved_base_step(self) -> float:
         """The base tick [s]: `base_step`, or else the greatest common divisor of the instance steps
-        (`orchestration.ticks.base_tick`; the smallest step when the others are whole multiples of it)."""
+        (`orchestration.engine.ticks.base_tick`; the smallest step when the others are whole multiples of it)."""
         return self._ticks().h
 
     def _ticks(self):

@@ -1,6 +1,6 @@
 """FMU archives extracted once per process: the same archive file gives the same unzip folder.
 
-A pythonfmu library is never unloaded (`orchestration.lifecycle`, PythonFMU #228), so extracting every run's
+A pythonfmu library is never unloaded (`orchestration.engine.lifecycle`, PythonFMU #228), so extracting every run's
 FMUs afresh left one more copy of each library mapped per run (about 1 MB and 24 mappings per FMU): a sweep
 of hundreds of runs in one worker process grew without bound. `extracted` keys the folder on the archive's
 resolved path and its `os.stat` identity (device, inode, size, modification and change times in ns), so

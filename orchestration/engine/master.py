@@ -1,6 +1,6 @@
 """Generic fixed-step co-simulation master for FMI 2.0 co-simulation FMUs (through fmpy).
 
-The master knows nothing about what the FMUs model. It validates a `orchestration.system.System` against the
+The master knows nothing about what the FMUs model. It validates a `orchestration.engine.system.System` against the
 FMUs' model descriptions, instantiates every instance with fmpy's `FMU2Slave`, then advances an integer tick
 counter ``k`` (``t_k = start_time + k * base_step``). Instance ``i`` makes one communication step every
 ``n_i = step_i / base_step`` ticks; between its steps its inputs and outputs are held (zero-order hold).
@@ -27,15 +27,15 @@ are thus those computed from its previous inputs, one step of delay per connecti
 the initial values are resolved once through the feedthrough graph (topological order), so the first step
 starts from consistent inputs.
 
-The ordering is `orchestration.schedule`'s (the one description of it, which the sampled-data analysis
-compiles too); the master compiles each tick's plan into ctypes calls (`orchestration.calls`). An algebraic
+The ordering is `orchestration.engine.schedule`'s (the one description of it, which the sampled-data analysis
+compiles too); the master compiles each tick's plan into ctypes calls (`orchestration.engine.calls`). An algebraic
 loop (a cycle in the direct-feedthrough graph) is rejected. An output whose model structure entry
 has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0 prescribes.
 
-The run is split by role: `orchestration.layout` (model descriptions, validation, value-table layout),
-`orchestration.lifecycle` (instantiate, initialize, terminate, free), `orchestration.fmulog` (FMU log
-messages and failure messages), `orchestration.calls` (ctypes call tables, compiled plans),
-`orchestration.recording` (value tables, recorded rows, the frame), `orchestration.interrupts` (internal
+The run is split by role: `orchestration.engine.layout` (model descriptions, validation, value-table layout),
+`orchestration.engine.lifecycle` (instantiate, initialize, terminate, free), `orchestration.engine.fmulog` (FMU log
+messages and failure messages), `orchestration.engine.calls` (ctypes call tables, compiled plans),
+`orchestration.engine.recording` (value tables, recorded rows, the frame), `orchestration.engine.interrupts` (internal
 failure signals, Ctrl-C). This module runs the stepping loop (inlined for speed) and returns `CosimResult`.
 """
 
