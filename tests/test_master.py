@@ -429,5 +429,5 @@ def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monke
     slow = M.run_system(system)
     assert calls and fast.success and slow.success and fast.steps == slow.steps
     assert fast.frame.equals(slow.frame)
-    assert real(0, 200, (79, 1000), 790, 10_000) == [0, 79, 158]
-    assert real(9_990, 10_001, (79, 1000), 790, 10_000) == [10_000]
+    assert real(0, 200, (79, 1000), 790) == [0, 79, 158]
+    assert real(9_954, 10_000, (79, 1000), 790) == [9_954]

@@ -33,15 +33,17 @@ loop (a cycle in the direct-feedthrough graph) is rejected. An output whose mode
 has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0 prescribes.
 
 The run is split by role: `orchestration.engine.layout` (model descriptions, validation, value-table layout),
-`orchestration.engine.lifecycle` (instantiate, initialize, terminate, free), `orchestration.engine.fmulog` (FMU log
-messages and failure messages), `orchestration.engine.calls` (ctypes call tables, compiled plans),
-`orchestration.engine.recording` (value tables, recorded rows, the frame), `orchestration.engine.interrupts` (internal
-failure signals, Ctrl-C). This module runs the stepping loop (inlined for speed) and returns `CosimResult`.
+`orchestration.engine.lifecycle` (instantiate, initialize, terminate, free), `orchestration.engine.fmulog` (FMU
+log messages and failure messages), `orchestration.engine.calls` (ctypes call tables, compiled plans),
+`orchestration.engine.recording` (value tables, recorded rows, the frame), `orchestration.engine.interrupts`
+(internal failure signals, Ctrl-C). This module runs the phases of a run (`_Runner.run`: the initial plan, the
+tick loop, the final plan) and returns `CosimResult`. Each kind of FMU call is made, and its status checked, in
+one place: `_call_all` for the fmi2Get/fmi2Set calls of every phase, the tick loop for doStep. Timing the FMU
+calls (`CosimResult.fmu_seconds`) is optional (``run_system(..., timing=False)``).
 """
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import logging
 import math
@@ -72,6 +74,8 @@ _CHUNK = 256
 """Ticks between checks for Ctrl-C, progress updates and record bookkeeping."""
 _PROGRESS_PERIOD = 0.05
 """Minimum wall time between progress bar updates [s]."""
+_clock = time.perf_counter
+"""The clock of the FMU-call timing."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +101,7 @@ class CosimResult:
     wall_seconds : float
         Wall time of the stepping loop (ticks, transfers, recording) [s].
     fmu_seconds : float
-        Part of `wall_seconds` spent inside FMU calls [s].
+        Part of `wall_seconds` spent inside FMU calls [s] (NaN for a run without FMU timing).
     steps : dict of str to int
         Number of doStep calls per instance.
     base_step : float
@@ -126,7 +130,8 @@ class CosimResult:
 
     @property
     def overhead(self) -> float:
-        """Share of the loop's wall time spent outside FMU calls (0 to 1; NaN for an empty loop)."""
+        """Share of the loop's wall time spent outside FMU calls (0 to 1; NaN for an empty loop or a run
+        without FMU timing)."""
         if self.wall_seconds <= 0.0:
             return math.nan
         return 1.0 - self.fmu_seconds / self.wall_seconds
@@ -153,19 +158,66 @@ class CosimResult:
         raise StepFailed(instance="", time=math.nan, status=self.status, message=self.message)
 
 
-class _Runner:
-    """One run: its FMU log, instances, value tables and call tables, and the stepping loop."""
+class _Plans:
+    """The compiled plans of a run, by phase: the initial plan (Jacobi's initial values resolved through the
+    feedthrough graph, read before tick 0), each tick's two phases (compiled once per pattern of due
+    instances), the final plan (the reads of the row at stop time)."""
 
-    def __init__(self, system: System, layout: Layout, on_message: MessageCallback | None) -> None:
+    def __init__(self, schedule: Any, calls: CallTable) -> None:
+        self.schedule = schedule
+        self.calls = calls
+        self.initial = calls.compile_ops(schedule.initial)
+        self.final = calls.compile_ops(schedule.final)
+        self._cache: dict[tuple[bool, ...], tuple[Any, ...]] = {}
+        self.ticks = ([self.plan_for(k) for k in range(schedule.period)] if schedule.period <= MAX_PERIOD
+                      else None)
+        """Per tick of the hyperperiod, its (phase A, phase B); None for a long one (then `plan_for` per tick)."""
+
+    def plan_for(self, k: int) -> tuple[Any, ...]:
+        """(phase A, phase B) of tick `k`, in `calls.CallTable.compile_tick`'s form."""
+        due = self.schedule.due(k)
+        if due not in self._cache:
+            self._cache[due] = self.calls.compile_tick(self.schedule.tick(due))
+        return self._cache[due]
+
+
+def _call_all(calls: tuple[tuple[Any, ...], ...], t: float, timed: bool) -> float:
+    """Make the fmi2Get<Kind> and fmi2Set<Kind> calls `calls` (`calls.Call` tuples) in order, each checked.
+
+    Returns the seconds spent inside the calls (0 when not `timed`). Raises `CallFailed` on a status above
+    warning.
+    """
+    spent = 0.0
+    for fn, comp, vr, nv, ptr, gather, ii in calls:
+        if gather is not None:
+            gather[0][:] = gather[1][gather[2]]
+        if timed:
+            t1 = _clock()
+        st = fn(comp, vr, nv, ptr)
+        if timed:
+            spent += _clock() - t1
+        if st > 1:
+            raise CallFailed(ii, f"{fn.__name__} returned {STATUS_LABELS[min(st, 5)]}", st, t)
+    return spent
+
+
+class _Runner:
+    """One run: its FMU log, instances, value tables and call tables, and the run by phases."""
+
+    def __init__(self, system: System, layout: Layout, on_message: MessageCallback | None,
+                 timed: bool = True) -> None:
         self.layout = layout
         self.grid = layout.grid
         self.log = FmuLog(layout.names, on_message)
         self.instances = Instances(system, layout, self.log)
         self.recording = Recording(layout)
         self.calls: CallTable | None = None
+        self.timed = timed
         self.fmu_seconds_loop = 0.0
         self.interrupted = [False]
         self.steps = [0] * len(layout.names)
+        self.t_c = ctypes.c_double(layout.grid.start_time)
+        """doStep's currentCommunicationPoint, updated in place."""
         self.ended: tuple[int, float] | None = None
         """(instance, time) when an FMU ended the simulation itself (Discard, then fmi2Terminated)."""
 
@@ -196,163 +248,123 @@ class _Runner:
         causality = self.layout.models[ii].variables[name].causality
         return self.log.failure(ii, t, "nan", f"{causality} {name} is {value!r}")
 
+    def check_finite(self, t: float) -> None:
+        """Raise `NonFinite` if the Real value table holds a NaN or Inf (its dot product may overflow for large
+        finite values: then nothing is raised)."""
+        if not np.isfinite(self.recording.tables["real"]).all():
+            raise NonFinite(t)
+
     def run(self, progress: bool) -> None:
-        """Initial read, then every tick, then the final row at stop time."""
+        """The run by phases: the initial plan, the tick loop (ticks 0 to K-1), the final plan at stop time."""
+        plans = _Plans(self.layout.schedule, self.calls)
         grid = self.grid
-        schedule = self.layout.schedule
-        calls = self.calls
-        period = schedule.period
-        cache: dict[tuple[bool, ...], tuple[Any, ...]] = {}
-
-        def plan_for(k: int) -> tuple[Any, ...]:
-            due = schedule.due(k)
-            if due not in cache:
-                cache[due] = calls.compile_tick(schedule.tick(due))
-            return cache[due]
-
-        plans = [plan_for(k) for k in range(period)] if period <= MAX_PERIOD else None
-        final_a = calls.compile_ops(schedule.final)
-        initial = calls.compile_ops(schedule.initial)  # Jacobi: initial values resolved through the feedthrough graph
-        log = self.log
-        recording = self.recording
-        tables = recording.tables
-
-        def check_finite(t: float) -> None:
-            if not np.isfinite(tables["real"]).all():
-                raise NonFinite(t)
-
-        pc = time.perf_counter
-        t0, h, K = grid.start_time, grid.base_step, grid.n_ticks
-        every = grid.output_every
-        table_real = tables["real"]
-        check_nan = table_real.size > 0
-        dot = table_real.dot
-        isfinite = math.isfinite
-        record_pairs = recording.pairs()
-        steps = self.steps
         bar = None
         if progress:
             from tqdm import tqdm
 
             bar = tqdm(total=grid.stop_time - grid.start_time, unit="s", unit_scale=False, leave=False,
                        bar_format="{l_bar}{bar}| {n:.4g}/{total:.4g} s [{elapsed}, ETA {remaining}]")
-        shown_tick = 0
-        last_shown = pc()
-        fmu = 0.0
-        k = 0
-        t = t0
-        r = 0
-        t_c = ctypes.c_double(t0)  # doStep's currentCommunicationPoint, updated in place
-        true_c = ctypes.c_int(fmi2True)  # noSetFMUStatePriorToCurrentPoint
-        # the stop flag is run_system's; the NaN test's dot product may overflow for large finite values
-        # (check_finite then decides): no RuntimeWarning line for it
-        with contextlib.nullcontext(self.interrupted) as interrupted, np.errstate(over="ignore"):
+        t = grid.start_time
+        # no RuntimeWarning line for an overflow of the NaN test's dot product (check_finite then decides)
+        with np.errstate(over="ignore"):
             try:
-                # initial values (used by Jacobi at tick 0 and checked for NaN)
-                for fn, comp, vr, nv, ptr, gather, ii in initial:
-                    if gather is not None:
-                        gather[0][:] = gather[1][gather[2]]
-                    t1 = pc()
-                    st = fn(comp, vr, nv, ptr)
-                    fmu += pc() - t1
-                    if st > 1:
-                        raise CallFailed(ii, f"{fn.__name__} returned {STATUS_LABELS[min(st, 5)]}", st, t)
-                if check_nan and not isfinite(dot(table_real)):
-                    check_finite(t)
-                rec_k = snap_k = -1
-                snap: list[np.ndarray] = []
-                next_row = 0
-                k_begin = 0
-                chunk = _CHUNK if plans is not None else _CHUNK * max(1, min(*schedule.ticks, every))
-                while k_begin <= K:
-                    k_end = min(K + 1, k_begin + chunk)
-                    # a long hyperperiod (79 Hz beside 1 kHz: a base tick of 1/79000 s): only the ticks where an
-                    # instance is due or a row is recorded do anything; the others are skipped, not looped over
-                    span = range(k_begin, k_end) if plans is not None else _busy_ticks(
-                        k_begin, k_end, schedule.ticks, every, K)
-                    for k in span:
-                        t = t0 + k * h
-                        t_c.value = t
-                        log.mark = log.seq
-                        if k < K:
-                            phase_a, phase_b = plans[k % period] if plans is not None else plan_for(k)
-                        else:
-                            phase_a, phase_b = final_a, ()
-                        # phase A (the plan's sample): `calls.Call` tuples, in plan order
-                        for fn, comp, vr, nv, ptr, gather, ii in phase_a:
-                            if gather is not None:
-                                gather[0][:] = gather[1][gather[2]]
-                            t1 = pc()
-                            st = fn(comp, vr, nv, ptr)
-                            fmu += pc() - t1
-                            if st > 1:
-                                raise CallFailed(ii, f"{fn.__name__} returned {STATUS_LABELS[min(st, 5)]}", st, t)
-                        if check_nan and not isfinite(dot(table_real)):
-                            check_finite(t)  # raises unless it was a harmless overflow of the dot product
-                        if k == next_row or k == K:
-                            for rec, tab in record_pairs:
-                                rec[r] = tab
-                            r += 1
-                            next_row += every
-                            rec_k = k
-                        # phase B (the plan's advance): `calls.StepCall` tuples: sets, doStep, post-step reads
-                        for sets, fn, comp, size, nt, ii, post in phase_b:
-                            for sfn, scomp, vr, nv, ptr, gather, _ in sets:
-                                if gather is not None:
-                                    gather[0][:] = gather[1][gather[2]]
-                                t1 = pc()
-                                st = sfn(scomp, vr, nv, ptr)
-                                fmu += pc() - t1
-                                if st > 1:
-                                    raise CallFailed(ii, f"{sfn.__name__} returned {STATUS_LABELS[min(st, 5)]}",
-                                                      st, t)
-                            if k + nt > K:  # the last step of a slow instance ends at stop time
-                                size = ctypes.c_double((K - k) * h)
-                            t1 = pc()
-                            st = fn(comp, t_c, size, true_c)
-                            fmu += pc() - t1
-                            if st > 1:
-                                raise CallFailed(
-                                    ii,
-                                    f"doStep(t={t:.12g}, h={size.value:.12g}) returned {STATUS_LABELS[min(st, 5)]}",
-                                    st, t, True,
-                                )
-                            steps[ii] += 1
-                            if post and rec_k != k and snap_k != k:  # the row at t_k, should an FMU end here
-                                snap = [tab.copy() for _, tab in record_pairs]
-                                snap_k = k
-                            for rfn, rcomp, vr, nv, ptr, _, _ in post:  # newest outputs for later instances
-                                t1 = pc()
-                                st = rfn(rcomp, vr, nv, ptr)
-                                fmu += pc() - t1
-                                if st > 1:
-                                    raise CallFailed(ii, f"{rfn.__name__} returned {STATUS_LABELS[min(st, 5)]}",
-                                                      st, t)
-                    k_begin = k_end
-                    if interrupted[0]:
-                        raise UserInterrupt(t0 + min(k_end, K) * h)
-                    if bar is not None and pc() - last_shown >= _PROGRESS_PERIOD:
-                        shown = min(k_end, K)
-                        bar.update((shown - shown_tick) * h)
-                        shown_tick, last_shown = shown, pc()
-            except CallFailed as exc:
-                if not (exc.step and exc.status == 2 and self.terminated(exc.instance)):
-                    raise
-                # the FMU ended the simulation: the row at t_k (the values before this tick's steps) is the last
-                if rec_k != k:
-                    for (rec, tab), old in zip(record_pairs, snap if snap_k == k else [tab for _, tab in record_pairs]):
-                        rec[r] = old
-                    r += 1
-                    recording.end_time = t
-                self.ended = (exc.instance, t)
+                self.fmu_seconds_loop += _call_all(plans.initial, t, self.timed)
+                self.check_finite(t)
+                if self._tick_loop(plans, bar):
+                    return
+                t = grid.start_time + grid.n_ticks * grid.base_step
+                self._final(plans, t)
             except KeyboardInterrupt:  # a second Ctrl-C while the loop was in Python code
-                interrupted[0] = interrupted[0] or "SIGINT"
+                self.interrupted[0] = self.interrupted[0] or "SIGINT"
                 raise UserInterrupt(t) from None
             finally:
-                self.fmu_seconds_loop = fmu
-                recording.rows = r
                 if bar is not None:
                     bar.close()
+
+    def _final(self, plans: _Plans, t: float) -> None:
+        """The final plan: the reads at stop time, their NaN check and the last row."""
+        self.t_c.value = t
+        self.log.mark = self.log.seq
+        self.fmu_seconds_loop += _call_all(plans.final, t, self.timed)
+        self.check_finite(t)
+        self.recording.record()
+        if self.interrupted[0]:
+            raise UserInterrupt(t)
+
+    def _chunks(self, plans: _Plans, bar: Any):
+        """The ticks 0 to K-1 in chunks of `_CHUNK` ticks; between chunks, Ctrl-C and the progress bar."""
+        grid = self.grid
+        t0, h, K, every = grid.start_time, grid.base_step, grid.n_ticks, grid.output_every
+        ticks = self.layout.schedule.ticks
+        chunk = _CHUNK if plans.ticks is not None else _CHUNK * max(1, min(*ticks, every))
+        shown_tick, last_shown = 0, time.perf_counter()
+        for k_begin in range(0, K, chunk):
+            k_end = min(K, k_begin + chunk)
+            # a long hyperperiod (79 Hz beside 1 kHz: a base tick of 1/79000 s): only the ticks where an
+            # instance is due or a row is recorded do anything; the others are skipped, not looped over
+            yield range(k_begin, k_end) if plans.ticks is not None else _busy_ticks(k_begin, k_end, ticks, every)
+            if self.interrupted[0]:
+                raise UserInterrupt(t0 + k_end * h)
+            if bar is not None and time.perf_counter() - last_shown >= _PROGRESS_PERIOD:
+                bar.update((k_end - shown_tick) * h)
+                shown_tick, last_shown = k_end, time.perf_counter()
+
+    def _tick_loop(self, plans: _Plans, bar: Any) -> bool:
+        """Ticks 0 to K-1, each: its sample (phase A: `calls.Call` tuples), its NaN check, its row at an output
+        point, its advance (phase B: `calls.StepCall` tuples: sets, doStep, post-step reads). Returns True if
+        an FMU ended the simulation (its row at that tick recorded), False at stop time."""
+        grid, log, steps, timed, call_all = self.grid, self.log, self.steps, self.timed, _call_all
+        t0, h, K, every = grid.start_time, grid.base_step, grid.n_ticks, grid.output_every
+        recording = self.recording
+        table_real, record, pc = recording.tables["real"], recording.record, _clock
+        check_nan, dot, isfinite = table_real.size > 0, table_real.dot, math.isfinite
+        tick_plans, plan_for = plans.ticks, plans.plan_for
+        period = plans.schedule.period
+        t_c, true_c = self.t_c, ctypes.c_int(fmi2True)  # true_c: noSetFMUStatePriorToCurrentPoint
+        fmu, k, t, next_row, rec_k, snap_k, snap = 0.0, 0, t0, 0, -1, -1, None
+        try:
+            for span in self._chunks(plans, bar):
+                for k in span:
+                    t = t0 + k * h
+                    t_c.value = t
+                    log.mark = log.seq
+                    phase_a, phase_b = tick_plans[k % period] if tick_plans is not None else plan_for(k)
+                    fmu += call_all(phase_a, t, timed)
+                    if check_nan and not isfinite(dot(table_real)):
+                        self.check_finite(t)  # raises unless it was a harmless overflow of the dot product
+                    if k == next_row:
+                        record()
+                        next_row += every
+                        rec_k = k
+                    for sets, fn, comp, size, nt, ii, post in phase_b:
+                        if sets:
+                            fmu += call_all(sets, t, timed)
+                        if k + nt > K:  # the last step of a slow instance ends at stop time
+                            size = ctypes.c_double((K - k) * h)
+                        if timed:
+                            t1 = pc()
+                        st = fn(comp, t_c, size, true_c)
+                        if timed:
+                            fmu += pc() - t1
+                        if st > 1:
+                            raise CallFailed(ii, f"doStep(t={t:.12g}, h={size.value:.12g}) returned "
+                                             f"{STATUS_LABELS[min(st, 5)]}", st, t, True)
+                        steps[ii] += 1
+                        if post:
+                            if rec_k != k and snap_k != k:  # the row at t_k, should an FMU end here
+                                snap, snap_k = recording.snapshot(), k
+                            fmu += call_all(post, t, timed)
+        except CallFailed as exc:
+            if not (exc.step and exc.status == 2 and self.terminated(exc.instance)):
+                raise
+            if rec_k != k:  # the FMU ended the simulation: the row at t_k (before this tick's steps) is the last
+                recording.record(snap if snap_k == k else None)
+                recording.end_time = t
+            self.ended = (exc.instance, t)
+            return True
+        finally:
+            self.fmu_seconds_loop += fmu
+        return False
 
 
 def due_ticks(a: int, b: int, counts) -> np.ndarray:
@@ -362,14 +374,11 @@ def due_ticks(a: int, b: int, counts) -> np.ndarray:
     return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
 
-def _busy_ticks(a: int, b: int, ticks: tuple[int, ...], every: int, last: int) -> list[int]:
-    """The ticks in [a, b) at which some instance is due or a row is recorded (multiples of `every`), and
-    `last` (the stop time) when in range, ascending. A tick with nothing due changes nothing: no call is
-    made there, and the value table, hence its NaN check, is the one of the tick before."""
-    busy = due_ticks(a, b, (*ticks, every))
-    if a <= last < b:
-        busy = np.union1d(busy, np.array([last], np.int64))
-    return busy.tolist()
+def _busy_ticks(a: int, b: int, ticks: tuple[int, ...], every: int) -> list[int]:
+    """The ticks in [a, b) at which some instance is due or a row is recorded (multiples of `every`),
+    ascending. A tick with nothing due changes nothing: no call is made there, and the value table, hence its
+    NaN check, is the one of the tick before."""
+    return due_ticks(a, b, (*ticks, every)).tolist()
 
 
 DEFAULT_MAX_TICKS = 50_000_000
@@ -453,6 +462,7 @@ def run_system(
     progress: bool = False,
     on_message: MessageCallback | None = None,
     max_ticks: int | None = None,
+    timing: bool = True,
 ) -> CosimResult:
     """Co-simulate `system` from start to stop time.
 
@@ -469,6 +479,9 @@ def run_system(
     max_ticks : int, optional
         Refuse, before any FMU is loaded, a run whose `estimate_work` exceeds this (None: no limit; the
         command line's default is `DEFAULT_MAX_TICKS`, lifted by ``--max-ticks``).
+    timing : bool
+        Time every FMU call (`CosimResult.fmu_seconds`, `CosimResult.overhead`); False skips the two clock
+        reads per call (then both are NaN).
 
     Returns
     -------
@@ -490,13 +503,29 @@ def run_system(
     if max_ticks is not None:
         check_work(layout, system, max_ticks)
     with stop_flag() as flag:
-        return _run(system, layout, on_message, progress, flag, started)
+        return _run(system, layout, on_message, progress, flag, started, timing)
+
+
+def _outcome(runner: _Runner, error: StepFailed | Interrupted | None) -> tuple[str, str]:
+    """The status and one-line message of a finished run (logged unless ``"ok"``)."""
+    if error is None and runner.ended is not None:
+        ii, t_end = runner.ended
+        said = runner.log.recent(ii)
+        message = (f"instance {runner.layout.names[ii]} ended the simulation at t={t_end:.12g} (doStep returned "
+                   f"discard and fmi2Terminated is true)" + (f": {said}" if said else ""))
+        logger.info("run ended: %s", message)
+        return "ended_by_fmu", message
+    if error is None:
+        return "ok", ""
+    status, message = ("interrupted", str(error)) if isinstance(error, Interrupted) else (error.status, error.message)
+    logger.info("run stopped: %s", message)
+    return status, message
 
 
 def _run(system: System, layout: Layout, on_message: MessageCallback | None, progress: bool, flag: list[Any],
-         started: float) -> CosimResult:
+         started: float, timing: bool) -> CosimResult:
     """`run_system` with its layout compiled and the stop flag installed."""
-    runner = _Runner(system, layout, on_message)
+    runner = _Runner(system, layout, on_message, timing)
     runner.interrupted = runner.instances.stop = flag
     error: StepFailed | Interrupted | None = None
     loop_seconds = 0.0
@@ -527,23 +556,9 @@ def _run(system: System, layout: Layout, on_message: MessageCallback | None, pro
     finally:
         runner.instances.teardown()
     frame = runner.recording.frame()
-    fmu_loop = runner.fmu_seconds_loop
+    fmu_loop = runner.fmu_seconds_loop if timing else math.nan
     wall = time.perf_counter() - started
-    if error is None and runner.ended is not None:
-        ii, t_end = runner.ended
-        status = "ended_by_fmu"
-        said = runner.log.recent(ii)
-        message = (f"instance {layout.names[ii]} ended the simulation at t={t_end:.12g} (doStep returned discard "
-                   f"and fmi2Terminated is true)" + (f": {said}" if said else ""))
-        logger.info("run ended: %s", message)
-    elif error is None:
-        status, message = "ok", ""
-    elif isinstance(error, Interrupted):
-        status, message = "interrupted", str(error)
-    else:
-        status, message = error.status, error.message
-    if error is not None:
-        logger.info("run stopped: %s", message)
+    status, message = _outcome(runner, error)
     return CosimResult(
         frame=frame,
         success=error is None,

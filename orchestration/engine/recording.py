@@ -30,6 +30,7 @@ class Recording:
         self.records = {
             storage: np.empty((self.grid.n_rows, table.size), table.dtype) for storage, table in self.tables.items()
         }
+        self._pairs = self.pairs()
         self.rows = 0
         """Rows recorded so far."""
         self.end_time: float | None = None
@@ -38,6 +39,21 @@ class Recording:
     def pairs(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(record buffer, value table) of each non-empty table: ``record[r] = table`` records row r."""
         return [(self.records[s], table) for s, table in self.tables.items() if table.size]
+
+    def snapshot(self) -> list[np.ndarray]:
+        """Copies of the non-empty value tables (a row `record` can record later)."""
+        return [table.copy() for _, table in self.pairs()]
+
+    def record(self, tables: list[np.ndarray] | None = None) -> None:
+        """Record the next row: the value tables now, or a `snapshot` of them."""
+        r = self.rows
+        if tables is None:
+            for rec, table in self._pairs:
+                rec[r] = table
+        else:
+            for (rec, _), old in zip(self._pairs, tables):
+                rec[r] = old
+        self.rows = r + 1
 
     def first_non_finite(self) -> tuple[int, str, float] | None:
         """(instance, variable, value) of the first NaN or Inf in the Real table, None if all are finite."""
