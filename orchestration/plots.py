@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["plot_result", "check_plottable", "FIGURES", "KNOWN_SIGNALS"]
+__all__ = ["plot_result", "check_plottable", "new_figure", "save_figure", "FIGURES", "KNOWN_SIGNALS"]
 
 FIGURES = ("path", "errors", "velocities", "actuation", "z", "friction")
 """The figures `plot_result` can write (``<name>_<figure>.png``)."""
@@ -46,16 +47,23 @@ def check_plottable(frame: pd.DataFrame, source: Path | str) -> None:
                               f"at data row {k + 1}; expected numbers")
 
 
-def _figure(nrows: int = 1, ncols: int = 1, size=(7.0, 4.5), **kw):
+def new_figure(nrows: int = 1, ncols: int = 1, size: tuple[float, float] = (7.0, 4.5), *,
+               layout: str | None = "constrained", squeeze: bool = False, **subplots: Any):
+    """A `matplotlib.figure.Figure` and its axes: the one figure idiom of this project.
+
+    The figure is made without pyplot, so no global backend is chosen or switched (``matplotlib.use`` is never
+    called) and nothing is left open; `save_figure` writes it. `subplots` go to `Figure.subplots` (``sharex``,
+    ...); with ``squeeze=False`` (the default) the axes are always a 2-D array.
+    """
     from matplotlib.figure import Figure
-    fig = Figure(figsize=size, layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
-    return fig, axes
+    fig = Figure(figsize=size, layout=layout)
+    return fig, fig.subplots(nrows, ncols, squeeze=squeeze, **subplots)
 
 
-def _save(fig, path: Path) -> Path:
-    from .results import atomic_write
-    return atomic_write(path, lambda f: fig.savefig(f, dpi=120, format="png"), binary=True)
+def save_figure(fig: Any, path: str | Path, dpi: int = 120, **savefig: Any) -> Path:
+    """Write a `new_figure` as a PNG at `path`, atomically (`orchestration.files.atomic_write`)."""
+    from .files import atomic_write
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, format="png", **savefig), binary=True)
 
 
 def _col(frame: pd.DataFrame, *names: str):
@@ -88,7 +96,7 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
     X, Y, th = _col(frame, "plant.X"), _col(frame, "plant.Y"), _col(frame, "plant.theta")
     Xr, Yr = _col(frame, "reference.X_r"), _col(frame, "reference.Y_r")
     if X is not None and Y is not None:
-        fig, ax = _figure(size=(6.5, 6.0))
+        fig, ax = new_figure(size=(6.5, 6.0))
         a = ax[0, 0]
         if Xr is not None and np.ptp(Xr) + np.ptp(Yr) > 0:
             a.plot(Xr, Yr, "--", color="0.5", lw=1, label="reference")
@@ -107,11 +115,11 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
         a.set_ylabel("Y [m]")
         a.set_title(f"{title}path, postures every 1 s")
         a.legend(fontsize=8)
-        written.append(_save(fig, out_dir / f"{name}_path.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_path.png"))
     errs = [(_col(frame, f"kinematic.{c}"), lab) for c, lab in
             (("X_err", "X~ [m]"), ("Y_err", "Y~ [m]"), ("theta_err", "theta~ [rad]"))]
     if all(e is not None for e, _ in errs):
-        fig, ax = _figure(3, 2, size=(10, 7), sharex="col")
+        fig, ax = new_figure(3, 2, size=(10, 7), sharex="col")
         for row, (e, lab) in enumerate(errs):
             ax[row, 0].plot(t, e, lw=1)
             ax[row, 0].set_ylabel(lab)
@@ -124,11 +132,11 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
         ax[0, 1].set_title(f"errors for t >= {settling_time if settling_time is not None else '0.6 T'} s")
         ax[2, 0].set_xlabel("t [s]")
         ax[2, 1].set_xlabel("t [s]")
-        written.append(_save(fig, out_dir / f"{name}_errors.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_errors.png"))
     v, w = _col(frame, "plant.v_x"), _col(frame, "plant.omega", "kinematic.omega_d")
     vd, wd = _col(frame, "kinematic.v_d"), _col(frame, "kinematic.omega_d")
     if vd is not None:
-        fig, ax = _figure(2, 1, size=(8, 5), sharex="col")
+        fig, ax = new_figure(2, 1, size=(8, 5), sharex="col")
         if v is not None:
             ax[0, 0].plot(t, v, lw=1, label="v_x")
         ax[0, 0].plot(t, vd, "--", lw=1, label="v_d")
@@ -146,7 +154,7 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
             a.legend(fontsize=8)
             a.grid(alpha=0.3)
         ax[0, 0].set_title(f"{title}linear and angular velocities")
-        written.append(_save(fig, out_dir / f"{name}_velocities.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_velocities.png"))
     panels = []
     for inst in ("drive", "dynamic"):
         tl, tr_ = _col(frame, f"{inst}.tau_L"), _col(frame, f"{inst}.tau_R")
@@ -160,7 +168,7 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
     if il is not None:
         panels.append(("current [A]", ((il, "drive.i_L"), (_col(frame, "drive.i_R"), "drive.i_R"))))
     if panels:
-        fig, ax = _figure(len(panels), 1, size=(8, 2.4 * len(panels) + 0.6), sharex="col")
+        fig, ax = new_figure(len(panels), 1, size=(8, 2.4 * len(panels) + 0.6), sharex="col")
         for a, (lab, curves) in zip(ax[:, 0], panels):
             for y, l in curves:
                 a.plot(t, y, lw=0.8, label=l)
@@ -169,13 +177,11 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
             a.grid(alpha=0.3)
         ax[-1, 0].set_xlabel("t [s]")
         ax[0, 0].set_title(f"{title}actuation")
-        written.append(_save(fig, out_dir / f"{name}_actuation.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_actuation.png"))
     z1, z2 = _col(frame, "kinematic.z1"), _col(frame, "kinematic.z2")
     zd1, zd2 = _col(frame, "kinematic.z_d1"), _col(frame, "kinematic.z_d2")
     if z1 is not None and zd1 is not None:
-        from matplotlib.figure import Figure
-        fig = Figure(figsize=(7, 5.5), layout="constrained")
-        a = fig.add_subplot(projection="3d")
+        fig, a = new_figure(size=(7, 5.5), squeeze=True, subplot_kw={"projection": "3d"})
         a.plot(t, z1, z2, lw=1, label="z")
         a.plot(t, zd1, zd2, "--", lw=1, label="z_d")
         a.set_xlabel("t [s]")
@@ -183,15 +189,15 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
         a.set_zlabel("z2")
         a.set_title(f"{title}auxiliary error z and oscillator z_d")
         a.legend(fontsize=8)
-        written.append(_save(fig, out_dir / f"{name}_z.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_z.png"))
     mul, mus = _col(frame, "plant.mu_l_now"), _col(frame, "plant.mu_s_now")
     if mul is not None:
-        fig, ax = _figure(size=(8, 3))
+        fig, ax = new_figure(size=(8, 3))
         ax[0, 0].plot(t, mul, lw=1, label="mu_l at the COM")
         ax[0, 0].plot(t, mus, lw=1, label="mu_s at the COM")
         ax[0, 0].set_xlabel("t [s]")
         ax[0, 0].legend(fontsize=8)
         ax[0, 0].grid(alpha=0.3)
         ax[0, 0].set_title(f"{title}friction coefficients")
-        written.append(_save(fig, out_dir / f"{name}_friction.png"))
+        written.append(save_figure(fig, out_dir / f"{name}_friction.png"))
     return written

@@ -10,6 +10,7 @@ import gzip
 import shutil
 from pathlib import Path
 
+from .files import atomic_write
 from .fmus import PROJECT_ROOT, SOURCE_CHECKOUT
 
 __all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "reference_path", "write_references"]
@@ -23,6 +24,12 @@ REFERENCE_SIGNALS = ("plant.X", "plant.Y", "plant.theta", "kinematic.X_err", "ki
 def reference_path(scenario: str, level: str, folder: Path | None = None) -> Path:
     """Where the reference of `scenario` at `level` lives."""
     return (folder or REFERENCE_DIR) / f"{scenario}-{level}.csv.gz"
+
+
+def _gzip_into(plain: Path, target: Path, file) -> None:
+    """Gzip `plain` into the open binary `file`, with `target`'s name in the gzip header (as gzip.open(target))."""
+    with open(plain, "rb") as src, gzip.GzipFile(filename=str(target), mode="wb", compresslevel=9, fileobj=file) as dst:
+        shutil.copyfileobj(src, dst)
 
 
 def write_references(folder: Path | None = None, scenarios=None, levels=None, fmu_dir=None) -> list[Path]:
@@ -43,8 +50,7 @@ def write_references(folder: Path | None = None, scenarios=None, levels=None, fm
             info["command"] = "ssmr-cosim reference"
             write_result(result, plain, info)
             target = reference_path(name, level, folder)
-            with open(plain, "rb") as src, gzip.open(target, "wb", compresslevel=9) as dst:
-                shutil.copyfileobj(src, dst)
+            atomic_write(target, lambda f: _gzip_into(plain, target, f), binary=True)
             plain.unlink()
             written.append(target)
     return written

@@ -1,15 +1,14 @@
 """Result files: a full-precision CSV of the recorded frame plus a JSON sidecar describing the run.
 
-Both files are written atomically (a temporary file in the same folder, then `os.replace`), so an existing
-result is never left half-overwritten; a killed write's stale temporary file is removed by the next write to
-the same place. Files get the mode the umask gives. `check_outputs` checks every output path of a command
+Both files are written atomically (`orchestration.files.atomic_write_all`: temporary files in the same folder,
+then `os.replace`), so an existing result is never left half-overwritten; a killed write's stale temporary file
+is removed by the next write to the same place. Files get the mode the umask gives. `check_outputs` checks every output path of a command
 before it starts (writable, not an input, no two outputs the same file); a write that still fails after a run
 goes to `fallback_path`.
 """
 
 from __future__ import annotations
 
-import glob
 import json
 import logging
 import math
@@ -27,9 +26,9 @@ import pandas as pd
 
 from .engine.errors import ConfigError
 from .engine.master import CosimResult
+from .files import atomic_write_all
 
-__all__ = ["write_result", "read_result", "sidecar_path", "package_versions", "atomic_write", "check_outputs",
-           "clean_stale_temporaries", "fallback_path"]
+__all__ = ["write_result", "read_result", "sidecar_path", "package_versions", "check_outputs", "fallback_path"]
 
 logger = logging.getLogger(__name__)
 
@@ -56,86 +55,6 @@ def package_versions() -> dict[str, str | None]:
 
 def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _pid_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's live process
-        return True
-    return True
-
-
-def clean_stale_temporaries(path: str | PathLike[str]) -> list[Path]:
-    """Remove the temporary files a killed write to `path` left behind; return them.
-
-    A temporary file of `atomic_write` is ``.<name>.<pid>.<random>.tmp`` beside `path`; it is stale when
-    process ``<pid>`` no longer exists (a live writer's files are left alone).
-    """
-    path = Path(path)
-    removed = []
-    try:
-        candidates = list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
-    except OSError:
-        return removed
-    for tmp in candidates:
-        middle = tmp.name[len(path.name) + 2:-len(".tmp")]
-        pid = middle.split(".", 1)[0]
-        if pid.isdigit() and not _pid_alive(int(pid)):
-            try:
-                tmp.unlink()
-                removed.append(tmp)
-            except OSError:
-                pass
-    return removed
-
-
-def atomic_write(path: str | PathLike[str], write: Any, binary: bool = False) -> Path:
-    """Write `path` atomically through ``write(file)``: a temporary file beside it, fsync, then `os.replace`.
-
-    The file gets the mode of a file created under the current umask (``0o666 & ~umask``), not mkstemp's
-    0600. Stale temporary files of an earlier killed write to `path` are removed first
-    (`clean_stale_temporaries`). If anything fails, `path` is untouched and the temporary file is removed.
-
-    Returns
-    -------
-    pathlib.Path
-        `path`.
-    """
-    path = Path(path)
-    tmp = _write_temporary(path, write, binary)
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _write_temporary(path: Path, write: Any, binary: bool = False) -> Path:
-    """Write through `write(file)` into a temporary file next to `path`; return the temporary path."""
-    clean_stale_temporaries(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())
-        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8", newline="")) as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return Path(tmp)
 
 
 def _writable_folder(folder: Path, role: str, path: Path) -> None:
@@ -250,7 +169,7 @@ def write_result(
         "columns": [str(c) for c in result.frame.columns],
         "base_step": result.base_step,
         "wall_seconds": result.wall_seconds,
-        "fmu_seconds": result.fmu_seconds,
+        "fmu_seconds": _finite_or_none(result.fmu_seconds),
         "setup_seconds": result.setup_seconds,
         "overhead": _finite_or_none(result.overhead),
         "steps": dict(result.steps),
@@ -277,21 +196,11 @@ def write_result(
 
 
 def _write_pair(result: CosimResult, csv_path: Path, json_path: Path, text: str) -> tuple[Path, Path]:
-    """Write the CSV and the sidecar through temporary files, then replace both."""
+    """Write the CSV and the sidecar through temporary files, then replace both (`files.atomic_write_all`)."""
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp_csv = _write_temporary(csv_path, lambda f: _write_frame(result.frame, f))
-    try:
-        tmp_json = _write_temporary(json_path, lambda f: f.write(text + "\n"))
-    except BaseException:
-        tmp_csv.unlink(missing_ok=True)
-        raise
-    try:
-        os.replace(tmp_csv, csv_path)
-        os.replace(tmp_json, json_path)
-    finally:
-        tmp_csv.unlink(missing_ok=True)
-        tmp_json.unlink(missing_ok=True)
-    return csv_path, json_path
+    pair = atomic_write_all([(csv_path, lambda f: _write_frame(result.frame, f), False),
+                             (json_path, lambda f: f.write(text + "\n"), False)])
+    return pair[0], pair[1]
 
 
 def _write_frame(frame: pd.DataFrame, file: Any) -> None:

@@ -244,36 +244,31 @@ def test_peaks_reversals_chatter_energy():
 def test_paths_figure_views_the_completed_runs():
     """A failed run's path to NaN (here 1 km away) must not shrink the completed runs to a dot: the view is
     theirs; empty axis values stay out of the legend."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from orchestration.plots import new_figure
     from orchestration.sweep.figures import _paths
     t = np.linspace(0.0, 1.0, 50)
     ok = {"plant.X": np.cos(t), "plant.Y": np.sin(t)}
     bad = {"plant.X": 1000.0 * t, "plant.Y": -1000.0 * t}
-    fig, ax = plt.subplots()
+    fig, ax = new_figure(squeeze=True)
     _paths(ax, [({"status": "ok", "label": "a", "rate.plant": ""}, ok),
                 ({"status": "nan", "label": "b", "rate.plant": "125"}, bad)], ["label", "rate.plant"])
     x0, x1 = ax.get_xlim()
     assert -0.5 < x0 < 0.1 and 0.9 < x1 < 1.5
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels[0] == "label = a" and labels[1] == "label = b, rate.plant = 125 (nan)"
-    plt.close(fig)
 
 
 def test_paths_figure_draws_what_the_runs_aim_at():
     """Tracking: the reference path of the rows' scenario over the runs' time, checked against (153)-(154)
     written out here (rho = 1 + 0.2 sin(0.9 t), a = 0.15: X_r = rho cos(a t) - 1, Y_r = rho sin(a t)), and no
     "goal q_r" at the origin (it was drawn for every scenario); regulation: the goal q_r = 0."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from orchestration.plots import new_figure
     from orchestration.sweep.figures import _paths
     t = np.linspace(0.0, 40.0, 200)
     trace = {"time": t, "plant.X": 0.01 * t, "plant.Y": 0.0 * t}
-    fig, ax = plt.subplots()
+    fig, ax = new_figure(squeeze=True)
     _paths(ax, [({"status": "ok", "label": "a", "scenario": "paper-tracking-2"}, trace)], ["label"])
     labels = [x.get_text() for x in ax.get_legend().get_texts()]
     assert labels == ["label = a", "reference path (paper-tracking-2)"]
@@ -283,8 +278,6 @@ def test_paths_figure_draws_what_the_runs_aim_at():
     rho = 1.0 + 0.2 * np.sin(0.9 * tt)
     np.testing.assert_allclose(x, rho * np.cos(0.15 * tt) - 1.0, atol=1e-12)
     np.testing.assert_allclose(y, rho * np.sin(0.15 * tt), atol=1e-12)
-    plt.close(fig)
-    fig, ax = plt.subplots()
+    fig, ax = new_figure(squeeze=True)
     _paths(ax, [({"status": "ok", "label": "a", "scenario": "paper-regulation-1"}, trace)], ["label"])
     assert [x.get_text() for x in ax.get_legend().get_texts()] == ["label = a", "goal q_r"]
-    plt.close(fig)

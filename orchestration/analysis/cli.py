@@ -15,24 +15,20 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from ..files import atomic_write
+from ..plots import save_figure
+
 __all__ = ["run_analyze", "RESULTS_DIR"]
 
 RESULTS_DIR = Path("results") / "analysis"
 
 
 def _save(fig, path: Path) -> str:
-    import matplotlib.pyplot as plt
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path.name
+    return save_figure(fig, path, dpi=110).name
 
 
 def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write(path, lambda f: f.write(text))
 
 
 def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None = None, plot: bool = True,
@@ -118,9 +114,7 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
         tables.append(("start", start_frame(an)))
     for name, frame in tables:
         path = out / f"{lv}_{name}.csv"
-        tmp = path.with_name(path.name + ".tmp")
-        frame.to_csv(tmp, index=False)
-        tmp.replace(path)
+        atomic_write(path, lambda f, frame=frame: frame.to_csv(f, index=False))
         paths.append(path)
     report = out / f"{lv}_report.md"
     _write(report, markdown(an, figures))

@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..files import atomic_write
 from . import tangent as Tg
 from .chatter import actuation, start_run
 from .sampled import rates_of, rates_text
@@ -130,10 +131,7 @@ class HorizonPoints:
             return
         known = self.known()
         known[key] = entry
-        self.book_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.book_path.with_name(self.book_path.name + f".{id(self)}.tmp")
-        tmp.write_text(json.dumps(known, indent=1))
-        tmp.replace(self.book_path)
+        atomic_write(self.book_path, lambda f: f.write(json.dumps(known, indent=1)), mkdir=True)
 
 
 def horizon_points(system, info, *, cache_dir: Path | str | bool | None = True) -> HorizonPoints:

@@ -241,10 +241,8 @@ def analyze_loops(op: OperatingPoint, omega: NDArray = FREQUENCIES, method: str 
 def plot_bode(result: LoopResult, omega: NDArray = FREQUENCIES, sampled: Mapping[str, tuple] | None = None,
               measured: Mapping[str, tuple] | None = None, title: str = ""):
     """Bode plot of each channel's L: continuous, optionally sampled (omega, resp) and measured."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    from ..plots import new_figure
+    fig, (ax1, ax2) = new_figure(2, 1, size=(8, 6), layout=None, squeeze=True, sharex=True)
     for key, resp in result.responses.items():
         line, = ax1.semilogx(omega, 20 * np.log10(np.abs(resp)), label=f"{key} (continuous)")
         ax2.semilogx(omega, np.unwrap(np.angle(resp)) * 180 / np.pi, color=line.get_color())
@@ -274,10 +272,8 @@ def plot_bode(result: LoopResult, omega: NDArray = FREQUENCIES, sampled: Mapping
 
 def plot_nyquist(result: LoopResult, title: str = ""):
     """Nyquist curves of each channel's L (positive and negative frequencies), -1 marked."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 6))
+    from ..plots import new_figure
+    fig, ax = new_figure(size=(6, 6), layout=None, squeeze=True)
     for key, resp in result.responses.items():
         line, = ax.plot(resp.real, resp.imag, label=key)
         ax.plot(resp.real, -resp.imag, "--", color=line.get_color(), lw=0.7)
@@ -299,10 +295,8 @@ def plot_poles(poles: pd.DataFrame, discrete: Sequence[complex] | None = None, h
                title: str = ""):
     """Pole map of the closed loop (s-plane, log-scaled magnitude), and the sampled poles mapped
     back to s = ln(z)/h if given."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 5))
+    from ..plots import new_figure
+    fig, (ax1, ax2) = new_figure(1, 2, size=(11, 5), layout=None, squeeze=True)
     s = poles["real"].to_numpy() + 1j * poles["imag"].to_numpy()
     ax1.scatter(s.real, s.imag, marker="x", label="continuous")
     ax1.set_xscale("symlog", linthresh=1.0)

@@ -47,6 +47,7 @@ from modelmath.interfaces import INTERFACES
 from ..engine.master import due_ticks
 from ..engine.schedule import Read, Set, build_schedule
 from ..engine.ticks import base_tick
+from ..files import atomic_write
 from .composition import model_of
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
@@ -394,10 +395,7 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
         for n, v in motor.items():
             arrays.update({f"{n}:x": v["x"], f"{n}:u": v["u"]})
         arrays["reached"] = np.array(reached)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + f".{id(arrays)}.tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        atomic_write(path, lambda f: np.savez_compressed(f, **arrays), binary=True, mkdir=True)
     return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started, t0=t0,
                   reached=reached)
 

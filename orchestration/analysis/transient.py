@@ -51,6 +51,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from ..files import atomic_write
 from . import systems as S
 from .operating import OperatingPoint, with_states, linear_components
 from .sampled import ARG_MIN, continuous_poles, lift, slowest_passing
@@ -167,9 +168,7 @@ def trajectory(system, info, window: float = DEFAULT_WINDOW, dt: float = DEFAULT
                            f"(LSODA stopped at t = {float(resp.time[-1]):.4g} s)")
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, t=tgrid, states=states)
-        tmp.replace(path)
+        atomic_write(path, lambda f: np.savez_compressed(f, t=tgrid, states=states), binary=True, mkdir=True)
     return Trajectory(tgrid, states, models, pairs)
 
 
@@ -360,9 +359,7 @@ class StartVerdicts:
             known = self._known()
             known[self._key(res.rates)] = {"growth": res.growth, "peak_rho": res.peak_rho, "t_peak": res.t_peak,
                                            "unstable_time": res.unstable_time, "window": res.window}
-            tmp = self.book.with_suffix(".tmp")
-            tmp.write_text(json.dumps(known, indent=1))
-            tmp.replace(self.book)
+            atomic_write(self.book, lambda f: f.write(json.dumps(known, indent=1)))
         return res
 
 
@@ -406,10 +403,8 @@ def start_messages(system, info, compute: bool | None = None, *, window: float =
 def plot_start(res: TransientCheck, other: TransientCheck | None = None, title: str = ""):
     """max|z| of the sampling modes along the start at the rates of `res` (and of `other`), the
     unit circle marked; a matplotlib Figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(8, 4))
+    from ..plots import new_figure
+    fig, ax = new_figure(size=(8, 4), layout=None, squeeze=True)
     for r, style in ((res, "-"), (other, "--")):
         if r is None:
             continue

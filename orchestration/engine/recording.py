@@ -42,7 +42,7 @@ class Recording:
 
     def snapshot(self) -> list[np.ndarray]:
         """Copies of the non-empty value tables (a row `record` can record later)."""
-        return [table.copy() for _, table in self.pairs()]
+        return [table.copy() for _, table in self._pairs]
 
     def record(self, tables: list[np.ndarray] | None = None) -> None:
         """Record the next row: the value tables now, or a `snapshot` of them."""

@@ -44,7 +44,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 from lxml import etree
 
 from ..engine.errors import ConfigError
-from ..results import atomic_write
+from ..files import atomic_write
 from ..engine.system import System, split_port
 
 __all__ = [

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..files import atomic_write
 from .outcome import OUTCOMES, reclassify
 
 __all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "misses", "report", "reclassified",
@@ -162,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.reclassify:
             df = reclassified(df, path.with_name("runs.json"))
             if args.write:
-                df.to_csv(path, index=False)
+                atomic_write(path, lambda f: df.to_csv(f, index=False))
         if args.predictions is not None:
             df = with_predictions(df, args.predictions)
         text = report(df)

@@ -27,7 +27,6 @@ with ``os._exit`` from an ``atexit`` hook, after Dask's own close has run and th
 from __future__ import annotations
 
 import atexit
-import csv
 import dataclasses
 import hashlib
 import json
@@ -46,19 +45,21 @@ import numpy as np
 from distributed import WorkerPlugin
 
 from ..engine.errors import ConfigError
+from ..engine.system import System
+from ..files import atomic_write
 from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
-from ..engine.system import System
+from .figures import plot_study
 from .metrics import MetricSettings, TORQUE, VERDICT_COLUMNS, VOLTAGE, compute_metrics, metric_columns
-from .outcome import reachable_bounds
+from .outcome import actuation_limits, reachable_bounds
+from .runs import RUNS_CSV, read_runs, write_runs
 from .study import Study, StudyRun, expand_study
 
 __all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_verdict", "run_sweep",
-           "read_runs", "RUNS_CSV", "SIDECAR", "RERUN_STATUSES", "TRACE_COLUMNS"]
+           "SIDECAR", "RERUN_STATUSES", "TRACE_COLUMNS"]
 
 logger = logging.getLogger(__name__)
 
-RUNS_CSV = "runs.csv"
 SIDECAR = "runs.json"
 RERUN_STATUSES = ("crashed", "interrupted", "cancelled")
 """Rows that ``resume`` runs again (the others are final: a failing run fails again)."""
@@ -144,10 +145,7 @@ class FmuPlugin(WorkerPlugin):
         for digest, (name, data) in self.blobs.items():
             path = root / digest[:16] / name
             if not path.exists():
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                tmp.write_bytes(data)
-                tmp.replace(path)
+                atomic_write(path, lambda f, data=data: f.write(data), binary=True, mkdir=True)
             _WORKER_FMUS[digest] = path
         atexit.register(exit_without_finalization)
 
@@ -247,7 +245,7 @@ def run_task(task: SweepTask) -> RunOutcome:
     address = _worker_address()
     started = time.perf_counter()
     try:
-        result = run_system(_local_system(task), on_message=_keep_quiet)
+        result = run_system(_local_system(task), on_message=_keep_quiet, timing=False)
     except Exception as exc:
         return RunOutcome(task.index, task.run_id, "exception", f"{type(exc).__name__}: {exc}",
                           {}, time.perf_counter() - started, address)
@@ -255,7 +253,6 @@ def run_task(task: SweepTask) -> RunOutcome:
     failed_at = getattr(result.error, "time", None)
     limits = None
     if "outcome" in task.metrics.names:
-        from .outcome import actuation_limits
         limits = actuation_limits(_local_system(task))
     metrics = compute_metrics(result.frame, task.metrics, settle_time=task.settle_time, completed=result.success,
                               failed_at=failed_at, bounds=task.bounds, limits=limits)
@@ -347,35 +344,6 @@ def _cell(value: Any) -> str:
     if isinstance(value, (np.integer,)):
         return str(int(value))
     return str(value)
-
-
-def read_runs(path: Path) -> list[dict[str, str]]:
-    """The rows of a ``runs.csv`` as dicts of strings (empty if the file does not exist).
-
-    Raises
-    ------
-    ConfigError
-        If the file has no ``run_id`` column (not a sweep's runs.csv).
-    """
-    if not path.exists():
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames is None:
-            return []
-        if "run_id" not in reader.fieldnames:
-            raise ConfigError(f"{path} has no run_id column: not the runs.csv of a sweep "
-                              "(choose another --out, or remove the file)")
-        return [row for row in reader if row.get("run_id")]
-
-
-def _write_rows(path: Path, columns: list[str], rows: list[dict[str, str]]) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
 
 
 def _row(run: StudyRun, outcome: RunOutcome, columns: list[str]) -> dict[str, str]:
@@ -593,7 +561,7 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     blobs = {d: (p.name, p.read_bytes()) for p, d in digests.items()}
 
     def flush_rows() -> None:
-        _write_rows(csv_path, columns, [rows[i] for i in sorted(rows)])
+        write_runs(csv_path, columns, [rows[i] for i in sorted(rows)])
 
     flush_rows()
     client = cluster = None
@@ -683,12 +651,9 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                            "run_seconds": run_seconds, "interrupted": interrupted})
     from ..results import package_versions
     record["versions"] = dict(package_versions(), **_dask_versions())
-    tmp = sidecar_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2, default=str) + "\n")
-    tmp.replace(sidecar_path)
+    atomic_write(sidecar_path, lambda f: f.write(json.dumps(record, indent=2, default=str) + "\n"))
     figures: list[Path] = []
     if plot and not interrupted:
-        from .figures import plot_study
         figures = plot_study(study, out_dir)
     n_done = sum(1 for i in pending if i in rows)
     return SweepSummary(out_dir, csv_path, sidecar_path, figures, len(runs), n_done, len(kept), statuses, wall,
@@ -723,8 +688,9 @@ def _outcome(fut: Any, index: int, run_id: str) -> RunOutcome:
 def _save_outputs(out_dir: Path, run: StudyRun, resolved: ResolvedRun, outcome: RunOutcome, keep: bool) -> None:
     stem = f"{run.index:04d}-{outcome.run_id[:12]}"
     if outcome.trace:
-        np.savez_compressed(out_dir / "traces" / f"{outcome.run_id}.npz", **{
-            k.replace(".", "__"): v for k, v in outcome.trace.items()})
+        arrays = {k.replace(".", "__"): v for k, v in outcome.trace.items()}
+        atomic_write(out_dir / "traces" / f"{outcome.run_id}.npz", lambda f: np.savez_compressed(f, **arrays),
+                     binary=True)
     if keep and outcome.result is not None:
         from ..results import write_result
         info = dict(resolved.info)

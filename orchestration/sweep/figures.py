@@ -13,7 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from ..plots import new_figure, save_figure
 from .metrics import TORQUE, VOLTAGE
+from .runs import RUNS_CSV, read_runs
 from .study import FigureSpec, Study
 
 __all__ = ["plot_study", "read_trace"]
@@ -94,8 +96,8 @@ def _reference(ax: Any, traces) -> None:
 
 
 def _paths(ax: Any, traces, axes: list[str]) -> None:
-    import matplotlib.pyplot as plt
-    cmap = plt.get_cmap("viridis")
+    import matplotlib
+    cmap = matplotlib.colormaps["viridis"]
     n = max(len(traces) - 1, 1)
     for k, (row, tr) in enumerate(traces):
         if "plant.X" not in tr:
@@ -209,10 +211,6 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
     out_dir : path-like
         The sweep's output folder.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .engine import RUNS_CSV, read_runs
     out_dir = Path(out_dir)
     rows = read_runs(out_dir / RUNS_CSV)
     if not rows:
@@ -227,10 +225,10 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
         selected = [r for r in rows if _matches(r, spec.where)]
         where = ", ".join(f"{k} = {v}" for k, v in spec.where.items())
         if spec.kind == "signals":
-            fig, axs = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True)
+            fig, axs = new_figure(2, 1, size=(7.0, 5.0), layout=None, squeeze=True, sharex=True)
             ax = axs[0]
         else:
-            fig, ax = plt.subplots(figsize=(11.0, 5.0) if spec.kind == "paths" else (7.0, 5.0))
+            fig, ax = new_figure(size=(11.0, 5.0) if spec.kind == "paths" else (7.0, 5.0), layout=None, squeeze=True)
         if spec.kind == "paths":
             varying = [spec.axes[0]] + [a for a in axes_names if a != spec.axes[0] and a not in spec.where]
             _paths(ax, _traces(out_dir, selected), varying)
@@ -245,7 +243,5 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
         ax.set_title(f"{study.name}: {title}" + (f"\n({where})" if where else ""), fontsize=9)
         path = fig_dir / f"{n:02d}-{stem}{'-' + _slug(where) if where else ''}.png"
         fig.tight_layout()
-        fig.savefig(path, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        written.append(path)
+        written.append(save_figure(fig, path, dpi=110, bbox_inches="tight"))
     return written

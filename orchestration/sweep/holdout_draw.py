@@ -23,6 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..files import atomic_write
 from . import STUDY_DIR
 from .rate_grid import ACTUATION, COUPLINGS, LEVELS, MAX_ROW_HZ, SCENARIOS   # the rate-validation study's own
 
@@ -160,7 +161,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     runs = draw(args.seed, args.per_cell)
     out = args.out or STUDY_DIR / f"{args.name}.toml"
-    out.write_text(study_toml(runs, args.seed, args.name))
+    text = study_toml(runs, args.seed, args.name)
+    atomic_write(out, lambda f: f.write(text))
     print(f"{len(runs)} runs -> {out}")
     return 0
 

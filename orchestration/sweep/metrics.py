@@ -42,21 +42,18 @@ import numpy as np
 import pandas as pd
 
 from ..engine.errors import ConfigError
+from .outcome import ERRORS, OUTCOME_COLUMNS, classify_outcome
 
-__all__ = ["METRICS", "OPTIONAL_METRICS", "OUTCOME_COLUMNS", "VERDICT_COLUMNS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
+__all__ = ["METRICS", "OPTIONAL_METRICS", "VERDICT_COLUMNS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
            "peak_abs", "direction_reversals", "sign_changes_per_second", "electrical_energy", "compute_metrics",
-           "TORQUE", "VOLTAGE", "CURRENT", "VELOCITY", "ERRORS"]
+           "TORQUE", "VOLTAGE", "CURRENT", "VELOCITY"]
 
 METRICS = ("late_error", "failure_time", "peaks", "reversals", "chatter", "energy")
 """The default metrics, in column order."""
 OPTIONAL_METRICS = ("outcome", "verdict")
 """Metrics a study asks for by name (after the default ones in column order)."""
-OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
-                   "late_alternation")
-"""The ``runs.csv`` columns of the ``outcome`` metric (`orchestration.sweep.outcome.classify_outcome`)."""
 VERDICT_COLUMNS = ("predicted", "predicted_reason", "predicted_first_time", "predicted_mode")
 """The ``runs.csv`` columns of the ``verdict`` metric (`HorizonVerdict` fields)."""
-ERRORS = (("X_err", "kinematic.X_err"), ("Y_err", "kinematic.Y_err"), ("theta_err", "kinematic.theta_err"))
 TORQUE = (("drive.tau_L", "drive.tau_R"), ("dynamic.tau_L", "dynamic.tau_R"))
 """Applied wheel torques: the drive's at the motor level, else the dynamic controller's (first found)."""
 VOLTAGE = (("drive.u_L_applied", "drive.u_R_applied"), ("motor.u_L", "motor.u_R"))
@@ -281,7 +278,6 @@ def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_tim
         elif name == "energy":
             out["energy_J"] = electrical_energy(frame)
         elif name == "outcome":
-            from .outcome import classify_outcome
             out.update(classify_outcome(frame, completed=completed, settle_time=settle_time, bounds=bounds or {},
                                         limits=limits))
     return out

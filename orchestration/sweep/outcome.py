@@ -44,14 +44,18 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .metrics import ERRORS, OUTCOME_COLUMNS
 
-__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "late_ratio",
+__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "ERRORS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "late_ratio",
            "limit_chatter", "alternation_share", "classify_outcome", "decide", "is_locked", "reachable_bounds", "reclassify",
            "actuation_limits"]
 
 OUTCOMES = ("diverged", "chatter-locked", "settled")
 """The classes, in the order of the rules."""
+OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
+                   "late_alternation")
+"""The ``runs.csv`` columns of the ``outcome`` metric (`classify_outcome`)."""
+ERRORS = (("X_err", "kinematic.X_err"), ("Y_err", "kinematic.Y_err"), ("theta_err", "kinematic.theta_err"))
+"""The tracking errors X~, Y~, theta~ of (63): (bound key, column)."""
 LIMITED = ((("drive.u_L_applied", "drive.u_R_applied"), "drive", "u_max"),
            (("dynamic.tau_L", "dynamic.tau_R"), "dynamic", "tau_max"))
 """Limited actuation, first found: the voltage the drive applies (motor level), else the dynamic controller's

@@ -19,6 +19,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from . import STUDY_DIR
+from .engine import run_hash
+from .study import expand_study, load_study
+
 __all__ = ["COLUMNS", "write_predictions", "main"]
 
 COLUMNS = ("run_hash", "index", "scenario", "level", "coupling", "label", "predicted", "growth", "first_time",
@@ -41,8 +45,6 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
     `out` (by hash) are kept, so an interrupted call goes on where it stopped."""
     from ..analysis.horizon import horizon_verdict
     from ..runspec import resolve_run
-    from .engine import run_hash
-    from .study import expand_study, load_study
 
     study = load_study(study_path)
     runs = expand_study(study)
@@ -81,7 +83,6 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
 
 def main(argv: Sequence[str] | None = None) -> int:
     from ..engine.errors import ConfigError
-    from . import STUDY_DIR
     parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.predictions", description=__doc__.split("\n")[0])
     parser.add_argument("study", help="a study file, or the name of a shipped study")
     parser.add_argument("--out", type=Path, default=None, help="the CSV (default: STUDY.predictions.csv beside it)")

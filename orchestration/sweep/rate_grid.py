@@ -41,6 +41,9 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..files import atomic_write
+from . import STUDY_DIR
+
 __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW", "ACTUATION", "round_rate",
            "output_interval", "candidate_steps", "quasi_steady_boundary", "boundaries", "grid_runs", "estimate_seconds",
            "estimate", "METHODS", "study_toml", "main"]
@@ -363,7 +366,6 @@ def _resolver(fmu_dir: Path | None):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m orchestration.sweep.rate_grid``: write the study file; returns the exit code."""
-    from . import STUDY_DIR
     parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.rate_grid", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=STUDY_DIR / "rate-validation.toml")
     parser.add_argument("--rule", choices=("main", "microsecond"), default="main")
@@ -400,10 +402,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + ", ".join(f"{k} {v:.1f}" for k, v in entry["instances"].items()), file=sys.stderr, flush=True)
         bounds = boundaries(boundary, _resolver(None), progress)
         if args.boundaries is not None:
-            args.boundaries.write_text(json.dumps(bounds, indent=1) + "\n")
+            atomic_write(args.boundaries, lambda f: f.write(json.dumps(bounds, indent=1) + "\n"))
     runs, notes = grid_runs(bounds, args.rule, multipliers, axes)
     cost = estimate(runs, bounds)
-    args.out.write_text(study_toml(runs, notes, args.rule, cost, args.method, args.name, multipliers, axes))
+    text = study_toml(runs, notes, args.rule, cost, args.method, args.name, multipliers, axes)
+    atomic_write(args.out, lambda f: f.write(text))
     print(f"{args.out}: {len(runs)} runs; to their stop time "
           + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " back to back")
     return 0

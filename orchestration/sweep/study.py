@@ -62,7 +62,8 @@ import numpy as np
 from ..engine.errors import ConfigError
 from ..runspec import RunOptions
 from ..scenarios import LEVELS
-from .metrics import MetricSettings, metric_settings
+from . import STUDY_DIR, list_studies
+from .metrics import MetricSettings, metric_columns, metric_settings
 
 __all__ = ["Axis", "FigureSpec", "Study", "StudyRun", "COUPLINGS", "load_study", "parse_study", "expand_study"]
 
@@ -361,7 +362,6 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
 
 def _figures(where: str, table: Any, axes: list[str], metrics: MetricSettings) -> tuple[FigureSpec, ...]:
     """The [figures] table as `FigureSpec` objects (validated against the study's axes and metrics)."""
-    from .metrics import metric_columns
     if not isinstance(table, Mapping):
         raise ConfigError(f"{where}: figures must be a table ([[figures.paths]], ...), got {table!r}")
     allowed = {"paths": {"axis", "where"}, "signals": {"signal", "where"}, "metric": {"metric", "axes", "where"}}
@@ -409,7 +409,6 @@ def load_study(path: str | Path) -> Study:
     ConfigError
         If the file is missing or not TOML, or for anything `parse_study` refuses.
     """
-    from . import STUDY_DIR, list_studies
     p = Path(path)
     if not p.suffix and not p.exists():
         p = STUDY_DIR / f"{path}.toml"
