@@ -52,10 +52,8 @@ __all__ = [
     "ComparisonReport",
     "SignalComparison",
     "band_bounds",
-    "compare_band",
     "compare_files",
     "compare_frames",
-    "compare_tube",
     "plot_difference",
     "read_csv_result",
     "run_compare_command",
@@ -691,26 +689,6 @@ def _compare(
     return ComparisonReport(method=method, tol=tol, signals=tuple(results), reference=ref_name, actual=act_name)
 
 
-def compare_tube(
-    reference: pd.DataFrame, actual: pd.DataFrame, *, signals: Sequence[str] | None = None, tol: float = DEFAULT_TOL
-) -> ComparisonReport:
-    """Compare with the csv-compare tube: every actual sample must lie inside the tube.
-
-    See `compare_frames` for the parameters and `tube_bounds` for the tube.
-    """
-    return _compare(reference, actual, "tube", signals, tol, "reference", "actual")
-
-
-def compare_band(
-    reference: pd.DataFrame, actual: pd.DataFrame, *, signals: Sequence[str] | None = None, tol: float = DEFAULT_TOL
-) -> ComparisonReport:
-    """Compare with the FMI cross-check band: at most 10 % of samples may lie outside.
-
-    See `compare_frames` for the parameters and `band_bounds` for the band.
-    """
-    return _compare(reference, actual, "band", signals, tol, "reference", "actual")
-
-
 def compare_frames(
     reference: pd.DataFrame,
     actual: pd.DataFrame,
@@ -822,8 +800,7 @@ def plot_difference(
     CompareError
         If the results lack a reported signal or the file cannot be written.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from .plots import new_figure, save_figure
 
     path = Path(path)
     reference = _validate_frame(reference, report.reference)
@@ -836,9 +813,7 @@ def plot_difference(
     bounds = tube_bounds if report.method == "tube" else band_bounds
     label = "tube" if report.method == "tube" else "band"
     t_ref, t_act = reference["time"].to_numpy(), actual["time"].to_numpy()
-    fig = Figure(figsize=(12, 2.8 * len(chosen) + 0.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(chosen), 2, squeeze=False)
+    fig, axes = new_figure(len(chosen), 2, size=(12, 2.8 * len(chosen) + 0.8))
     for row, result in zip(axes, chosen):
         name = result.name
         if name not in reference.columns or name not in actual.columns:
@@ -883,7 +858,7 @@ def plot_difference(
     fig.suptitle(title, fontsize=11)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, format="png", dpi=100)
+        save_figure(fig, path, dpi=100)
     except OSError as exc:
         raise CompareError(f"cannot write plot {path}: {exc.strerror or exc}") from exc
     return path

@@ -54,7 +54,7 @@ from modelmath import transform as tr
 from . import systems as S
 
 __all__ = ["OperatingPoint", "parse_at", "check_at", "reachable_speed", "icr_mismatch_effect",
-           "ideal_transient_points", "operating_point", "standstill_point", "steady_point",
+           "operating_point", "standstill_point", "steady_point",
            "reference_point", "csv_point", "start_point", "linearize", "linear_components",
            "linear_closed_loop", "oscillator_phase", "with_states"]
 
@@ -706,69 +706,6 @@ def linear_closed_loop(op: OperatingPoint, *, open_at=(), inject_at=(), method: 
     lin = dict(components) if components is not None else linear_components(op, method)
     return S.closed_loop(op.models, op.connections, open_at=open_at, inject_at=inject_at,
                          linear=lin, name=f"lin_{op.kind}")
-
-
-def ideal_transient_points(system, info, times: Sequence[float], *, continuous_motor: bool = True,
-                           limits: bool = True) -> list[OperatingPoint]:
-    """Points along the ideal transient: the kinematic controller driving the kinematic plant
-    q_dot = S(q) eta_d (the kinematic level of the same instances, simulated with
-    `ct.input_output_response`), lifted to the system's level with the robot at eta_d, u~ = 0
-    and tau = tau_d. This covers the start of a run (large l, large u_d_dot and with them large
-    Y_d and the robust term's gain) without a co-simulation.
-    """
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
-    kin, ref, plant = _kin_model(models), _ref_model(models), _plant_model(models)
-    if kin is None or plant is None:
-        raise ValueError("the ideal transient needs a kinematic controller and a plant")
-    pp = {**S.SPECS[plant.model].parameters, **plant.params}
-    x0 = S.kinematic_gains(kin.params).x0
-    kp = S.component_system("KinematicPlant", plant.name,
-                            {"X0": pp["X0"], "Y0": pp["Y0"], "theta0": pp["theta0"], "x0": x0})
-    sub = [m for m in (ref, kin) if m is not None]
-    kmodels = sub + [S.Model(plant.name, "KinematicPlant", dict(kp.params), kp, plant.step)]
-    pairs = []
-    for s, t in S.connection_pairs(system.connections):
-        si, ti = s.split(".")[0], t.split(".")[0]
-        if {si, ti} <= {m.name for m in sub}:
-            pairs.append((s, t))
-    for var in ("X", "Y", "theta"):
-        pairs.append((f"{plant.name}.{var}", f"{kin.name}.{var}"))
-    pairs += [(f"{kin.name}.v_d", f"{plant.name}.v"), (f"{kin.name}.omega_d", f"{plant.name}.omega")]
-    loop = S.closed_loop(kmodels, pairs)
-    xs = {m.name: S.initial_state(m.model, m.params, 0.0) for m in kmodels}
-    times = sorted(float(t) for t in times)
-    tgrid = np.unique(np.concatenate([[0.0], times]))
-    u = S.closed_loop_inputs(kmodels, loop)
-    resp = ct.input_output_response(loop, tgrid, np.tile(u[:, None], (1, tgrid.size)),
-                                    S.stack_states(kmodels, xs), solve_ivp_method="RK45",
-                                    solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10, "max_step": 0.01})
-    out = []
-    for k, t in enumerate(tgrid):
-        if t not in times:
-            continue
-        ks = S.split_states(kmodels, resp.states[:, k])
-        states = {m.name: S.initial_state(m.model, m.params, t) for m in models}
-        if ref is not None:
-            states[ref.name] = ks[ref.name]
-        states[kin.name] = ks[kin.name]
-        states[plant.name][:3] = ks[plant.name]
-        op = with_states(models, system.connections, t, states, f"transient@{t:g}", "transient")
-        if plant.model == "Plant":
-            for _ in range(4):
-                ksig = dict(zip(kin.outputs, op.outputs[kin.name]))
-                x = op.states[plant.name]
-                x[3], x[-1] = ksig["v_d"], ksig["omega_d"]
-                if len(x) == 6:
-                    x[4] = -x0 * ksig["omega_d"]
-                op.refresh()
-        drive, dyn_ = _instance(models, "Drive"), _instance(models, "DynamicController")
-        if drive is not None and dyn_ is not None:
-            dd = dict(zip(dyn_.outputs, op.outputs[dyn_.name]))
-            p = S.drive_params(drive.params)
-            op.states[drive.name] = np.array([dd["tau_d_L"], dd["tau_d_R"]]) / (2.0 * p.k_i * p.n)
-        _settle_motor_filter(op)
-        out.append(op)
-    return out
 
 
 def icr_mismatch_effect(op: OperatingPoint) -> dict[str, float]:

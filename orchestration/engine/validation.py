@@ -17,7 +17,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["Spec", "Number", "Text", "Choice", "Numbers", "Table", "Tables", "Records", "Scalar",
+__all__ = ["Spec", "Number", "Text", "Choice", "Numbers", "Table", "Tables", "Scalar",
            "check_file", "check_value", "nearest", "unknown_key_message"]
 
 
@@ -181,19 +181,6 @@ class Tables(Spec):
                 if name not in self.keys:
                     raise ConfigError(f"{key}: {unknown_key_message(name, self.keys, 'instance')}")
         return {name: self.of.check(v, f"{key}.{name}") for name, v in value.items()}
-
-
-@dataclass(frozen=True)
-class Records(Spec):
-    """An array of tables (``[[name]]``), each with the spec `of`."""
-
-    of: Spec
-    what: str = "an array of tables"
-
-    def check(self, value: Any, key: str) -> list:
-        if not isinstance(value, list):
-            raise self.fail(value, key)
-        return [self.of.check(v, f"{key}[{i}]") for i, v in enumerate(value)]
 
 
 def check_value(spec: Spec, value: Any, key: str, source: str | Path) -> Any:
