@@ -115,6 +115,34 @@ def _default_out(resolved: ResolvedRun) -> Path:
     return RESULTS / stem / f"{stem}.csv"
 
 
+EXTRAS = {"analysis": ("control", "scipy", "threadpoolctl"), "sweep": ("distributed", "control", "scipy")}
+"""The optional extras of pyproject.toml, by the modules a command needs from each."""
+
+
+class MissingExtra(ConfigError):
+    """A command needs an optional extra that is not installed."""
+
+
+def missing_extra(extra: str) -> str | None:
+    """The first module of `extra` (`EXTRAS`) that is not installed, or None."""
+    import importlib.util
+    return next((m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None), None)
+
+
+def require_extra(extra: str, command: str) -> None:
+    """Refuse `command` in one line naming the extra when a module of `extra` is missing.
+
+    Raises
+    ------
+    MissingExtra
+        A `ConfigError` (exit code 2): ``ssmr-cosim <command> needs the [<extra>] extra ...``.
+    """
+    module = missing_extra(extra)
+    if module is not None:
+        raise MissingExtra(f"ssmr-cosim {command} needs the [{extra}] extra ({module} is not installed): "
+                           f"pip install 'ssmr-cosim[{extra}]'")
+
+
 def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
     """The stability pre-check of a run: its warnings always go to stderr, its notes unless `quiet`.
 
@@ -129,6 +157,12 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
                 print(f"note: no stability pre-check: the FMU models ({', '.join(models)}) are not those of "
                       f"a level ({', '.join(LEVELS)})", file=sys.stderr)
             return
+    module = missing_extra("analysis")
+    if module is not None:   # the engine runs without the analysis stack; only its rate check needs it
+        if not quiet:
+            print(f"note: no rate check: it needs the [analysis] extra ({module} is not installed): "
+                  "pip install 'ssmr-cosim[analysis]'", file=sys.stderr)
+        return
     from .analysis import precheck_messages
     for msg in precheck_messages(resolved.system, resolved.info):
         if msg.startswith("note: "):
@@ -221,7 +255,7 @@ def cmd_plot(args) -> int:
 
 def cmd_paper(args) -> int:
     from .paper import PAPER_SCENARIOS, measure, table_markdown
-    from .results import atomic_write
+    from .files import atomic_write
     out_dir = Path(args.out_dir)
     options = _run_options(args)
     names = [f"{n}.{ext}" for n in PAPER_SCENARIOS for ext in ("csv", "json")] + ["paper_table.md"]
@@ -296,6 +330,7 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_analyze(args) -> int:
+    require_extra("analysis", "analyze")
     from .analysis.cli import RESULTS_DIR, run_analyze
     resolved = resolve_run(args.scenario, _run_options(args))
     out_dir = args.out_dir or RESULTS_DIR / resolved.name
@@ -308,6 +343,10 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.sweep:
+        require_extra("sweep", "bench --sweep")
+    elif not (args.no_check and (args.no_monolithic or args.check_only)):
+        require_extra("analysis", "bench (without --no-check --no-monolithic)")
     from .bench import run_bench
     if args.sweep:
         from .bench import sweep_speedup
@@ -325,6 +364,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    require_extra("sweep", "sweep")
     from .sweep.engine import run_sweep
     from .sweep.study import load_study
     study = load_study(args.study)

@@ -182,7 +182,7 @@ def _reference_start(fmu: Path, params: Mapping[str, Any]) -> tuple[float, float
     from .engine.master import run_system
     system = System(instances=(Instance("reference", fmu, 1e-3, params),), stop_time=1e-3,
                     output_interval=1e-3)
-    result = run_system(system)
+    result = run_system(system, timing=False)
     if result.status == "interrupted":
         raise result.error
     if not result.success:

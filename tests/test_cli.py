@@ -389,3 +389,26 @@ def test_bench_times_the_rate_check_against_the_run(ssmr_fmu_dir):
     assert c.run_s > 0 and c.first_s > 0 and c.cached_s < c.first_s and c.verdict == "stable"
     assert c.unstable_s > 0 and 80.0 < c.slowest_hz < 1000.0
     assert float(f"{c.slowest_hz:.4g}") == c.slowest_hz      # a rate the master has a base tick for (141.42... had none)
+
+
+@pytest.mark.parametrize("argv, extra", [(["analyze", "paper-regulation-1"], "analysis"),
+                                         (["sweep", "paper-fig11"], "sweep"),
+                                         (["bench", "--sweep"], "sweep")])
+def test_a_command_without_its_extra_says_which_in_one_line(monkeypatch, capsys, argv, extra):
+    import orchestration.cli as cli
+    monkeypatch.setitem(cli.EXTRAS, extra, ("no_such_module_for_the_test",))
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert f"needs the [{extra}] extra (no_such_module_for_the_test is not installed)" in err
+    assert f"pip install 'ssmr-cosim[{extra}]'" in err
+
+
+def test_run_without_the_analysis_extra_skips_the_rate_check(ssmr_fmu_dir, tmp_path, monkeypatch, capsys):
+    import orchestration.cli as cli
+    monkeypatch.setitem(cli.EXTRAS, "analysis", ("no_such_module_for_the_test",))
+    out = tmp_path / "r.csv"
+    assert main(["--fmu-dir", str(ssmr_fmu_dir), "run", "paper-regulation-1", "--level", "kinematic",
+                 "--stop-time", "0.05", "--no-plot", "--out", str(out)]) == EXIT_OK
+    assert "note: no rate check: it needs the [analysis] extra" in capsys.readouterr().err
+    assert out.exists()

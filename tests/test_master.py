@@ -221,6 +221,19 @@ def test_result_statistics_and_metadata(tfmu):
     assert result.check() is result
 
 
+def test_fmu_timing_is_optional_and_changes_no_value(tfmu):
+    """``timing=False`` skips the clock around every FMU call: the same frame and steps, no FMU seconds."""
+    system = System(instances=(Instance("plant", tfmu["integrator"], 0.001, {"x0": 1.0}),
+                               Instance("ctrl", tfmu["gain"], 0.002, {"k": -1.0})),
+                    connections=(Connection("plant.x", "ctrl.u"), Connection("ctrl.y", "plant.u")),
+                    stop_time=0.2, output_interval=0.01)
+    timed, untimed = run_system(system), run_system(system, timing=False)
+    assert timed.success and untimed.success and timed.steps == untimed.steps
+    assert timed.frame.equals(untimed.frame)
+    assert timed.fmu_seconds > 0.0 and np.isnan(untimed.fmu_seconds) and np.isnan(untimed.overhead)
+    assert untimed.wall_seconds > 0.0
+
+
 def test_progress_bar_runs(tfmu, capsys):
     result = run_system(
         System(instances=(inst("c", tfmu["counter"], 0.001),), stop_time=0.5), progress=True

@@ -93,7 +93,7 @@ def _run_master(scenario: str, level: str, stop_time: float, fmu_dir: str) -> No
     resolved = resolve_run(scenario, RunOptions(level=level, stop_time=stop_time, scheme="jacobi",
                                                 fmu_dir=Path(fmu_dir) if fmu_dir else None, build=False))
     t0, c0 = time.perf_counter(), time.process_time()
-    result = run_system(resolved.system).check()
+    result = run_system(resolved.system, timing=False).check()   # libcosim does not time its FMU calls either
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f"wall_seconds={wall:.6f} loop_seconds={result.wall_seconds:.6f} cpu_seconds={cpu:.6f} "
           f"rows={len(result.frame)}")
