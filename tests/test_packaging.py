@@ -2,9 +2,10 @@
 
 The slow test builds the wheel (`pip wheel --no-deps`) from a copy of the checkout (so no build/ or
 egg-info is left in the tree and no stale build/lib file can slip into the wheel), installs it into a
-new venv (dependencies from the package index or pip's cache), and from an empty folder runs
-`ssmr-cosim run` (FMUs built into the user cache, CSV under the folder's results/), runs again (the
-FMUs are reused: same files, no rebuild), `ssmr-cosim bench` and `ssmr-cosim build`. The fast tests check where
+new venv without extras (dependencies from the package index or pip's cache), and from an empty folder runs
+`ssmr-cosim run` (FMUs built into the user cache, CSV under the folder's results/; no rate check without the
+[analysis] extra), runs again (the FMUs are reused: same files, no rebuild), `ssmr-cosim analyze` (refused in one
+line naming the extra), then with the [analysis] extra `ssmr-cosim bench` and `ssmr-cosim build`. The fast tests check where
 `default_fmu_dir` puts the FMUs.
 """
 from __future__ import annotations
@@ -31,7 +32,10 @@ WHEEL_MUST_HOLD = (
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
      "orchestration/sweep/studies/paper-fig11.toml", "orchestration/sweep/studies/regulation-1-tuning.toml",
-     "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py"]
+     "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py",
+     "orchestration/engine/__init__.py", "orchestration/engine/master.py", "orchestration/export/__init__.py",
+     "orchestration/export/ssp.py", "orchestration/export/container.py", "orchestration/files.py",
+     "orchestration/sweep/runs.py"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
@@ -115,6 +119,13 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     assert "building FMUs" not in second.stderr
     assert {m: p.stat().st_mtime_ns for m, p in built.items()} == before
     _run([*run, "--no-build"], empty, env)  # the staleness check passes: no build needed
+    # the core install has no analysis stack: analyze says which extra it needs, in one line
+    refused = subprocess.run([str(cli), "analyze", "paper-regulation-1"], cwd=empty, env=env, capture_output=True,
+                             text=True, timeout=600)
+    assert refused.returncode == 2 and refused.stderr.strip().splitlines() == [
+        "error: ssmr-cosim analyze needs the [analysis] extra (control is not installed): "
+        "pip install 'ssmr-cosim[analysis]'"]
+    _run([python, "-m", "pip", "install", "--quiet", f"{wheel}[analysis]"], tmp_path, env, timeout=1200)
     # bench checks the FMUs again after a run in the same process (the run's FMUs put their own
     # modelmath on sys.path and in sys.modules; the stamp must not follow them)
     _run([cli, "bench", "--stop-time", "0.2", "--levels", "kinematic", "--steps", "50", "--no-libcosim",
