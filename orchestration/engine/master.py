@@ -362,6 +362,9 @@ class _Runner:
                 recording.end_time = t
             self.ended = (exc.instance, t)
             return True
+        except KeyboardInterrupt:  # a second Ctrl-C while the loop was in Python code: at this tick
+            self.interrupted[0] = self.interrupted[0] or "SIGINT"
+            raise UserInterrupt(t) from None
         finally:
             self.fmu_seconds_loop += fmu
         return False
