@@ -3,7 +3,7 @@
 All argument parsing of the project is here; the library functions behind the commands take typed arguments
 (`runspec.RunOptions` for the shared run options). A run (`run`, `paper`, `analyze`, `export-ssp`, `bench`,
 `reference`) is resolved by `runspec.resolve_run`, for a scenario and for a plain system file alike.
-Exit codes follow `orchestration.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
+Exit codes follow `orchestration.engine.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
 130 interrupted.
 """
 from __future__ import annotations
@@ -24,10 +24,10 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from .errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
+from .engine.errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
-from .master import DEFAULT_MAX_TICKS
-from .schedule import SCHEMES
+from .engine.master import DEFAULT_MAX_TICKS
+from .engine.schedule import SCHEMES
 from .runspec import ResolvedRun, RunOptions, resolve_run
 from .scenarios import LEVELS
 
@@ -70,7 +70,7 @@ def cmd_list(args) -> int:
 
 def _scheme(args: argparse.Namespace) -> str | None:
     """The coupling of ``--scheme`` or ``--jacobi`` (None: the scenario's); both, disagreeing, are refused."""
-    from .errors import ConfigError
+    from .engine.errors import ConfigError
     scheme = getattr(args, "scheme", None)
     if args.jacobi and scheme not in (None, "jacobi"):
         raise ConfigError(f"--jacobi and --scheme {scheme} name two couplings; give one")
@@ -115,6 +115,34 @@ def _default_out(resolved: ResolvedRun) -> Path:
     return RESULTS / stem / f"{stem}.csv"
 
 
+EXTRAS = {"analysis": ("control", "scipy", "threadpoolctl"), "sweep": ("distributed", "control", "scipy")}
+"""The optional extras of pyproject.toml, by the modules a command needs from each."""
+
+
+class MissingExtra(ConfigError):
+    """A command needs an optional extra that is not installed."""
+
+
+def missing_extra(extra: str) -> str | None:
+    """The first module of `extra` (`EXTRAS`) that is not installed, or None."""
+    import importlib.util
+    return next((m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None), None)
+
+
+def require_extra(extra: str, command: str) -> None:
+    """Refuse `command` in one line naming the extra when a module of `extra` is missing.
+
+    Raises
+    ------
+    MissingExtra
+        A `ConfigError` (exit code 2): ``ssmr-cosim <command> needs the [<extra>] extra ...``.
+    """
+    module = missing_extra(extra)
+    if module is not None:
+        raise MissingExtra(f"ssmr-cosim {command} needs the [{extra}] extra ({module} is not installed): "
+                           f"pip install 'ssmr-cosim[{extra}]'")
+
+
 def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
     """The stability pre-check of a run: its warnings always go to stderr, its notes unless `quiet`.
 
@@ -129,6 +157,12 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
                 print(f"note: no stability pre-check: the FMU models ({', '.join(models)}) are not those of "
                       f"a level ({', '.join(LEVELS)})", file=sys.stderr)
             return
+    module = missing_extra("analysis")
+    if module is not None:   # the engine runs without the analysis stack; only its rate check needs it
+        if not quiet:
+            print(f"note: no rate check: it needs the [analysis] extra ({module} is not installed): "
+                  "pip install 'ssmr-cosim[analysis]'", file=sys.stderr)
+        return
     from .analysis import precheck_messages
     for msg in precheck_messages(resolved.system, resolved.info):
         if msg.startswith("note: "):
@@ -140,11 +174,11 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
 
 def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
     """Check the outputs, pre-check, run and write CSV, sidecar and figures of a resolved run."""
-    from .master import run_system
+    from .engine.master import run_system
     from .results import sidecar_path, write_result
     system, name, lv = resolved.system, resolved.name, resolved.level
     _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
-    from .interrupts import stop_on_signal
+    from .engine.interrupts import stop_on_signal
     with stop_on_signal():   # a signal during the rate check (its co-simulated start included) stops the command
         _precheck(resolved, quiet)
     if not quiet:
@@ -155,7 +189,7 @@ def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_t
     info = dict(resolved.info)
     info["command"] = " ".join(sys.argv)
     info["scheme"] = system.scheme
-    from .interrupts import stop_flag
+    from .engine.interrupts import stop_flag
     with stop_flag() as late:   # a signal while the result is written: written first, then interrupted
         csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
     if late[0]:
@@ -221,7 +255,7 @@ def cmd_plot(args) -> int:
 
 def cmd_paper(args) -> int:
     from .paper import PAPER_SCENARIOS, measure, table_markdown
-    from .results import atomic_write
+    from .files import atomic_write
     out_dir = Path(args.out_dir)
     options = _run_options(args)
     names = [f"{n}.{ext}" for n in PAPER_SCENARIOS for ext in ("csv", "json")] + ["paper_table.md"]
@@ -267,7 +301,7 @@ def cmd_reference(args) -> int:
 
 
 def cmd_export_ssp(args) -> int:
-    from .ssp import export_ssp
+    from .export.ssp import export_ssp
     resolved = resolve_run(args.scenario, _run_options(args))
     _check_outputs([("SSP package", args.out)], _inputs(resolved))
     system = resolved.system
@@ -278,8 +312,8 @@ def cmd_export_ssp(args) -> int:
 
 
 def cmd_export_fmu(args) -> int:
-    from .container import export_container
-    from .errors import ConfigError
+    from .export.container import export_container
+    from .engine.errors import ConfigError
     options = _run_options(args)
     if options.scheme in ("jacobi", "gauss_seidel"):
         flag = "--jacobi" if options.scheme == "jacobi" else "--scheme gauss_seidel"
@@ -296,6 +330,7 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_analyze(args) -> int:
+    require_extra("analysis", "analyze")
     from .analysis.cli import RESULTS_DIR, run_analyze
     resolved = resolve_run(args.scenario, _run_options(args))
     out_dir = args.out_dir or RESULTS_DIR / resolved.name
@@ -303,7 +338,7 @@ def cmd_analyze(args) -> int:
     if args.per_instance and (args.no_horizon or args.no_rates):
         raise ConfigError("--per-instance searches the slowest rates over the whole horizon: drop "
                           + ("--no-horizon" if args.no_horizon else "--no-rates") + ", or --per-instance")
-    from .interrupts import stop_on_signal
+    from .engine.interrupts import stop_on_signal
     with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
         return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
                            rate_limits=not args.no_rates, per_instance=args.per_instance,
@@ -311,6 +346,10 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.sweep:
+        require_extra("sweep", "bench --sweep")
+    elif not (args.no_check and (args.no_monolithic or args.check_only)):
+        require_extra("analysis", "bench (without --no-check --no-monolithic)")
     from .bench import run_bench
     if args.sweep:
         from .bench import sweep_speedup
@@ -328,6 +367,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    require_extra("sweep", "sweep")
     from .sweep.engine import run_sweep
     from .sweep.study import load_study
     study = load_study(args.study)
@@ -512,7 +552,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of `ssmr-cosim`; returns the exit code (orchestration.errors: 0, 1, 2 or 130)."""
+    """Entry point of `ssmr-cosim`; returns the exit code (orchestration.engine.errors: 0, 1, 2 or 130)."""
     parser = _parser()
     try:
         args = parser.parse_args(argv)
@@ -595,7 +635,7 @@ def console_main() -> None:
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
-    from .unzip import remove_root
+    from .engine.unzip import remove_root
     remove_root()           # the unzip folders' exit handler does not run under os._exit (they were left in TMPDIR)
     os._exit(code)
 

@@ -22,9 +22,9 @@ from orchestration.analysis import loops as Lp
 from orchestration.analysis import operating as O
 from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
-from orchestration.master import run_system
+from orchestration.engine.master import run_system
 from orchestration.scenarios import build_system, load_scenario
-from orchestration.system import Connection, Instance, System
+from orchestration.engine.system import Connection, Instance, System
 
 pytestmark = pytest.mark.fmu
 
@@ -497,7 +497,7 @@ def test_a_start_in_the_background_stopped_unread_leaves_nothing(ssmr_fmu_dir, t
     its FMUs torn down (no unzipped FMU folder left in TMPDIR)."""
     import tempfile
     import time
-    from orchestration import unzip
+    from orchestration.engine import unzip
     from orchestration.analysis import chatter as Ch
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     monkeypatch.setattr(tempfile, "tempdir", None)

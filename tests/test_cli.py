@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from orchestration.cli import main
-from orchestration.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from orchestration.engine.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from test_runspec import kinematic_system_file, restamp, two_references
 
 pytestmark = pytest.mark.fmu
@@ -407,3 +407,26 @@ def test_a_run_leaves_no_unzipped_fmus_in_tmpdir(ssmr_fmu_dir, tmp_path):
                               timeout=600)
         assert proc.returncode == 0, proc.stderr
         assert not list(tmp.iterdir()), (extra, list(tmp.iterdir()))
+
+
+@pytest.mark.parametrize("argv, extra", [(["analyze", "paper-regulation-1"], "analysis"),
+                                         (["sweep", "paper-fig11"], "sweep"),
+                                         (["bench", "--sweep"], "sweep")])
+def test_a_command_without_its_extra_says_which_in_one_line(monkeypatch, capsys, argv, extra):
+    import orchestration.cli as cli
+    monkeypatch.setitem(cli.EXTRAS, extra, ("no_such_module_for_the_test",))
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert f"needs the [{extra}] extra (no_such_module_for_the_test is not installed)" in err
+    assert f"pip install 'ssmr-cosim[{extra}]'" in err
+
+
+def test_run_without_the_analysis_extra_skips_the_rate_check(ssmr_fmu_dir, tmp_path, monkeypatch, capsys):
+    import orchestration.cli as cli
+    monkeypatch.setitem(cli.EXTRAS, "analysis", ("no_such_module_for_the_test",))
+    out = tmp_path / "r.csv"
+    assert main(["--fmu-dir", str(ssmr_fmu_dir), "run", "paper-regulation-1", "--level", "kinematic",
+                 "--stop-time", "0.05", "--no-plot", "--out", str(out)]) == EXIT_OK
+    assert "note: no rate check: it needs the [analysis] extra" in capsys.readouterr().err
+    assert out.exists()

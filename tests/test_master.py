@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from orchestration.errors import ConfigError, StepFailed
-from orchestration.master import CosimResult, run_system
+from orchestration.engine.errors import ConfigError, StepFailed
+from orchestration.engine.master import CosimResult, run_system
 from orchestration.results import read_result, write_result
-from orchestration.system import Connection, Instance, System, tick_time
+from orchestration.engine.system import Connection, Instance, System, tick_time
 
 pytestmark = pytest.mark.fmu
 
@@ -221,6 +221,19 @@ def test_result_statistics_and_metadata(tfmu):
     assert result.check() is result
 
 
+def test_fmu_timing_is_optional_and_changes_no_value(tfmu):
+    """``timing=False`` skips the clock around every FMU call: the same frame and steps, no FMU seconds."""
+    system = System(instances=(Instance("plant", tfmu["integrator"], 0.001, {"x0": 1.0}),
+                               Instance("ctrl", tfmu["gain"], 0.002, {"k": -1.0})),
+                    connections=(Connection("plant.x", "ctrl.u"), Connection("ctrl.y", "plant.u")),
+                    stop_time=0.2, output_interval=0.01)
+    timed, untimed = run_system(system), run_system(system, timing=False)
+    assert timed.success and untimed.success and timed.steps == untimed.steps
+    assert timed.frame.equals(untimed.frame)
+    assert timed.fmu_seconds > 0.0 and np.isnan(untimed.fmu_seconds) and np.isnan(untimed.overhead)
+    assert untimed.wall_seconds > 0.0
+
+
 def test_progress_bar_runs(tfmu, capsys):
     result = run_system(
         System(instances=(inst("c", tfmu["counter"], 0.001),), stop_time=0.5), progress=True
@@ -418,7 +431,7 @@ def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monke
     """79 Hz beside 1 kHz ticks at 1/79000 s and repeats every 79000 ticks: the loop visits only the ticks where
     an instance is due or a row is recorded (`master._busy_ticks`). The result equals the tick-by-tick loop's
     (forced here with the plan table of a short hyperperiod turned off) bit for bit."""
-    from orchestration import master as M
+    from orchestration.engine import master as M
     from orchestration.scenarios import build_system, load_scenario
     system, _ = build_system(load_scenario("paper-tracking-2"), level="kinematic", rates={"kinematic": 79.0},
                              stop_time=2.0, output_interval=0.01, fmu_dir=ssmr_fmu_dir)
@@ -429,5 +442,5 @@ def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monke
     slow = M.run_system(system)
     assert calls and fast.success and slow.success and fast.steps == slow.steps
     assert fast.frame.equals(slow.frame)
-    assert real(0, 200, (79, 1000), 790, 10_000) == [0, 79, 158]
-    assert real(9_990, 10_001, (79, 1000), 790, 10_000) == [10_000]
+    assert real(0, 200, (79, 1000), 790) == [0, 79, 158]
+    assert real(9_954, 10_000, (79, 1000), 790) == [9_954]

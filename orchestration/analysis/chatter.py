@@ -94,7 +94,7 @@ def actuation(system, info) -> tuple[list[str], float] | None:
 def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) -> StartRun | None:
     """Co-simulate the start of `system` at `rates` [Hz] and classify its actuation (module
     docstring); None if the level has no limited actuation."""
-    from ..master import run_system
+    from ..engine.master import run_system
     from .sampled import with_rates
     act = actuation(system, info)
     if act is None:
@@ -107,7 +107,7 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
     short = replace(short, outputs=tuple(cols), output_interval=step)
     window = short.stop_time - short.start_time      # a whole number of the base tick at these rates
     t0 = time.perf_counter()
-    res = run_system(short)
+    res = run_system(short, timing=False)
     seconds = time.perf_counter() - t0
     if res.status == "interrupted":     # a stop signal: the command stops, the start is not judged "failed"
         raise res.error
@@ -162,7 +162,7 @@ class StartInBackground:
             self.proc.join(5.0)          # it ends by itself once it has sent (its FMU folders removed)
             if kind == "ok":
                 return value
-            from ..errors import Interrupted
+            from ..engine.errors import Interrupted
             raise Interrupted(value) if kind == "interrupted" else RuntimeError(value)
         finally:
             self.close()
@@ -193,8 +193,8 @@ def _can_fork() -> bool:
 def _start_child(conn, system, info, rates, window) -> None:
     """The forked process: `start_run`, its StartRun (or what stopped it) sent back. The FMU folders it
     extracts are removed as it ends (a forked process ends without the interpreter's exit handlers)."""
-    from .. import unzip
-    from ..errors import Interrupted
+    from ..engine import unzip
+    from ..engine.errors import Interrupted
     inherited = unzip.root()
     try:
         conn.send(("ok", start_run(system, info, rates, window)))

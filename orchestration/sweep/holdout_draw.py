@@ -23,6 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..files import atomic_write
 from . import STUDY_DIR
 from .rate_grid import ACTUATION, COUPLINGS, LEVELS, MAX_ROW_HZ, SCENARIOS   # the rate-validation study's own
 
@@ -42,7 +43,7 @@ PARAMETERS = {  # parameter -> (levels, factor range)
 }
 """What is varied, where and by how much (the kinematic level's plant is kinematic: no mass)."""
 MAX_TICKS = 50_000_000
-"""The command line's default limit on a run's base ticks (`orchestration.master.DEFAULT_MAX_TICKS`)."""
+"""The command line's default limit on a run's base ticks (`orchestration.engine.master.DEFAULT_MAX_TICKS`)."""
 _LINE = re.compile(r"#\s+(\w+)/([\w-]+)/([\w-]+): boundaries \[Hz\]: (.*)$")
 
 
@@ -78,8 +79,8 @@ def _defaults(scenario: str, level: str) -> tuple[dict[str, float], dict[str, fl
 
 
 def _accepted(rates: dict[str, float], stop: float) -> bool:
-    from ..errors import ConfigError
-    from ..ticks import base_tick, tick_count
+    from ..engine.errors import ConfigError
+    from ..engine.ticks import base_tick, tick_count
     try:
         g = base_tick([1.0 / r for r in rates.values()], names=list(rates))
         return tick_count(stop, g.h, "stop time") <= MAX_TICKS
@@ -160,7 +161,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     runs = draw(args.seed, args.per_cell)
     out = args.out or STUDY_DIR / f"{args.name}.toml"
-    out.write_text(study_toml(runs, args.seed, args.name))
+    text = study_toml(runs, args.seed, args.name)
+    atomic_write(out, lambda f: f.write(text))
     print(f"{len(runs)} runs -> {out}")
     return 0
 

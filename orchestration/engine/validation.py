@@ -3,7 +3,7 @@
 A file is checked against a schema (`Spec` objects): every message names the file, the key path, what was
 expected (type and range) and the value found, e.g. ``s.toml: rates.plant: expected a rate in Hz > 0, found
 'fast'``; an unknown key names the nearest known one (`difflib`) and lists the valid keys. An empty file is an
-error. `orchestration.scenarios.load_scenario` and `orchestration.system.load_system` call `check_file`;
+error. `orchestration.scenarios.load_scenario` and `orchestration.engine.system.load_system` call `check_file`;
 `orchestration.runspec.resolve_run` therefore validates every file of every command.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["Spec", "Number", "Text", "Choice", "Numbers", "Table", "Tables", "Records", "Scalar",
+__all__ = ["Spec", "Number", "Text", "Choice", "Numbers", "Table", "Tables", "Scalar",
            "check_file", "check_value", "nearest", "unknown_key_message"]
 
 
@@ -181,19 +181,6 @@ class Tables(Spec):
                 if name not in self.keys:
                     raise ConfigError(f"{key}: {unknown_key_message(name, self.keys, 'instance')}")
         return {name: self.of.check(v, f"{key}.{name}") for name, v in value.items()}
-
-
-@dataclass(frozen=True)
-class Records(Spec):
-    """An array of tables (``[[name]]``), each with the spec `of`."""
-
-    of: Spec
-    what: str = "an array of tables"
-
-    def check(self, value: Any, key: str) -> list:
-        if not isinstance(value, list):
-            raise self.fail(value, key)
-        return [self.of.check(v, f"{key}[{i}]") for i, v in enumerate(value)]
 
 
 def check_value(spec: Spec, value: Any, key: str, source: str | Path) -> Any:
