@@ -466,24 +466,31 @@ def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
     assert json.dumps(same[0], sort_keys=True) == json.dumps(same[1], sort_keys=True)
 
 
-def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, monkeypatch):
-    """The slowest-rate search, its decisions stubbed (growth stable from 300 Hz, the co-simulated start from
-    700 Hz): the growth's boundary to 1 %, then the whole verdict bracketed upwards from it (doubling) and
-    resolved to START_RTOL. No candidate above twice the start's boundary is judged (before session 8 the second
-    phase bisected from 100 kHz down: a 100 kHz candidate co-simulated 16 s at the motor level took minutes),
-    and none is judged twice."""
+def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_from: float):
+    """`slowest_stable_rate` of `name` (paper-regulation-1, motor level) with its decisions stubbed: the growth
+    passes from `growth_from`, the co-simulated start from `start_from`; (result, [(rate, co_simulated), ...])."""
     from types import SimpleNamespace
     from orchestration.analysis import horizon_rates as HRt
     system, info = resolve("paper-regulation-1", "motor")
     judged = []
 
     def fake_judge(hp, system, info, rates, co_simulate=True):
-        f = rates["motor"]
+        f = rates[name]
         judged.append((f, co_simulate))
-        return SimpleNamespace(stable=f >= 300.0 and (not co_simulate or f >= 700.0))
+        return SimpleNamespace(stable=f >= growth_from and (not co_simulate or f >= start_from))
     monkeypatch.setattr(HRt, "judge", fake_judge)
     monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
-    f = HRt.slowest_stable_rate(system, info, ["motor"], cache_dir=None)
+    return HRt.slowest_stable_rate(system, info, [name], cache_dir=None), judged
+
+
+def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, monkeypatch):
+    """The slowest-rate search, its decisions stubbed (growth stable from 300 Hz, the co-simulated start from
+    700 Hz): the growth's boundary to 1 %, then the whole verdict bracketed upwards from it (doubling) and
+    resolved to START_RTOL. No candidate above twice the start's boundary is judged (before session 8 the second
+    phase bisected from 100 kHz down: a 100 kHz candidate co-simulated 16 s at the motor level took minutes),
+    and none is judged twice."""
+    from orchestration.analysis import horizon_rates as HRt
+    f, judged = _stubbed_search(resolve, monkeypatch, "motor", 300.0, 700.0)
     assert 700.0 <= f <= 700.0 * math.exp(HRt.START_RTOL) * 1.001, f
     growth_phase = [r for r, c in judged if not c]
     start_phase = [r for r, c in judged if c]
@@ -496,19 +503,8 @@ def test_slowest_rate_search_stops_at_the_instances_own_stable_rate(resolve, mon
     """Per instance, when the verdict at the instance's own rate is stable, the co-simulated phase never judges
     above it (the growth passes from 50 Hz, the start only at the own 1 kHz: the answer is 1 kHz, and no
     candidate above it; before, it doubled up to 97 kHz, each a 16 s co-simulation)."""
-    from types import SimpleNamespace
-    from orchestration.analysis import horizon_rates as HRt
-    system, info = resolve("paper-regulation-1", "motor")
-    judged = []
-
-    def fake_judge(hp, system, info, rates, co_simulate=True):
-        f = rates["dynamic"]
-        judged.append((f, co_simulate))
-        return SimpleNamespace(stable=f >= 50.0 and (not co_simulate or f >= 1000.0))
-    monkeypatch.setattr(HRt, "judge", fake_judge)
-    monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
-    assert HRt.slowest_stable_rate(system, info, ["dynamic"], cache_dir=None) == 1000.0
-    assert max(f for f, _ in judged) == 1000.0, judged
+    f, judged = _stubbed_search(resolve, monkeypatch, "dynamic", 50.0, 1000.0)
+    assert f == 1000.0 and max(r for r, _ in judged) == 1000.0, judged
 
 
 @pytest.mark.parametrize("book", ["{garbage", "[1, 2]", '{"gauss_seidel|x": {"predicted": 1}, "slowest|y": {"rate": "fast"}}'])

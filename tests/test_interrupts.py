@@ -17,19 +17,13 @@ import pytest
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_during_the_checks_cosimulation_stops_the_command(ssmr_fmu_dir: Path, tmp_path: Path, sig) -> None:
-    tmp = tmp_path / "tmp"        # the master extracts the FMUs here when the check's co-simulation starts
-    tmp.mkdir()
-    out = tmp_path / "r.csv"
-    env = {**os.environ, "TMPDIR": str(tmp)}
-    env.pop("SSMR_COSIM_HORIZON", None)
-    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "run",
-                             "paper-regulation-1", "--level", "motor", "--stop-time", "2", "--no-plot",
-                             "--out", str(out)],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _signal_once_cosimulating(argv, cwd: Path, env, tmp: Path, sig):
+    """Start ``python -m orchestration.cli ARGV``, send `sig` once a co-simulation has extracted its FMUs into
+    `tmp`; (process, stdout, stderr, seconds from the signal to the exit)."""
+    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", *argv], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 300
         while not any(p.name.startswith("ssmr-cosim-fmus-") for p in tmp.iterdir()):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the check's co-simulation did not start"
@@ -37,10 +31,22 @@ def test_a_signal_during_the_checks_cosimulation_stops_the_command(ssmr_fmu_dir:
         sent = time.monotonic()
         proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=30)
-        waited = time.monotonic() - sent
+        return proc, stdout, stderr, time.monotonic() - sent
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_the_checks_cosimulation_stops_the_command(ssmr_fmu_dir: Path, tmp_path: Path, sig) -> None:
+    tmp = tmp_path / "tmp"        # the master extracts the FMUs here when the check's co-simulation starts
+    tmp.mkdir()
+    out = tmp_path / "r.csv"
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    env.pop("SSMR_COSIM_HORIZON", None)
+    proc, stdout, stderr, waited = _signal_once_cosimulating(
+        ["--fmu-dir", str(ssmr_fmu_dir), "run", "paper-regulation-1", "--level", "motor", "--stop-time", "2",
+         "--no-plot", "--out", str(out)], tmp_path, env, tmp, sig)
     assert proc.returncode == 130, stderr
     assert waited < 2.0, f"exit {waited:.2f} s after the signal"
     assert stderr.strip().splitlines()[-1].startswith("interrupted"), stderr
@@ -55,23 +61,9 @@ def test_a_signal_during_analyzes_cosimulated_start_stops_the_command(ssmr_fmu_d
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     env = {**os.environ, "TMPDIR": str(tmp)}
-    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir), "analyze",
-                             "paper-regulation-1", "--level", "motor", "--stop-time", "10", "--no-plot",
-                             "--out-dir", str(tmp_path / "an")],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 300
-        while not any(p.name.startswith("ssmr-cosim-fmus-") for p in tmp.iterdir()):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the check's co-simulation did not start"
-            time.sleep(0.05)
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=30)
-        waited = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc, stdout, stderr, waited = _signal_once_cosimulating(
+        ["--fmu-dir", str(ssmr_fmu_dir), "analyze", "paper-regulation-1", "--level", "motor", "--stop-time", "10",
+         "--no-plot", "--out-dir", str(tmp_path / "an")], tmp_path, env, tmp, signal.SIGTERM)
     assert proc.returncode == 130, stderr
     assert waited < 5.0, f"exit {waited:.2f} s after the signal"
     assert stderr.strip().splitlines()[-1].startswith("interrupted"), stderr
