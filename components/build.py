@@ -87,7 +87,8 @@ def source_files() -> list[tuple[str, Path]]:
     Relative names: ``ssmr_*.py`` and ``build.py`` relative to `COMPONENTS`, ``<package>/<path>``
     for the modules of `modelmath` and `fmukit` - the same in a checkout and in an installed wheel.
     """
-    files = [(s, COMPONENTS / s) for s in sorted(FMU_SCRIPTS.values())] + [("build.py", COMPONENTS / "build.py")]
+    files = [(s, COMPONENTS / s) for s in sorted(FMU_SCRIPTS.values())]
+    files += [(name, COMPONENTS / name) for name in ("build.py", "native.py")]
     files += [(name, COMPONENTS / name) for name in _LOADER_FILES]
     for pkg in _PACKAGES:
         root = package_dir(pkg)
@@ -207,6 +208,7 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     """
     from pythonfmu import FmuBuilder
     from fmuloader import install_loader  # components/ is on sys.path: build.py runs as a script
+    from native import ensure_compiled, compiled_files
 
     if not FmuBuilder.has_binary():
         import pythonfmu
@@ -221,6 +223,10 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     dest.mkdir(parents=True, exist_ok=True)
     version = source_version()
     stamp = _stamp_name()
+    compiled, why = ensure_compiled(package_dir("modelmath"))
+    if compiled is None:
+        print(f"note: the FMUs ship pure-Python model math ({why})", file=sys.stderr)
+    extensions = compiled_files(compiled) if compiled is not None else []
     written = []
     with tempfile.TemporaryDirectory(prefix="ssmr_build_") as tmp:
         tmp = Path(tmp)
@@ -239,6 +245,8 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
                         data = _patch_description(data, cls, version)
                     zout.writestr(item, data)
                 zout.writestr(f"resources/{stamp}", version + "\n")
+                for name, path in extensions:   # beside the .py files: the import system prefers them
+                    zout.write(path, f"resources/{name}")
             install_loader(final_tmp)  # Linux: loads libpython itself in hosts that are not Python
             with zipfile.ZipFile(final_tmp) as z:
                 if not any(n.startswith("binaries/") for n in z.namelist()):

@@ -6,6 +6,10 @@ at the step where they arrive, and logs every failure through the FMU logger bef
 it. The build step reads the same interface to write units, dependencies and initial
 attributes into modelDescription.xml.
 """
-from .slave import Var, ModelSlave, SOURCE_VERSION_FILE
+from .native import import_modelmath
+
+import_modelmath()   # compiled modules where they load, else the .py files (fmukit.native)
+
+from .slave import Var, ModelSlave, SOURCE_VERSION_FILE  # noqa: E402
 
 __all__ = ["Var", "ModelSlave", "SOURCE_VERSION_FILE"]

@@ -274,7 +274,7 @@ def _phase_rate(t, x, held, k):
     return [kl.phase_rate(t, held[0], held[1], k)]
 
 
-def kinematic_step(t: float, x: Sequence[float], held: tuple[float, float], h: float,
+def kinematic_step(t: float, x: Sequence[float], held: Sequence[float], h: float,
                    k: KinematicGains) -> list[float]:
     """The wrapper's discretisation: RK4 of psi over h (substeps <= 1 ms) with (w, f) held at
     their values at t (`kinematic_held`), i.e. the inputs held."""

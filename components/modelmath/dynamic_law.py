@@ -8,6 +8,7 @@ B2 = T^T B_bar.  (M2, C2, R2, B2 stand for the double-barred matrices.)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from .dynamics import B_bar, C_bar, M_bar, R_bar
@@ -103,7 +104,7 @@ def transformed_matrices(kin: Kinematics2, m: float, I: float, mu_s: float, mu_l
     return M2, C2, R2, B2
 
 
-def regressor(kin: Kinematics2, u_d: tuple[float, float], u_d_dot: tuple[float, float],
+def regressor(kin: Kinematics2, u_d: Sequence[float], u_d_dot: Sequence[float],
               x0: float, a: float, b: float, c: float, k_s: float):
     """Regressor Y_d of (114)-(116): Y_d theta = M2 u_d_dot + C2 u_d + R2, theta = [m, I, mu_s m, mu_l m].
 
@@ -135,7 +136,7 @@ def regressor(kin: Kinematics2, u_d: tuple[float, float], u_d_dot: tuple[float, 
     return (tuple(l * v[0] + v[1] for v in cols_eta), tuple(v[0] for v in cols_eta))
 
 
-def robust_term(Y, u_tilde: tuple[float, float], rho: float, eps2: float) -> tuple[float, float]:
+def robust_term(Y, u_tilde: Sequence[float], rho: float, eps2: float) -> tuple[float, float]:
     """(131): tau_a = Y_d rho^2 Y_d^T u~ / (||Y_d^T u~|| rho + eps2)."""
     y1, y2 = Y
     u1, u2 = u_tilde
@@ -147,8 +148,8 @@ def robust_term(Y, u_tilde: tuple[float, float], rho: float, eps2: float) -> tup
             scale * (y2[0] * t1 + y2[1] * t2 + y2[2] * t3 + y2[3] * t4))
 
 
-def torque_law(w: float, z: tuple[float, float], z_tilde: tuple[float, float], Y,
-               theta0, u_tilde: tuple[float, float], l: float, k3: float, rho: float,
+def torque_law(w: float, z: Sequence[float], z_tilde: Sequence[float], Y,
+               theta0, u_tilde: Sequence[float], l: float, k3: float, rho: float,
                eps2: float, r: float, c: float) -> tuple[tuple[float, float], tuple[float, float]]:
     """(130)/(139): tau_d = B2^-1 (w J z + z~ + Y_d theta0 + tau_a + k3 u~), B2 = T^T B_bar.
 

@@ -6,6 +6,7 @@ F_li = mu_l N_i sgn_hat(v_iy), F_si = mu_s N_i sgn_hat(v_ix), instead of m g.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from .params import G
 
@@ -48,7 +49,7 @@ def friction_coefficients(X: float, Y: float, friction_map: int, mu_l: float, mu
             0.1 + 0.08 * math.cos(k * X) * math.sin(k * Y))
 
 
-def wheel_forces(v_ix: tuple[float, ...], v_iy: tuple[float, ...], normals: tuple[float, ...],
+def wheel_forces(v_ix: Sequence[float], v_iy: Sequence[float], normals: Sequence[float],
                  mu_l: float, mu_s: float, k_s: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-wheel friction (23)-(24) with N_i: (F_s1..F_s4, F_l1..F_l4), resisting motion."""
     fs = tuple(mu_s * n * sgn_hat(v, k_s) for v, n in zip(v_ix, normals))
@@ -56,7 +57,7 @@ def wheel_forces(v_ix: tuple[float, ...], v_iy: tuple[float, ...], normals: tupl
     return fs, fl
 
 
-def resultant_body(fs: tuple[float, ...], fl: tuple[float, ...], a: float, b: float, c: float
+def resultant_body(fs: Sequence[float], fl: Sequence[float], a: float, b: float, c: float
                    ) -> tuple[float, float, float]:
     """Resultant friction in the local frame: (sum F_si, sum F_li, M_r) with M_r of (32).
 

@@ -77,7 +77,7 @@ def ros2(f: Callable, jac_block: Callable, block: Sequence[int], t: float, x: Se
             f0 = f(tk, x, u, params)
         if nb == 2:     # the constrained plant's block, written out (the same numbers as the general rows)
             (j11, j12), (j21, j22) = jb
-            w = ((1.0 - gdt * j11, 0.0 - gdt * j12), (0.0 - gdt * j21, 1.0 - gdt * j22))
+            w: Sequence[Sequence[float]] = ((1.0 - gdt * j11, 0.0 - gdt * j12), (0.0 - gdt * j21, 1.0 - gdt * j22))
         else:
             w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
         k1 = list(f0)

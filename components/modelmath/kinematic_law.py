@@ -5,6 +5,7 @@ Notation: J = [[0, -1], [1, 0]] (75), so J z = [-z2, z1]. g = (k1 w + f) / delta
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from .params import KinematicGains
@@ -34,7 +35,7 @@ class LawTerms(NamedTuple):
     delta: tuple[float, float, float]
 
 
-def law(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[float, float],
+def law(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
         k: KinematicGains) -> LawTerms:
     """(98)-(101): u = u_a - k2 z, u_a = g J z_d + Omega1 z_d,
     Omega1 = k2 + delta_dot/delta + w g."""
@@ -45,7 +46,7 @@ def law(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[float, 
     return LawTerms(g, om1, u_a, (u_a[0] - k.k2 * z[0], u_a[1] - k.k2 * z[1]), d)
 
 
-def oscillator_rate(t: float, z_d: tuple[float, float], w: float, f: float,
+def oscillator_rate(t: float, z_d: Sequence[float], w: float, f: float,
                     k: KinematicGains) -> tuple[float, float]:
     """(100): z_d_dot = (delta_dot/delta) z_d + (g + w Omega1) J z_d."""
     d = delta_d(t, k)
@@ -64,13 +65,13 @@ def phase_rate(t: float, w: float, f: float, k: KinematicGains) -> float:
     return g + w * (k.k2 + d[1] / d[0] + w * g)
 
 
-def kinematic_error_rate(u: tuple[float, float], z: tuple[float, float], f: float) -> tuple[float, float, float]:
+def kinematic_error_rate(u: Sequence[float], z: Sequence[float], f: float) -> tuple[float, float, float]:
     """(73)-(74): w_dot = u^T J^T z + f = u1 z2 - u2 z1 + f, z_dot = u."""
     return (u[0] * z[1] - u[1] * z[0] + f, u[0], u[1])
 
 
-def u_d_rate(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[float, float],
-             u: tuple[float, float], f_dot: float, k: KinematicGains) -> tuple[float, float]:
+def u_d_rate(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
+             u: Sequence[float], f_dot: float, k: KinematicGains) -> tuple[float, float]:
     """Analytic time derivative of u_d (98)/(113), used by the dynamic level (114).
 
     `u` is the actual transformed velocity (94) from the measured eta, so z_dot = u and
@@ -95,7 +96,7 @@ def u_d_rate(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[fl
     return (ua_dot[0] - k.k2 * u[0], ua_dot[1] - k.k2 * u[1])
 
 
-def drift_rate(z1: float, z2: float, u: tuple[float, float], v_r: float, omega_r: float,
+def drift_rate(z1: float, z2: float, u: Sequence[float], v_r: float, omega_r: float,
                v_r_dot: float, omega_r_dot: float, x0: float) -> float:
     """Time derivative of f (92) with z1_dot = u1, z2_dot = u2 (74)."""
     s, c = math.sin(z1), math.cos(z1)

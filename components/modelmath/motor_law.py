@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from .params import DriveParams
 
@@ -23,9 +24,9 @@ def zoh_gain(h: float, p: DriveParams) -> float:
     return p.R_a * h / (-math.expm1(-x))
 
 
-def voltage_law(tau_d_dot: tuple[float, float], tau_tilde: tuple[float, float],
-                coupling: tuple[float, float], i_a: tuple[float, float],
-                omega_w: tuple[float, float], p: DriveParams, k4: float, gain_L: float
+def voltage_law(tau_d_dot: Sequence[float], tau_tilde: Sequence[float],
+                coupling: Sequence[float], i_a: Sequence[float],
+                omega_w: Sequence[float], p: DriveParams, k4: float, gain_L: float
                 ) -> tuple[float, float]:
     """(145) corrected: u_va = gain_L (k_i n)^-1 (tau_d_dot + k4 tau_tilde + B^T u_tilde)
     + 2 R_a i_a + 2 k_e n omega_w, per side (L, R).

@@ -46,7 +46,7 @@ def _positive(obj: object, *names: str) -> None:
             raise ParameterError(name, value, "a finite value > 0")
 
 
-def _finite(obj: object) -> None:
+def _finite(obj: Any) -> None:
     for f in fields(obj):
         value = getattr(obj, f.name)
         if isinstance(value, float) and not math.isfinite(value):
@@ -84,7 +84,7 @@ def param(default: Any, unit: str, description: str, *, encoding: Mapping[int, s
     choices : mapping int -> str, optional
         Accepted codes of an integer field (the FMU parameter is an Integer).
     """
-    meta = {"unit": unit, "description": description}
+    meta: dict[str, Any] = {"unit": unit, "description": description}
     if encoding is not None:
         meta["encoding"] = dict(encoding)
     if choices is not None:
