@@ -106,6 +106,8 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
     The build runs in a fresh interpreter (`python <COMPONENTS_DIR>/build.py DEST`): a process that has
     loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
     building there would write FMUs without binaries; the builder also imports the FMU scripts.
+    The build's notes (model math shipped as pure Python, and why: components/native.py) are logged as
+    warnings.
     """
     import subprocess
     import sys
@@ -117,6 +119,9 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise ConfigError(f"building the FMUs into {dest} failed:\n{proc.stderr[-3000:]}")
+    for line in proc.stderr.splitlines():   # the build's notes (pure-Python model math and why), once
+        if line.startswith("note: "):
+            logger.warning("%s", line[len("note: "):])
     return [Path(line) for line in proc.stdout.splitlines() if line.strip()]
 
 
