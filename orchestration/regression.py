@@ -2,7 +2,7 @@
 
 `ssmr-cosim reference` runs every shipped scenario at every level and writes, per run, only the
 compared signals at 0.1 s into results/reference/<scenario>-<level>.csv.gz (plus a JSON sidecar);
-tests/test_regression.py reruns them and compares with `compare.compare_frames` (tube, tol 0.002).
+tests/test_regression.py reruns them and compares with `compare.compare_frames` (tube, tol `REFERENCE_TOL`).
 """
 from __future__ import annotations
 
@@ -12,10 +12,13 @@ from pathlib import Path
 
 from .fmus import PROJECT_ROOT, SOURCE_CHECKOUT
 
-__all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "reference_path", "write_references"]
+__all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "REFERENCE_TOL", "reference_path",
+           "write_references"]
 
 REFERENCE_DIR = (PROJECT_ROOT if SOURCE_CHECKOUT else Path.cwd()) / "results" / "reference"
 REFERENCE_INTERVAL = 0.1
+REFERENCE_TOL = 0.002
+"""Half-width of the csv-compare tube around each reference signal (tests/test_regression.py)."""
 REFERENCE_SIGNALS = ("plant.X", "plant.Y", "plant.theta", "kinematic.X_err", "kinematic.Y_err",
                      "kinematic.theta_err", "kinematic.z_d1", "kinematic.z_d2")
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from orchestration.bench import floor_fmu, late_error_gap
-from orchestration.bench.monolithic import compose, monolithic_run
+from orchestration.bench.monolithic import compose, fastest_accurate, monolithic_run
 from orchestration.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
 from orchestration.system import Instance, System
@@ -41,6 +41,21 @@ def test_monolithic_run_follows_the_cosimulation(motor_system):
     gap = late_error_gap(cosim, mono.frame, 1.0)
     assert set(gap) == {"kinematic.X_err", "kinematic.Y_err", "kinematic.theta_err"}
     assert all(d <= c + m for c, m, d in gap.values())
+
+
+def test_fastest_accurate_stops_slower_runs_and_names_the_winner(motor_system):
+    """The anchor: each method at its loosest accurate tolerance; a run slower than the best is stopped."""
+    cosim = run_system(motor_system).check().frame
+    best, attempts = fastest_accurate(motor_system, cosim, 1.0, 0.02, solvers=("LSODA", "RK45"),
+                                      tolerances=(1e-4, 1e-6))
+    assert best is not None and best.accurate and best.method in ("LSODA", "RK45")
+    assert [a.method for a in attempts][0] == "LSODA" and attempts[0].rtol == 1e-4
+    for a in attempts:
+        assert a.result.over_budget or a.result.wall_seconds >= best.result.wall_seconds or a is best
+        if a.result.over_budget:
+            assert not a.accurate and a.gap is None
+    none, _ = fastest_accurate(motor_system, cosim, 1.0, 1e-12, solvers=("LSODA",), tolerances=(1e-4,))
+    assert none is None
 
 
 def test_floor_fmu_is_built_once_and_rebuilt_when_it_is_not_the_shipped_script(tmp_path):

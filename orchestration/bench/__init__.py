@@ -8,8 +8,10 @@
    (`steps.fmu_step_costs`, through fmpy's Python API and through the master's ctypes calls);
 3. the ratio against libcosim on the same exported system (`sidebyside.side_by_side`; skipped, with the
    reason, when libcosimpy is missing);
-4. the ratio against one monolithic scipy simulation of the same equations (`monolithic.monolithic_run`), and
-   how far the co-simulation's late errors are from it.
+4. the ratio against the fastest accurate monolithic scipy simulation of the same equations
+   (`monolithic.fastest_accurate`: the fastest of RK45, LSODA, Radau, BDF whose late X~, Y~, theta~ are within the
+   regression tube of a 10 kHz co-simulation; which one won is printed), and how far the co-simulation's late
+   errors are from it.
 
 `sweep_speedup` (``ssmr-cosim bench --sweep``): one 16-run sweep study on 1 and on 2 local Dask workers.
 """
@@ -61,8 +63,9 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         Run the motor level (Jacobi, `libcosim_stop_time`) in this master and in libcosim, alternately, twice
         each, in fresh interpreters (`sidebyside.side_by_side`).
     monolithic : bool
-        Run the scenario's default motor-level co-simulation to `full_stop_time` and the monolithic scipy
-        simulation of the same equations (Radau, rtol 1e-8), and compare wall times and late errors.
+        Run the scenario's default motor-level co-simulation to `full_stop_time`, a 10 kHz one (every instance)
+        as the accuracy reference, and the fastest accurate monolithic scipy simulation of the same equations
+        (`monolithic.fastest_accurate`), and compare wall times and late errors.
     libcosim_stop_time : float
         Simulated seconds of the libcosim comparison.
     full_stop_time : float, optional
@@ -80,7 +83,10 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
     from ..errors import EXIT_FAILED, EXIT_OK
     from ..master import run_system
     from ..runspec import RunOptions, resolve_run
-    print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level", flush=True)
+    from ..compiled import mode
+    math_mode = "compiled (mypyc)" if mode() == "compiled" else "pure Python"
+    print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level; model math in this process "
+          f"{math_mode}", flush=True)
     print(f"{'level':10s} {'wall/sim':>9s} {'loop s':>8s} {'FMU s':>8s} {'master':>8s}  rates [Hz]")
     code = EXIT_OK
     for level in levels:
@@ -125,28 +131,50 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
                       flush=True)
 
     if monolithic:
-        from .monolithic import monolithic_run
+        from ..regression import REFERENCE_TOL
+        from .monolithic import SOLVERS, TOLERANCES, fastest_accurate
         resolved = resolve_run(scenario, RunOptions(level="motor", stop_time=full_stop_time, fmu_dir=fmu_dir))
         system = resolved.system
         span = system.stop_time - system.start_time
-        print(f"\nmonolithic scipy simulation of the same equations ({scenario}, motor level, {span:g} s; "
-              "controllers continuous, solve_ivp Radau, rtol 1e-8, atol 1e-8):", flush=True)
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = run_system(system)
-        cosim_wall, cosim_cpu = time.perf_counter() - t0, time.process_time() - c0
-        c0 = time.process_time()
-        mono = monolithic_run(system)
-        mono_cpu = time.process_time() - c0
-        if not res.success or not mono.success:
-            print(f"  failed: {res.message or mono.message}", file=sys.stderr)
-            return EXIT_FAILED
-        print(f"  co-simulation (default rates, {system.scheme}) {cosim_wall:.2f} s, monolithic {mono.wall_seconds:.2f} s "
-              f"({mono.nfev} right-hand sides, {mono.njev} Jacobians): monolithic / co-simulation "
-              f"{mono.wall_seconds / cosim_wall:.2f}x (CPU seconds {cosim_cpu:.2f} / {mono_cpu:.2f}: "
-              f"{mono_cpu / cosim_cpu:.2f}x)", flush=True)
         settle = float(resolved.paper.get("settling_time", span / 2))
         if settle >= span:      # a shortened run: its second half stands for "late"
             settle = system.start_time + span / 2
+        print(f"\nmonolithic scipy simulation of the same equations ({scenario}, motor level, {span:g} s; controllers "
+              f"continuous): the fastest of solve_ivp {', '.join(SOLVERS)} (rtol = atol, loosest accurate of "
+              f"{', '.join(f'{t:g}' for t in TOLERANCES)}) whose late X~, Y~, theta~ (after t = {settle:g} s) are "
+              f"within the regression tube ({REFERENCE_TOL:g}) of a 10 kHz co-simulation:", flush=True)
+        t0 = time.perf_counter()
+        fine = resolve_run(scenario, RunOptions(level="motor", stop_time=full_stop_time, fmu_dir=fmu_dir,
+                                                rates={name: 10000.0 for name in resolved.info["rates_hz"]}))
+        ref = run_system(fine.system)
+        print(f"  10 kHz reference co-simulation: {time.perf_counter() - t0:.1f} s", flush=True)
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = run_system(system)
+        cosim_wall, cosim_cpu = time.perf_counter() - t0, time.process_time() - c0
+        if not res.success or not ref.success:
+            print(f"  failed: {res.message or ref.message}", file=sys.stderr)
+            return EXIT_FAILED
+        own = late_error_gap(ref.frame, res.frame, settle)
+        print(f"  co-simulation (default rates, {system.scheme}) {cosim_wall:.2f} s; its late errors from the 10 kHz "
+              "run: " + ", ".join(f"{n.split('.')[-1]} {d:.2e}" for n, (_, _, d) in own.items()), flush=True)
+        c0 = time.process_time()
+        best, attempts = fastest_accurate(system, ref.frame, settle, REFERENCE_TOL)
+        mono_cpu = time.process_time() - c0
+        for a in attempts:
+            r = a.result
+            what = ("stopped: slower than the fastest accurate run" if r.over_budget else
+                    f"failed: {r.message}" if not r.success else
+                    ("accurate" if a.accurate else "outside the tube") + ", late gap " +
+                    ", ".join(f"{d:.2e}" for _, _, d in a.gap.values()))
+            print(f"    {a.method:6s} rtol {a.rtol:<6g} {r.wall_seconds:7.2f} s {r.nfev:7d} rhs {r.njev:5d} Jacobians: "
+                  f"{what}", flush=True)
+        if best is None:
+            print("  no solver reached the co-simulation's accuracy", file=sys.stderr)
+            return EXIT_FAILED
+        mono = best.result
+        print(f"  fastest accurate: {best.method} rtol {best.rtol:g}. co-simulation {cosim_wall:.2f} s, monolithic "
+              f"{mono.wall_seconds:.2f} s: monolithic / co-simulation {mono.wall_seconds / cosim_wall:.2f}x "
+              f"(CPU seconds of the co-simulation {cosim_cpu:.2f}, of all the solver runs {mono_cpu:.2f})", flush=True)
         print(f"  late errors after t = {settle:g} s: co-simulation max |e|, monolithic max |e|, max difference")
         for name, (c, m, d) in late_error_gap(res.frame, mono.frame, settle).items():
             print(f"    {name:20s} {c:.3e} {m:.3e} {d:.3e}")
