@@ -124,6 +124,22 @@ def test_c_host_matches_the_orchestrator(model: str, host: Path, ssmr_fmu_dir: P
     assert len(nonzero) >= len(outputs) // 2, f"{model}: only {nonzero} are non-zero, the case tests little"
 
 
+def test_c_host_runs_the_compiled_model_math(host: Path, ssmr_fmu_dir: Path, tmp_path: Path) -> None:
+    """A compiled build's modelmath extensions load in a C host with no environment variables (PYTHONVERBOSE
+    only makes the interpreter report each extension module it loads)."""
+    with zipfile.ZipFile(ssmr_fmu_dir / "Reference.fmu") as zf:
+        if not [n for n in zf.namelist() if n.startswith("resources/modelmath/") and n.endswith(".so")]:
+            pytest.skip("the FMUs were built without a C compiler or mypy: pure-Python model math")
+    folder = _unzip(ssmr_fmu_dir / "Reference.fmu", tmp_path / "Reference")  # fmukit imports every module
+    md = fmpy.read_model_description(str(ssmr_fmu_dir / "Reference.fmu"))
+    vr = next(v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real")
+    proc = subprocess.run([str(host), str(folder), repr(STEP), repr(STOP), "-o", "r", str(vr)], capture_output=True,
+                          text=True, env=host_environment(PYTHONVERBOSE="1"), cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for module in ("dynamics", "integrate", "blocks"):
+        assert f"extension module 'modelmath.{module}' loaded from '{folder}/resources/modelmath/" in proc.stderr
+
+
 @pytest.mark.parametrize("model", list(CASES))
 def test_fmu_code_needs_only_the_standard_library(model: str, ssmr_fmu_dir: Path, tmp_path: Path) -> None:
     """The Python code in resources/ imports (and instantiates) with no site-packages and no user site."""
@@ -135,7 +151,9 @@ def test_fmu_code_needs_only_the_standard_library(model: str, ssmr_fmu_dir: Path
             "- set(sys.builtin_module_names) - {'__main__'})))")
     proc = subprocess.run([sys.executable, "-S", "-I", "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert set(json.loads(proc.stdout)) <= {module, "modelmath", "fmukit", "pythonfmu"}, proc.stdout
+    # modelmath_native_<key>__mypyc: mypyc's shared library of the compiled modelmath, in resources/ too
+    foreign = {n for n in json.loads(proc.stdout) if not n.startswith("modelmath_native_")}
+    assert foreign <= {module, "modelmath", "fmukit", "pythonfmu"}, proc.stdout
 
 
 FMI2_CO_SIMULATION_FUNCTIONS = (  # FMI 2.0 standard, section 2.1 (common) and 4.2 (co-simulation)
