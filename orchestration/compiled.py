@@ -20,23 +20,10 @@ import os
 import sys
 import sysconfig
 from pathlib import Path
-from types import ModuleType
 
 __all__ = ["activate", "mode"]
 
 logger = logging.getLogger(__name__)
-
-
-def _native_module() -> ModuleType | None:
-    """components/native.py (``ssmr_components/native.py`` of a wheel) as a module, or None."""
-    from .fmus import COMPONENTS_DIR
-    path = COMPONENTS_DIR / "native.py"
-    if not path.is_file():
-        return None
-    spec = importlib.util.spec_from_file_location("ssmr_components_native", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def mode() -> str:
@@ -55,7 +42,8 @@ def activate() -> str | None:
     if "modelmath" in sys.modules:
         return None
     try:
-        native = _native_module()
+        from .fmus import component_module
+        native = component_module("native.py")
         if native is None or os.environ.get(native.PURE_PYTHON_ENV) == "1":
             return None
         spec = importlib.util.find_spec("modelmath")

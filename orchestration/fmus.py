@@ -25,7 +25,7 @@ from types import ModuleType
 
 from .errors import ConfigError
 
-__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module",
+__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module", "component_module",
            "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath", "check_same_stamp"]
 
 logger = logging.getLogger(__name__)
@@ -79,16 +79,22 @@ def _package_version() -> str:
         return "unknown"
 
 
-@lru_cache(maxsize=1)
-def build_module() -> ModuleType | None:
-    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
-    path = COMPONENTS_DIR / "build.py"
+@lru_cache(maxsize=None)
+def component_module(file: str) -> ModuleType | None:
+    """`COMPONENTS_DIR`/`file` (``build.py``, ``native.py``) as the module ``ssmr_components_<stem>``, or None
+    when the FMU sources are not installed. Loaded from its file: components/ is not a package in a checkout."""
+    path = COMPONENTS_DIR / file
     if not path.exists():
         return None
-    spec = importlib.util.spec_from_file_location("ssmr_components_build", path)
+    spec = importlib.util.spec_from_file_location(f"ssmr_components_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def build_module() -> ModuleType | None:
+    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
+    return component_module("build.py")
 
 
 def fmu_stamp(fmu: Path) -> str | None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestration.fmus import COMPONENTS_DIR, MODELS, build_module
+from orchestration.fmus import COMPONENTS_DIR, MODELS, component_module
 
 ROOT = Path(__file__).resolve().parents[1]
 SUFFIX = sysconfig.get_config_var("EXT_SUFFIX")
@@ -19,12 +19,7 @@ PURE = "SSMR_COSIM_PURE_PYTHON"
 
 
 def _native():
-    sys.path.insert(0, str(COMPONENTS_DIR))
-    try:
-        import native
-        return native
-    finally:
-        sys.path.remove(str(COMPONENTS_DIR))
+    return component_module("native.py")
 
 
 def _compiler_available() -> bool:

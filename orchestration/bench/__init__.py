@@ -102,8 +102,8 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
     print("(master: the share of the loop's wall time outside FMU calls)")
 
     print(f"\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep; "
-          f"{n_steps} steps), against the floor FMU (one input, one output, empty doStep):")
-    costs = fmu_step_costs(scenario, n_steps=n_steps, fmu_dir=fmu_dir)
+          f"{n_steps} steps, best of 3), against the floor FMU (one input, one output, empty doStep):")
+    costs = fmu_step_costs(scenario, n_steps=n_steps, fmu_dir=fmu_dir, repeat=3)   # best of 3: a shared machine
     floor = costs[FLOOR]
     print(f"  {'FMU':10s} {'fmpy API':>9s} {'x floor':>8s} {'ctypes':>8s} {'x floor':>8s}")
     for name, c in costs.items():
