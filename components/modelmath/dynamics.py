@@ -7,6 +7,8 @@ Inputs u = [tau_L, tau_R] [N.m], (39). Friction from friction.py with mu(X, Y).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from .friction import (friction_coefficients, normal_forces, resultant_body, sgn_hat,
                        sgn_hat_slope)
 from .kinematics import pose_rate, body_to_world, wheel_positions
@@ -72,7 +74,7 @@ def R_bar(sum_fs: float, sum_fl: float, m_r: float, x0: float) -> tuple[float, f
     return (sum_fs, -x0 * sum_fl + m_r)
 
 
-def constrained_rhs(t: float, x, u, p: PlantParams) -> list[float]:
+def constrained_rhs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) -> list[float]:
     """Reduced dynamics (46) with (47)-(50), x_ICR = x_icr0 constant, and kinematics (14), (62).
 
     M_bar eta_dot = B_bar tau - C_bar eta - R_bar, eta = [v_x, omega].
@@ -81,14 +83,14 @@ def constrained_rhs(t: float, x, u, p: PlantParams) -> list[float]:
     return _constrained_rates(x, u, friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p), p)
 
 
-def constrained_velocity_jacobian(x, u, p: PlantParams) -> tuple[tuple[float, float], tuple[float, float]]:
+def constrained_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: PlantParams) -> tuple[tuple[float, float], tuple[float, float]]:
     """d(v_x_dot, omega_dot)/d(v_x, omega) of constrained_rhs (analytic; mu(X, Y) held)."""
     x0 = p.x_icr0
     _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p, slopes=True)
     return _constrained_jacobian(x, sx, sy, xs, ys, p)
 
 
-def constrained_rhs_jacobian(t: float, x, u, p: PlantParams):
+def constrained_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams):
     """(constrained_rhs, constrained_velocity_jacobian) at one point from one friction evaluation
     (the integrator needs both at the start of each step; the same arithmetic as the two)."""
     x0 = p.x_icr0
@@ -96,7 +98,8 @@ def constrained_rhs_jacobian(t: float, x, u, p: PlantParams):
     return _constrained_rates(x, u, res, p), _constrained_jacobian(x, sx, sy, xs, ys, p)
 
 
-def _constrained_rates(x, u, res, p: PlantParams) -> list[float]:
+def _constrained_rates(x: Sequence[float], u: Sequence[float], res: tuple[float, float, float],
+                       p: PlantParams) -> list[float]:
     """(46) with (47)-(50) and (14), (62), given the friction resultant `res` of friction_body."""
     theta, v, w = x[2], x[3], x[4]
     tau_l, tau_r = u[0], u[1]
@@ -110,7 +113,8 @@ def _constrained_rates(x, u, res, p: PlantParams) -> list[float]:
     return [dX, dY, dth, dv, dw]
 
 
-def _constrained_jacobian(x, sx, sy, xs, ys, p: PlantParams):
+def _constrained_jacobian(x: Sequence[float], sx: Sequence[float], sy: Sequence[float], xs: Sequence[float],
+                          ys: Sequence[float], p: PlantParams):
     """The velocity block of d constrained_rhs / dx from friction_body's per-wheel slopes."""
     v, w = x[3], x[4]
     x0, m = p.x_icr0, p.m
@@ -124,7 +128,7 @@ def _constrained_jacobian(x, sx, sy, xs, ys, p: PlantParams):
             ((m * x0 * w + sum_sxy) / m22, (m * x0 * v - sum_syd2 - sum_sxyy) / m22))
 
 
-def free_body_rhs(t: float, x, u, p: PlantParams) -> list[float]:
+def free_body_rhs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) -> list[float]:
     """Free-body dynamics (42) written in the local frame, with (1) for the pose.
 
     m (v_x_dot - omega v_y) = (tau_L + tau_R)/r - sum F_si,
@@ -134,19 +138,20 @@ def free_body_rhs(t: float, x, u, p: PlantParams) -> list[float]:
     return _free_body_rates(x, u, friction_body(x[0], x[1], x[3], x[4], x[5], p), p)
 
 
-def free_body_velocity_jacobian(x, u, p: PlantParams):
+def free_body_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: PlantParams):
     """d(v_x_dot, v_y_dot, omega_dot)/d(v_x, v_y, omega) of free_body_rhs (analytic; mu held)."""
     _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
     return _free_body_jacobian(x, sx, sy, xs, ys, p)
 
 
-def free_body_rhs_jacobian(t: float, x, u, p: PlantParams):
+def free_body_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams):
     """(free_body_rhs, free_body_velocity_jacobian) at one point from one friction evaluation."""
     res, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
     return _free_body_rates(x, u, res, p), _free_body_jacobian(x, sx, sy, xs, ys, p)
 
 
-def _free_body_rates(x, u, res, p: PlantParams) -> list[float]:
+def _free_body_rates(x: Sequence[float], u: Sequence[float], res: tuple[float, float, float],
+                     p: PlantParams) -> list[float]:
     """(42) in the local frame and (1), given the friction resultant `res` of friction_body."""
     theta, vx, vy, w = x[2], x[3], x[4], x[5]
     tau_l, tau_r = u[0], u[1]
@@ -159,7 +164,8 @@ def _free_body_rates(x, u, res, p: PlantParams) -> list[float]:
     return [dX, dY, w, dvx, dvy, dw]
 
 
-def _free_body_jacobian(x, sx, sy, xs, ys, p: PlantParams):
+def _free_body_jacobian(x: Sequence[float], sx: Sequence[float], sy: Sequence[float], xs: Sequence[float],
+                        ys: Sequence[float], p: PlantParams):
     """The velocity block of d free_body_rhs / dx from friction_body's per-wheel slopes."""
     vx, vy, w = x[3], x[4], x[5]
     m, I = p.m, p.I
