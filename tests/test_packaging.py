@@ -27,6 +27,7 @@ MODELS = fmus.MODELS
 # Files the installed copy reads at run time or builds the FMUs from (docs/install.md).
 WHEEL_MUST_HOLD = (
     ["ssmr_components/build.py", "ssmr_components/fmukit/__init__.py", "ssmr_components/fmukit/slave.py",
+     "ssmr_components/native.py", "ssmr_components/fmukit/native.py", "orchestration/compiled.py",
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
