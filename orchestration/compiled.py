@@ -6,13 +6,15 @@ its `sys.modules`, `fmus.share_modelmath`) all import one `modelmath`. `activate
 cache (components/native.py) for the current bytes of every ``modelmath/*.py``: it hashes the sources,
 and only a folder compiled from that same hash is used, placed first on ``modelmath.__path__`` (the
 compiled folder holds extension modules only; `params`, `interfaces` and ``__init__`` come from the
-sources). No compiled folder for these sources (never built, or a source edited since the last build),
+sources; every compiled module is imported then, so none is imported later from a hash the sources no longer
+have). No compiled folder for these sources (never built, or a source edited since the last build),
 ``SSMR_COSIM_PURE_PYTHON=1``, or `modelmath` imported before `orchestration`: pure Python. The first
 process after an edit therefore runs Python; `ssmr-cosim build` (or any run that rebuilds stale FMUs)
 compiles the new sources for the processes after it.
 """
 from __future__ import annotations
 
+import importlib
 import importlib.machinery
 import importlib.util
 import logging
@@ -61,14 +63,13 @@ def activate() -> str | None:
         package = importlib.util.module_from_spec(spec)
         package.__path__.insert(0, str(folder / "modelmath"))
         sys.modules["modelmath"] = package
-        try:
-            spec.loader.exec_module(package)
-        except BaseException:
-            del sys.modules["modelmath"]
-            raise
+        spec.loader.exec_module(package)
+        for name in native.COMPILED_MODULES:   # all now: no later import can meet sources edited since the hash
+            importlib.import_module(f"modelmath.{name}")
     except Exception as exc:  # pure Python is always correct; say why it is used
         logger.warning("modelmath runs as Python: the compiled modules did not load (%r)", exc)
-        sys.modules.pop("modelmath", None)
+        for name in [n for n in sys.modules if n == "modelmath" or n.startswith("modelmath.")]:
+            del sys.modules[name]
         return None
     logger.debug("modelmath: compiled modules from %s", folder)
     return folder
