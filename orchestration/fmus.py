@@ -25,7 +25,7 @@ from types import ModuleType
 
 from .engine.errors import ConfigError
 
-__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module",
+__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module", "component_module",
            "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath", "check_same_stamp"]
 
 logger = logging.getLogger(__name__)
@@ -79,16 +79,22 @@ def _package_version() -> str:
         return "unknown"
 
 
-@lru_cache(maxsize=1)
-def build_module() -> ModuleType | None:
-    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
-    path = COMPONENTS_DIR / "build.py"
+@lru_cache(maxsize=None)
+def component_module(file: str) -> ModuleType | None:
+    """`COMPONENTS_DIR`/`file` (``build.py``, ``native.py``) as the module ``ssmr_components_<stem>``, or None
+    when the FMU sources are not installed. Loaded from its file: components/ is not a package in a checkout."""
+    path = COMPONENTS_DIR / file
     if not path.exists():
         return None
-    spec = importlib.util.spec_from_file_location("ssmr_components_build", path)
+    spec = importlib.util.spec_from_file_location(f"ssmr_components_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def build_module() -> ModuleType | None:
+    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
+    return component_module("build.py")
 
 
 def fmu_stamp(fmu: Path) -> str | None:
@@ -106,6 +112,8 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
     The build runs in a fresh interpreter (`python <COMPONENTS_DIR>/build.py DEST`): a process that has
     loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
     building there would write FMUs without binaries; the builder also imports the FMU scripts.
+    The build's notes (model math shipped as pure Python, and why: components/native.py) are logged as
+    warnings.
     """
     import subprocess
     import sys
@@ -117,6 +125,9 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise ConfigError(f"building the FMUs into {dest} failed:\n{proc.stderr[-3000:]}")
+    for line in proc.stderr.splitlines():   # the build's notes (pure-Python model math and why), once
+        if line.startswith("note: "):
+            logger.warning("%s", line[len("note: "):])
     return [Path(line) for line in proc.stdout.splitlines() if line.strip()]
 
 
@@ -200,6 +211,8 @@ def share_modelmath() -> None:
     (an editable install: that checkout's files). Importing it here first makes every FMU in the
     process use one copy whose folder stays. A no-op once `modelmath` is imported.
     """
+    from .compiled import activate
+    activate()           # the compiled modules of exactly these sources first, when built (compiled.py)
     try:
         importlib.import_module("modelmath")
     except ImportError:  # not importable: the FMUs keep their bundled copies
