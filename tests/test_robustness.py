@@ -634,8 +634,11 @@ def test_a_signal_during_fmu_set_up_ends_cleanly_as_interrupted(tmp_path, ssmr_f
     assert not list((tmp_path / "tmp").glob("orchestration-*"))
 
 
-def test_a_signal_before_the_main_run_exits_as_interrupted(tmp_path, ssmr_fmu_dir):
-    """paper-tracking-2 evaluates its reference at t = 0 (a short run) while it is resolved."""
+def test_resolving_a_tracking_run_loads_no_fmu(tmp_path, ssmr_fmu_dir):
+    """paper-tracking-2 starts from the reference's pose at t = 0: it used to run the Reference FMU for it while
+    the run was resolved (a signal there ended the command before the main run); it now comes from the model
+    math (`scenarios._reference_start`), so the first FMU extracted is the main run's: a SIGTERM there ends that
+    run at t = 0 with its sidecar written, as in a run whose set-up is interrupted."""
     marker = tmp_path / "extracting"
     prelude = _slow_extract(marker)
     proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "early.csv"], prelude)
@@ -643,7 +646,9 @@ def test_a_signal_before_the_main_run_exits_as_interrupted(tmp_path, ssmr_fmu_di
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert_clean(proc.returncode, 130, out + err, ("interrupted", "SIGTERM"))
-    assert not (tmp_path / "early.csv").exists() and not list((tmp_path / "tmp").glob("orchestration-*"))
+    side = json.loads((tmp_path / "early.json").read_text())
+    assert side["status"] == "interrupted" and side["rows"] == 0
+    assert not list((tmp_path / "tmp").glob("orchestration-*"))
 
 
 def test_sigkill_while_writing_keeps_the_earlier_result_and_the_next_write_cleans_up(tmp_path, ssmr_fmu_dir):
