@@ -40,6 +40,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dgeqrf as _dgeqrf, dorgqr as _dorgqr
 from numpy.typing import NDArray
 
 from modelmath import blocks
@@ -190,8 +191,8 @@ class Points:
             Qc = np.eye(n)[:, :Pc]
             lc = np.zeros((self.t.size, P))
             for j in range(self.t.size):
-                Qc, R = np.linalg.qr(Phi[j] @ Qc)
-                lc[j, :Pc] = np.log(np.maximum(np.abs(np.diag(R)), 1e-300))
+                Qc, d = _qr(Phi[j] @ Qc)
+                lc[j, :Pc] = np.log(np.maximum(d, 1e-300))
             abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
             self._continuous = (lc, abscissa <= ABSCISSA_MAX)
         return self._continuous
@@ -418,6 +419,21 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
 # ---------------------------------------------------------------------------------------------
 # the growth at some rates
 
+def _qr(Z: NDArray) -> tuple[NDArray, NDArray]:
+    """(Q, |diag R|) of the reduced QR of Z (rows >= columns) by LAPACK's dgeqrf and dorgqr, called directly:
+    the same factorization as numpy.linalg.qr at a third of its overhead on these 6-column matrices (the check
+    factors one per interval, 1440 over a 40 s kinematic run)."""
+    qr, tau, _, info = _dgeqrf(Z)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dgeqrf: info {info}")
+    k = Z.shape[1]
+    d = np.abs(np.diagonal(qr)[:k]).copy()
+    q, _, info = _dorgqr(qr[:, :k], tau)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dorgqr: info {info}")
+    return q, d
+
+
 def _zoh(A: NDArray, B: NDArray, h: float) -> tuple[NDArray, NDArray]:
     """(Ad, Bd) of (A, B) stacked over points, zero-order hold over h (one batched expm)."""
     K, n, m = B.shape
@@ -573,8 +589,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
         if not np.all(np.isfinite(Z)):     # over 700 e-folds within one interval: unbounded
             ls[j] = math.inf
             continue
-        Q, R = np.linalg.qr(Z)
-        d = np.abs(np.diag(R))
+        Q, d = _qr(Z)
         ls[j] = np.log(np.maximum(d, 1e-300))
     lc, judged = pts.continuous()           # the continuous loop over the same intervals
     dts = pts.dts
