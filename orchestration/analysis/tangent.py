@@ -93,33 +93,41 @@ def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[fl
     connected ones)."""
     x = np.asarray(x, float)
     u = np.asarray(u, float)
-    nx, rows = x.size, list(rows)
-    A, B = np.zeros((nx, nx)), np.zeros((nx, len(cols)))
-    C, D = np.zeros((len(rows), nx)), np.zeros((len(rows), len(cols)))
+    nx, rows, cols = x.size, list(rows), list(cols)
+    has_rhs = fn_rhs is not None and nx > 0
 
-    def ev(xx, uu):
-        f = np.asarray(fn_rhs(t, xx, uu), float) if (fn_rhs is not None and nx) else np.zeros(0)
+    def ev(xx, uu):          # [f..., y_rows...] as one list (one array per block below, not per evaluation)
         y = fn_out(t, xx, uu)
-        return f, np.array([y[r] for r in rows], float)
+        return (list(fn_rhs(t, xx, uu)) if has_rhs else []) + [y[r] for r in rows]
+    plus, minus, widths = [], [], []
     base = None if central else ev(x, u)
     for j in range(nx):
         h = REL_STEP * max(1.0, abs(x[j]))
         xp, xm = x.copy(), x.copy()
         xp[j] += h
         xm[j] -= h if central else 0.0
-        (fp, yp), (fm, ym) = ev(xp, u), (ev(xm, u) if central else base)
-        w = 2 * h if central else h
-        A[:, j], C[:, j] = (fp - fm) / w, (yp - ym) / w
-    for c, j in enumerate(cols):
+        plus.append(ev(xp, u))
+        minus.append(ev(xm, u) if central else base)
+        widths.append(2 * h if central else h)
+    for j in cols:
         h = REL_STEP * max(1.0, abs(u[j]))
         up, um = u.copy(), u.copy()
         up[j] += h
         um[j] -= h if central else 0.0
-        (fp, yp), (fm, ym) = ev(x, up), (ev(x, um) if central else base)
-        w = 2 * h if central else h
-        if nx:
-            B[:, c] = (fp - fm) / w
-        D[:, c] = (yp - ym) / w
+        plus.append(ev(x, up))
+        minus.append(ev(x, um) if central else base)
+        widths.append(2 * h if central else h)
+    nf = nx if has_rhs else 0
+    width = nf + len(rows)
+    if plus:
+        J = ((np.array(plus, float).reshape(len(plus), width) - np.array(minus, float).reshape(len(plus), width))
+             / np.array(widths)[:, None]).T           # column k: the difference quotient of variable k
+    else:
+        J = np.zeros((width, 0))
+    A, B = np.zeros((nx, nx)), np.zeros((nx, len(cols)))
+    if nf:
+        A[:, :], B[:, :] = J[:nf, :nx], J[:nf, nx:]
+    C, D = J[nf:, :nx].copy(), J[nf:, nx:].copy()
     return A, B, C, D
 
 
