@@ -304,6 +304,18 @@ def _linear_point(k: float, steps: dict[str, float]) -> O.OperatingPoint:
                             {m.name: np.zeros(m.system.nstates) for m in models}).refresh()
 
 
+def _run_linear_loop(tfmu, k: float, x0: float, steps: dict[str, float], stop_time: float, interval: float,
+                     scheme: str):
+    """The master's run of `_linear_point`'s loop in the linear test FMUs (plant integrator from x0)."""
+    return run_system(System(
+        instances=(Instance("ctrl", tfmu["gain"], steps["ctrl"], {"k": k}),
+                   Instance("slow", tfmu["integrator"], steps["slow"], {"x0": 0.0}),
+                   Instance("plant", tfmu["integrator"], steps["plant"], {"x0": x0})),
+        connections=tuple(Connection(s, t) for s, t in (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"),
+                                                          ("slow.x", "plant.u"))),
+        stop_time=stop_time, output_interval=interval, scheme=scheme)).check()
+
+
 @pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
 def test_lift_by_runs_of_equal_ticks_is_the_tick_by_tick_product(scheme):
     """`lift` composes runs of ticks with the same instances due by repeated squaring; the plain product of
@@ -343,13 +355,7 @@ def test_lift_at_non_multiple_rates_is_the_masters_hyperperiod(tfmu, scheme):
     master is the lifted map's prediction, period after period, to rounding."""
     k, x0, n = -40.0, 1.0, 12
     steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
-    system_run = run_system(System(
-        instances=(Instance("ctrl", tfmu["gain"], steps["ctrl"], {"k": k}),
-                   Instance("slow", tfmu["integrator"], steps["slow"], {"x0": 0.0}),
-                   Instance("plant", tfmu["integrator"], steps["plant"], {"x0": x0})),
-        connections=tuple(Connection(s, t) for s, t in (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"),
-                                                          ("slow.x", "plant.u"))),
-        stop_time=n * 0.05, output_interval=0.05, scheme=scheme)).check()
+    system_run = _run_linear_loop(tfmu, k, x0, steps, n * 0.05, 0.05, scheme)
     lifted = Sm.lift(_linear_point(k, steps), None, scheme)
     assert lifted.base_step == 1 / 6000 and lifted.ticks == {"ctrl": 75, "slow": 20, "plant": 6}
     assert lifted.period == pytest.approx(0.05, rel=1e-12) and len(lifted.tick_maps) == 300
@@ -444,13 +450,7 @@ def test_lift_of_a_long_hyperperiod_composes_its_events(tfmu, scheme):
     lifted = Sm.lift(_linear_point(k, steps), None, scheme)
     assert lifted.period == pytest.approx(1.0, rel=1e-12) and lifted.ticks == {"ctrl": 3000, "slow": 790, "plant": 237}
     assert Sm.hyperperiod_events(tuple(lifted.ticks.values())) == 79 + 300 + 1000 - 1 - 1 - 100 + 1   # ctrl&slow, ctrl&plant, slow&plant, all
-    system_run = run_system(System(
-        instances=(Instance("ctrl", tfmu["gain"], steps["ctrl"], {"k": k}),
-                   Instance("slow", tfmu["integrator"], steps["slow"], {"x0": 0.0}),
-                   Instance("plant", tfmu["integrator"], steps["plant"], {"x0": x0})),
-        connections=tuple(Connection(s, t) for s, t in (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"),
-                                                          ("slow.x", "plant.u"))),
-        stop_time=float(n), output_interval=1.0, scheme=scheme)).check()
+    system_run = _run_linear_loop(tfmu, k, x0, steps, float(n), 1.0, scheme)
     v = np.zeros(lifted.Phi.shape[0])
     v[lifted.layout["x:plant"]] = x0
     v[lifted.layout["u:ctrl"]] = x0

@@ -1,8 +1,9 @@
 """The whole horizon: frozen-time sampled-data checks along the continuous closed loop of a run,
 from t = 0 to the stop time, and the verdict ``ssmr-cosim run`` prints before it starts.
 
-Why. `sampled.default_points` are a few quasi-steady points, frozen in time. A loop can lose stability later: at the kinematic level the oscillator's gains
-1/delta_d^2 grow as delta_d approaches eps1, late in a tracking run (issue 12). This module
+Why. `sampled.default_points` are a few quasi-steady points, frozen in time. A loop can lose stability
+later: at the kinematic level the oscillator's gains 1/delta_d^2 grow as delta_d approaches eps1, late in a
+tracking run (issue 12). This module
 looks at every part of the run.
 
 Method (docs/analysis.md 3.4, 3.5).
@@ -183,15 +184,14 @@ def findings(hp: HorizonPoints, system, info, rates: Mapping[str, float],
     limited = actuation(system, info) is not None
     background = StartInBackground(system, info, rates) if limited and co_simulate else None
     try:
-        return _findings(hp, system, info, rates, background)
+        return _findings(hp, system, rates, limited, background)
     finally:
         if background is not None:
             background.close()
 
 
-def _findings(hp: HorizonPoints, system, info, rates: Mapping[str, float], background):
+def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bool, background):
     pts = hp.points
-    limited = actuation(system, info) is not None
     g = Tg.growth(pts, rates, system.scheme, thresholds=(GROWTH_MAX,))
     where = "after the start" if limited else "over the run"
     if g.growth >= GROWTH_MAX:

@@ -61,13 +61,9 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     base = rates_of(system)
 
     def search(candidate, lo, hi, fails_at, rtol=rtol):
-        seen: dict[float, bool] = {}
-
-        def passes(f: float) -> bool:
+        def passes(f: float) -> bool:   # the candidate keeps what it judged: no rate is judged twice
             f = float(f"{f:.4g}")     # as a user types a rate: the master has a base tick for it (141.42... has none)
-            if f not in seen:
-                seen[f] = candidate({**base, **{n: float(f) for n in names}})
-            return seen[f]
+            return candidate({**base, **{n: f for n in names}})
         if fails_at is not None and lo <= fails_at < hi:
             top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
             while top < hi and not passes(top):

@@ -83,7 +83,7 @@ _RESCALE_ABOVE = 1e100
 MAX_EVENTS = 1 << 18
 """Most step events (base ticks at which some instance is due) in a hyperperiod that `lift` composes. The
 ticks between events change nothing (identity maps), so rates whose steps repeat only after many base ticks
-cost their events, not their ticks: 79 Hz beside 1 kHz repeats after 79000 ticks of 1/79000 s and has 1079
+cost their events, not their ticks: 79 Hz beside 1 kHz repeats after 79000 ticks of 1/79000 s and has 1078
 events. About a second of products at this limit."""
 
 
@@ -121,7 +121,7 @@ def _due_runs(ticks: tuple[int, ...]) -> tuple[tuple[tuple[bool, ...], int], ...
     runs: list[list] = []
     for k in range(len(events)):
         d = tuple(bool(b) for b in due[k])
-        if runs and runs[-1][0] == d and (k == 0 or gaps[k - 1] == 0):
+        if runs and runs[-1][0] == d and gaps[k - 1] == 0:    # the same instances due on the next tick
             runs[-1][1] += 1
         else:
             runs.append([d, 1])

@@ -124,9 +124,7 @@ def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[fl
              / np.array(widths)[:, None]).T           # column k: the difference quotient of variable k
     else:
         J = np.zeros((width, 0))
-    A, B = np.zeros((nx, nx)), np.zeros((nx, len(cols)))
-    if nf:
-        A[:, :], B[:, :] = J[:nf, :nx], J[:nf, nx:]
+    A, B = (J[:nf, :nx].copy(), J[:nf, nx:].copy()) if nf else (np.zeros((nx, nx)), np.zeros((nx, len(cols))))
     C, D = J[nf:, :nx].copy(), J[nf:, nx:].copy()
     return A, B, C, D
 
