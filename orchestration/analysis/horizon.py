@@ -55,12 +55,17 @@ START_WINDOW = Tg.START_WINDOW
 DT_START = Tg.DT_START
 DT_LATE = Tg.DT_LATE
 
-GROWTH_MAX = 10.0
-"""Excess growth [e-folds] from which a run is predicted unstable: a perturbation seeded at the size of
-the co-simulation's own sampling error (about 1e-4 of the signals) reaches their size after ln(1e4) = 9.2
-e-folds. Runs beside it (docs/analysis.md 3.5): paper-tracking-2, kinematic level, Gauss-Seidel, the
-kinematic controller alone at 79, 80, 76.92 Hz: 20-56 e-folds, the runs diverge; 81 Hz: 11.4, 83.33 Hz: 7.2,
-the runs end near the bounds."""
+GROWTH_MAX = 7.5
+"""Excess growth [e-folds] from which a run is predicted unstable. A perturbation seeded at the size of
+the co-simulation's own sampling error (about 1e-4 of the signals) is amplified e^7.5 = 1800 times: to
+a fifth of the signals, where the commands' increments reverse from step to step (the sweep's
+chatter-locked class) before the run diverges. Was 10 (ln 1e4 = 9.2: the perturbation reaches the
+signals' size) until the held-out study of docs/analysis.md 7.1 was judged: two of its kinematic
+runs predicted stable at 8.2 and 9.0 e-folds ran to the end chatter-locked, the largest settled one
+predicted stable grew 6.9. Changed after that judgement, so judged again on a new sample (7.2).
+Runs beside it (docs/analysis.md 3.5): paper-tracking-2, kinematic level, Gauss-Seidel, the kinematic
+controller alone at 76.92-83.33 Hz: 11-119 e-folds, the runs diverge or end near the bounds; Jacobi at
+200 Hz: 8.0, the run settles (now on the safe side)."""
 
 CACHE_DIR = Path("results") / "analysis" / ".cache"
 """Where the points and the book of verdicts are kept, beside the reports of ``ssmr-cosim analyze``
