@@ -46,11 +46,11 @@ from numpy.typing import NDArray
 from modelmath import blocks
 from modelmath.interfaces import INTERFACES
 
-from ..engine.master import due_ticks
 from ..engine.schedule import Read, Set, build_schedule
 from ..engine.ticks import base_tick
 from ..files import atomic_write
 from .composition import model_of
+from .event_maps import chunk_maps, event_runs, iter_chunks
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
            "linearize_block", "event_steps", "point_times", "cache_key"]
@@ -527,11 +527,11 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     # layout: states, connected inputs, table of connected source outputs
     xs, us, k = {}, {}, 0
     for i in insts:
-        xs[i.name] = np.arange(k, k + i.nx)
+        xs[i.name] = slice(k, k + i.nx)
         k += i.nx
     nx_total = k
     for i in insts:
-        us[i.name] = np.arange(k, k + len(i.inputs))
+        us[i.name] = slice(k, k + len(i.inputs))
         k += len(i.inputs)
     sources = sorted({s for s, _ in pairs}, key=lambda s: (names.index(s.split(".")[0]), s))
     tpos = {s: k + n for n, s in enumerate(sources)}
@@ -546,57 +546,48 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     K = pts.t.size
     K_end = np.rint((pts.t - pts.system.start_time) / h).astype(np.int64)
     K_start = np.concatenate([[int(round((pts.t0 - pts.system.start_time) / h))], K_end[:-1]])
-    tk = np.asarray(ticks, np.int64)
-    ops_of: dict[tuple, tuple] = {}
     P = pts.directions
-    eye = np.eye(N)
+    ops_of: dict[int, tuple] = {}
 
-    def compose_ops(plan, j, M):
+    def compose(plan, sl: slice, M: NDArray) -> NDArray:
+        """The operations of `plan` applied to M, stacked over the intervals `sl` (M: (len, N, N))."""
         for op in plan:
             inst = insts[op.instance]
             Ad, Bd, C, D = mats[inst.name]
+            x, u = xs[inst.name], us[inst.name]
             if isinstance(op, Read):
-                M[rows_out[inst.name]] = C[j] @ M[xs[inst.name]] + D[j] @ M[us[inst.name]]
+                M[:, rows_out[inst.name]] = C[sl] @ M[:, x] + D[sl] @ M[:, u]
             elif isinstance(op, Set):
-                M[us[inst.name]] = M[set_src[inst.name]]
+                M[:, u] = M[:, set_src[inst.name]]
             elif inst.nx:
-                M[xs[inst.name]] = Ad[j] @ M[xs[inst.name]] + Bd[j] @ M[us[inst.name]]
+                M[:, x] = Ad[sl] @ M[:, x] + Bd[sl] @ M[:, u]
         return M
+
+    def pattern_map(code: int, sl: slice) -> NDArray:
+        plan = ops_of.get(code)
+        if plan is None:
+            plan = ops_of[code] = schedule.tick(runs.due(code, len(insts))).ops
+        return compose(plan, sl, np.broadcast_to(np.eye(N), (sl.stop - sl.start, N, N)).copy())
     # the perturbations start in the states, with the table and the inputs as the master initializes them
     # (otherwise the first read of a table entry that a gain makes large counts as growth)
     init = schedule.initial + schedule.tick((True,) * len(insts)).sample
-    M0 = compose_ops(init, 0, eye.copy())
+    M0 = compose(init, slice(0, 1), np.eye(N)[None].copy())[0]
     G0 = np.random.default_rng(0).standard_normal((nx_total, P)) if nx_total > P else np.eye(max(nx_total, 1))[:, :P]
     Q, _ = np.linalg.qr(M0[:, :nx_total] @ G0[:nx_total])
     ls = np.zeros((K, P))
-    n_events = 0
-    for j in range(K):
-        a, b = int(K_start[j]), int(K_end[j])
-        ev = due_ticks(a, b, tk)
-        n_events += ev.size
-        if ev.size == 0:
+    runs = event_runs(K_start, K_end, ticks)
+    n_events = runs.events
+    for j0, j1 in iter_chunks(K):
+        for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map), start=j0):
             Z = Q
-        else:
-            due = (ev[:, None] % tk[None, :]) == 0
-            change = np.flatnonzero(np.any(due[1:] != due[:-1], axis=1)) + 1
-            starts = np.concatenate([[0], change])
-            lengths = np.diff(np.concatenate([starts, [ev.size]]))
-            maps: dict[tuple, NDArray] = {}
-            Z = Q
-            for s0, n in zip(starts, lengths):
-                key = tuple(bool(v) for v in due[s0])
-                M = maps.get(key)
-                if M is None:
-                    plan = ops_of.get(key)
-                    if plan is None:
-                        plan = ops_of[key] = schedule.tick(key).ops
-                    M = maps[key] = compose_ops(plan, j, eye.copy())
-                Z = np.linalg.matrix_power(M, int(n)) @ Z if n > 1 else M @ Z
-        if not np.all(np.isfinite(Z)):     # over 700 e-folds within one interval: unbounded
-            ls[j] = math.inf
-            continue
-        Q, d = _qr(Z)
-        ls[j] = np.log(np.maximum(d, 1e-300))
+            for m, count in seq:
+                for _ in range(count):
+                    Z = m @ Z
+            if not np.all(np.isfinite(Z)):     # over 700 e-folds within one interval: unbounded
+                ls[j] = math.inf
+                continue
+            Q, d = _qr(Z)
+            ls[j] = np.log(np.maximum(d, 1e-300))
     lc, judged = pts.continuous()           # the continuous loop over the same intervals
     dts = pts.dts
     t_end = pts.t
