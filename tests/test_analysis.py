@@ -468,8 +468,10 @@ def test_horizon_verdict_is_read_back_from_the_cache(resolve, horizon_cache):
 
 def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_from: float):
     """`slowest_stable_rate` of `name` (paper-regulation-1, motor level) with its decisions stubbed: the growth
-    passes from `growth_from`, the co-simulated start from `start_from`; (result, [(rate, co_simulated), ...])."""
+    passes from `growth_from` (growth GROWTH_MAX (growth_from / rate)^4), the co-simulated start from `start_from`;
+    (result, [(rate, co_simulated), ...])."""
     from types import SimpleNamespace
+    from orchestration.analysis import horizon as H
     from orchestration.analysis import horizon_rates as HRt
     system, info = resolve("paper-regulation-1", "motor")
     judged = []
@@ -477,7 +479,8 @@ def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_f
     def fake_judge(hp, system, info, rates, co_simulate=True):
         f = rates[name]
         judged.append((f, co_simulate))
-        return SimpleNamespace(stable=f >= growth_from and (not co_simulate or f >= start_from))
+        kinds = ["growth"] if f < growth_from else ["start"] if co_simulate and f < start_from else []
+        return SimpleNamespace(stable=not kinds, kinds=kinds, growth=H.GROWTH_MAX * (growth_from / f) ** 4)
     monkeypatch.setattr(HRt, "judge", fake_judge)
     monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
     return HRt.slowest_stable_rate(system, info, [name], cache_dir=None), judged
@@ -494,7 +497,8 @@ def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, mon
     assert 700.0 <= f <= 700.0 * math.exp(HRt.START_RTOL) * 1.001, f
     growth_phase = [r for r, c in judged if not c]
     start_phase = [r for r, c in judged if c]
-    assert min(r for r in growth_phase if r >= 300.0) <= 300.0 * 1.0101
+    assert min(r for r in growth_phase if r >= 300.0) <= 300.0 * math.exp(HRt.GROWTH_RTOL) * 1.001
+    assert len(growth_phase) <= 5, growth_phase
     assert max(start_phase) <= 2 * 2 * 300.0 * 1.02 and len(start_phase) <= 6, start_phase
     assert len(set(judged)) == len(judged), judged
 
@@ -505,6 +509,26 @@ def test_slowest_rate_search_stops_at_the_instances_own_stable_rate(resolve, mon
     candidate above it; before, it doubled up to 97 kHz, each a 16 s co-simulation)."""
     f, judged = _stubbed_search(resolve, monkeypatch, "dynamic", 50.0, 1000.0)
     assert f == 1000.0 and max(r for r, _ in judged) == 1000.0, judged
+
+
+def test_the_slowest_rate_is_co_simulated_once(resolve, monkeypatch, tmp_path):
+    """The whole verdict the search judged at its answer is kept in the book, so the verdict `slowest_stable_rate`
+    returns with it reads it back instead of co-simulating the start again (5 s at the dynamic level's 5 kHz)."""
+    from orchestration.analysis import horizon as H
+    from orchestration.analysis import horizon_rates as HRt
+    system, info = resolve("paper-regulation-1", "motor")
+    judged = []
+
+    def fake_judge(hp, system, info, rates, co_simulate=True):
+        f = rates["motor"]
+        judged.append((f, co_simulate))
+        kinds = ["growth"] if f < 300.0 else ["start"] if co_simulate and f < 700.0 else []
+        return H.HorizonVerdict("unstable" if kinds else "stable", "stub", math.nan, rates=dict(rates),
+                                scheme=system.scheme, growth=H.GROWTH_MAX * (300.0 / f) ** 4, kinds=kinds)
+    monkeypatch.setattr(HRt, "judge", fake_judge)
+    monkeypatch.setattr(H, "judge", fake_judge)
+    f = HRt.slowest_stable_rate(system, info, ["motor"], cache_dir=tmp_path)
+    assert [c for r, c in judged if r == f] == [True], judged
 
 
 @pytest.mark.parametrize("book", ["{garbage", "[1, 2]", '{"gauss_seidel|x": {"predicted": 1}, "slowest|y": {"rate": "fast"}}'])

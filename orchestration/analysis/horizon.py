@@ -47,7 +47,7 @@ from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
-           "findings", "decide", "forget", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
+           "findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
            "resolve_rates"]
 
 START_WINDOW = Tg.START_WINDOW
@@ -66,6 +66,14 @@ predicted stable grew 6.9. Changed after that judgement, so judged again on a ne
 Runs beside it (docs/analysis.md 3.5): paper-tracking-2, kinematic level, Gauss-Seidel, the kinematic
 controller alone at 76.92-83.33 Hz: 11-119 e-folds, the runs diverge or end near the bounds; Jacobi at
 200 Hz: 8.0, the run settles (now on the safe side)."""
+
+def growth_margin(growth: float) -> float:
+    """ln(growth / GROWTH_MAX): negative where the growth finding passes, the quantity whose root the
+    slowest-rate search finds (`horizon_rates`). Bounded (growth clipped to [1e-6, 1e12] e-folds) so that an
+    unbounded growth still gives a number to interpolate."""
+    g = float(growth)
+    return math.log((max(g, 1e-6) if g <= 1e12 else 1e12) / GROWTH_MAX)     # inf and nan: unbounded
+
 
 CACHE_DIR = Path("results") / "analysis" / ".cache"
 """Where the points and the book of verdicts are kept, beside the reports of ``ssmr-cosim analyze``

@@ -1,4 +1,5 @@
-"""The slowest rates stable over the whole horizon: bisection on log(rate) over `horizon.judge`'s verdict
+"""The slowest rates stable over the whole horizon: Brent's method on the growth's margin, then bisection on
+log(rate) over `horizon.judge`'s verdict
 (the same findings and the same decision as `horizon_verdict`; nothing restated here), the result kept in the
 verdicts' book (`slowest_cached`). Any rate the master accepts is a candidate: the check composes the master's
 step events, so no candidate needs to divide another."""
@@ -8,11 +9,18 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-from .horizon import horizon_points, horizon_verdict, judge, rates_of
+from scipy.optimize import brentq
+
+from .horizon import HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
 from .sampled import slowest_passing
 
-__all__ = ["START_RTOL", "slowest_stable_rate", "slowest_cached"]
+__all__ = ["GROWTH_RTOL", "START_RTOL", "slowest_stable_rate", "slowest_cached"]
 
+GROWTH_RTOL = 0.05
+"""Relative width [log rate] to which the search resolves the growth's boundary: the rate returned passes, at most
+5 % above the slowest that does. The growth falls from hundreds of e-folds to a plateau within a few per cent of
+the rate (paper-tracking-2 at the motor level, all instances at one rate: 469 at 755 Hz, 7.8 at 805 Hz, 3.5 at
+815 Hz), finer than GROWTH_MAX's own uncertainty (docs/analysis.md 3.5)."""
 START_RTOL = 0.1
 """Relative width [log rate] to which the search resolves a boundary that the co-simulated start decides (each
 candidate there is 16 s of co-simulation, 2-3 s at the motor level; the growth's own boundary is resolved to
@@ -20,32 +28,83 @@ candidate there is 16 s of co-simulation, 2-3 s at the motor level; the growth's
 
 
 class _Candidate:
-    """Pass or fail of candidate rates: the book's verdict when it has one, else `horizon.judge`'s; with
-    `co_simulate` False only the findings that need no co-simulation (the growth), the cheap first pass."""
+    """Verdicts at candidate rates: the book's when it has one, else `horizon.judge`'s; with `co_simulate`
+    False only the findings that need no co-simulation (the growth), the cheap first pass. Each rate is judged
+    once."""
 
     def __init__(self, hp, system, info, co_simulate: bool = True):
         self.hp, self.system, self.info, self.co_simulate = hp, system, info, co_simulate
-        self.seen: dict[str, bool] = {}
+        self.seen: dict[str, HorizonVerdict] = {}
 
-    def __call__(self, rates: dict) -> bool:
+    def verdict(self, rates: dict) -> HorizonVerdict:
         key = self.hp.key(rates, self.system.scheme)
         if key not in self.seen:
             entry = self.hp.known().get(key)
-            self.seen[key] = (entry["predicted"] == "stable" if entry is not None else
-                              judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate).stable)
+            if entry is not None:
+                self.seen[key] = HorizonVerdict.from_dict(entry)
+            else:
+                self.seen[key] = v = judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate)
+                if self.co_simulate and self.hp.book_path is not None:   # a whole verdict: `horizon_verdict` reads it back
+                    self.hp.store(key, v.to_dict())
         return self.seen[key]
+
+    def __call__(self, rates: dict) -> bool:
+        """Whether the rates pass: the whole verdict, or with `co_simulate` False the growth finding alone."""
+        v = self.verdict(rates)
+        return v.stable if self.co_simulate else "growth" not in v.kinds
+
+
+def _typed(f: float) -> float:
+    """A rate as a user types it, four significant digits: the master has a base tick for it (141.42... has none)."""
+    return float(f"{f:.4g}")
+
+
+def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fails_at: float | None,
+                     rtol: float) -> float:
+    """The slowest rate in [lo, hi] that passes the growth finding (nan if none): bracketed upwards by doubling
+    from `fails_at`, then Brent's method (scipy.optimize.brentq) on the growth's margin (`horizon.growth_margin`,
+    log of the growth over its threshold) in log(rate), to `rtol`: where the growth changes gradually with the
+    rate it interpolates (fewer candidates than the log2(width / rtol) of bisection on pass/fail), at a cliff
+    (the growth's usual shape near its boundary, GROWTH_RTOL) it bisects. The answer is the slowest judged rate
+    that passes, above every judged rate that fails."""
+    judged: dict[float, tuple[bool, float]] = {}
+
+    def at(f: float) -> tuple[bool, float]:
+        f = _typed(f)
+        if f not in judged:
+            v = candidate.verdict(rates_at(f))
+            ok = "growth" not in v.kinds
+            m = growth_margin(v.growth)
+            judged[f] = (ok, m if (m < 0) == ok else (-1e-9 if ok else 1e-9))   # the finding decides the sign
+        return judged[f]
+
+    if fails_at is not None and lo <= fails_at < hi:
+        top = fails_at
+        while top < hi and not at(top)[0]:
+            lo, top = top, min(hi, 2.0 * top)
+    else:
+        top = hi
+    if not at(top)[0]:
+        return math.nan
+    if at(lo)[0]:
+        return _typed(lo)
+    brentq(lambda x: at(math.exp(x))[1], math.log(_typed(lo)), math.log(_typed(top)), xtol=rtol)
+    fails = [f for f, (ok, _) in judged.items() if not ok and f <= _typed(top)]
+    return min(f for f, (ok, _) in judged.items() if ok and f > max(fails))
 
 
 def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo: float = 20.0, hi: float = 1e5,
-                        cache_dir: Path | str | bool | None = True, rtol: float = 0.01,
+                        cache_dir: Path | str | bool | None = True, rtol: float = GROWTH_RTOL,
                         fails_at: float | None = None) -> float:
     """Slowest common rate [Hz] of the instances `names` (default all; the others keep the system's
-    rates) with `horizon.judge` "stable", by bisection on log(rate) to `rtol` (any rate: the check
-    composes the master's step events). nan if even `hi` is not stable, `lo` if it is. `fails_at`: a
-    rate known to be unstable, from which the search brackets upwards (doubling) before bisecting. The
-    verdict at the rate returned is kept in the book. The search brackets upwards by doubling from `fails_at`
-    (default the instances' fastest own rate), then bisects: a candidate costs as many step events as it has, so
-    100 kHz is never tried unless needed.
+    rates) with `horizon.judge` "stable" (any rate: the check composes the master's step events). nan if
+    even `hi` is not stable, `lo` if it is. First the growth alone (`_growth_boundary`: Brent's method on its
+    margin, to `rtol`), bracketed upwards by doubling from `fails_at` (a rate known to be unstable; default:
+    the slowest own rate of `names` when the book calls the system's own rates unstable, since every instance
+    is then at or below its own rate, else the fastest): a candidate costs as many step events as it has, so
+    100 kHz is never tried unless needed. Then, at the levels with an actuation limit, the whole verdict with the co-simulated
+    start from there up (bisection on pass/fail to START_RTOL). The verdict at the rate returned is kept in
+    the book.
 
     Raises
     ------
@@ -60,10 +119,12 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     hp = horizon_points(system, info, cache_dir=cache_dir)
     base = rates_of(system)
 
-    def search(candidate, lo, hi, fails_at, rtol=rtol):
+    def rates_at(f: float) -> dict:
+        return {**base, **{n: f for n in names}}
+
+    def search(candidate, lo, hi, fails_at, rtol):
         def passes(f: float) -> bool:   # the candidate keeps what it judged: no rate is judged twice
-            f = float(f"{f:.4g}")     # as a user types a rate: the master has a base tick for it (141.42... has none)
-            return candidate({**base, **{n: f for n in names}})
+            return candidate(rates_at(_typed(f)))
         if fails_at is not None and lo <= fails_at < hi:
             top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
             while top < hi and not passes(top):
@@ -71,16 +132,18 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
             found = slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
         else:
             found = slowest_passing(passes, lo, hi, rtol)
-        return float(f"{found:.4g}") if math.isfinite(found) else found     # the rate `passes` judged
+        return _typed(found) if math.isfinite(found) else found     # the rate `passes` judged
 
     if fails_at is None:   # bracket upwards from the instances' own rate: a candidate costs its step events
-        fails_at = max(base[n] for n in names)
-    # first the growth alone (no co-simulation: seconds a candidate), then the whole verdict from there up
-    # (a rate that fails the growth fails the verdict: the co-simulated start can only add a failure)
-    found = search(_Candidate(hp, system, info, co_simulate=False), lo, hi, fails_at)
+        own = hp.known().get(hp.key(base, system.scheme))
+        slower = own is not None and own.get("predicted") == "unstable"
+        fails_at = (min if slower else max)(base[n] for n in names)
+    # first the growth alone (no co-simulation), then the whole verdict from there up (a rate that fails
+    # the growth fails the verdict: the co-simulated start can only add a failure)
+    found = _growth_boundary(_Candidate(hp, system, info, co_simulate=False), rates_at, lo, hi, fails_at, rtol)
     if math.isfinite(found) and hp.after is not None:
         full = _Candidate(hp, system, info)
-        if not full({**base, **{n: found for n in names}}):
+        if not full(rates_at(found)):
             # upwards from `found`, and no higher than the instances' own rate when the verdict there is stable
             # (read from the book when judged): a rate far above it costs a 16 s co-simulation at that rate
             own = max(base[n] for n in names)
