@@ -199,7 +199,7 @@ class Points:
             for j in range(self.t.size):
                 Qc, d = _qr(Phi[j] @ Qc)
                 lc[j, :Pc] = np.log(np.maximum(d, 1e-300))
-            abscissa = np.array([float(np.max(np.linalg.eigvals(A).real)) if A.size else 0.0 for A in Acl])
+            abscissa = np.max(np.linalg.eigvals(Acl).real, axis=-1) if n else np.zeros(self.t.size)
             self._continuous = (lc, abscissa <= ABSCISSA_MAX)
         return self._continuous
 
