@@ -149,6 +149,12 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
     It runs for scenarios and for system files whose FMU models are those of a level topology (the analysis
     models closed loops of the project's FMUs only).
     """
+    span = float(resolved.system.stop_time) - float(resolved.system.start_time)
+    for inst in resolved.system.instances:   # what the rate check cannot call unstable: no feedback at all
+        if inst.step > span:
+            print(f"warning: {resolved.name} at level {resolved.level}: {inst.name} steps every {inst.step:.4g} s "
+                  f"({1.0 / inst.step:.4g} Hz), longer than the run ({span:g} s): it steps only at the start and "
+                  f"holds its outputs for the whole run; give it a rate above {1.0 / span:.4g} Hz", file=sys.stderr)
     from .scenarios import load_level
     if resolved.scenario is None:
         models = sorted(resolved.info.get("models", {}).get(i.name, "?") for i in resolved.system.instances)

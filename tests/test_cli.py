@@ -355,6 +355,20 @@ def test_rate_beside_1_khz_that_is_no_divisor_runs(ssmr_fmu_dir, tmp_path, capsy
     assert len(frame) == 51 and frame["time"].iloc[-1] == 0.5      # rows every 10 ms, as at 1 kHz
 
 
+def test_a_rate_slower_than_the_run_is_named(ssmr_fmu_dir, tmp_path, capsys):
+    """--rate kinematic=0.01 over a 1 s run: the controller steps once, at the start, and holds its command; the
+    rate check sees no growth (an open loop does not grow exponentially) and calls it stable, so the pre-check
+    says what the rate does, in one line, and the run still runs."""
+    out = tmp_path / "k.csv"
+    assert _run(["run", "paper-tracking-2", "--level", "kinematic", "--rate", "kinematic=0.01", "--stop-time", "1",
+                 "--out", str(out), "--quiet", "--no-plot"], ssmr_fmu_dir) == EXIT_OK
+    err = capsys.readouterr().err
+    line = next(x for x in err.splitlines() if "longer than the run" in x)
+    assert line.startswith("warning: paper-tracking-2 at level kinematic: kinematic steps every 100 s") and \
+        "above 1 Hz" in line, err
+    assert out.is_file()
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # bench (numbers are printed, not checked: the machines are noisy; the report's parts are checked)
 
