@@ -129,3 +129,27 @@ def test_the_motor_gain_is_the_step_the_fmu_takes(ssmr_fmu_dir):
     op_h = O.reference_point(hinted, info, 8.5)
     z = [np.sort_complex(Sm.lift(p, Sm.rates_of(system)).poles()) for p in (op, op_h)]
     assert np.allclose(z[0], z[1], rtol=0, atol=1e-12)
+
+
+def test_directions_past_the_first_keep_their_digits_through_a_burst(ssmr_fmu_dir, monkeypatch):
+    """paper-regulation-1 at the dynamic level, a held-out draw (k1 0.291, k2 1.941, alpha1 0.5707, k3 7.872, eps2
+    1.899, m 0.9359, every instance at 1657 Hz, Gauss-Seidel; 12 s): right after the start window the sampled loop
+    grows e^150 per 50 ms interval where the continuous loop itself is unstable (not judged). Orthonormalized only
+    once per interval, the second direction had lost its digits to the first and the growth of the intervals after
+    it came out at 5.66 e-folds (4.49 with the products in another order: the held-out study's verdict); once an
+    entry passes STRETCH_MAX the directions are orthonormalized again within the interval, and the growth (0.354)
+    no longer depends on how often (1e4 against 1e2)."""
+    from orchestration.analysis import horizon as H
+    from orchestration.runspec import RunOptions, resolve_run
+    sets = (("kinematic", "k1", 0.291), ("kinematic", "k2", 1.941), ("kinematic", "alpha1", 0.5707),
+            ("dynamic", "k3", 7.872), ("dynamic", "eps2", 1.899), ("plant", "m", 0.9359))
+    r = resolve_run("paper-regulation-1", RunOptions(level="dynamic", sets=sets, stop_time=12.0,
+                                                         fmu_dir=ssmr_fmu_dir))
+    pts = T.points(r.system, r.info, None, H.START_WINDOW)
+    rates = {i.name: 1657.0 for i in r.system.instances}
+    grown = {}
+    for stretch in (1e4, 1e2):
+        monkeypatch.setattr(T, "STRETCH_MAX", stretch)
+        grown[stretch] = T.growth(pts, rates, "gauss_seidel").growth
+    assert abs(grown[1e4] - grown[1e2]) <= 1e-3 * grown[1e2], grown
+    assert grown[1e4] < 1.0, grown

@@ -58,11 +58,14 @@ def event_runs(k_start: NDArray, k_end: NDArray, counts: Sequence[int]) -> Event
 
 
 def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
-               pattern_map: Callable[[int, slice], NDArray]) -> list[list[tuple[NDArray, int]]]:
+               pattern_map: Callable[[int, slice], NDArray],
+               stretch_max: float = math.inf) -> list[list[tuple[NDArray, int]]]:
     """Per interval j0 <= j < j1, its runs in time order as (event map, count) (empty: no event, the identity).
     `pattern_map(code, chunk)`: the event map of a pattern at each interval of the chunk slice, stacked
     (len(chunk), n, n). A run of `count` events whose `count` products with an (n x p) perturbation cost more
-    than squaring (n x n) maps is one power of the map, shared by the chunk's intervals that have that run."""
+    than squaring (n x n) maps is one power of the map, shared by the chunk's intervals that have that run, unless an
+    entry of the power passes `stretch_max` (its directions past the first would have lost their digits): then the
+    events one by one."""
     r0, r1 = np.searchsorted(runs.interval, [j0, j1])
     where = (runs.interval[r0:r1] - j0).tolist()
     codes, lengths = runs.code[r0:r1].tolist(), runs.length[r0:r1].tolist()
@@ -77,8 +80,10 @@ def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
         if count > 1 and count * p > 2 * n * math.log2(count):
             key = (code, count)
             if key not in powers:
-                powers[key] = np.linalg.matrix_power(m, count)
-            out[local].append((powers[key][local], 1))
+                pw = np.linalg.matrix_power(m, count)
+                powers[key] = (pw, np.abs(pw).max(axis=(1, 2)) <= stretch_max)
+            pw, fine = powers[key]
+            out[local].append((pw[local], 1) if fine[local] else (m[local], count))
         else:
             out[local].append((m[local], count))
     return out

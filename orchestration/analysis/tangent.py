@@ -71,6 +71,11 @@ docs/analysis.md 2.4, +24.6 +- 23.8j 1/s at the end of paper-regulation-1), the 
 neither growth nor decay is counted. The linearization there describes a motion the run cannot stay at;
 its growth, continuous or sampled (112 1/s at 1 kHz, 70 at 2 kHz, 32 at 5 kHz in paper-regulation-1 at
 30 s), stops where the friction's smooth sign saturates (a limit cycle of a few mm/s, 2.4), at any rate."""
+STRETCH_MAX = 1e4
+"""Within an interval the perturbations are orthonormalized again (QR, their logs summed) once an entry passes
+this: pushed through e^150 of growth in one interval (paper-tracking-2's dynamic level at the end of its start,
+in intervals where the continuous loop itself is unstable), the directions past the first had lost every digit
+to the first, and their growth in the intervals after it changed by 26 % with the order of the products."""
 RTOL, ATOL = 1e-4, 1e-6
 """scipy BDF tolerances of the continuous trajectory (a point to linearize at, not a result: the
 linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/analysis.md 3.5)."""
@@ -578,16 +583,21 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     runs = event_runs(K_start, K_end, ticks)
     n_events = runs.events
     for j0, j1 in iter_chunks(K):
-        for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map), start=j0):
-            Z = Q
+        for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0):
+            Z, logs = Q, 0.0
             for m, count in seq:
-                for _ in range(count):
+                for e in range(count):
                     Z = m @ Z
-            if not np.all(np.isfinite(Z)):     # over 700 e-folds within one interval: unbounded
+                    if (e & 7 == 7 or e == count - 1) and not np.abs(Z).max() <= STRETCH_MAX:
+                        if not np.all(np.isfinite(Z)):
+                            break
+                        Z, d = _qr(Z)       # orthonormal again: the directions past the first keep their digits
+                        logs = logs + np.log(np.maximum(d, 1e-300))
+            if not np.all(np.isfinite(Z)):     # over 700 e-folds within a few events: unbounded
                 ls[j] = math.inf
                 continue
             Q, d = _qr(Z)
-            ls[j] = np.log(np.maximum(d, 1e-300))
+            ls[j] = logs + np.log(np.maximum(d, 1e-300))
     lc, judged = pts.continuous()           # the continuous loop over the same intervals
     dts = pts.dts
     t_end = pts.t
