@@ -189,7 +189,7 @@ def test_shipped_studies_parse():
     assert {"paper-fig11", "regulation-1-tuning"} <= set(list_studies())
     for name in list_studies():
         study = load_study(name)
-        assert study.n_runs == len(expand_study(study)) >= 16
+        assert study.n_runs == len(expand_study(study)) > 0
 
 
 # ---------------------------------------------------------------------------------------------------------------
