@@ -28,8 +28,9 @@ the initial values are resolved once through the feedthrough graph (topological 
 starts from consistent inputs.
 
 The ordering is `orchestration.engine.schedule`'s (the one description of it, which the sampled-data analysis
-compiles too); the master compiles each tick's plan into ctypes calls (`orchestration.engine.calls`). An algebraic
-loop (a cycle in the direct-feedthrough graph) is rejected. An output whose model structure entry
+compiles too); the master compiles each tick's plan into ctypes calls (`orchestration.engine.calls`), leaving
+out the sets that would pass an FMU the values it holds (`orchestration.engine.held`: no source read since).
+An algebraic loop (a cycle in the direct-feedthrough graph) is rejected. An output whose model structure entry
 has no ``dependencies`` attribute is assumed to depend on every input, as FMI 2.0 prescribes.
 
 The run is split by role: `orchestration.engine.layout` (model descriptions, validation, value-table layout),
@@ -59,9 +60,11 @@ from .calls import CallTable, c_function
 from .errors import ConfigError, Interrupted, StepFailed
 from .fmulog import STATUS_LABELS, FmuLog, MessageCallback
 from .interrupts import CallFailed, NonFinite, UserInterrupt, interrupt_message, stop_flag
-from .layout import Layout, compile_layout
+from .layout import STORAGE, Layout, compile_layout
+from .held import held_plans
 from .lifecycle import Instances
 from .recording import Recording
+from .schedule import TickPlan
 from .system import System
 from .ticks import MAX_PERIOD
 
@@ -160,18 +163,30 @@ class CosimResult:
 
 class _Plans:
     """The compiled plans of a run, by phase: the initial plan (Jacobi's initial values resolved through the
-    feedthrough graph, read before tick 0), each tick's two phases (compiled once per pattern of due
-    instances), the final plan (the reads of the row at stop time)."""
+    feedthrough graph, read before tick 0), each tick's two phases (compiled once per distinct plan), the final
+    plan (the reads of the row at stop time). The tick plans leave out the held sets (`held`)."""
 
-    def __init__(self, schedule: Any, calls: CallTable) -> None:
+    def __init__(self, schedule: Any, calls: CallTable, connections: list[tuple[int, str, int, str]]) -> None:
         self.schedule = schedule
         self.calls = calls
         self.initial = calls.compile_ops(schedule.initial)
         self.final = calls.compile_ops(schedule.final)
         self._cache: dict[tuple[bool, ...], tuple[Any, ...]] = {}
-        self.ticks = ([self.plan_for(k) for k in range(schedule.period)] if schedule.period <= MAX_PERIOD
-                      else None)
-        """Per tick of the hyperperiod, its (phase A, phase B); None for a long one (then `plan_for` per tick)."""
+        self._compiled: dict[TickPlan, tuple[Any, ...]] = {}
+        self.ticks = self.first = None
+        """Per tick of the hyperperiod, its (phase A, phase B) (`first`: in the first hyperperiod); None for a
+        long one (then `plan_for` per tick, every set made)."""
+        if schedule.period <= MAX_PERIOD:
+            split = held_plans(schedule, connections)
+            if split is None:
+                self.ticks = self.first = [self.plan_for(k) for k in range(schedule.period)]
+            else:
+                self.first, self.ticks = ([self._compile(p) for p in part] for part in split)
+
+    def _compile(self, plan: TickPlan) -> tuple[Any, ...]:
+        if plan not in self._compiled:
+            self._compiled[plan] = self.calls.compile_tick(plan)
+        return self._compiled[plan]
 
     def plan_for(self, k: int) -> tuple[Any, ...]:
         """(phase A, phase B) of tick `k`, in `calls.CallTable.compile_tick`'s form."""
@@ -256,7 +271,7 @@ class _Runner:
 
     def run(self, progress: bool) -> None:
         """The run by phases: the initial plan, the tick loop (ticks 0 to K-1), the final plan at stop time."""
-        plans = _Plans(self.layout.schedule, self.calls)
+        plans = _Plans(self.layout.schedule, self.calls, _connections(self.layout))
         grid = self.grid
         bar = None
         if progress:
@@ -318,7 +333,7 @@ class _Runner:
         recording = self.recording
         table_real, record, pc = recording.tables["real"], recording.record, _clock
         check_nan, dot, isfinite = table_real.size > 0, table_real.dot, math.isfinite
-        tick_plans, plan_for = plans.ticks, plans.plan_for
+        tick_plans, first_plans, plan_for = plans.ticks, plans.first, plans.plan_for
         period = plans.schedule.period
         t_c, true_c = self.t_c, ctypes.c_int(fmi2True)  # true_c: noSetFMUStatePriorToCurrentPoint
         fmu, k, t, next_row, rec_k, snap_k, snap = 0.0, 0, t0, 0, -1, -1, None
@@ -328,7 +343,8 @@ class _Runner:
                     t = t0 + k * h
                     t_c.value = t
                     log.mark = log.seq
-                    phase_a, phase_b = tick_plans[k % period] if tick_plans is not None else plan_for(k)
+                    phase_a, phase_b = (plan_for(k) if tick_plans is None else tick_plans[k % period] if k >= period
+                                        else first_plans[k])
                     fmu += call_all(phase_a, t, timed)
                     if check_nan and not isfinite(dot(table_real)):
                         self.check_finite(t)  # raises unless it was a harmless overflow of the dot product
@@ -368,6 +384,13 @@ class _Runner:
         finally:
             self.fmu_seconds_loop += fmu
         return False
+
+
+def _connections(layout: Layout) -> list[tuple[int, str, int, str]]:
+    """(source instance, output, target instance, input) of every connection, from the layout's slots."""
+    owner = {(STORAGE[kind], slot): key for key, (kind, slot) in layout.slots.items()}
+    return [(*owner[(STORAGE[kind], slot)], ti, tv) for ti, per_kind in enumerate(layout.inputs)
+            for kind, entries in per_kind.items() for tv, slot in entries]
 
 
 def due_ticks(a: int, b: int, counts) -> np.ndarray:
