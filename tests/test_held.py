@@ -72,3 +72,32 @@ def test_runs_with_and_without_held_sets_are_identical(tfmu, monkeypatch, scheme
     assert held.frame.equals(every.frame)
     for name in held.frame.columns:
         assert held.frame[name].to_numpy().tobytes() == every.frame[name].to_numpy().tobytes(), name
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
+def test_consecutive_sets_gather_once_and_change_no_value(tfmu, tfmu_foreign, monkeypatch, scheme):
+    # c1 and c2 take p1.x and p3.x, which are not next to each other in the value table: each set gathers;
+    # under Jacobi both sets follow every read, so their gathers are one copy (`CallTable._one_gather`)
+    from orchestration.engine.calls import CallTable
+    h = 0.01
+    system = System(
+        instances=(Instance("p1", tfmu["integrator"], h, {"x0": 0.5}),
+                   Instance("c1", tfmu_foreign["cross"], h, {"k": -1.0}),
+                   Instance("p3", tfmu["integrator"], h, {"x0": -0.25}),
+                   Instance("c2", tfmu_foreign["cross"], h, {"k": 0.5})),
+        connections=(Connection("p1.x", "c1.u1"), Connection("p3.x", "c1.u2"), Connection("p1.x", "c2.u2"),
+                     Connection("p3.x", "c2.u1"), Connection("c1.y1", "p1.u"), Connection("c2.y1", "p3.u")),
+        stop_time=0.5, scheme=scheme)
+    gathers = []
+    real = CallTable.compile_tick
+    monkeypatch.setattr(CallTable, "compile_tick", lambda self, plan: gathers.append(
+        sum(c[5] is not None for c in real(self, plan)[0])) or real(self, plan))
+    once = M.run_system(system)
+    monkeypatch.setattr(CallTable, "_one_gather", lambda self, calls, sets: None)
+    each = M.run_system(system)
+    assert once.success and each.success
+    # Gauss-Seidel reads c1 between the two sets (c2 is evaluated after it): two gathers either way
+    assert gathers[0] == (1 if scheme == "jacobi" else 2) and gathers[-1] == 2
+    for name in once.frame.columns:
+        assert once.frame[name].to_numpy().tobytes() == each.frame[name].to_numpy().tobytes(), name

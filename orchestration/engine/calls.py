@@ -8,6 +8,9 @@ turns a tick's `orchestration.engine.schedule.TickPlan` into the two phases the 
 - phase B, the plan's ``advance``: a tuple of steps in `StepCall` field order, each with the sets just before
   it and the reads just after it.
 
+Sets whose sources are not contiguous in the value table copy them into a buffer first (``gather``); the sets
+of a run with no read between them (Jacobi's, after every read of the tick) share one buffer and one copy.
+
 The compiled entries are plain tuples, not the NamedTuples that name their fields: CPython 3.11 unpacks an
 exact tuple in a ``for`` statement about twice as fast as a tuple subclass, and the loop unpacks one per call.
 """
@@ -180,19 +183,51 @@ class CallTable:
         return cls(all_reads, all_sets, steps, layout.grid.base_step, keep, read_one, set_one)
 
     def compile_ops(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
-        """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order."""
+        """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order; the
+        gathers of consecutive sets are made as one (`_one_gather`)."""
         calls: list[tuple[Any, ...]] = []
+        sets: list[int] = []
         for op in ops:
-            if isinstance(op, (Read, Set)) and op.variables is not None:
+            if not isinstance(op, (Read, Set)):
+                raise ValueError(f"{op!r}: only Read and Set can be compiled into a sequence of calls")
+            if isinstance(op, Read):
+                if len(sets) > 1:
+                    self._one_gather(calls, sets)
+                sets = []
+            start = len(calls)
+            if op.variables is not None:
                 one = (self.read_one if isinstance(op, Read) else self.set_one)[op.instance]
                 calls.extend(tuple(one[v]) for v in op.variables if v in one)
-            elif isinstance(op, Read):
-                calls.extend(tuple(c) for c in self.reads[op.instance])
-            elif isinstance(op, Set):
-                calls.extend(tuple(c) for c in self.sets[op.instance])
             else:
-                raise ValueError(f"{op!r}: only Read and Set can be compiled into a sequence of calls")
+                calls.extend(tuple(c) for c in (self.reads if isinstance(op, Read) else self.sets)[op.instance])
+            if isinstance(op, Set):
+                sets += range(start, len(calls))
+        if len(sets) > 1:
+            self._one_gather(calls, sets)
         return tuple(calls)
+
+    def _one_gather(self, calls: list[tuple[Any, ...]], sets: list[int]) -> None:
+        """The gathered sets among `calls[j]`, j in `sets` (no read between them, so their sources do not change
+        between the first and the last), per value table: one ``buffer[:] = table[slots]`` before the first,
+        each call pointing into its part of that buffer (one numpy copy per table instead of one per call)."""
+        by_table: dict[int, list[int]] = {}
+        for j in sets:
+            gather = calls[j][5]
+            if gather is not None:
+                by_table.setdefault(id(gather[1]), []).append(j)
+        for group in by_table.values():
+            if len(group) < 2:
+                continue
+            table = calls[group[0]][5][1]
+            slots = np.concatenate([calls[j][5][2] for j in group])
+            buf = np.zeros(len(slots), table.dtype)
+            self.keep.append(buf)
+            at = 0
+            for j in group:
+                fn, comp, vr, nv, ptr, gather, ii = calls[j]
+                ptr = ctypes.cast(buf.ctypes.data + at * buf.itemsize, type(ptr))
+                at += len(gather[2])
+                calls[j] = (fn, comp, vr, nv, ptr, (buf, table, slots) if j == group[0] else None, ii)
 
     def compile_advance(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The steps of a plan's ``advance``, as plain tuples in `StepCall` field order.
