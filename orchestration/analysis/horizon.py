@@ -33,6 +33,7 @@ Method (docs/analysis.md 3.4, 3.5).
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -83,6 +84,7 @@ _MEMO: dict[str, "HorizonPoints"] = {}
 """Points already read in this process, by cache file (a study asks for many rates)."""
 
 
+@functools.cache
 def _book_digest() -> str:
     from . import chatter, composition
     h = hashlib.sha256()

@@ -30,6 +30,7 @@ Method (docs/analysis.md 3.5).
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import time
@@ -286,7 +287,6 @@ def _closed_loop(insts: list[_Inst], pairs, lin) -> NDArray:
 def cache_key(system, info, times: NDArray) -> str:
     """The points' cache key: models, parameters (step_hint aside: one set for every motor rate), connections,
     times, tolerances and the sources of the model math and of this module."""
-    from . import composition
     h = hashlib.sha256()
     for inst in system.instances:
         params = {k: v for k, v in sorted(inst.parameters.items()) if k != "step_hint"}
@@ -295,12 +295,21 @@ def cache_key(system, info, times: NDArray) -> str:
     h.update(repr((float(system.start_time), times.size, float(times[0]) if times.size else 0.0,
                    float(times[-1]) if times.size else 0.0,
                    RTOL, ATOL, REL_STEP)).encode())
-    src = Path(blocks.__file__).parent
-    for f in sorted(src.glob("*.py")):
+    h.update(_sources_digest())
+    return h.hexdigest()[:16]
+
+
+@functools.cache
+def _sources_digest() -> bytes:
+    """The model math's, this module's and the composition's sources, read once per process: a process keeps
+    the code it loaded, so its points must not be filed under the key of sources edited after it started."""
+    from . import composition
+    h = hashlib.sha256()
+    for f in sorted(Path(blocks.__file__).parent.glob("*.py")):
         h.update(f.read_bytes())
     h.update(Path(__file__).read_bytes())
     h.update(Path(composition.__file__).read_bytes())
-    return h.hexdigest()[:16]
+    return h.digest()
 
 
 def point_times(start: float, stop: float, after: float | None = None) -> tuple[float, NDArray]:
