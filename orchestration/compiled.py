@@ -30,7 +30,10 @@ logger = logging.getLogger(__name__)
 
 
 def mode() -> str:
-    """"compiled" if this process's `modelmath.blocks` is an extension module, else "python"."""
+    """"compiled" if this process's `modelmath.blocks` is an extension module, else "python". Activates first
+    (`activate`): asked before anything had imported `modelmath`, importing it here would fix the process on
+    pure Python (the bench asked first and its monolithic run, after it, ran pure Python)."""
+    activate()
     import modelmath.blocks
     return "compiled" if modelmath.blocks.__file__.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES)) \
         else "python"
