@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ..engine.master import due_ticks
 
-__all__ = ["CHUNK", "EventRuns", "event_runs", "chunk_maps"]
+__all__ = ["CHUNK", "EventRuns", "event_runs", "chunk_maps", "iter_chunks"]
 
 CHUNK = 64
 """Consecutive intervals whose maps are built together: bounds the memory to CHUNK x patterns x N^2 floats."""
@@ -71,7 +71,7 @@ def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
     codes, lengths = runs.code[r0:r1].tolist(), runs.length[r0:r1].tolist()
     chunk = slice(j0, j1)
     maps: dict[int, NDArray] = {}
-    powers: dict[tuple[int, int], NDArray] = {}
+    powers: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
     out: list[list[tuple[NDArray, int]]] = [[] for _ in range(j1 - j0)]
     for local, code, count in zip(where, codes, lengths):
         m = maps.get(code)
