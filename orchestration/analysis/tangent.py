@@ -74,9 +74,10 @@ its growth, continuous or sampled (112 1/s at 1 kHz, 70 at 2 kHz, 32 at 5 kHz in
 30 s), stops where the friction's smooth sign saturates (a limit cycle of a few mm/s, 2.4), at any rate."""
 STRETCH_MAX = 1e4
 """Within an interval the perturbations are orthonormalized again (QR, their logs summed) once an entry passes
-this: pushed through e^150 of growth in one interval (paper-tracking-2's dynamic level at the end of its start,
-in intervals where the continuous loop itself is unstable), the directions past the first had lost every digit
-to the first, and their growth in the intervals after it changed by 26 % with the order of the products."""
+this: pushed through e^150 of growth in one interval (a held-out draw of paper-regulation-1 at the dynamic
+level, right after its start, in intervals where the continuous loop itself is unstable; tests/test_tangent.py),
+the directions past the first had lost every digit to the first, and the growth of the intervals after it
+changed by 26 % with the order of the products."""
 RTOL, ATOL = 1e-4, 1e-6
 """scipy BDF tolerances of the continuous trajectory (a point to linearize at, not a result: the
 linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/analysis.md 3.5)."""
@@ -454,6 +455,22 @@ def _qr(Z: NDArray) -> tuple[NDArray, NDArray]:
     return q, d
 
 
+def _push(Q: NDArray, seq: Sequence[tuple[NDArray, int]]) -> tuple[NDArray, NDArray | float] | None:
+    """The perturbations `Q` through an interval's events `seq` ((map, count) in time order), orthonormalized
+    again whenever an entry passes STRETCH_MAX (checked every 8 events and at the end of each run): (Z, the sum
+    of the logs of the R diagonals taken on the way), or None once Z is not finite."""
+    Z, logs = Q, 0.0
+    for m, count in seq:
+        for e in range(count):
+            Z = m @ Z
+            if (e & 7 == 7 or e == count - 1) and not np.abs(Z).max() <= STRETCH_MAX:
+                if not np.all(np.isfinite(Z)):
+                    return None
+                Z, d = _qr(Z)       # orthonormal again: the directions past the first keep their digits
+                logs = logs + np.log(np.maximum(d, 1e-300))
+    return Z, logs
+
+
 def _zoh(A: NDArray, B: NDArray, h: float) -> tuple[NDArray, NDArray]:
     """(Ad, Bd) of (A, B) stacked over points, zero-order hold over h (one batched expm)."""
     K, n, m = B.shape
@@ -593,18 +610,11 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     n_events = runs.events
     for j0, j1 in iter_chunks(K):
         for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0):
-            Z, logs = Q, 0.0
-            for m, count in seq:
-                for e in range(count):
-                    Z = m @ Z
-                    if (e & 7 == 7 or e == count - 1) and not np.abs(Z).max() <= STRETCH_MAX:
-                        if not np.all(np.isfinite(Z)):
-                            break
-                        Z, d = _qr(Z)       # orthonormal again: the directions past the first keep their digits
-                        logs = logs + np.log(np.maximum(d, 1e-300))
-            if not np.all(np.isfinite(Z)):     # over 700 e-folds within a few events: unbounded
+            pushed = _push(Q, seq)
+            if pushed is None:                 # over 700 e-folds within a few events: unbounded
                 ls[j] = math.inf
                 continue
+            Z, logs = pushed
             Q, d = _qr(Z)
             ls[j] = logs + np.log(np.maximum(d, 1e-300))
     lc, judged = pts.continuous()           # the continuous loop over the same intervals
