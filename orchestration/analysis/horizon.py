@@ -48,8 +48,8 @@ from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
-           "findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared", "rates_of", "rates_text",
-           "resolve_rates"]
+           "findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared",
+           "rates_of", "rates_text", "resolve_rates"]
 
 START_WINDOW = Tg.START_WINDOW
 """End of the start [s]: points every DT_START up to it, every DT_LATE after it."""

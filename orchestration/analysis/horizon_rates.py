@@ -59,6 +59,18 @@ def _typed(f: float) -> float:
     return float(f"{f:.4g}")
 
 
+def _bracket_up(passes, lo: float, hi: float, fails_at: float | None) -> tuple[float, float]:
+    """(lo, top) to search between: from `fails_at` (when in [lo, hi)) doubling upwards while `passes` fails,
+    `lo` the last rate that failed; else (lo, hi). A candidate costs as many step events as it has, so a rate
+    far above the answer is never tried."""
+    if fails_at is not None and lo <= fails_at < hi:
+        top = fails_at
+        while top < hi and not passes(top):
+            lo, top = top, min(hi, 2.0 * top)
+        return lo, top
+    return lo, hi
+
+
 def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fails_at: float | None,
                      rtol: float) -> float:
     """The slowest rate in [lo, hi] that passes the growth finding (nan if none): bracketed upwards by doubling
@@ -78,12 +90,7 @@ def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fail
             judged[f] = (ok, m if (m < 0) == ok else (-1e-9 if ok else 1e-9))   # the finding decides the sign
         return judged[f]
 
-    if fails_at is not None and lo <= fails_at < hi:
-        top = fails_at
-        while top < hi and not at(top)[0]:
-            lo, top = top, min(hi, 2.0 * top)
-    else:
-        top = hi
+    lo, top = _bracket_up(lambda f: at(f)[0], lo, hi, fails_at)
     if not at(top)[0]:
         return math.nan
     if at(lo)[0]:
@@ -125,13 +132,7 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     def search(candidate, lo, hi, fails_at, rtol):
         def passes(f: float) -> bool:   # the candidate keeps what it judged: no rate is judged twice
             return candidate(rates_at(_typed(f)))
-        if fails_at is not None and lo <= fails_at < hi:
-            top = fails_at          # bracket upwards from a rate known to fail: fewer candidates
-            while top < hi and not passes(top):
-                lo, top = top, min(hi, 2.0 * top)
-            found = slowest_passing(passes, lo, top, rtol) if passes(top) else math.nan
-        else:
-            found = slowest_passing(passes, lo, hi, rtol)
+        found = slowest_passing(passes, *_bracket_up(passes, lo, hi, fails_at), rtol)   # nan if the top fails
         return _typed(found) if math.isfinite(found) else found     # the rate `passes` judged
 
     if fails_at is None:   # bracket upwards from the instances' own rate: a candidate costs its step events
