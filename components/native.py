@@ -30,7 +30,7 @@ from pathlib import Path
 __all__ = ["COMPILED_MODULES", "PURE_PYTHON_ENV", "CACHE_ENV", "CFLAGS", "cache_root", "cache_key",
            "group_name", "lookup", "ensure_compiled", "compiled_files"]
 
-COMPILED_MODULES = ("kinematics", "friction", "transform", "drive", "integrate", "reference", "motor_law",
+COMPILED_MODULES = ("records", "kinematics", "friction", "transform", "drive", "integrate", "reference", "motor_law",
                     "kinematic_law", "dynamics", "dynamic_law", "blocks")
 """The `modelmath` modules compiled, leaves first (each imports only modules before it, params excepted)."""
 PURE_PYTHON_ENV = "SSMR_COSIM_PURE_PYTHON"

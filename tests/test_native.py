@@ -105,7 +105,7 @@ import sys, json, fmpy, fmpy.fmi1, numpy as np
 fmpy.fmi1._FMU.freeLibrary = lambda self: None   # pythonfmu 0.7 corrupts the heap when unloaded (conftest)
 fmu, model = sys.argv[1], sys.argv[2]
 start = {"Plant": {"v_x0": 0.4, "omega0": 0.8, "friction_map": 1}, "KinematicPlant": {"theta0": 0.3},
-         "Drive": {"i_L0": 0.5}}.get(model, {})
+         "Drive": {"i_L0": 0.5}, "Plant:free_body": {"model": 1, "v_x0": 0.4, "omega0": 0.8}}.get(model, {})
 md = fmpy.read_model_description(fmu)
 names = [v.name for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
 inputs = np.array([(0.0, *[0.1] * len(names)), (1.0, *[0.1] * len(names))],
@@ -126,15 +126,17 @@ def _simulate(fmu: Path, model: str, **env) -> dict:
 
 
 @pytest.mark.fmu
-@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("model", MODELS + ("Plant:free_body",))
 def test_compiled_fmu_gives_the_pure_python_numbers_bit_for_bit(model, pure_fmu_dir, ssmr_fmu_dir):
     """fmpy.simulate_fmu in a fresh interpreter (no modelmath imported before the FMU: the FMU's own
-    bundled modules run), every output at every 10 ms, compared as the bits of each double."""
-    pure = _simulate(pure_fmu_dir / f"{model}.fmu", model)
+    bundled modules run), every output at every 10 ms, compared as the bits of each double. "Plant:free_body":
+    the Plant FMU with model = 1 (the 3-DOF body and its 3x3 Jacobian block)."""
+    fmu = f"{model.split(':')[0]}.fmu"
+    pure = _simulate(pure_fmu_dir / fmu, model)
     assert pure["mode"] == "python" and pure["blocks"].endswith(".py")
     if not _compiler_available():
         pytest.skip("no C compiler or mypy here: the FMUs are pure Python")
-    compiled = _simulate(ssmr_fmu_dir / f"{model}.fmu", model)
+    compiled = _simulate(ssmr_fmu_dir / fmu, model)
     assert compiled["mode"] == "compiled" and compiled["blocks"].endswith(SUFFIX)
     assert len(compiled["rows"]) == 51 and compiled["rows"] == pure["rows"]
 

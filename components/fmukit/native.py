@@ -22,7 +22,7 @@ __all__ = ["LAW_MODULES", "MODE", "import_modelmath"]
 
 logger = logging.getLogger("fmukit")
 
-LAW_MODULES = ("params", "interfaces", "kinematics", "friction", "transform", "drive", "integrate",
+LAW_MODULES = ("params", "interfaces", "records", "kinematics", "friction", "transform", "drive", "integrate",
                "reference", "motor_law", "kinematic_law", "dynamics", "dynamic_law", "blocks")
 """Every modelmath module, leaves first: each imports only modules before it."""
 MODE = "unknown"

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Final, Mapping, Sequence
 
 from . import dynamic_law as dl
 from . import dynamics as dyn
@@ -37,6 +37,8 @@ from .drive import clip, current_rate, current_step, torque
 from .friction import friction_coefficients
 from .integrate import rk4, ros2, substeps_for
 from .kinematics import icr_x, pose_rate, side_wheel_speeds
+from .records import (Dynamic, Kinematic, KinematicConstants, dynamic_constants, kinematic_constants,
+                      plant_constants)
 from .params import (DriveParams, DynamicGains, KinematicGains, KinematicPlantParams, MotorGains,
                      PlantParams, ReferenceParams)
 
@@ -87,10 +89,11 @@ def plant_step(t: float, x: Sequence[float], u: Sequence[float], h: float, p: Pl
                h_max: float) -> list[float]:
     """The wrapper's discretisation: ROS2 over [t, t + h], u held, internal steps <= h_max,
     with the analytic Jacobian of the stiff velocity block."""
-    if p.model == "constrained":
-        return ros2(dyn.constrained_rhs, dyn.constrained_velocity_jacobian, (3, 4), t, x, u, h, p,
+    c = plant_constants(p)
+    if c.model == "constrained":
+        return ros2(dyn.constrained_rhs, dyn.constrained_velocity_jacobian, (3, 4), t, x, u, h, c,
                     substeps_for(h, h_max), dyn.constrained_rhs_jacobian)
-    return ros2(dyn.free_body_rhs, dyn.free_body_velocity_jacobian, (3, 4, 5), t, x, u, h, p,
+    return ros2(dyn.free_body_rhs, dyn.free_body_velocity_jacobian, (3, 4, 5), t, x, u, h, c,
                 substeps_for(h, h_max), dyn.free_body_rhs_jacobian)
 
 
@@ -147,7 +150,7 @@ def kinematic_plant_initial_state(start: Mapping[str, float], p: KinematicPlantP
 
 DRIVE_STATES = ("i_L", "i_R")
 
-I_LAYER = 1e-3
+I_LAYER: Final = 1e-3
 """Width of the continuous current limit's boundary layer, relative to i_max (`drive_rhs`)."""
 
 
@@ -231,35 +234,37 @@ KINEMATIC_EXTRAS = ("g", "Omega1", "f", "l")
 """Signals `kinematic_outputs` returns after the outputs: g and Omega1 of (101), f, l of (95)."""
 
 
-def _kinematic_wf(u: Sequence[float], k: KinematicGains) -> tuple[float, float]:
+def _kinematic_wf(u: Sequence[float], k: KinematicConstants) -> tuple[float, float]:
     X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r = u[:10]
     qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
     w, z1, z2, _ = tr.auxiliary(qt, theta, k.x0)
     return w, tr.drift_f(z1, z2, v_r, om_r, k.x0)
 
 
-def kinematic_rhs(t: float, x: Sequence[float], u: Sequence[float], k: KinematicGains) -> list[float]:
+def kinematic_rhs(t: float, x: Sequence[float], u: Sequence[float], k: Kinematic) -> list[float]:
     """psi_dot = g + w Omega1: the oscillator (100) in polar form z_d = delta_d [cos psi, sin psi]."""
-    w, f = _kinematic_wf(u, k)
-    return [kl.phase_rate(t, w, f, k)]
+    kc = kinematic_constants(k)
+    w, f = _kinematic_wf(u, kc)
+    return [kl.phase_rate(t, w, f, kc)]
 
 
-def kinematic_outputs(t: float, x: Sequence[float], u: Sequence[float], k: KinematicGains) -> tuple:
+def kinematic_outputs(t: float, x: Sequence[float], u: Sequence[float], k: Kinematic) -> tuple:
     """The interface's outputs, then KINEMATIC_EXTRAS: errors (63), auxiliary states (78)-(88),
     the law (98)-(102) with eta_d of (96), the analytic u_d_dot and V1 of (107)."""
+    kc = kinematic_constants(k)
     X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r, v_r_dot, om_r_dot = u
     qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
-    w, z1, z2, l = tr.auxiliary(qt, theta, k.x0)
-    f = tr.drift_f(z1, z2, v_r, om_r, k.x0)
-    d = kl.delta_d(t, k)[0]
+    w, z1, z2, l = tr.auxiliary(qt, theta, kc.x0)
+    f = tr.drift_f(z1, z2, v_r, om_r, kc.x0)
+    d = kl.delta_d(t, kc)[0]
     psi = x[0]
     zd = (d * math.cos(psi), d * math.sin(psi))
-    terms = kl.law(t, w, (z1, z2), f, zd, k)
+    terms = kl.law(t, w, (z1, z2), f, zd, kc)
     ud = terms.u_d
-    v_d, om_d = tr.eta_from_u(ud[0], ud[1], z1, l, v_r, om_r, k.x0)
-    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, k.x0)
-    f_dot = kl.drift_rate(z1, z2, um, v_r, om_r, v_r_dot, om_r_dot, k.x0)
-    ud_dot = kl.u_d_rate(t, w, (z1, z2), f, zd, um, f_dot, k)
+    v_d, om_d = tr.eta_from_u(ud[0], ud[1], z1, l, v_r, om_r, kc.x0)
+    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, kc.x0)
+    f_dot = kl.drift_rate(z1, z2, um, v_r, om_r, v_r_dot, om_r_dot, kc.x0)
+    ud_dot = kl.u_d_rate(t, w, (z1, z2), f, zd, um, f_dot, kc)
     V1 = 0.5 * w * w + 0.5 * ((zd[0] - z1) ** 2 + (zd[1] - z2) ** 2)
     return (v_d, om_d, ud[0], ud[1], ud_dot[0], ud_dot[1], w, z1, z2, zd[0], zd[1], d,
             qt[0], qt[1], qt[2], V1, terms.g, terms.omega1, f, l)
@@ -270,15 +275,15 @@ def kinematic_held(y: Sequence[float]) -> tuple[float, float]:
     return (y[6], y[18])
 
 
-def _phase_rate(t, x, held, k):
+def _phase_rate(t: float, x: Sequence[float], held: Sequence[float], k: KinematicConstants) -> list[float]:
     return [kl.phase_rate(t, held[0], held[1], k)]
 
 
 def kinematic_step(t: float, x: Sequence[float], held: Sequence[float], h: float,
-                   k: KinematicGains) -> list[float]:
+                   k: Kinematic) -> list[float]:
     """The wrapper's discretisation: RK4 of psi over h (substeps <= 1 ms) with (w, f) held at
     their values at t (`kinematic_held`), i.e. the inputs held."""
-    return rk4(_phase_rate, t, x, held, h, k, substeps_for(h, 1e-3))
+    return rk4(_phase_rate, t, x, held, h, kinematic_constants(k), substeps_for(h, 1e-3))
 
 
 def kinematic_initial_state(k: KinematicGains) -> list[float]:
@@ -293,22 +298,23 @@ DYNAMIC_EXTRAS = ("Y_d", "l")
 """Signals `dynamic_outputs` returns after the outputs: the regressor Y_d and l of (95)."""
 
 
-def dynamic_outputs(t: float, x: Sequence[float], u: Sequence[float], g: DynamicGains,
+def dynamic_outputs(t: float, x: Sequence[float], u: Sequence[float], g: Dynamic,
                     limits: bool = True) -> tuple:
     """The interface's outputs, then DYNAMIC_EXTRAS: tau_d of (130)/(139) with Y_d of
     (114)-(116), clipped to tau_max (`limits=False`: unclipped), the coupling B2^T u~ and u~."""
+    gc = dynamic_constants(g)
     (X, Y, theta, v_x, omega, X_r, Y_r, theta_r, v_r, om_r, v_r_dot, om_r_dot,
      ud1, ud2, ud1_dot, ud2_dot, zd1, zd2) = u
     qt = tr.errors((X, Y, theta), (X_r, Y_r, theta_r))
-    w, z1, z2, l = tr.auxiliary(qt, theta, g.x0)
-    kin = dl.transformed_state(v_x, omega, z1, z2, l, v_r, om_r, v_r_dot, om_r_dot, g.x0)
-    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, g.x0)
+    w, z1, z2, l = tr.auxiliary(qt, theta, gc.x0)
+    kin = dl.transformed_state(v_x, omega, z1, z2, l, v_r, om_r, v_r_dot, om_r_dot, gc.x0)
+    um = tr.u_from_eta(v_x, omega, z1, l, v_r, om_r, gc.x0)
     ut = (ud1 - um[0], ud2 - um[1])
-    Yd = dl.regressor(kin, (ud1, ud2), (ud1_dot, ud2_dot), g.x0, g.a, g.b, g.c, g.k_s)
+    Yd = dl.regressor(kin, (ud1, ud2), (ud1_dot, ud2_dot), gc.x0, gc.a, gc.b, gc.c, gc.k_s)
     zt = (zd1 - z1, zd2 - z2)
-    tau_d, coupling = dl.torque_law(w, (z1, z2), zt, Yd, g.theta0, ut, l, g.k3, g.rho, g.eps2, g.r, g.c)
+    tau_d, coupling = dl.torque_law(w, (z1, z2), zt, Yd, gc.theta0, ut, l, gc.k3, gc.rho, gc.eps2, gc.r, gc.c)
     if limits:
-        tau = (clip(tau_d[0], g.tau_max), clip(tau_d[1], g.tau_max))
+        tau = (clip(tau_d[0], gc.tau_max), clip(tau_d[1], gc.tau_max))
     else:
         tau = tau_d
     return (tau[0], tau[1], tau_d[0], tau_d[1], coupling[0], coupling[1], ut[0], ut[1], Yd, l)

@@ -9,35 +9,39 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from .dynamics import B_bar, C_bar, M_bar, R_bar
 from .friction import sgn_hat
-from .kinematics import wheel_positions
+from .kinematics import Mat2, Vec2, Vec4, wheel_positions
 from .params import G
 from .transform import Pi_rate, Pi_vector, l_rate
+
+_G: Final = G   # compiled, a Final global is a C static (a plain one is a dict lookup per read)
+Regressor = tuple[Vec4, Vec4]
+"""Y_d of (116) as its two rows."""
 
 __all__ = ["Kinematics2", "transformed_state", "transformed_matrices", "regressor",
            "robust_term", "torque_law", "mat_vec", "transpose", "mat_mul", "solve2"]
 
 
-def mat_vec(a, v) -> tuple[float, float]:
+def mat_vec(a: Mat2, v: Vec2) -> Vec2:
     """2x2 matrix times 2-vector."""
     return (a[0][0] * v[0] + a[0][1] * v[1], a[1][0] * v[0] + a[1][1] * v[1])
 
 
-def transpose(a):
+def transpose(a: Mat2) -> Mat2:
     """Transpose of a 2x2 matrix."""
     return ((a[0][0], a[1][0]), (a[0][1], a[1][1]))
 
 
-def mat_mul(a, b):
+def mat_mul(a: Mat2, b: Mat2) -> Mat2:
     """2x2 matrix product."""
     return ((a[0][0] * b[0][0] + a[0][1] * b[1][0], a[0][0] * b[0][1] + a[0][1] * b[1][1]),
             (a[1][0] * b[0][0] + a[1][1] * b[1][0], a[1][0] * b[0][1] + a[1][1] * b[1][1]))
 
 
-def solve2(a, v) -> tuple[float, float]:
+def solve2(a: Mat2, v: Vec2) -> Vec2:
     """Solve the 2x2 system a x = v."""
     det = a[0][0] * a[1][1] - a[0][1] * a[1][0]
     return ((v[0] * a[1][1] - a[0][1] * v[1]) / det, (a[0][0] * v[1] - a[1][0] * v[0]) / det)
@@ -64,14 +68,15 @@ def transformed_state(v_x: float, omega: float, z1: float, z2: float, l: float, 
                        Pi_rate(z1, z1_dot, l, l_dot, v_r, omega_r, v_r_dot, omega_r_dot, x0), v_x)
 
 
-def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: float, k_s: float):
+def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: float,
+                   k_s: float) -> tuple[Vec2, Vec2]:
     """R_bar per unit (mu_s m) and per unit (mu_l m): R_bar = mu_s m Rs + mu_l m Rl.
 
     From (19), (23)-(24) with N_i, (32) and R_bar = [sum F_s, -x0 sum F_l + M_r] (docs/paper-notes.md),
     with v_ix = v_x - omega y_i and v_iy = omega (x_i - x0) (constraint (60)).
     """
     xs, ys = wheel_positions(a, b, c)
-    n_rear, n_front = b * G / (2 * (a + b)), a * G / (2 * (a + b))
+    n_rear, n_front = b * _G / (2 * (a + b)), a * _G / (2 * (a + b))
     # wheels 1, 2 share y_i (so v_ix) and 1, 4 share x_i (so v_iy): one smooth sign per pair
     g12, g34 = sgn_hat(v_x - omega * ys[0], k_s), sgn_hat(v_x - omega * ys[2], k_s)
     g14, g23 = sgn_hat(omega * (xs[0] - x0), k_s), sgn_hat(omega * (xs[1] - x0), k_s)
@@ -83,7 +88,8 @@ def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: f
 
 
 def transformed_matrices(kin: Kinematics2, m: float, I: float, mu_s: float, mu_l: float,
-                         x0: float, a: float, b: float, c: float, r: float, k_s: float):
+                         x0: float, a: float, b: float, c: float, r: float,
+                         k_s: float) -> tuple[Mat2, Mat2, Vec2, Mat2]:
     """(110)-(111): (M2, C2, R2, B2) for the given physical parameters (a second, matrix-form
     route to the same quantities as `regressor`, used to check (114))."""
     T = ((kin.l, 1.0), (1.0, 0.0))
@@ -96,7 +102,7 @@ def transformed_matrices(kin: Kinematics2, m: float, I: float, mu_s: float, mu_l
     M2 = mat_mul(Tt, mat_mul(Mb, T))
     CT = mat_mul(Cb, T)
     MTd = mat_mul(Mb, T_dot)
-    C2 = mat_mul(Tt, tuple(tuple(CT[i][j] + MTd[i][j] for j in range(2)) for i in range(2)))
+    C2 = mat_mul(Tt, ((CT[0][0] + MTd[0][0], CT[0][1] + MTd[0][1]), (CT[1][0] + MTd[1][0], CT[1][1] + MTd[1][1])))
     cp = mat_vec(Cb, kin.Pi)
     mp = mat_vec(Mb, kin.Pi_dot)
     R2 = mat_vec(Tt, (cp[0] + mp[0] + Rb[0], cp[1] + mp[1] + Rb[1]))
@@ -104,8 +110,8 @@ def transformed_matrices(kin: Kinematics2, m: float, I: float, mu_s: float, mu_l
     return M2, C2, R2, B2
 
 
-def regressor(kin: Kinematics2, u_d: Sequence[float], u_d_dot: Sequence[float],
-              x0: float, a: float, b: float, c: float, k_s: float):
+def regressor(kin: Kinematics2, u_d: Vec2, u_d_dot: Vec2,
+              x0: float, a: float, b: float, c: float, k_s: float) -> Regressor:
     """Regressor Y_d of (114)-(116): Y_d theta = M2 u_d_dot + C2 u_d + R2, theta = [m, I, mu_s m, mu_l m].
 
     Derivation (this project's; the paper gives Y_d only by name). Substituting eta = T u + Pi
@@ -131,12 +137,13 @@ def regressor(kin: Kinematics2, u_d: Sequence[float], u_d_dot: Sequence[float],
          u_d_dot[0] + kin.Pi_dot[1])
     E = (l * u_d[0] + u_d[1] + kin.Pi[0], u_d[0] + kin.Pi[1])
     rs, rl = _friction_unit(kin.v_x, w, x0, a, b, c, k_s)
-    cols_eta = ((A[0] + x0 * w * E[1], x0 * x0 * A[1] - x0 * w * E[0]), (0.0, A[1]), rs, rl)
+    c1, c2 = (A[0] + x0 * w * E[1], x0 * x0 * A[1] - x0 * w * E[0]), (0.0, A[1])   # the columns in eta
     # T^T = [[l, 1], [1, 0]] (T is symmetric)
-    return (tuple(l * v[0] + v[1] for v in cols_eta), tuple(v[0] for v in cols_eta))
+    return ((l * c1[0] + c1[1], l * c2[0] + c2[1], l * rs[0] + rs[1], l * rl[0] + rl[1]),
+            (c1[0], c2[0], rs[0], rl[0]))
 
 
-def robust_term(Y, u_tilde: Sequence[float], rho: float, eps2: float) -> tuple[float, float]:
+def robust_term(Y: Regressor, u_tilde: Vec2, rho: float, eps2: float) -> Vec2:
     """(131): tau_a = Y_d rho^2 Y_d^T u~ / (||Y_d^T u~|| rho + eps2)."""
     y1, y2 = Y
     u1, u2 = u_tilde
@@ -148,9 +155,8 @@ def robust_term(Y, u_tilde: Sequence[float], rho: float, eps2: float) -> tuple[f
             scale * (y2[0] * t1 + y2[1] * t2 + y2[2] * t3 + y2[3] * t4))
 
 
-def torque_law(w: float, z: Sequence[float], z_tilde: Sequence[float], Y,
-               theta0, u_tilde: Sequence[float], l: float, k3: float, rho: float,
-               eps2: float, r: float, c: float) -> tuple[tuple[float, float], tuple[float, float]]:
+def torque_law(w: float, z: Vec2, z_tilde: Vec2, Y: Regressor, theta0: Vec4, u_tilde: Vec2, l: float,
+               k3: float, rho: float, eps2: float, r: float, c: float) -> tuple[Vec2, Vec2]:
     """(130)/(139): tau_d = B2^-1 (w J z + z~ + Y_d theta0 + tau_a + k3 u~), B2 = T^T B_bar.
 
     Returns (tau_d, B2^T u~); the second is the coupling term of the motor law (145).

@@ -11,10 +11,10 @@ from collections.abc import Sequence
 
 from .friction import (friction_coefficients, normal_forces, resultant_body, sgn_hat,
                        sgn_hat_slope)
-from .kinematics import pose_rate, body_to_world, wheel_positions
-from .params import PlantParams
+from .kinematics import Mat2, Mat3, Vec3, Vec4, pose_rate, body_to_world, wheel_positions
+from .records import Plant, PlantConstants, plant_constants
 
-__all__ = ["CONSTRAINED_STATES", "FREE_BODY_STATES", "INPUT_NAMES", "friction_body",
+__all__ = ["CONSTRAINED_STATES", "FREE_BODY_STATES", "INPUT_NAMES", "friction_body", "friction_body_slopes",
            "constrained_rhs", "free_body_rhs", "constrained_velocity_jacobian",
            "free_body_velocity_jacobian", "constrained_rhs_jacobian", "free_body_rhs_jacobian", "M_bar", "C_bar", "B_bar", "R_bar"]
 
@@ -23,15 +23,28 @@ FREE_BODY_STATES = ("X", "Y", "theta", "v_x", "v_y", "omega")
 INPUT_NAMES = ("tau_L", "tau_R")
 
 
-def friction_body(X: float, Y: float, v_x: float, v_y: float, omega: float, p: PlantParams,
-                  slopes: bool = False):
-    """Friction resultant (sum F_s, sum F_l, M_r) of (23)-(24), (30)-(32) at the pose (X, Y).
+def friction_body(X: float, Y: float, v_x: float, v_y: float, omega: float, p: Plant) -> Vec3:
+    """Friction resultant (sum F_s, sum F_l, M_r) of (23)-(24), (30)-(32) at the pose (X, Y)
+    (the first item of `friction_body_slopes`)."""
+    return friction_body_slopes(X, Y, v_x, v_y, omega, p)[0]
 
-    With `slopes`, also return the per-wheel slopes mu_s N_i sgn_hat'(v_ix), mu_l N_i sgn_hat'(v_iy)
-    used by the integrator's Jacobian. The wheels of (7) pair up: 1, 2 share y_i = c and 3, 4
-    y_i = -c, so they share v_ix of (10); 1, 4 share x_i = -a and 2, 3 x_i = b, so they share
-    v_iy. Each smooth sign (21) is evaluated once per pair (the same numbers as per wheel).
+
+def friction_body_slopes(X: float, Y: float, v_x: float, v_y: float, omega: float, p: Plant
+                         ) -> tuple[Vec3, Vec4, Vec4, Vec4, Vec4]:
+    """(resultant, sx, sy, xs, ys): the friction resultant of `friction_body`, the per-wheel slopes
+    mu_s N_i sgn_hat'(v_ix), mu_l N_i sgn_hat'(v_iy) used by the integrator's Jacobian and the
+    wheel positions (7).
+
+    The wheels of (7) pair up: 1, 2 share y_i = c and 3, 4 y_i = -c, so they share v_ix of (10);
+    1, 4 share x_i = -a and 2, 3 x_i = b, so they share v_iy. Each smooth sign (21) is evaluated
+    once per pair (the same numbers as per wheel).
     """
+    return _friction(X, Y, v_x, v_y, omega, plant_constants(p))
+
+
+def _friction(X: float, Y: float, v_x: float, v_y: float, omega: float, p: PlantConstants
+              ) -> tuple[Vec3, Vec4, Vec4, Vec4, Vec4]:
+    """`friction_body_slopes`."""
     mu_l, mu_s = friction_coefficients(X, Y, p.friction_map, p.mu_l, p.mu_s, p.friction_wavelength)
     xs, ys = wheel_positions(p.a, p.b, p.c)
     n1, n2, n3, n4 = normal_forces(p.a, p.b, p.m)
@@ -43,8 +56,6 @@ def friction_body(X: float, Y: float, v_x: float, v_y: float, omega: float, p: P
     fs = (mu_s * n1 * g12, mu_s * n2 * g12, mu_s * n3 * g34, mu_s * n4 * g34)
     fl = (mu_l * n1 * g14, mu_l * n2 * g23, mu_l * n3 * g23, mu_l * n4 * g14)
     res = resultant_body(fs, fl, p.a, p.b, p.c)
-    if not slopes:
-        return res
     d12, d34 = sgn_hat_slope(v12, k_s), sgn_hat_slope(v34, k_s)
     d14, d23 = sgn_hat_slope(v14, k_s), sgn_hat_slope(v23, k_s)
     sx = (mu_s * n1 * d12, mu_s * n2 * d12, mu_s * n3 * d34, mu_s * n4 * d34)
@@ -74,35 +85,40 @@ def R_bar(sum_fs: float, sum_fl: float, m_r: float, x0: float) -> tuple[float, f
     return (sum_fs, -x0 * sum_fl + m_r)
 
 
-def constrained_rhs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) -> list[float]:
+def constrained_rhs(t: float, x: Sequence[float], u: Sequence[float], p: Plant) -> list[float]:
     """Reduced dynamics (46) with (47)-(50), x_ICR = x_icr0 constant, and kinematics (14), (62).
 
     M_bar eta_dot = B_bar tau - C_bar eta - R_bar, eta = [v_x, omega].
     """
-    x0 = p.x_icr0
-    return _constrained_rates(x, u, friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p), p)
+    c = plant_constants(p)
+    X, Y, theta, v, w = x[0], x[1], x[2], x[3], x[4]
+    x0 = c.x_icr0
+    return _constrained_rates(theta, v, w, u[0], u[1], _friction(X, Y, v, -x0 * w, w, c)[0], c)
 
 
-def constrained_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: PlantParams) -> tuple[tuple[float, float], tuple[float, float]]:
+def constrained_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: Plant) -> Mat2:
     """d(v_x_dot, omega_dot)/d(v_x, omega) of constrained_rhs (analytic; mu(X, Y) held)."""
-    x0 = p.x_icr0
-    _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p, slopes=True)
-    return _constrained_jacobian(x, sx, sy, xs, ys, p)
+    c = plant_constants(p)
+    X, Y, v, w = x[0], x[1], x[3], x[4]
+    x0 = c.x_icr0
+    _, sx, sy, xs, ys = _friction(X, Y, v, -x0 * w, w, c)
+    return _constrained_jacobian(v, w, sx, sy, xs, ys, c)
 
 
-def constrained_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams):
+def constrained_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: Plant
+                             ) -> tuple[list[float], Mat2]:
     """(constrained_rhs, constrained_velocity_jacobian) at one point from one friction evaluation
     (the integrator needs both at the start of each step; the same arithmetic as the two)."""
-    x0 = p.x_icr0
-    res, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], -x0 * x[4], x[4], p, slopes=True)
-    return _constrained_rates(x, u, res, p), _constrained_jacobian(x, sx, sy, xs, ys, p)
+    c = plant_constants(p)
+    X, Y, theta, v, w = x[0], x[1], x[2], x[3], x[4]
+    x0 = c.x_icr0
+    res, sx, sy, xs, ys = _friction(X, Y, v, -x0 * w, w, c)
+    return _constrained_rates(theta, v, w, u[0], u[1], res, c), _constrained_jacobian(v, w, sx, sy, xs, ys, c)
 
 
-def _constrained_rates(x: Sequence[float], u: Sequence[float], res: tuple[float, float, float],
-                       p: PlantParams) -> list[float]:
+def _constrained_rates(theta: float, v: float, w: float, tau_l: float, tau_r: float, res: Vec3,
+                       p: PlantConstants) -> list[float]:
     """(46) with (47)-(50) and (14), (62), given the friction resultant `res` of friction_body."""
-    theta, v, w = x[2], x[3], x[4]
-    tau_l, tau_r = u[0], u[1]
     x0 = p.x_icr0
     sfs, sfl, mr = res
     m = p.m
@@ -113,10 +129,9 @@ def _constrained_rates(x: Sequence[float], u: Sequence[float], res: tuple[float,
     return [dX, dY, dth, dv, dw]
 
 
-def _constrained_jacobian(x: Sequence[float], sx: Sequence[float], sy: Sequence[float], xs: Sequence[float],
-                          ys: Sequence[float], p: PlantParams):
+def _constrained_jacobian(v: float, w: float, sx: Vec4, sy: Vec4, xs: Vec4, ys: Vec4, p: PlantConstants
+                          ) -> Mat2:
     """The velocity block of d constrained_rhs / dx from friction_body's per-wheel slopes."""
-    v, w = x[3], x[4]
     x0, m = p.x_icr0, p.m
     m22 = m * x0 * x0 + p.I
     sum_sx = sx[0] + sx[1] + sx[2] + sx[3]
@@ -128,33 +143,39 @@ def _constrained_jacobian(x: Sequence[float], sx: Sequence[float], sy: Sequence[
             ((m * x0 * w + sum_sxy) / m22, (m * x0 * v - sum_syd2 - sum_sxyy) / m22))
 
 
-def free_body_rhs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) -> list[float]:
+def free_body_rhs(t: float, x: Sequence[float], u: Sequence[float], p: Plant) -> list[float]:
     """Free-body dynamics (42) written in the local frame, with (1) for the pose.
 
     m (v_x_dot - omega v_y) = (tau_L + tau_R)/r - sum F_si,
     m (v_y_dot + omega v_x) = -sum F_li,
     I omega_dot = c (tau_R - tau_L)/r - M_r   (the rows of (42) rotated by -theta).
     """
-    return _free_body_rates(x, u, friction_body(x[0], x[1], x[3], x[4], x[5], p), p)
+    c = plant_constants(p)
+    X, Y, theta, vx, vy, w = x[0], x[1], x[2], x[3], x[4], x[5]
+    return _free_body_rates(theta, vx, vy, w, u[0], u[1], _friction(X, Y, vx, vy, w, c)[0], c)
 
 
-def free_body_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: PlantParams):
+def free_body_velocity_jacobian(x: Sequence[float], u: Sequence[float], p: Plant) -> Mat3:
     """d(v_x_dot, v_y_dot, omega_dot)/d(v_x, v_y, omega) of free_body_rhs (analytic; mu held)."""
-    _, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
-    return _free_body_jacobian(x, sx, sy, xs, ys, p)
+    c = plant_constants(p)
+    X, Y, vx, vy, w = x[0], x[1], x[3], x[4], x[5]
+    _, sx, sy, xs, ys = _friction(X, Y, vx, vy, w, c)
+    return _free_body_jacobian(vx, vy, w, sx, sy, xs, ys, c)
 
 
-def free_body_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams):
+def free_body_rhs_jacobian(t: float, x: Sequence[float], u: Sequence[float], p: Plant
+                           ) -> tuple[list[float], Mat3]:
     """(free_body_rhs, free_body_velocity_jacobian) at one point from one friction evaluation."""
-    res, sx, sy, xs, ys = friction_body(x[0], x[1], x[3], x[4], x[5], p, slopes=True)
-    return _free_body_rates(x, u, res, p), _free_body_jacobian(x, sx, sy, xs, ys, p)
+    c = plant_constants(p)
+    X, Y, theta, vx, vy, w = x[0], x[1], x[2], x[3], x[4], x[5]
+    res, sx, sy, xs, ys = _friction(X, Y, vx, vy, w, c)
+    return (_free_body_rates(theta, vx, vy, w, u[0], u[1], res, c),
+            _free_body_jacobian(vx, vy, w, sx, sy, xs, ys, c))
 
 
-def _free_body_rates(x: Sequence[float], u: Sequence[float], res: tuple[float, float, float],
-                     p: PlantParams) -> list[float]:
+def _free_body_rates(theta: float, vx: float, vy: float, w: float, tau_l: float, tau_r: float, res: Vec3,
+                     p: PlantConstants) -> list[float]:
     """(42) in the local frame and (1), given the friction resultant `res` of friction_body."""
-    theta, vx, vy, w = x[2], x[3], x[4], x[5]
-    tau_l, tau_r = u[0], u[1]
     sfs, sfl, mr = res
     m = p.m
     dvx = ((tau_l + tau_r) / p.r - sfs) / m + w * vy
@@ -164,10 +185,9 @@ def _free_body_rates(x: Sequence[float], u: Sequence[float], res: tuple[float, f
     return [dX, dY, w, dvx, dvy, dw]
 
 
-def _free_body_jacobian(x: Sequence[float], sx: Sequence[float], sy: Sequence[float], xs: Sequence[float],
-                        ys: Sequence[float], p: PlantParams):
+def _free_body_jacobian(vx: float, vy: float, w: float, sx: Vec4, sy: Vec4, xs: Vec4, ys: Vec4,
+                        p: PlantConstants) -> Mat3:
     """The velocity block of d free_body_rhs / dx from friction_body's per-wheel slopes."""
-    vx, vy, w = x[3], x[4], x[5]
     m, I = p.m, p.I
     ssx, ssy = sx[0] + sx[1] + sx[2] + sx[3], sy[0] + sy[1] + sy[2] + sy[3]
     sxy = sx[0] * ys[0] + sx[1] * ys[1] + sx[2] * ys[2] + sx[3] * ys[3]

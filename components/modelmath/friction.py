@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Final
 
+from .kinematics import Vec2, Vec3, Vec4
 from .params import G
 
 __all__ = ["sgn_hat", "sgn_hat_slope", "normal_forces", "wheel_forces", "friction_coefficients",
            "resultant_body"]
 
-_TWO_OVER_PI = 2.0 / math.pi
+_TWO_OVER_PI: Final = 2.0 / math.pi
+_G: Final = G   # compiled, a Final global is a C static (a plain one is a dict lookup per read)
 
 
 def sgn_hat(sigma: float, k_s: float) -> float:
@@ -27,15 +30,15 @@ def sgn_hat_slope(sigma: float, k_s: float) -> float:
     return _TWO_OVER_PI * k_s / (1.0 + ks * ks)
 
 
-def normal_forces(a: float, b: float, m: float) -> tuple[float, float, float, float]:
+def normal_forces(a: float, b: float, m: float) -> Vec4:
     """(19): N_1 = N_4 = b m g / (2(a+b)), N_2 = N_3 = a m g / (2(a+b))."""
-    rear = b * m * G / (2.0 * (a + b))
-    front = a * m * G / (2.0 * (a + b))
+    rear = b * m * _G / (2.0 * (a + b))
+    front = a * m * _G / (2.0 * (a + b))
     return (rear, front, front, rear)
 
 
 def friction_coefficients(X: float, Y: float, friction_map: int, mu_l: float, mu_s: float,
-                          wavelength: float) -> tuple[float, float]:
+                          wavelength: float) -> Vec2:
     """Friction coefficients (mu_l, mu_s) at the COM position (X, Y) (section 4, Fig. 10).
 
     The paper's Fig. 10 is not in the text. Map 0 ("constant") returns (mu_l, mu_s). Map 1
@@ -57,8 +60,7 @@ def wheel_forces(v_ix: Sequence[float], v_iy: Sequence[float], normals: Sequence
     return fs, fl
 
 
-def resultant_body(fs: Sequence[float], fl: Sequence[float], a: float, b: float, c: float
-                   ) -> tuple[float, float, float]:
+def resultant_body(fs: Vec4, fl: Vec4, a: float, b: float, c: float) -> Vec3:
     """Resultant friction in the local frame: (sum F_si, sum F_li, M_r) with M_r of (32).
 
     (30)-(31) are these sums rotated into the inertial frame.

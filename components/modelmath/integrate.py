@@ -10,11 +10,11 @@
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Any, Callable, Final, Sequence
 
 __all__ = ["rk4", "ros2", "substeps_for"]
 
-GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+GAMMA: Final = 1.0 + 1.0 / math.sqrt(2.0)
 
 
 def substeps_for(h: float, h_max: float) -> int:
@@ -22,41 +22,48 @@ def substeps_for(h: float, h_max: float) -> int:
     return max(1, math.ceil(h / h_max - 1e-9))
 
 
-def rk4(f: Callable, t: float, x: Sequence[float], u, h: float, params, substeps: int = 1) -> list[float]:
+def rk4(f: Callable[[float, list[float], Any, Any], Sequence[float]], t: float, x: Sequence[float], u: Any,
+        h: float, params: Any, substeps: int = 1) -> list[float]:
     """Integrate x' = f(t, x, u, params) over [t, t + h] with `substeps` RK4 steps, u held."""
-    x = list(x)
+    xs: list[float] = list(x)
     dt = h / substeps
-    n = len(x)
+    n = len(xs)
     for k in range(substeps):
         tk = t + k * dt
-        k1 = f(tk, x, u, params)
-        k2 = f(tk + dt / 2, [x[i] + dt / 2 * k1[i] for i in range(n)], u, params)
-        k3 = f(tk + dt / 2, [x[i] + dt / 2 * k2[i] for i in range(n)], u, params)
-        k4 = f(tk + dt, [x[i] + dt * k3[i] for i in range(n)], u, params)
-        x = [x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
-    return x
+        k1 = f(tk, xs, u, params)
+        k2 = f(tk + dt / 2, [xs[i] + dt / 2 * k1[i] for i in range(n)], u, params)
+        k3 = f(tk + dt / 2, [xs[i] + dt / 2 * k2[i] for i in range(n)], u, params)
+        k4 = f(tk + dt, [xs[i] + dt * k3[i] for i in range(n)], u, params)
+        xs = [xs[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
+    return xs
 
 
-def _solve(a: Sequence[Sequence[float]], rhs: Sequence[float]) -> list[float]:
-    """Solve a 2x2 or 3x3 linear system by Cramer's rule (small, well-conditioned here)."""
-    if len(rhs) == 2:
-        (a11, a12), (a21, a22) = a
+def _solve_block(w: Sequence[Sequence[float]], v: list[float], block: list[int]) -> None:
+    """v[block] <- w^-1 v[block] for the 2x2 or 3x3 matrix w, by Cramer's rule (small,
+    well-conditioned here)."""
+    if len(block) == 2:
+        i1, i2 = block[0], block[1]
+        a11, a12, a21, a22 = w[0][0], w[0][1], w[1][0], w[1][1]
+        r1, r2 = v[i1], v[i2]
         det = a11 * a22 - a12 * a21
-        return [(rhs[0] * a22 - a12 * rhs[1]) / det, (a11 * rhs[1] - a21 * rhs[0]) / det]
-    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = a
+        v[i1], v[i2] = (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
+        return
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = w
     c11 = a22 * a33 - a23 * a32
     c12 = a23 * a31 - a21 * a33
     c13 = a21 * a32 - a22 * a31
     det = a11 * c11 + a12 * c12 + a13 * c13
-    b1, b2, b3 = rhs
-    x1 = (b1 * c11 + a12 * (a23 * b3 - b2 * a33) + a13 * (b2 * a32 - a22 * b3)) / det
-    x2 = (a11 * (b2 * a33 - a23 * b3) + b1 * c12 + a13 * (a21 * b3 - b2 * a31)) / det
-    x3 = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
-    return [x1, x2, x3]
+    b1, b2, b3 = v[block[0]], v[block[1]], v[block[2]]
+    v[block[0]] = (b1 * c11 + a12 * (a23 * b3 - b2 * a33) + a13 * (b2 * a32 - a22 * b3)) / det
+    v[block[1]] = (a11 * (b2 * a33 - a23 * b3) + b1 * c12 + a13 * (a21 * b3 - b2 * a31)) / det
+    v[block[2]] = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
 
 
-def ros2(f: Callable, jac_block: Callable, block: Sequence[int], t: float, x: Sequence[float], u,
-         h: float, params, substeps: int = 1, f_jac: Callable | None = None) -> list[float]:
+def ros2(f: Callable[[float, list[float], Any, Any], Sequence[float]],
+         jac_block: Callable[[list[float], Any, Any], Sequence[Sequence[float]]], block: Sequence[int],
+         t: float, x: Sequence[float], u: Any, h: float, params: Any, substeps: int = 1,
+         f_jac: Callable[[float, list[float], Any, Any], tuple[Sequence[float], Sequence[Sequence[float]]]]
+         | None = None) -> list[float]:
     """Integrate x' = f(t, x, u, params) over [t, t + h] with `substeps` ROS2 steps, u held.
 
     W = I - gamma dt J, where J is zero except the square block `block` x `block`, given by
@@ -64,31 +71,25 @@ def ros2(f: Callable, jac_block: Callable, block: Sequence[int], t: float, x: Se
     returns ``(f(t, x, u, params), jac_block(x, u, params))`` together (one evaluation of what
     they share) and replaces the two calls at the start of each substep.
     """
-    x = list(x)
+    xs: list[float] = list(x)
+    n = len(xs)
+    blk: list[int] = list(block)
+    nb = len(blk)
     dt = h / substeps
     gdt = GAMMA * dt
-    nb = len(block)
     for k in range(substeps):
         tk = t + k * dt
         if f_jac is not None:
-            f0, jb = f_jac(tk, x, u, params)
+            f0, jb = f_jac(tk, xs, u, params)
         else:
-            jb = jac_block(x, u, params)
-            f0 = f(tk, x, u, params)
-        if nb == 2:     # the constrained plant's block, written out (the same numbers as the general rows)
-            (j11, j12), (j21, j22) = jb
-            w: Sequence[Sequence[float]] = ((1.0 - gdt * j11, 0.0 - gdt * j12), (0.0 - gdt * j21, 1.0 - gdt * j22))
-        else:
-            w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
-        k1 = list(f0)
-        sol = _solve(w, [f0[i] for i in block])
-        for i, bi in enumerate(block):
-            k1[bi] = sol[i]
-        x1 = [xi + dt * ki for xi, ki in zip(x, k1)]
+            jb = jac_block(xs, u, params)
+            f0 = f(tk, xs, u, params)
+        w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
+        k1: list[float] = list(f0)
+        _solve_block(w, k1, blk)
+        x1 = [xs[i] + dt * k1[i] for i in range(n)]
         f1 = f(tk + dt, x1, u, params)
-        k2 = [fi - 2.0 * ki for fi, ki in zip(f1, k1)]
-        sol = _solve(w, [k2[i] for i in block])
-        for i, bi in enumerate(block):
-            k2[bi] = sol[i]
-        x = [xi + dt * (1.5 * ai + 0.5 * bi) for xi, ai, bi in zip(x, k1, k2)]
-    return x
+        k2 = [f1[i] - 2.0 * k1[i] for i in range(n)]
+        _solve_block(w, k2, blk)
+        xs = [xs[i] + dt * (1.5 * k1[i] + 0.5 * k2[i]) for i in range(n)]
+    return xs

@@ -8,21 +8,23 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from .params import KinematicGains
+from .records import Kinematic, kinematic_constants
 
 __all__ = ["delta_d", "z_d_initial", "LawTerms", "law", "oscillator_rate", "phase_rate",
            "u_d_rate", "kinematic_error_rate", "drift_rate"]
 
 
-def delta_d(t: float, k: KinematicGains) -> tuple[float, float, float]:
+def delta_d(t: float, k: Kinematic) -> tuple[float, float, float]:
     """(102) and its first two time derivatives: alpha0 exp(-alpha1 t) + eps1."""
-    e = k.alpha0 * math.exp(-k.alpha1 * t)
-    return (e + k.eps1, -k.alpha1 * e, k.alpha1 * k.alpha1 * e)
+    kc = kinematic_constants(k)
+    e = kc.alpha0 * math.exp(-kc.alpha1 * t)
+    return (e + kc.eps1, -kc.alpha1 * e, kc.alpha1 * kc.alpha1 * e)
 
 
-def z_d_initial(k: KinematicGains) -> tuple[float, float]:
+def z_d_initial(k: Kinematic) -> tuple[float, float]:
     """(109): z_d(0) = delta_d(0) [cos phi, sin phi]."""
-    return (k.delta_d0 * math.cos(k.phi), k.delta_d0 * math.sin(k.phi))
+    kc = kinematic_constants(k)
+    return (kc.delta_d0 * math.cos(kc.phi), kc.delta_d0 * math.sin(kc.phi))
 
 
 class LawTerms(NamedTuple):
@@ -36,33 +38,38 @@ class LawTerms(NamedTuple):
 
 
 def law(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
-        k: KinematicGains) -> LawTerms:
+        k: Kinematic) -> LawTerms:
     """(98)-(101): u = u_a - k2 z, u_a = g J z_d + Omega1 z_d,
     Omega1 = k2 + delta_dot/delta + w g."""
-    d = delta_d(t, k)
-    g = (k.k1 * w + f) / (d[0] * d[0])
-    om1 = k.k2 + d[1] / d[0] + w * g
-    u_a = (-g * z_d[1] + om1 * z_d[0], g * z_d[0] + om1 * z_d[1])
-    return LawTerms(g, om1, u_a, (u_a[0] - k.k2 * z[0], u_a[1] - k.k2 * z[1]), d)
+    kc = kinematic_constants(k)
+    z1, z2, zd1, zd2 = z[0], z[1], z_d[0], z_d[1]
+    d = delta_d(t, kc)
+    g = (kc.k1 * w + f) / (d[0] * d[0])
+    om1 = kc.k2 + d[1] / d[0] + w * g
+    u_a = (-g * zd2 + om1 * zd1, g * zd1 + om1 * zd2)
+    return LawTerms(g, om1, u_a, (u_a[0] - kc.k2 * z1, u_a[1] - kc.k2 * z2), d)
 
 
 def oscillator_rate(t: float, z_d: Sequence[float], w: float, f: float,
-                    k: KinematicGains) -> tuple[float, float]:
+                    k: Kinematic) -> tuple[float, float]:
     """(100): z_d_dot = (delta_dot/delta) z_d + (g + w Omega1) J z_d."""
-    d = delta_d(t, k)
-    g = (k.k1 * w + f) / (d[0] * d[0])
-    om1 = k.k2 + d[1] / d[0] + w * g
+    kc = kinematic_constants(k)
+    zd1, zd2 = z_d[0], z_d[1]
+    d = delta_d(t, kc)
+    g = (kc.k1 * w + f) / (d[0] * d[0])
+    om1 = kc.k2 + d[1] / d[0] + w * g
     rate = g + w * om1
     ratio = d[1] / d[0]
-    return (ratio * z_d[0] - rate * z_d[1], ratio * z_d[1] + rate * z_d[0])
+    return (ratio * zd1 - rate * zd2, ratio * zd2 + rate * zd1)
 
 
-def phase_rate(t: float, w: float, f: float, k: KinematicGains) -> float:
+def phase_rate(t: float, w: float, f: float, k: Kinematic) -> float:
     """Angular rate of z_d in (100): writing z_d = delta_d [cos psi, sin psi], (100) is
     exactly psi_dot = g + w Omega1 with ||z_d|| = delta_d, which is (103)-(105)."""
-    d = delta_d(t, k)
-    g = (k.k1 * w + f) / (d[0] * d[0])
-    return g + w * (k.k2 + d[1] / d[0] + w * g)
+    kc = kinematic_constants(k)
+    d = delta_d(t, kc)
+    g = (kc.k1 * w + f) / (d[0] * d[0])
+    return g + w * (kc.k2 + d[1] / d[0] + w * g)
 
 
 def kinematic_error_rate(u: Sequence[float], z: Sequence[float], f: float) -> tuple[float, float, float]:
@@ -71,7 +78,7 @@ def kinematic_error_rate(u: Sequence[float], z: Sequence[float], f: float) -> tu
 
 
 def u_d_rate(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
-             u: Sequence[float], f_dot: float, k: KinematicGains) -> tuple[float, float]:
+             u: Sequence[float], f_dot: float, k: Kinematic) -> tuple[float, float]:
     """Analytic time derivative of u_d (98)/(113), used by the dynamic level (114).
 
     `u` is the actual transformed velocity (94) from the measured eta, so z_dot = u and
@@ -82,23 +89,26 @@ def u_d_rate(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[flo
     u_a_dot = g_dot J z_d + g J z_d_dot + Omega1_dot z_d + Omega1 z_d_dot,
     u_d_dot = u_a_dot - k2 u.
     """
-    d0, d1, d2 = delta_d(t, k)
-    g = (k.k1 * w + f) / (d0 * d0)
+    kc = kinematic_constants(k)
+    z1, z2, zd1, zd2, u1, u2 = z[0], z[1], z_d[0], z_d[1], u[0], u[1]
+    d0, d1, d2 = delta_d(t, kc)
+    g = (kc.k1 * w + f) / (d0 * d0)
     ratio = d1 / d0
-    om1 = k.k2 + ratio + w * g
-    w_dot = u[0] * z[1] - u[1] * z[0] + f
-    g_dot = (k.k1 * w_dot + f_dot) / (d0 * d0) - 2.0 * g * ratio
+    om1 = kc.k2 + ratio + w * g
+    w_dot = u1 * z2 - u2 * z1 + f
+    g_dot = (kc.k1 * w_dot + f_dot) / (d0 * d0) - 2.0 * g * ratio
     om1_dot = d2 / d0 - ratio * ratio + w_dot * g + w * g_dot
     rot = g + w * om1
-    zd_dot = (ratio * z_d[0] - rot * z_d[1], ratio * z_d[1] + rot * z_d[0])
-    ua_dot = (-g_dot * z_d[1] - g * zd_dot[1] + om1_dot * z_d[0] + om1 * zd_dot[0],
-              g_dot * z_d[0] + g * zd_dot[0] + om1_dot * z_d[1] + om1 * zd_dot[1])
-    return (ua_dot[0] - k.k2 * u[0], ua_dot[1] - k.k2 * u[1])
+    zd_dot = (ratio * zd1 - rot * zd2, ratio * zd2 + rot * zd1)
+    ua_dot = (-g_dot * zd2 - g * zd_dot[1] + om1_dot * zd1 + om1 * zd_dot[0],
+              g_dot * zd1 + g * zd_dot[0] + om1_dot * zd2 + om1 * zd_dot[1])
+    return (ua_dot[0] - kc.k2 * u1, ua_dot[1] - kc.k2 * u2)
 
 
 def drift_rate(z1: float, z2: float, u: Sequence[float], v_r: float, omega_r: float,
                v_r_dot: float, omega_r_dot: float, x0: float) -> float:
     """Time derivative of f (92) with z1_dot = u1, z2_dot = u2 (74)."""
+    u1, u2 = u[0], u[1]
     s, c = math.sin(z1), math.cos(z1)
-    return 2.0 * (-v_r_dot * s - v_r * c * u[0] + omega_r_dot * (x0 + z2 - x0 * c)
-                  + omega_r * (u[1] + x0 * s * u[0]))
+    return 2.0 * (-v_r_dot * s - v_r * c * u1 + omega_r_dot * (x0 + z2 - x0 * c)
+                  + omega_r * (u2 + x0 * s * u1))

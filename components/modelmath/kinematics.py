@@ -7,11 +7,19 @@ from __future__ import annotations
 
 import math
 
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+Mat2 = tuple[Vec2, Vec2]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+"""Fixed-size vectors and matrices of the model math: mypyc passes tuples of these exact types between
+compiled functions as unboxed C structs (a ``Sequence[float]`` is a Python object, indexed generically)."""
+
 __all__ = ["body_to_world", "wheel_positions", "S_matrix", "pose_rate", "wheel_velocities",
            "side_wheel_speeds", "body_velocities", "icr_x", "pfaffian_A"]
 
 
-def wheel_positions(a: float, b: float, c: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def wheel_positions(a: float, b: float, c: float) -> tuple[Vec4, Vec4]:
     """Wheel contact points (x_i, y_i) in the local frame, i = 1..4 (Fig. 3, (7))."""
     return (-a, b, b, -a), (c, c, -c, -c)
 
