@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from fmukit import ModelSlave
 from modelmath import blocks
+from modelmath.records import dynamic_constants
 from modelmath.interfaces import DYNAMIC_CONTROLLER
 
 
@@ -20,7 +21,7 @@ class DynamicController(ModelSlave):
     EVALUATE_BEFORE_STEP = False   # advance reads its inputs itself
 
     def initialize(self):
-        self._g = self.params()
+        self._g = dynamic_constants(self.params())   # the native copy the compiled law reads
 
     def evaluate(self):
         self.set_outputs(blocks.dynamic_outputs(self._time, (), self.inputs(), self._g))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from fmukit import ModelSlave
 from modelmath import blocks
+from modelmath.records import kinematic_constants
 from modelmath.interfaces import KINEMATIC_CONTROLLER
 
 
@@ -21,7 +22,7 @@ class KinematicController(ModelSlave):
     INTERFACE = KINEMATIC_CONTROLLER
 
     def initialize(self):
-        self._gains = self.params()
+        self._gains = kinematic_constants(self.params())   # the native copy the compiled law reads
         self._psi = blocks.kinematic_initial_state(self._gains)
         self._t0 = self._time
         self._held = (0.0, 0.0)

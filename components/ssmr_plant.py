@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from fmukit import ModelSlave
 from modelmath import blocks
+from modelmath.records import plant_constants
 from modelmath.interfaces import PLANT
 from modelmath.params import ParameterError
 
@@ -27,9 +28,10 @@ class Plant(ModelSlave):
             raise ParameterError("h_max", self.h_max, "> 0 s")
         self._p = self.params()
         self._x = blocks.plant_initial_state(self.parameter_values(), self._p)
+        self._c = plant_constants(self._p)   # the native copy the compiled law reads
 
     def evaluate(self):
-        self.set_outputs(blocks.plant_outputs(self._time, self._x, (), self._p))
+        self.set_outputs(blocks.plant_outputs(self._time, self._x, (), self._c))
 
     def advance(self, t, h):
-        self._x = blocks.plant_step(t, self._x, (self.tau_L, self.tau_R), h, self._p, self.h_max)
+        self._x = blocks.plant_step(t, self._x, (self.tau_L, self.tau_R), h, self._c, self.h_max)

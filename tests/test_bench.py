@@ -64,6 +64,6 @@ def test_floor_fmu_is_built_once_and_rebuilt_when_it_is_not_the_shipped_script(t
     assert floor_fmu(tmp_path) == fmu and fmu.stat().st_mtime_ns == built      # reused
     fmu.write_bytes(b"not a zip")
     assert floor_fmu(tmp_path) == fmu and fmu.stat().st_mtime_ns != built      # rebuilt
-    result = run_system(System(instances=(Instance(name="f", fmu=fmu, step=0.01, parameters={"u": 2.5}),),
+    result = run_system(System(instances=(Instance(name="f", fmu=fmu, step=0.01, parameters={"u0": 2.5, "u7": -1.0}),),
                                connections=(), stop_time=0.02)).check()
-    assert result.frame["f.y"].tolist() == [2.5, 2.5, 2.5]
+    assert result.frame["f.y0"].tolist() == [2.5, 2.5, 2.5] and result.frame["f.y7"].tolist() == [-1.0] * 3

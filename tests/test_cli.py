@@ -383,7 +383,8 @@ def test_bench_prints_every_part_from_one_run(ssmr_fmu_dir, capsys, monkeypatch)
     assert "kinematic" in out and "motor" in out and "master" in out
     lines = out.splitlines()
     floor = next(line for line in lines if line.strip().startswith("floor"))
-    assert floor.split()[2] == "1.00x" and floor.split()[4] == "1.00x"
+    assert floor.split()[2] == "1.00x" and floor.split()[5] == "1.00x"   # fmpy, ctypes (then each x I/O floor)
+    assert len(floor.split()) == 7 and any(line.startswith("(x I/O: against the floor FMU") for line in lines)
     assert all(any(line.strip().startswith(name) for line in lines)
                for name in ("reference", "kinematic", "dynamic", "motor", "drive", "plant"))
     assert "skipped: libcosimpy is not installed (test)" in out

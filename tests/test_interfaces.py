@@ -119,13 +119,16 @@ def test_wrapper_registers_the_interface():
         assert cls.DESCRIPTION == iface.description and cls.DEFAULT_EXPERIMENT == iface.default_experiment
 
 
-def test_kinematic_step_holds_w_and_f():
-    """The wrapper's RK4 of psi with (w, f) held equals RK4 of the analysis' rhs with u held."""
-    from modelmath.integrate import rk4
+@pytest.mark.parametrize("h, substeps", [(2e-3, 2), (1e-3, 1), (2.5e-3, 3), (1.234e-4, 1), (0.0127, 13)])
+def test_kinematic_step_holds_w_and_f(h, substeps):
+    """The wrapper's RK4 of psi with (w, f) held equals RK4 of the analysis' rhs with u held, bit for bit
+    (kinematic_step reuses the second stage for the third, which is the same number)."""
+    from modelmath.integrate import rk4, substeps_for
 
-    k = KinematicGains()
+    assert substeps_for(h, 1e-3) == substeps
+    k = KinematicGains(k1=1.3, alpha1=0.4)
     u = (0.1, 0.9, 0.2, 0.05, 0.3, 0.0, 0.0, 0.1, 0.2, 0.1, 0.0, 0.0)
     y = blocks.kinematic_outputs(0.5, [0.2], u, k)
-    a = blocks.kinematic_step(0.5, [0.2], blocks.kinematic_held(y), 2e-3, k)
-    b = rk4(blocks.kinematic_rhs, 0.5, [0.2], u, 2e-3, k, 2)
-    assert a == b
+    a = blocks.kinematic_step(0.5, [0.2], blocks.kinematic_held(y), h, k)
+    b = rk4(blocks.kinematic_rhs, 0.5, [0.2], u, h, k, substeps)
+    assert a == b and a != [0.2]

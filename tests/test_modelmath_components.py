@@ -123,3 +123,28 @@ def _ros2_scalar(f, t, x, h):
     def jac(y, u, p):
         return ((0.0, 0.0), (0.0, -1.0))
     return integrate.ros2(f2, jac, (0, 1), t, [0.0] + list(x), None, h, None)[1:]
+
+
+@pytest.mark.parametrize("record, copy, derived", [
+    ("PlantParams", "plant_constants", ()),
+    ("KinematicGains", "kinematic_constants", ("alpha0",)),
+    ("DynamicGains", "dynamic_constants", ("theta0",)),
+])
+def test_native_copies_hold_every_field_of_their_record(record, copy, derived):
+    """modelmath.records: the copy the compiled laws read has every field of its record with the record's value
+    (a field added to a record and not to its copy would be read from nothing), and the derived values the
+    records' properties give; one copy per record (cached by identity), a copy passes through as itself."""
+    import dataclasses
+    from modelmath import params, records
+    cls, make = getattr(params, record), getattr(records, copy)
+    values = {f.name: (f.default if isinstance(f.default, str) else
+                       type(f.default)(f.default * 1.1 if isinstance(f.default, float) else f.default))
+              for f in dataclasses.fields(cls)}
+    p = cls(**values)
+    c = make(p)
+    for f in dataclasses.fields(cls):
+        assert getattr(c, f.name) == getattr(p, f.name), f.name
+    for name in derived:
+        assert getattr(c, name) == getattr(p, name)
+    assert make(p) is c and make(c) is c
+    assert make(cls(**values)) is not c      # another record (equal, not the same): its own copy

@@ -35,7 +35,7 @@ def test_P_nonsingular_and_Z_equals_P_qtilde():
     for _ in range(N):
         q, q_r, *_ = random_state(RNG)
         x0 = RNG.uniform(-0.039, 0.039)
-        qt = tr.errors(q, q_r)
+        qt = tr.errors(tuple(q), tuple(q_r))
         w, z1, z2, _ = tr.auxiliary(qt, q[2], x0)
         P = np.array(tr.P_matrix(q[2], qt[2], x0))
         assert_allclose(P @ np.array(qt), [w, z1, z2], rtol=1e-12, atol=1e-12)
@@ -48,7 +48,7 @@ def test_S_annihilates_A_and_u_eta_round_trip():
         q, q_r, eta, eta_r, _ = random_state(RNG)
         x0 = RNG.uniform(-0.039, 0.039)
         assert_allclose(np.array(km.pfaffian_A(q[2], x0)) @ np.array(km.S_matrix(q[2], x0)), [0, 0], atol=1e-15)
-        qt = tr.errors(q, q_r)
+        qt = tr.errors(tuple(q), tuple(q_r))
         _, z1, _, l = tr.auxiliary(qt, q[2], x0)
         u = tr.u_from_eta(*eta, z1, l, *eta_r, x0)
         assert_allclose(tr.eta_from_u(*u, z1, l, *eta_r, x0), eta, rtol=1e-12, atol=1e-12)
@@ -69,10 +69,10 @@ def test_transformation_gives_nonholonomic_integrator():
 
         def Z(s):
             qq, qr = np.array(q) + s * qd, np.array(q_r) + s * qrd
-            w, z1, z2, _ = tr.auxiliary(tr.errors(qq, qr), qq[2], x0)
+            w, z1, z2, _ = tr.auxiliary(tr.errors(tuple(qq), tuple(qr)), qq[2], x0)
             return np.array([w, z1, z2])
         numeric = (Z(eps) - Z(-eps)) / (2 * eps)
-        w, z1, z2, l = tr.auxiliary(tr.errors(q, q_r), q[2], x0)
+        w, z1, z2, l = tr.auxiliary(tr.errors(tuple(q), tuple(q_r)), q[2], x0)
         u = tr.u_from_eta(*eta, z1, l, *eta_r, x0)
         f = tr.drift_f(z1, z2, *eta_r, x0)
         assert_allclose(numeric, kl.kinematic_error_rate(u, (z1, z2), f), rtol=1e-6, atol=1e-7)
@@ -98,10 +98,10 @@ def test_oscillator_norm_follows_delta_d():
 def _closed_loop_kinematic(t, s, gains, eta_r, x0):
     """Ideal kinematic closed loop: q, z_d and a reference moving with constant eta_r."""
     q, q_r, zd = s[0:3], s[3:6], s[6:8]
-    qt = tr.errors(q, q_r)
+    qt = tr.errors(tuple(q), tuple(q_r))
     w, z1, z2, l = tr.auxiliary(qt, q[2], x0)
     f = tr.drift_f(z1, z2, *eta_r, x0)
-    terms = kl.law(t, w, (z1, z2), f, zd, gains)
+    terms = kl.law(t, w, (z1, z2), f, tuple(zd), gains)
     eta = tr.eta_from_u(*terms.u_d, z1, l, *eta_r, x0)
     return np.concatenate([km.pose_rate(q[2], *eta, x0), _reference_rates(q_r, eta_r, x0),
                            kl.oscillator_rate(t, zd, w, f, gains)])
@@ -121,12 +121,12 @@ def test_lyapunov_rate_of_kinematic_loop():
         s = np.concatenate([q, q_r, [d * math.cos(psi), d * math.sin(psi)]])
 
         def V1(state):
-            w, z1, z2, _ = tr.auxiliary(tr.errors(state[0:3], state[3:6]), state[2], x0)
+            w, z1, z2, _ = tr.auxiliary(tr.errors(tuple(state[0:3]), tuple(state[3:6])), state[2], x0)
             return 0.5 * w * w + 0.5 * ((state[6] - z1) ** 2 + (state[7] - z2) ** 2)
         rate = _closed_loop_kinematic(t, s, gains, eta_r, x0)
         h = eps / max(1.0, np.abs(rate).max())   # step along the flow, scaled to its speed
         numeric = (V1(s + h * rate) - V1(s - h * rate)) / (2 * h)
-        w, z1, z2, _ = tr.auxiliary(tr.errors(q, q_r), q[2], x0)
+        w, z1, z2, _ = tr.auxiliary(tr.errors(tuple(q), tuple(q_r)), q[2], x0)
         expected = -gains.k1 * w * w - gains.k2 * ((s[6] - z1) ** 2 + (s[7] - z2) ** 2)
         assert numeric == pytest.approx(expected, rel=1e-5, abs=1e-6)
 
@@ -148,7 +148,7 @@ def test_u_d_rate_matches_numerical_derivative():
             er = np.array(eta_r) + s * np.array(eta_r_dot)
             # reference pose moves with S(q_r) eta_r (first order is enough for a derivative at s=0)
             qr = np.array(q_r) + s * _reference_rates(q_r, eta_r, x0)
-            w, z1, z2, l = tr.auxiliary(tr.errors(qq, qr), qq[2], x0)
+            w, z1, z2, l = tr.auxiliary(tr.errors(tuple(qq), tuple(qr)), qq[2], x0)
             f = tr.drift_f(z1, z2, *er, x0)
             return w, (z1, z2), f, l, er
         w, z, f, l, _ = signals(0.0)
@@ -157,7 +157,7 @@ def test_u_d_rate_matches_numerical_derivative():
         def u_d(s):
             ws, zs, fs, _, _ = signals(s)
             zd = zd0 + s * np.array(zd_dot)
-            return np.array(kl.law(t0 + s, ws, zs, fs, zd, gains).u_d)
+            return np.array(kl.law(t0 + s, ws, zs, fs, tuple(zd), gains).u_d)
         numeric = (u_d(eps) - u_d(-eps)) / (2 * eps)
         u = tr.u_from_eta(*eta, z[0], l, *eta_r, x0)
         f_dot = kl.drift_rate(z[0], z[1], u, *eta_r, *eta_r_dot, x0)
@@ -167,7 +167,7 @@ def test_u_d_rate_matches_numerical_derivative():
 
 def _random_kin2(rng, x0):
     q, q_r, eta, eta_r, eta_r_dot = random_state(rng)
-    w, z1, z2, l = tr.auxiliary(tr.errors(q, q_r), q[2], x0)
+    w, z1, z2, l = tr.auxiliary(tr.errors(tuple(q), tuple(q_r)), q[2], x0)
     return dl.transformed_state(*eta, z1, z2, l, *eta_r, *eta_r_dot, x0), (q, q_r, eta, eta_r, eta_r_dot)
 
 
@@ -198,10 +198,10 @@ def test_M2_rate_is_C2_plus_C2T():
 
         def M2(s):
             qq, qr = np.array(q) + s * qd, np.array(q_r) + s * qrd
-            w, z1, z2, l = tr.auxiliary(tr.errors(qq, qr), qq[2], x0)
+            w, z1, z2, l = tr.auxiliary(tr.errors(tuple(qq), tuple(qr)), qq[2], x0)
             kin = dl.transformed_state(*eta, z1, z2, l, *eta_r, *eta_r_dot, x0)
             return np.array(dl.transformed_matrices(kin, 1.0, 0.0036, 0.1, 0.5, x0, g.a, g.b, g.c, g.r, g.k_s)[0])
-        w, z1, z2, l = tr.auxiliary(tr.errors(q, q_r), q[2], x0)
+        w, z1, z2, l = tr.auxiliary(tr.errors(tuple(q), tuple(q_r)), q[2], x0)
         kin = dl.transformed_state(*eta, z1, z2, l, *eta_r, *eta_r_dot, x0)
         C2 = np.array(dl.transformed_matrices(kin, 1.0, 0.0036, 0.1, 0.5, x0, g.a, g.b, g.c, g.r, g.k_s)[1])
         assert_allclose((M2(eps) - M2(-eps)) / (2 * eps), C2 + C2.T, rtol=1e-5, atol=1e-7)

@@ -280,20 +280,22 @@ class ModelSlave(Fmi2Slave):
         self._in_init = True
 
     def _evaluate_guarded(self) -> None:
+        if self._initialized and not self._failed:
+            # a non-finite input: not evaluated, rejected at the next doStep, which names it (the sum is
+            # not finite also when finite inputs overflow it: then _bad_input finds none)
+            if math.isfinite(sum(self.inputs())) or not self._bad_input():
+                try:
+                    self.evaluate()
+                    self._dirty = False
+                except Exception as exc:
+                    self._failed = f"{self.instance_name}: output evaluation at t = {self._time:.9g} s failed: {exc!r}"
+            return
         if not self._initialized and self._in_init and not self._failed:
             try:  # FMI 2.0: outputs in Initialization Mode follow the parameters and inputs set so far
                 self.initialize()
                 self.evaluate()
             except Exception:
                 pass  # a rejected parameter is logged by exit_initialization_mode
-            return
-        if not self._initialized or self._failed or self._bad_input():
-            return          # rejected at the next doStep, which names the input
-        try:
-            self.evaluate()
-            self._dirty = False
-        except Exception as exc:
-            self._failed = f"{self.instance_name}: output evaluation at t = {self._time:.9g} s failed: {exc!r}"
 
     # -- hooks ------------------------------------------------------------------------------
     def initialize(self) -> None:

@@ -37,9 +37,9 @@ from .drive import clip, current_rate, current_step, torque
 from .friction import friction_coefficients
 from .integrate import rk4, ros2, substeps_for
 from .kinematics import icr_x, pose_rate, side_wheel_speeds
-from .records import (Dynamic, Kinematic, KinematicConstants, dynamic_constants, kinematic_constants,
+from .records import (Dynamic, Kinematic, KinematicConstants, Plant, dynamic_constants, kinematic_constants,
                       plant_constants)
-from .params import (DriveParams, DynamicGains, KinematicGains, KinematicPlantParams, MotorGains,
+from .params import (DriveParams, KinematicPlantParams, MotorGains,
                      PlantParams, ReferenceParams)
 
 __all__ = [
@@ -70,22 +70,23 @@ def plant_rhs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) 
     return f(t, x, u, p)
 
 
-def plant_outputs(t: float, x: Sequence[float], u: Sequence[float], p: PlantParams) -> tuple:
+def plant_outputs(t: float, x: Sequence[float], u: Sequence[float], p: Plant) -> tuple:
     """Pose, velocities, wheel speeds (10), the ICR (6)/(60) and the friction at the COM."""
+    c = plant_constants(p)
     X, Y, theta, v_x = x[0], x[1], x[2], x[3]
-    if p.model == "constrained":
+    if c.model == "constrained":
         omega = x[4]
-        v_y = -p.x_icr0 * omega
-        x_icr = p.x_icr0
+        v_y = -c.x_icr0 * omega
+        x_icr = c.x_icr0
     else:
         v_y, omega = x[4], x[5]
         x_icr = icr_x(v_y, omega)
-    om_l, om_r = side_wheel_speeds(v_x, omega, p.c, p.r)
-    mu_l, mu_s = friction_coefficients(X, Y, p.friction_map, p.mu_l, p.mu_s, p.friction_wavelength)
+    om_l, om_r = side_wheel_speeds(v_x, omega, c.c, c.r)
+    mu_l, mu_s = friction_coefficients(X, Y, c.friction_map, c.mu_l, c.mu_s, c.friction_wavelength)
     return (X, Y, theta, v_x, v_y, omega, om_l, om_r, x_icr, mu_l, mu_s)
 
 
-def plant_step(t: float, x: Sequence[float], u: Sequence[float], h: float, p: PlantParams,
+def plant_step(t: float, x: Sequence[float], u: Sequence[float], h: float, p: Plant,
                h_max: float) -> list[float]:
     """The wrapper's discretisation: ROS2 over [t, t + h], u held, internal steps <= h_max,
     with the analytic Jacobian of the stiff velocity block."""
@@ -275,18 +276,30 @@ def kinematic_held(y: Sequence[float]) -> tuple[float, float]:
     return (y[6], y[18])
 
 
-def _phase_rate(t: float, x: Sequence[float], held: Sequence[float], k: KinematicConstants) -> list[float]:
-    return [kl.phase_rate(t, held[0], held[1], k)]
-
-
 def kinematic_step(t: float, x: Sequence[float], held: Sequence[float], h: float,
                    k: Kinematic) -> list[float]:
     """The wrapper's discretisation: RK4 of psi over h (substeps <= 1 ms) with (w, f) held at
-    their values at t (`kinematic_held`), i.e. the inputs held."""
-    return rk4(_phase_rate, t, x, held, h, kinematic_constants(k), substeps_for(h, 1e-3))
+    their values at t (`kinematic_held`), i.e. the inputs held.
+
+    With (w, f) held, psi_dot = phase_rate(t) does not depend on psi, so RK4's second and third
+    stages are the same number: this is `integrate.rk4` of that rate with the third evaluation
+    reused, the same arithmetic in the same order (bit for bit, tests/test_interfaces.py), without
+    its four calls through a Python callable per substep."""
+    kc = kinematic_constants(k)
+    w, f = held[0], held[1]
+    substeps = substeps_for(h, 1e-3)
+    dt = h / substeps
+    psi = x[0]
+    for j in range(substeps):
+        tk = t + j * dt
+        k1 = kl.phase_rate(tk, w, f, kc)
+        k2 = kl.phase_rate(tk + dt / 2, w, f, kc)
+        k4 = kl.phase_rate(tk + dt, w, f, kc)
+        psi = psi + dt / 6 * (k1 + 2 * k2 + 2 * k2 + k4)
+    return [psi]
 
 
-def kinematic_initial_state(k: KinematicGains) -> list[float]:
+def kinematic_initial_state(k: Kinematic) -> list[float]:
     """psi(0) = phi of (109)."""
     return [float(k.phi)]
 

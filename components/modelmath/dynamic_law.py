@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Final, NamedTuple
+from typing import Final
 
 from .dynamics import B_bar, C_bar, M_bar, R_bar
 from .friction import sgn_hat
@@ -47,9 +47,9 @@ def solve2(a: Mat2, v: Vec2) -> Vec2:
     return ((v[0] * a[1][1] - a[0][1] * v[1]) / det, (a[0][0] * v[1] - a[1][0] * v[0]) / det)
 
 
-class Kinematics2(NamedTuple):
-    """What the transformed dynamics (110) need from the motion at one instant (a NamedTuple:
-    built once per controller evaluation, about three times cheaper than a frozen dataclass)."""
+class Kinematics2:
+    """What the transformed dynamics (110) need from the motion at one instant, built once per
+    controller evaluation (a plain class: compiled, a native one, built and read in C)."""
 
     l: float
     l_dot: float
@@ -57,6 +57,10 @@ class Kinematics2(NamedTuple):
     Pi: tuple[float, float]
     Pi_dot: tuple[float, float]
     v_x: float
+
+    def __init__(self, l: float, l_dot: float, omega: float, Pi: tuple[float, float],
+                 Pi_dot: tuple[float, float], v_x: float) -> None:
+        self.l, self.l_dot, self.omega, self.Pi, self.Pi_dot, self.v_x = l, l_dot, omega, Pi, Pi_dot, v_x
 
 
 def transformed_state(v_x: float, omega: float, z1: float, z2: float, l: float, v_r: float,

@@ -137,6 +137,8 @@ def _constrained_jacobian(v: float, w: float, sx: Vec4, sy: Vec4, xs: Vec4, ys: 
     sum_sx = sx[0] + sx[1] + sx[2] + sx[3]
     sum_sxy = sx[0] * ys[0] + sx[1] * ys[1] + sx[2] * ys[2] + sx[3] * ys[3]
     sum_sxyy = sx[0] * ys[0] * ys[0] + sx[1] * ys[1] * ys[1] + sx[2] * ys[2] * ys[2] + sx[3] * ys[3] * ys[3]
+    # ** 2 stays: compiled, math.pow(d, 2.0) becomes d * d (the C compiler folds it), which can differ from
+    # Python's libm pow(d, 2) in the last bit (seen at the kinematic controller's V1)
     sum_syd2 = (sy[0] * (xs[0] - x0) ** 2 + sy[1] * (xs[1] - x0) ** 2 + sy[2] * (xs[2] - x0) ** 2
                 + sy[3] * (xs[3] - x0) ** 2)
     return ((-sum_sx / m, (-2.0 * m * x0 * w + sum_sxy) / m),

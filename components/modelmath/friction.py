@@ -16,12 +16,13 @@ __all__ = ["sgn_hat", "sgn_hat_slope", "normal_forces", "wheel_forces", "frictio
            "resultant_body"]
 
 _TWO_OVER_PI: Final = 2.0 / math.pi
+_ATAN: Final = math.atan   # mypyc has no native atan: a Final is a C static, math.atan a module lookup per call
 _G: Final = G   # compiled, a Final global is a C static (a plain one is a dict lookup per read)
 
 
 def sgn_hat(sigma: float, k_s: float) -> float:
     """Smooth sign (21): (2/pi) arctan(k_s sigma); tends to sgn(sigma) as k_s -> inf (22)."""
-    return _TWO_OVER_PI * math.atan(k_s * sigma)
+    return _TWO_OVER_PI * _ATAN(k_s * sigma)
 
 
 def sgn_hat_slope(sigma: float, k_s: float) -> float:

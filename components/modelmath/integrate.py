@@ -22,7 +22,7 @@ def substeps_for(h: float, h_max: float) -> int:
     return max(1, math.ceil(h / h_max - 1e-9))
 
 
-def rk4(f: Callable[[float, list[float], Any, Any], Sequence[float]], t: float, x: Sequence[float], u: Any,
+def rk4(f: Callable[[float, list[float], Any, Any], list[float]], t: float, x: Sequence[float], u: Any,
         h: float, params: Any, substeps: int = 1) -> list[float]:
     """Integrate x' = f(t, x, u, params) over [t, t + h] with `substeps` RK4 steps, u held."""
     xs: list[float] = list(x)
@@ -38,7 +38,7 @@ def rk4(f: Callable[[float, list[float], Any, Any], Sequence[float]], t: float, 
     return xs
 
 
-def _solve_block(w: Sequence[Sequence[float]], v: list[float], block: list[int]) -> None:
+def _solve_block(w: list[list[float]], v: list[float], block: list[int]) -> None:
     """v[block] <- w^-1 v[block] for the 2x2 or 3x3 matrix w, by Cramer's rule (small,
     well-conditioned here)."""
     if len(block) == 2:
@@ -48,7 +48,7 @@ def _solve_block(w: Sequence[Sequence[float]], v: list[float], block: list[int])
         det = a11 * a22 - a12 * a21
         v[i1], v[i2] = (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
         return
-    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = w
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = w[0], w[1], w[2]
     c11 = a22 * a33 - a23 * a32
     c12 = a23 * a31 - a21 * a33
     c13 = a21 * a32 - a22 * a31
@@ -59,10 +59,10 @@ def _solve_block(w: Sequence[Sequence[float]], v: list[float], block: list[int])
     v[block[2]] = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
 
 
-def ros2(f: Callable[[float, list[float], Any, Any], Sequence[float]],
+def ros2(f: Callable[[float, list[float], Any, Any], list[float]],
          jac_block: Callable[[list[float], Any, Any], Sequence[Sequence[float]]], block: Sequence[int],
          t: float, x: Sequence[float], u: Any, h: float, params: Any, substeps: int = 1,
-         f_jac: Callable[[float, list[float], Any, Any], tuple[Sequence[float], Sequence[Sequence[float]]]]
+         f_jac: Callable[[float, list[float], Any, Any], tuple[list[float], Sequence[Sequence[float]]]]
          | None = None) -> list[float]:
     """Integrate x' = f(t, x, u, params) over [t, t + h] with `substeps` ROS2 steps, u held.
 
@@ -84,8 +84,8 @@ def ros2(f: Callable[[float, list[float], Any, Any], Sequence[float]],
         else:
             jb = jac_block(xs, u, params)
             f0 = f(tk, xs, u, params)
-        w = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
-        k1: list[float] = list(f0)
+        w: list[list[float]] = [[(1.0 if i == j else 0.0) - gdt * jb[i][j] for j in range(nb)] for i in range(nb)]
+        k1 = f0.copy()
         _solve_block(w, k1, blk)
         x1 = [xs[i] + dt * k1[i] for i in range(n)]
         f1 = f(tk + dt, x1, u, params)

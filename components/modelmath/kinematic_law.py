@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
 
 from .records import Kinematic, kinematic_constants
 
@@ -27,17 +26,22 @@ def z_d_initial(k: Kinematic) -> tuple[float, float]:
     return (kc.delta_d0 * math.cos(kc.phi), kc.delta_d0 * math.sin(kc.phi))
 
 
-class LawTerms(NamedTuple):
-    """Signals of (98)-(101) at one instant (a NamedTuple: built at every controller evaluation)."""
+class LawTerms:
+    """Signals of (98)-(101) at one instant, built at every controller evaluation (a plain class:
+    compiled, a native one, built and read in C; a NamedTuple is built by Python code)."""
 
-    g: float          # (k1 w + f) / delta_d^2
-    omega1: float     # Omega_1 of (101)
-    u_a: tuple[float, float]   # (99)
-    u_d: tuple[float, float]   # (98)/(113)
+    g: float                          # (k1 w + f) / delta_d^2
+    omega1: float                     # Omega_1 of (101)
+    u_a: tuple[float, float]          # (99)
+    u_d: tuple[float, float]          # (98)/(113)
     delta: tuple[float, float, float]
 
+    def __init__(self, g: float, omega1: float, u_a: tuple[float, float], u_d: tuple[float, float],
+                 delta: tuple[float, float, float]) -> None:
+        self.g, self.omega1, self.u_a, self.u_d, self.delta = g, omega1, u_a, u_d, delta
 
-def law(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
+
+def law(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[float, float],
         k: Kinematic) -> LawTerms:
     """(98)-(101): u = u_a - k2 z, u_a = g J z_d + Omega1 z_d,
     Omega1 = k2 + delta_dot/delta + w g."""
@@ -77,8 +81,8 @@ def kinematic_error_rate(u: Sequence[float], z: Sequence[float], f: float) -> tu
     return (u[0] * z[1] - u[1] * z[0] + f, u[0], u[1])
 
 
-def u_d_rate(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[float],
-             u: Sequence[float], f_dot: float, k: Kinematic) -> tuple[float, float]:
+def u_d_rate(t: float, w: float, z: tuple[float, float], f: float, z_d: tuple[float, float],
+             u: tuple[float, float], f_dot: float, k: Kinematic) -> tuple[float, float]:
     """Analytic time derivative of u_d (98)/(113), used by the dynamic level (114).
 
     `u` is the actual transformed velocity (94) from the measured eta, so z_dot = u and
@@ -105,7 +109,7 @@ def u_d_rate(t: float, w: float, z: Sequence[float], f: float, z_d: Sequence[flo
     return (ua_dot[0] - kc.k2 * u1, ua_dot[1] - kc.k2 * u2)
 
 
-def drift_rate(z1: float, z2: float, u: Sequence[float], v_r: float, omega_r: float,
+def drift_rate(z1: float, z2: float, u: tuple[float, float], v_r: float, omega_r: float,
                v_r_dot: float, omega_r_dot: float, x0: float) -> float:
     """Time derivative of f (92) with z1_dot = u1, z2_dot = u2 (74)."""
     u1, u2 = u[0], u[1]

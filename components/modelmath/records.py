@@ -9,6 +9,8 @@ the derived ones (alpha0, theta0) the same expressions as the records' propertie
 """
 from __future__ import annotations
 
+from typing import Any, Callable, cast
+
 from .params import DynamicGains, KinematicGains, PlantParams
 
 __all__ = ["PlantConstants", "KinematicConstants", "DynamicConstants", "Plant", "Kinematic", "Dynamic",
@@ -19,15 +21,16 @@ KEPT = 256
 _COPIES: dict[int, tuple[object, object]] = {}
 
 
-def _kept(p: object) -> object | None:
+def _copy(p: object, make: Callable[[Any], object]) -> object:
+    """The native copy `make(p)` of record `p`, built at the first call for `p`."""
     hit = _COPIES.get(id(p))
-    return hit[1] if hit is not None and hit[0] is p else None
-
-
-def _keep(p: object, copy: object) -> None:
+    if hit is not None and hit[0] is p:
+        return hit[1]
     if len(_COPIES) >= KEPT:
         _COPIES.clear()
+    copy = make(p)
     _COPIES[id(p)] = (p, copy)
+    return copy
 
 
 class PlantConstants:
@@ -106,35 +109,14 @@ Dynamic = DynamicGains | DynamicConstants
 
 def plant_constants(p: Plant) -> PlantConstants:
     """The native copy of `p` (`p` itself if it is one)."""
-    if isinstance(p, PlantConstants):
-        return p
-    kept = _kept(p)
-    if isinstance(kept, PlantConstants):
-        return kept
-    copy = PlantConstants(p)
-    _keep(p, copy)
-    return copy
+    return p if isinstance(p, PlantConstants) else cast(PlantConstants, _copy(p, PlantConstants))
 
 
 def kinematic_constants(k: Kinematic) -> KinematicConstants:
     """The native copy of `k` (`k` itself if it is one)."""
-    if isinstance(k, KinematicConstants):
-        return k
-    kept = _kept(k)
-    if isinstance(kept, KinematicConstants):
-        return kept
-    copy = KinematicConstants(k)
-    _keep(k, copy)
-    return copy
+    return k if isinstance(k, KinematicConstants) else cast(KinematicConstants, _copy(k, KinematicConstants))
 
 
 def dynamic_constants(g: Dynamic) -> DynamicConstants:
     """The native copy of `g` (`g` itself if it is one)."""
-    if isinstance(g, DynamicConstants):
-        return g
-    kept = _kept(g)
-    if isinstance(kept, DynamicConstants):
-        return kept
-    copy = DynamicConstants(g)
-    _keep(g, copy)
-    return copy
+    return g if isinstance(g, DynamicConstants) else cast(DynamicConstants, _copy(g, DynamicConstants))

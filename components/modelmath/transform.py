@@ -7,18 +7,17 @@ theta_tilde is never wrapped (docs/paper-notes.md): the law is smooth on the rea
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 __all__ = ["errors", "auxiliary", "P_matrix", "drift_f", "T_matrix", "T_inverse", "Pi_vector",
            "u_from_eta", "eta_from_u", "l_rate", "Pi_rate"]
 
 
-def errors(q: Sequence[float], q_r: Sequence[float]) -> tuple[float, float, float]:
+def errors(q: tuple[float, float, float], q_r: tuple[float, float, float]) -> tuple[float, float, float]:
     """(63): q_tilde = q - q_r = [X~, Y~, theta~] (theta~ not wrapped)."""
     return (q[0] - q_r[0], q[1] - q_r[1], q[2] - q_r[2])
 
 
-def auxiliary(q_tilde: Sequence[float], theta: float, x0: float) -> tuple[float, float, float, float]:
+def auxiliary(q_tilde: tuple[float, float, float], theta: float, x0: float) -> tuple[float, float, float, float]:
     """(78), (79), (88) and l of (95): returns (w, z1, z2, l).
 
     z1 = theta~, z2 = X~ cos(theta) + Y~ sin(theta), l = X~ sin(theta) - Y~ cos(theta),

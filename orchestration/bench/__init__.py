@@ -105,10 +105,12 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
           f"{n_steps} steps, best of 3), against the floor FMU (one input, one output, empty doStep):")
     costs = fmu_step_costs(scenario, n_steps=n_steps, fmu_dir=fmu_dir, repeat=3)   # best of 3: a shared machine
     floor = costs[FLOOR]
-    print(f"  {'FMU':10s} {'fmpy API':>9s} {'x floor':>8s} {'ctypes':>8s} {'x floor':>8s}")
+    print(f"  {'FMU':10s} {'fmpy API':>9s} {'x floor':>8s} {'x I/O':>6s} {'ctypes':>8s} {'x floor':>8s} {'x I/O':>6s}")
     for name, c in costs.items():
         print(f"  {name:10s} {c['fmpy']:7.1f}us {c['fmpy'] / floor['fmpy']:7.2f}x "
-              f"{c['ctypes']:6.1f}us {c['ctypes'] / floor['ctypes']:7.2f}x", flush=True)
+              f"{c['fmpy'] / c['fmpy_io_floor']:5.2f}x {c['ctypes']:6.1f}us {c['ctypes'] / floor['ctypes']:7.2f}x "
+              f"{c['ctypes'] / c['ctypes_io_floor']:5.2f}x", flush=True)
+    print("(x I/O: against the floor FMU with that FMU's numbers of inputs and outputs)")
 
     if libcosim:
         from .sidebyside import libcosim_missing, side_by_side

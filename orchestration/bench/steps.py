@@ -3,7 +3,8 @@
 `fmu_step_costs` loads each instance of a level (its parameters, its inputs frozen at the values of a short
 recorded run), then times ``n_steps`` communication steps of it alone: set its connected inputs, get its
 outputs, doStep. Two call paths are timed, each for every FMU and for the floor (`floor_fmu`: one input, one
-output, an empty doStep) in the same process:
+output, an empty doStep) in the same process, and the floor again with each FMU's numbers of inputs and outputs
+(what fmpy's and pythonfmu's per-value costs alone make of that FMU's calls):
 
 - ``fmpy``: fmpy's Python API (``FMU2Slave.setReal / getReal / doStep``), as the issue's numbers were taken;
 - ``ctypes``: the master's own calls (`orchestration.engine.calls.c_function` on ready-made ctypes arrays).
@@ -66,7 +67,7 @@ def _load(fmu: Path, name: str, parameters):
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
-    return slave, vr, outputs
+    return slave, vr, outputs[:1] if name == FLOOR else outputs
 
 
 def _time_fmpy(slave, in_vrs, in_vals, out_vrs, h: float, n_steps: int) -> float:
@@ -115,22 +116,25 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
     Returns
     -------
     dict of str to dict
-        ``{instance: {"fmpy": us, "ctypes": us}}``, with `FLOOR` first.
+        ``{instance: {"fmpy": us, "ctypes": us, "fmpy_io_floor": us, "ctypes_io_floor": us}}``, with `FLOOR`
+        first: the ``*_io_floor`` entries time the floor FMU with that instance's numbers of inputs and outputs.
     """
     from ..engine.master import run_system
     from ..runspec import RunOptions, resolve_run
     system = resolve_run(scenario, RunOptions(level=level, stop_time=1.0, fmu_dir=fmu_dir)).system
     row = run_system(system).check().frame.iloc[-1]
     cases = [(FLOOR, floor_fmu(fmu_dir if fmu_dir is not None else Path(system.instances[0].fmu).parent), {},
-              ["u"], [0.5])]
+              ["u0"], [0.5])]
     for inst in system.instances:
         ins = [(c.target.split(".", 1)[1], float(row[c.source])) for c in system.connections
                if c.target.split(".", 1)[0] == inst.name]
         cases.append((inst.name, Path(inst.fmu), inst.parameters, [n for n, _ in ins], [v for _, v in ins]))
     costs: dict[str, dict[str, float]] = {}
+    shapes: dict[str, tuple[int, int]] = {}
     for name, fmu, parameters, in_names, in_vals in cases:
         slave, vr, out_vrs = _load(fmu, name, parameters)
         in_vrs = [vr[n] for n in in_names]
+        shapes[name] = (len(in_vrs), len(out_vrs))
         h = next((i.step for i in system.instances if i.name == name), system.instances[0].step)
         try:
             costs[name] = {
@@ -138,6 +142,21 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
                 "ctypes": min(_time_ctypes(slave, in_vrs, in_vals, out_vrs, h, n_steps) for _ in range(repeat)),
             }
         finally:
-            slave.terminate()
-            slave.fmi2FreeInstance(slave.component)   # no dlclose of a pythonfmu library (PythonFMU #228)
+            _free(slave)
+    floor, vr, _ = _load(cases[0][1], FLOOR, {})
+    try:    # the floor FMU with each FMU's number of inputs and outputs
+        for name, (n_in, n_out) in shapes.items():
+            in_vrs, out_vrs = [vr[f"u{i}"] for i in range(n_in)], [vr[f"y{i}"] for i in range(n_out)]
+            vals = [0.5] * n_in
+            costs[name]["fmpy_io_floor"] = min(_time_fmpy(floor, in_vrs, vals, out_vrs, 1e-3, n_steps)
+                                               for _ in range(repeat))
+            costs[name]["ctypes_io_floor"] = min(_time_ctypes(floor, in_vrs, vals, out_vrs, 1e-3, n_steps)
+                                                 for _ in range(repeat))
+    finally:
+        _free(floor)
     return costs
+
+
+def _free(slave) -> None:
+    slave.terminate()
+    slave.fmi2FreeInstance(slave.component)   # no dlclose of a pythonfmu library (PythonFMU #228)
