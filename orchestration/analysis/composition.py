@@ -102,6 +102,10 @@ class Composition:
             k += p.n_states
         self.slices = [offsets[p.name] for p in order]
         self.sources = [tuple(source_of.get(f"{p.name}.{i}") for i in p.inputs) for p in order]
+        # the table's keys per part, once: each input's source (or the input itself, unconnected), each output
+        self.in_keys = [tuple(s if s is not None else f"{p.name}.{i}" for s, i in zip(sources, p.inputs))
+                        for p, sources in zip(order, self.sources)]
+        self.out_keys = [tuple(f"{p.name}.{o}" for o in p.output_names) for p in order]
         self.starts = starts
         self.t0 = t0
         self.x0 = np.array(x0, dtype=float)
@@ -109,35 +113,35 @@ class Composition:
     def signals(self, t: float, x) -> dict[str, float]:
         """Every output of every instance at (t, x), ``{"instance.output": value}``."""
         table = dict(self.starts)
-        self._evaluate(t, x, table)
-        self._evaluate(t, x, table)     # again: the first instances' unconsumed outputs see every input now
+        xs = list(x)
+        self._evaluate(t, xs, table)
+        self._evaluate(t, xs, table)     # again: the first instances' unconsumed outputs see every input now
         return table
 
-    def _evaluate(self, t: float, x, table: dict[str, float]) -> list[tuple[Any, ...]]:
+    def _evaluate(self, t: float, x: list[float], table: dict[str, float]) -> list[tuple[Any, ...]]:
+        """Every instance's outputs into `table`, in evaluation order; returns each one's inputs. `x` a list of
+        Python floats (the compiled model math reads a list's items directly, a numpy array's generically)."""
         inputs = []
-        for part, (a, b), sources in zip(self.parts, self.slices, self.sources):
-            u = tuple(table[s] if s is not None else table[f"{part.name}.{i}"]
-                      for s, i in zip(sources, part.inputs))
-            y = part.outputs(t, x[a:b], u)
-            for name, value in zip(part.output_names, y):
-                table[f"{part.name}.{name}"] = value
+        for part, (a, b), in_keys, out_keys in zip(self.parts, self.slices, self.in_keys, self.out_keys):
+            u = tuple([table[k] for k in in_keys])
+            table.update(zip(out_keys, part.outputs(t, x[a:b], u)))
             inputs.append(u)
         return inputs
 
     def rhs(self, t: float, x) -> list[float]:
         """dx/dt of the stacked state (instances in system order)."""
         table = dict(self.starts)
+        xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
         # the no-feedthrough instances' consumed outputs depend on their state only; their own
         # unconsumed outputs (e.g. the drive's applied voltage) may see the start inputs here
-        inputs = self._evaluate(t, x, table)
-        dx = [0.0] * len(x)
-        for part, (a, b), sources, u in zip(self.parts, self.slices, self.sources, inputs):
+        inputs = self._evaluate(t, xs, table)
+        dx = [0.0] * len(xs)
+        for part, (a, b), in_keys, u in zip(self.parts, self.slices, self.in_keys, inputs):
             if part.rhs is None:
                 continue
             if not part.feedthrough:   # inputs from the table as it stands now (every output computed)
-                u = tuple(table[s] if s is not None else table[f"{part.name}.{i}"]
-                          for s, i in zip(sources, part.inputs))
-            dx[a:b] = part.rhs(t, x[a:b], u)
+                u = tuple([table[k] for k in in_keys])
+            dx[a:b] = part.rhs(t, xs[a:b], u)
         return dx
 
     def initial_state(self) -> np.ndarray:
@@ -145,7 +149,7 @@ class Composition:
         x = self.x0.copy()
         table = dict(self.starts)
         for _ in range(2):
-            inputs = self._evaluate(self.t0, x, table)
+            inputs = self._evaluate(self.t0, x.tolist(), table)
             for part, (a, b), u in zip(self.parts, self.slices, inputs):
                 if part.model == "MotorController":
                     x[a:b] = u[0:2]

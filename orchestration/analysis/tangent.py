@@ -98,9 +98,10 @@ def linearize_block(fn_rhs, fn_out, t: float, x: Sequence[float], u: Sequence[fl
     """(A, B, C, D) of one instance at (t, x, u) by central (or forward) differences with steps
     REL_STEP max(1, |v|): B and D over the inputs `cols` only, C and D over the outputs `rows` only (the
     connected ones)."""
-    x = np.asarray(x, float)
-    u = np.asarray(u, float)
-    nx, rows, cols = x.size, list(rows), list(cols)
+    # lists of Python floats, not arrays: the compiled model math reads a list's items directly (the same doubles)
+    x = [float(v) for v in x]
+    u = [float(v) for v in u]
+    nx, rows, cols = len(x), list(rows), list(cols)
     has_rhs = fn_rhs is not None and nx > 0
 
     def ev(xx, uu):          # [f..., y_rows...] as one list (one array per block below, not per evaluation)
