@@ -153,3 +153,20 @@ def test_directions_past_the_first_keep_their_digits_through_a_burst(ssmr_fmu_di
         grown[stretch] = T.growth(pts, rates, "gauss_seidel").growth
     assert abs(grown[1e4] - grown[1e2]) <= 1e-3 * grown[1e2], grown
     assert grown[1e4] < 1.0, grown
+
+
+def test_the_figures_curve_is_the_direction_whose_growth_decides(ssmr_fmu_dir):
+    """paper-regulation-1 at the motor level, default rates: the growth (3.4 e-folds) is the second direction's,
+    the leading one peaks lower (1.9). `Growth.excess`, the horizon figure's curve, is the deciding direction's:
+    its running sum, decay counted as the figure draws it, peaks at the growth."""
+    from orchestration.analysis import horizon as H
+    from orchestration.runspec import RunOptions, resolve_run
+    r = resolve_run("paper-regulation-1", RunOptions(level="motor", fmu_dir=ssmr_fmu_dir))
+    pts = T.points(r.system, r.info, None, H.START_WINDOW)
+    g = T.growth(pts, {i.name: 1.0 / i.step for i in r.system.instances}, r.system.scheme)
+    assert g.directions > 1 and g.growth > 3.0
+    run, peak = 0.0, 0.0
+    for e in g.excess * g.dt:
+        run = max(run, 0.0) + e
+        peak = max(peak, run)
+    assert peak == pytest.approx(g.growth, rel=1e-9)

@@ -87,7 +87,8 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
     fig = Figure(figsize=(9, 5.5))
     top, bot = fig.subplots(2, 1, sharex=True)
     t = np.asarray(res.t, float)
-    top.plot(t, res.sampled_rate, "-", lw=0.9, label="sampled loop (leading exponent)")
+    which = "leading exponent" if res.directions <= 1 else f"exponent {res.directions}, the one whose growth decides"
+    top.plot(t, res.sampled_rate, "-", lw=0.9, label=f"sampled loop ({which})")
     top.plot(t, res.continuous_rate, "-", lw=0.9, label="continuous loop")
     top.axhline(0.0, color="k", lw=0.6)
     top.set_ylabel("growth rate [1/s]")

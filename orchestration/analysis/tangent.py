@@ -508,14 +508,15 @@ class Growth:
     dt: NDArray | None = None
     """Per interval: its length [s] (the first one starts at `Points.t0`)."""
     excess: NDArray | None = None
-    """Per interval: the excess rate of the leading direction [1/s] (the figure's curve)."""
+    """Per interval: the excess rate [1/s] of the direction whose growth decides (`directions`; the leading one
+    when none grows): the figure's curve, whose running sum, decay counted, peaks at `growth`."""
     sampled_rate: NDArray | None = None
-    """Per interval: the sampled loop's leading exponent [1/s]."""
+    """Per interval: the sampled loop's exponent [1/s] of that direction (and the continuous loop's below)."""
     continuous_rate: NDArray | None = None
     judged: NDArray | None = None
     """Per interval: whether it was judged (the continuous loop stable there, ABSCISSA_MAX)."""
     peak_rate: float = math.nan
-    """The largest excess rate of the leading direction [1/s] over the counted intervals, and where."""
+    """The largest excess rate of that direction [1/s] over the counted intervals, and where."""
     t_peak: float = math.nan
     events: int = 0
     seconds: float = 0.0
@@ -633,12 +634,13 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
         for th, tc in cross.items():        # the earliest over the directions
             best.first_over[th] = float(np.fmin(best.first_over[th], tc))
     best.t, best.dt = t_end, dts
-    best.excess = excess[:, 0] / dts
+    k = max(best.directions - 1, 0)       # the direction whose growth decides (the leading one if none grows)
+    best.excess = excess[:, k] / dts
     if np.isfinite(best.excess).any():
         jp = int(np.argmax(best.excess))
         best.peak_rate, best.t_peak = float(best.excess[jp]), float(t_end[jp])
-    best.sampled_rate = ls[:, 0] / dts
-    best.continuous_rate = lc[:, 0] / dts
+    best.sampled_rate = ls[:, k] / dts
+    best.continuous_rate = lc[:, k] / dts
     best.judged = judged
     best.events = int(n_events)
     best.seconds = time.perf_counter() - started
