@@ -499,8 +499,10 @@ def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, mon
     start_phase = [r for r, c in judged if c]
     assert min(r for r in growth_phase if r >= 300.0) <= 300.0 * math.exp(HRt.GROWTH_RTOL) * 1.001
     assert len(growth_phase) <= 5, growth_phase
-    assert max(start_phase) <= 2 * 2 * 300.0 * 1.02 and len(start_phase) <= 6, start_phase
+    # one more than the search's: its answer rounded up to a rate the master runs beside the others' 1 kHz
+    assert max(start_phase) <= 2 * 2 * 300.0 * 1.02 and len(start_phase) <= 7, start_phase
     assert len(set(judged)) == len(judged), judged
+    assert f == float(f"{f:.2g}") or f == float(f"{f:.3g}"), f
 
 
 def test_slowest_rate_search_stops_at_the_instances_own_stable_rate(resolve, monkeypatch):
@@ -547,3 +549,24 @@ def test_a_damaged_cache_is_computed_again(resolve, tmp_path, book):
     assert not again.cached and (again.predicted, again.growth) == (clean.predicted, clean.growth)
     H.forget()
     assert H.horizon_verdict(system, info, cache_dir=tmp_path).cached
+
+
+def test_one_instances_slowest_rate_is_one_the_master_runs(resolve, horizon_cache):
+    """The kinematic controller's slowest safe rate beside the 1 kHz plant and reference (paper-tracking-2, its
+    run at 80 Hz diverges at 29.4 s; `ssmr-cosim analyze` gives it per instance): stable there, unstable a little
+    below, and a rate the master runs with its default tick budget (the search's 86.66 Hz would need 1.7e8 base
+    ticks over 40 s beside 1 kHz; rounded up to 87 Hz, 3.5e6)."""
+    from dataclasses import replace
+    from orchestration.analysis import horizon as H
+    from orchestration.analysis.horizon_rates import slowest_cached
+    from orchestration.analysis.tangent import event_steps
+    from orchestration.engine.master import DEFAULT_MAX_TICKS
+    system, info = resolve("paper-tracking-2", "kinematic")
+    slowed = replace(system, instances=tuple(replace(i, step=1.0 / 80.0) if i.name == "kinematic" else i
+                                             for i in system.instances))
+    rate = slowest_cached(slowed, info, ["kinematic"], cache_dir=horizon_cache)
+    assert 80.0 < rate < 1000.0, rate
+    assert H.horizon_verdict(slowed, info, {"kinematic": rate}, cache_dir=horizon_cache).stable
+    assert not H.horizon_verdict(slowed, info, {"kinematic": 0.9 * rate}, cache_dir=horizon_cache).stable
+    steps = [1.0 / rate if i.name == "kinematic" else i.step for i in slowed.instances]
+    assert 40.0 / event_steps(steps, [i.name for i in slowed.instances]).h <= DEFAULT_MAX_TICKS

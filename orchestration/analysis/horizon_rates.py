@@ -11,6 +11,8 @@ from typing import Sequence
 
 from scipy.optimize import brentq
 
+from ..engine.master import DEFAULT_MAX_TICKS
+from . import tangent as Tg
 from .horizon import HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
 from .sampled import slowest_passing
 
@@ -110,8 +112,9 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     the slowest own rate of `names` when the book calls the system's own rates unstable, since every instance
     is then at or below its own rate, else the fastest): a candidate costs as many step events as it has, so
     100 kHz is never tried unless needed. Then, at the levels with an actuation limit, the whole verdict with the co-simulated
-    start from there up (bisection on pass/fail to START_RTOL). The verdict at the rate returned is kept in
-    the book.
+    start from there up (bisection on pass/fail to START_RTOL). For some of the instances, the answer is then
+    rounded up to a rate the master runs within its default tick budget beside the others (`_runnable`). The
+    verdict at the rate returned is kept in the book.
 
     Raises
     ------
@@ -150,8 +153,39 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
             own = max(base[n] for n in names)
             top = own if found < own and all(base[n] == own for n in names) and full(dict(base)) else hi
             found = search(full, found, top, found, max(rtol, START_RTOL))
+    if math.isfinite(found) and len(names) < len(all_names):
+        found = _runnable(system, names, found, rtol, _Candidate(hp, system, info), rates_at)
     if math.isfinite(found):
         horizon_verdict(system, info, {n: found for n in names}, cache_dir=cache_dir)
+    return found
+
+
+def _round_up(f: float, digits: int) -> float:
+    """`f` rounded up to `digits` significant digits."""
+    e = 10.0 ** (math.floor(math.log10(f)) - digits + 1)
+    return float(f"{math.ceil(f / e - 1e-9) * e:.{digits}g}")
+
+
+def _ticks(system, names: Sequence[str], f: float) -> float:
+    """The master's base ticks over the run with the instances `names` at `f` Hz, the others at their steps."""
+    steps = [1.0 / f if i.name in names else i.step for i in system.instances]
+    return (system.stop_time - system.start_time) / Tg.event_steps(steps, [i.name for i in system.instances]).h
+
+
+def _runnable(system, names: Sequence[str], found: float, rtol: float, candidate: _Candidate, rates_at) -> float:
+    """A rate for `names` (the others at theirs) that the master runs within its default tick budget, from the
+    search's answer `found`: `found` itself when it is within half of DEFAULT_MAX_TICKS, else rounded up to the
+    fewest significant digits (2 to 4) that keeps it within `rtol` of `found`, within that budget and stable. Beside rates of other instances a rate of four digits
+    often has no base tick the master accepts (86.66 Hz beside 1 kHz: 1.7e8 ticks over 40 s; 87 Hz: 3.5e6).
+    `candidate` judges the whole verdict; `rates_at(f)` the system's rates with `names` at f."""
+    if _ticks(system, names, found) <= DEFAULT_MAX_TICKS / 2:
+        return found                  # runnable as it is: no other verdict
+    for digits in (2, 3, 4):
+        r = _round_up(found, digits)
+        if r > found * (1.0 + rtol) or _ticks(system, names, r) > DEFAULT_MAX_TICKS / 2:
+            continue
+        if r == found or candidate(rates_at(r)):   # the whole verdict (co-simulated start included) at r
+            return r
     return found
 
 
