@@ -187,7 +187,7 @@ def test_compiled_cosimulation_equals_pure_python_bit_for_bit(level, pure_fmu_di
     assert out["compiled"] == out["pure"]
 
 
-def test_asking_the_mode_first_does_not_fix_the_process_on_python(ssmr_fmu_dir):
+def test_asking_the_mode_first_does_not_fix_the_process_on_python(ssmr_fmu_dir, monkeypatch):
     """`compiled.mode()` asked before anything imported modelmath (the bench's first line) activates the compiled
     modules instead of importing the pure ones; it printed "pure Python" and left the bench's monolithic run so.
     (`ssmr_fmu_dir`: the FMUs built, so the compiled modules of these sources are in the cache.)"""
@@ -196,4 +196,5 @@ def test_asking_the_mode_first_does_not_fix_the_process_on_python(ssmr_fmu_dir):
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, env=_env())
     assert out.returncode == 0, out.stderr
     first, after = out.stdout.split()
+    monkeypatch.delenv(PURE, raising=False)   # the probe runs without it (`_env`): so does the expectation
     assert first == after and first == ("compiled" if _compiler_available() else "python"), out.stdout
