@@ -12,6 +12,7 @@ topological order of their connections. numpy only: no FMU, no python-control.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -109,47 +110,66 @@ class Composition:
         self.starts = starts
         self.t0 = t0
         self.x0 = np.array(x0, dtype=float)
+        # the table as a list: each part's outputs one slice, in evaluation order, then the other keys (the inputs'
+        # starts); an evaluation reads its inputs by index and writes its outputs as one slice
+        keys = [k for ks in self.out_keys for k in ks]
+        keys += [k for k in starts if k not in set(keys)]
+        self._keys = keys
+        position = {k: i for i, k in enumerate(keys)}
+        missing = [k for ks in self.in_keys for k in ks if k not in position]
+        if missing:
+            raise ValueError(f"no start value for {', '.join(missing)}")
+        self._base = [float(starts[k]) if k in starts else math.nan for k in keys]
+        self._in_idx = [tuple(position[k] for k in ks) for ks in self.in_keys]
+        spans, k = [], 0
+        for ks in self.out_keys:
+            spans.append((k, k + len(ks)))
+            k += len(ks)
+        self._out_spans = spans
 
     def signals(self, t: float, x) -> dict[str, float]:
         """Every output of every instance at (t, x), ``{"instance.output": value}``."""
-        table = dict(self.starts)
+        vals = self._base.copy()
         xs = list(x)
-        self._evaluate(t, xs, table)
-        self._evaluate(t, xs, table)     # again: the first instances' unconsumed outputs see every input now
-        return table
+        self._evaluate(t, xs, vals)
+        self._evaluate(t, xs, vals)     # again: the first instances' unconsumed outputs see every input now
+        return dict(zip(self._keys, vals))
 
-    def _evaluate(self, t: float, x: list[float], table: dict[str, float]) -> list[tuple[Any, ...]]:
-        """Every instance's outputs into `table`, in evaluation order; returns each one's inputs. `x` a list of
-        Python floats (the compiled model math reads a list's items directly, a numpy array's generically)."""
+    def _evaluate(self, t: float, x: list[float], vals: list[float]) -> list[tuple[Any, ...]]:
+        """Every instance's outputs into the table `vals`, in evaluation order; returns each one's inputs. `x` a list
+        of Python floats (the compiled model math reads a list's items directly, a numpy array's generically)."""
         inputs = []
-        for part, (a, b), in_keys, out_keys in zip(self.parts, self.slices, self.in_keys, self.out_keys):
-            u = tuple([table[k] for k in in_keys])
-            table.update(zip(out_keys, part.outputs(t, x[a:b], u)))
+        for part, (a, b), in_idx, (o0, o1) in zip(self.parts, self.slices, self._in_idx, self._out_spans):
+            u = tuple([vals[k] for k in in_idx])
+            y = part.outputs(t, x[a:b], u)[:o1 - o0]      # the outputs (the model's extras after them dropped)
+            if len(y) != o1 - o0:
+                raise ValueError(f"{part.name}: {len(y)} outputs, {o1 - o0} expected")
+            vals[o0:o1] = y
             inputs.append(u)
         return inputs
 
     def rhs(self, t: float, x) -> list[float]:
         """dx/dt of the stacked state (instances in system order)."""
-        table = dict(self.starts)
+        vals = self._base.copy()
         xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
         # the no-feedthrough instances' consumed outputs depend on their state only; their own
         # unconsumed outputs (e.g. the drive's applied voltage) may see the start inputs here
-        inputs = self._evaluate(t, xs, table)
+        inputs = self._evaluate(t, xs, vals)
         dx = [0.0] * len(xs)
-        for part, (a, b), in_keys, u in zip(self.parts, self.slices, self.in_keys, inputs):
+        for part, (a, b), in_idx, u in zip(self.parts, self.slices, self._in_idx, inputs):
             if part.rhs is None:
                 continue
             if not part.feedthrough:   # inputs from the table as it stands now (every output computed)
-                u = tuple([table[k] for k in in_keys])
+                u = tuple([vals[k] for k in in_idx])
             dx[a:b] = part.rhs(t, xs[a:b], u)
         return dx
 
     def initial_state(self) -> np.ndarray:
         """x0, with each motor controller's derivative filter starting at its tau_d input (tau_d_dot = 0)."""
         x = self.x0.copy()
-        table = dict(self.starts)
+        vals = self._base.copy()
         for _ in range(2):
-            inputs = self._evaluate(self.t0, x.tolist(), table)
+            inputs = self._evaluate(self.t0, x.tolist(), vals)
             for part, (a, b), u in zip(self.parts, self.slices, inputs):
                 if part.model == "MotorController":
                     x[a:b] = u[0:2]
