@@ -570,3 +570,22 @@ def test_one_instances_slowest_rate_is_one_the_master_runs(resolve, horizon_cach
     assert not H.horizon_verdict(slowed, info, {"kinematic": 0.9 * rate}, cache_dir=horizon_cache).stable
     steps = [1.0 / rate if i.name == "kinematic" else i.step for i in slowed.instances]
     assert 40.0 / event_steps(steps, [i.name for i in slowed.instances]).h <= DEFAULT_MAX_TICKS
+
+
+def test_the_book_follows_the_slowest_rate_searchs_source(tmp_path, monkeypatch):
+    """The book keeps the slowest-rate search's answers beside the verdicts: an edit of horizon_rates.py (as of
+    tangent.py, chatter.py, composition.py, horizon.py) files them under another book, not under the old answers."""
+    from orchestration.analysis import horizon as H
+    from orchestration.analysis import horizon_rates as HRt
+    H._book_digest.cache_clear()
+    before = H._book_digest()
+    edited = tmp_path / "horizon_rates.py"
+    edited.write_bytes(Path(HRt.__file__).read_bytes() + b"\n# edited\n")
+    monkeypatch.setattr(HRt, "__file__", str(edited))
+    H._book_digest.cache_clear()
+    try:
+        assert H._book_digest() != before
+    finally:
+        monkeypatch.undo()
+        H._book_digest.cache_clear()
+    assert H._book_digest() == before

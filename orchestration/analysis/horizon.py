@@ -86,9 +86,11 @@ _MEMO: dict[str, "HorizonPoints"] = {}
 
 @functools.cache
 def _book_digest() -> str:
-    from . import chatter, composition
+    """The sources the book's entries depend on: the verdicts' and the slowest-rate search's (its answers are kept
+    there too)."""
+    from . import chatter, composition, horizon_rates
     h = hashlib.sha256()
-    for path in (Tg.__file__, chatter.__file__, composition.__file__, __file__):
+    for path in (Tg.__file__, chatter.__file__, composition.__file__, horizon_rates.__file__, __file__):
         h.update(Path(path).read_bytes())
     return h.hexdigest()[:8]
 
