@@ -37,10 +37,9 @@ from .drive import clip, current_rate, current_step, torque
 from .friction import friction_coefficients
 from .integrate import rk4, ros2, substeps_for
 from .kinematics import icr_x, pose_rate, side_wheel_speeds
+from .params import DriveParams, KinematicPlantParams, MotorGains, PlantParams, ReferenceParams
 from .records import (Dynamic, Kinematic, KinematicConstants, Plant, dynamic_constants, kinematic_constants,
                       plant_constants)
-from .params import (DriveParams, KinematicPlantParams, MotorGains,
-                     PlantParams, ReferenceParams)
 
 __all__ = [
     "plant_states", "plant_rhs", "plant_outputs", "plant_step", "plant_initial_state",

@@ -8,16 +8,12 @@ B2 = T^T B_bar.  (M2, C2, R2, B2 stand for the double-barred matrices.)
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Final
 
 from .dynamics import B_bar, C_bar, M_bar, R_bar
-from .friction import sgn_hat
+from .friction import normal_forces, sgn_hat
 from .kinematics import Mat2, Vec2, Vec4, wheel_positions
-from .params import G
 from .transform import Pi_rate, Pi_vector, l_rate
 
-_G: Final = G   # compiled, a Final global is a C static (a plain one is a dict lookup per read)
 Regressor = tuple[Vec4, Vec4]
 """Y_d of (116) as its two rows."""
 
@@ -80,7 +76,7 @@ def _friction_unit(v_x: float, omega: float, x0: float, a: float, b: float, c: f
     with v_ix = v_x - omega y_i and v_iy = omega (x_i - x0) (constraint (60)).
     """
     xs, ys = wheel_positions(a, b, c)
-    n_rear, n_front = b * _G / (2 * (a + b)), a * _G / (2 * (a + b))
+    n_rear, n_front, _, _ = normal_forces(a, b, 1.0)     # N_i / m of (19) (b 1.0 G = b G: the same numbers)
     # wheels 1, 2 share y_i (so v_ix) and 1, 4 share x_i (so v_iy): one smooth sign per pair
     g12, g34 = sgn_hat(v_x - omega * ys[0], k_s), sgn_hat(v_x - omega * ys[2], k_s)
     g14, g23 = sgn_hat(omega * (xs[0] - x0), k_s), sgn_hat(omega * (xs[1] - x0), k_s)

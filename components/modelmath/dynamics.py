@@ -14,7 +14,7 @@ from .friction import (friction_coefficients, normal_forces, resultant_body, sgn
 from .kinematics import Mat2, Mat3, Vec3, Vec4, pose_rate, body_to_world, wheel_positions
 from .records import Plant, PlantConstants, plant_constants
 
-__all__ = ["CONSTRAINED_STATES", "FREE_BODY_STATES", "INPUT_NAMES", "friction_body", "friction_body_slopes",
+__all__ = ["CONSTRAINED_STATES", "FREE_BODY_STATES", "INPUT_NAMES", "friction_body",
            "constrained_rhs", "free_body_rhs", "constrained_velocity_jacobian",
            "free_body_velocity_jacobian", "constrained_rhs_jacobian", "free_body_rhs_jacobian", "M_bar", "C_bar", "B_bar", "R_bar"]
 
@@ -24,13 +24,12 @@ INPUT_NAMES = ("tau_L", "tau_R")
 
 
 def friction_body(X: float, Y: float, v_x: float, v_y: float, omega: float, p: Plant) -> Vec3:
-    """Friction resultant (sum F_s, sum F_l, M_r) of (23)-(24), (30)-(32) at the pose (X, Y)
-    (the first item of `friction_body_slopes`)."""
-    return friction_body_slopes(X, Y, v_x, v_y, omega, p)[0]
+    """Friction resultant (sum F_s, sum F_l, M_r) of (23)-(24), (30)-(32) at the pose (X, Y)."""
+    return _friction(X, Y, v_x, v_y, omega, plant_constants(p))[0]
 
 
-def friction_body_slopes(X: float, Y: float, v_x: float, v_y: float, omega: float, p: Plant
-                         ) -> tuple[Vec3, Vec4, Vec4, Vec4, Vec4]:
+def _friction(X: float, Y: float, v_x: float, v_y: float, omega: float, p: PlantConstants
+              ) -> tuple[Vec3, Vec4, Vec4, Vec4, Vec4]:
     """(resultant, sx, sy, xs, ys): the friction resultant of `friction_body`, the per-wheel slopes
     mu_s N_i sgn_hat'(v_ix), mu_l N_i sgn_hat'(v_iy) used by the integrator's Jacobian and the
     wheel positions (7).
@@ -39,12 +38,6 @@ def friction_body_slopes(X: float, Y: float, v_x: float, v_y: float, omega: floa
     1, 4 share x_i = -a and 2, 3 x_i = b, so they share v_iy. Each smooth sign (21) is evaluated
     once per pair (the same numbers as per wheel).
     """
-    return _friction(X, Y, v_x, v_y, omega, plant_constants(p))
-
-
-def _friction(X: float, Y: float, v_x: float, v_y: float, omega: float, p: PlantConstants
-              ) -> tuple[Vec3, Vec4, Vec4, Vec4, Vec4]:
-    """`friction_body_slopes`."""
     mu_l, mu_s = friction_coefficients(X, Y, p.friction_map, p.mu_l, p.mu_s, p.friction_wavelength)
     xs, ys = wheel_positions(p.a, p.b, p.c)
     n1, n2, n3, n4 = normal_forces(p.a, p.b, p.m)
