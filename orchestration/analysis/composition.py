@@ -103,26 +103,27 @@ class Composition:
             k += p.n_states
         self.slices = [offsets[p.name] for p in order]
         self.sources = [tuple(source_of.get(f"{p.name}.{i}") for i in p.inputs) for p in order]
-        # the table's keys per part, once: each input's source (or the input itself, unconnected), each output
-        self.in_keys = [tuple(s if s is not None else f"{p.name}.{i}" for s, i in zip(sources, p.inputs))
-                        for p, sources in zip(order, self.sources)]
-        self.out_keys = [tuple(f"{p.name}.{o}" for o in p.output_names) for p in order]
         self.starts = starts
         self.t0 = t0
         self.x0 = np.array(x0, dtype=float)
         # the table as a list: each part's outputs one slice, in evaluation order, then the other keys (the inputs'
-        # starts); an evaluation reads its inputs by index and writes its outputs as one slice
-        keys = [k for ks in self.out_keys for k in ks]
-        keys += [k for k in starts if k not in set(keys)]
+        # starts); an evaluation reads its inputs (each one's source, or the input itself when unconnected) by
+        # index and writes its outputs as one slice
+        in_keys = [tuple(s if s is not None else f"{p.name}.{i}" for s, i in zip(sources, p.inputs))
+                   for p, sources in zip(order, self.sources)]
+        out_keys = [tuple(f"{p.name}.{o}" for o in p.output_names) for p in order]
+        keys = [k for ks in out_keys for k in ks]
+        outputs = set(keys)
+        keys += [k for k in starts if k not in outputs]
         self._keys = keys
         position = {k: i for i, k in enumerate(keys)}
-        missing = [k for ks in self.in_keys for k in ks if k not in position]
+        missing = [k for ks in in_keys for k in ks if k not in position]
         if missing:
             raise ValueError(f"no start value for {', '.join(missing)}")
         self._base = [float(starts[k]) if k in starts else math.nan for k in keys]
-        self._in_idx = [tuple(position[k] for k in ks) for ks in self.in_keys]
+        self._in_idx = [tuple(position[k] for k in ks) for ks in in_keys]
         spans, k = [], 0
-        for ks in self.out_keys:
+        for ks in out_keys:
             spans.append((k, k + len(ks)))
             k += len(ks)
         self._out_spans = spans

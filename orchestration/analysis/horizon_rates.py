@@ -175,8 +175,9 @@ def _ticks(system, names: Sequence[str], f: float) -> float:
 def _runnable(system, names: Sequence[str], found: float, rtol: float, candidate: _Candidate, rates_at) -> float:
     """A rate for `names` (the others at theirs) that the master runs within its default tick budget, from the
     search's answer `found`: `found` itself when it is within half of DEFAULT_MAX_TICKS, else rounded up to the
-    fewest significant digits (2 to 4) that keeps it within `rtol` of `found`, within that budget and stable. Beside rates of other instances a rate of four digits
-    often has no base tick the master accepts (86.66 Hz beside 1 kHz: 1.7e8 ticks over 40 s; 87 Hz: 3.5e6).
+    fewest significant digits (2 to 4) that keeps it within `rtol` of `found`, within that budget and stable.
+    Beside rates of other instances a rate of four digits often has no base tick the master accepts (86.66 Hz
+    beside 1 kHz: 1.7e8 ticks over 40 s; 87 Hz: 3.5e6).
     `candidate` judges the whole verdict; `rates_at(f)` the system's rates with `names` at f."""
     if _ticks(system, names, found) <= DEFAULT_MAX_TICKS / 2:
         return found                  # runnable as it is: no other verdict
@@ -184,7 +185,7 @@ def _runnable(system, names: Sequence[str], found: float, rtol: float, candidate
         r = _round_up(found, digits)
         if r > found * (1.0 + rtol) or _ticks(system, names, r) > DEFAULT_MAX_TICKS / 2:
             continue
-        if r == found or candidate(rates_at(r)):   # the whole verdict (co-simulated start included) at r
+        if candidate(rates_at(r)):   # the whole verdict (co-simulated start included) at r
             return r
     return found
 

@@ -137,24 +137,24 @@ def fmu_step_costs(scenario: str = "paper-tracking-2", n_steps: int = 5000, fmu_
         shapes[name] = (len(in_vrs), len(out_vrs))
         h = next((i.step for i in system.instances if i.name == name), system.instances[0].step)
         try:
-            costs[name] = {
-                "fmpy": min(_time_fmpy(slave, in_vrs, in_vals, out_vrs, h, n_steps) for _ in range(repeat)),
-                "ctypes": min(_time_ctypes(slave, in_vrs, in_vals, out_vrs, h, n_steps) for _ in range(repeat)),
-            }
+            costs[name] = _best(slave, in_vrs, in_vals, out_vrs, h, n_steps, repeat)
         finally:
             _free(slave)
     floor, vr, _ = _load(cases[0][1], FLOOR, {})
     try:    # the floor FMU with each FMU's number of inputs and outputs
         for name, (n_in, n_out) in shapes.items():
             in_vrs, out_vrs = [vr[f"u{i}"] for i in range(n_in)], [vr[f"y{i}"] for i in range(n_out)]
-            vals = [0.5] * n_in
-            costs[name]["fmpy_io_floor"] = min(_time_fmpy(floor, in_vrs, vals, out_vrs, 1e-3, n_steps)
-                                               for _ in range(repeat))
-            costs[name]["ctypes_io_floor"] = min(_time_ctypes(floor, in_vrs, vals, out_vrs, 1e-3, n_steps)
-                                                 for _ in range(repeat))
+            best = _best(floor, in_vrs, [0.5] * n_in, out_vrs, 1e-3, n_steps, repeat)
+            costs[name].update({f"{path}_io_floor": us for path, us in best.items()})
     finally:
         _free(floor)
     return costs
+
+
+def _best(slave, in_vrs, in_vals, out_vrs, h: float, n_steps: int, repeat: int) -> dict[str, float]:
+    """``{"fmpy": us, "ctypes": us}``: the fastest of `repeat` timings of `n_steps` steps through each call path."""
+    return {"fmpy": min(_time_fmpy(slave, in_vrs, in_vals, out_vrs, h, n_steps) for _ in range(repeat)),
+            "ctypes": min(_time_ctypes(slave, in_vrs, in_vals, out_vrs, h, n_steps) for _ in range(repeat))}
 
 
 def _free(slave) -> None:

@@ -172,7 +172,9 @@ class _Plans:
         self.initial = calls.compile_ops(schedule.initial)
         self.final = calls.compile_ops(schedule.final)
         self._cache: dict[tuple[bool, ...], tuple[Any, ...]] = {}
+        """`plan_for`'s, by pattern of due instances (a long hyperperiod asks at every tick)."""
         self._compiled: dict[TickPlan, tuple[Any, ...]] = {}
+        """Every compiled tick, by plan: equal plans (of any pattern, held sets dropped or not) share one."""
         self.ticks = self.first = None
         """Per tick of the hyperperiod, its (phase A, phase B) (`first`: in the first hyperperiod); None for a
         long one (then `plan_for` per tick, every set made)."""
@@ -184,6 +186,7 @@ class _Plans:
                 self.first, self.ticks = ([self._compile(p) for p in part] for part in split)
 
     def _compile(self, plan: TickPlan) -> tuple[Any, ...]:
+        """`plan` compiled (`calls.CallTable.compile_tick`), once per distinct plan."""
         if plan not in self._compiled:
             self._compiled[plan] = self.calls.compile_tick(plan)
         return self._compiled[plan]
@@ -192,7 +195,7 @@ class _Plans:
         """(phase A, phase B) of tick `k`, in `calls.CallTable.compile_tick`'s form."""
         due = self.schedule.due(k)
         if due not in self._cache:
-            self._cache[due] = self.calls.compile_tick(self.schedule.tick(due))
+            self._cache[due] = self._compile(self.schedule.tick(due))
         return self._cache[due]
 
 
