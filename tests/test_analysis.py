@@ -402,7 +402,7 @@ def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
     system = replace(system, scheme="jacobi")
     slow = H.horizon_verdict(system, info, {"kinematic": 100.0}, cache_dir=horizon_cache)
     assert slow.predicted == "unstable" and 15.0 < slow.first_time < 23.5, slow.reason
-    assert slow.kinds == ["growth"] and slow.mode.startswith("growth from t = ")
+    assert slow.kinds[0] == "growth" and slow.mode.startswith("growth from t = ")
     fast = H.horizon_verdict(system, info, {"kinematic": 250.0}, cache_dir=horizon_cache)
     assert fast.predicted == "stable" and math.isnan(fast.first_time), fast.reason
 

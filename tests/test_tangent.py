@@ -170,3 +170,62 @@ def test_the_figures_curve_is_the_direction_whose_growth_decides(ssmr_fmu_dir):
         run = max(run, 0.0) + e
         peak = max(peak, run)
     assert peak == pytest.approx(g.growth, rel=1e-9)
+
+
+def test_least_damped_is_the_windowed_mean_of_the_damped_directions():
+    """`tangent._least_damped` on logs written by hand: 100 intervals of 50 ms; direction 1 decays at -100 1/s in
+    the continuous loop and at -3 1/s sampled over intervals 40-79 (-100 elsewhere); direction 2 is not damped
+    enough continuously (-10 1/s) to count although its sampled rate is 0; intervals 0-9 are not judged. The
+    answer: -3 1/s over the 2 s window of intervals 40-79 (t = 2.0 to 4.0 s), continuous -100."""
+    K, dt = 100, 0.05
+    dts = np.full(K, dt)
+    t_end = dt * np.arange(1, K + 1)
+    lc = np.column_stack([np.full(K, -100.0 * dt), np.full(K, -10.0 * dt)])
+    ls = lc.copy()
+    ls[40:80, 0] = -3.0 * dt
+    ls[:, 1] = 0.0
+    judged = np.arange(K) >= 10
+    rate, t0, t1, cont = T._least_damped(ls, lc, judged, t_end, dts, window=2.0, damped_min=50.0)
+    assert rate == pytest.approx(-3.0) and cont == pytest.approx(-100.0)
+    assert t0 == pytest.approx(2.0) and t1 == pytest.approx(4.0)
+    assert T._least_damped(ls, lc, np.zeros(K, bool), t_end, dts)[0] == -math.inf
+
+
+@pytest.mark.parametrize("kh", [1.99, 1.995, 0.5])
+def test_the_least_damped_direction_is_the_hand_derived_pole(kh):
+    """One rate, Gauss-Seidel: the sampled loop's pole z = 1 - kh decays at ln|1 - kh| / h per second, the
+    continuous loop at -k: near kh = 2 sampling takes nearly all of the damping (kh = 1.995: -5.0 1/s against
+    -1995 1/s) without any growth. `Growth.damping` is that rate, up to the first interval, where the
+    perturbation starts in the state with the table and the input as the master initializes them (its norm
+    changes once, by about an e-fold: 1.04 at kh = 0.5, 0.52 1/s over the 2 s window)."""
+    h = 1e-3
+    g = T.growth(_loop(kh / h, h, h, 3.0), {}, "gauss_seidel")
+    assert g.damping == pytest.approx(math.log(abs(1.0 - kh)) / h, abs=1.2 / T.DAMPING_WINDOW)
+    assert g.damping_continuous == pytest.approx(-kh / h, rel=1e-3)
+    assert g.damping_to - g.damping_from >= T.DAMPING_WINDOW - 1e-9 and g.growth < 1.0
+
+
+def test_a_direction_damped_less_than_DAMPED_MIN_continuously_is_not_counted():
+    """The same loop at kh = 0.04 (k = 40 1/s): the continuous loop damps slower than DAMPED_MIN, so no
+    direction counts and the finding has nothing to say (-inf), whatever the sampled rate (-40.8 1/s)."""
+    g = T.growth(_loop(40.0, 1e-3, 1e-3, 3.0), {}, "gauss_seidel")
+    assert g.damping == -math.inf and math.isnan(g.damping_from)
+
+
+def test_the_lock_the_growth_missed_is_predicted_by_the_damping(ssmr_fmu_dir):
+    """The second held-out sample's predicted-stable lock (docs/analysis.md 7.2): paper-tracking-2, kinematic
+    level, Jacobi, the kinematic controller alone at 179.4 Hz with k1 0.6456, k2 1.505, alpha1 0.2094. The run
+    ends with bursts of oscillation of its commands from 36.5 s; the growth is 3.9 e-folds (under GROWTH_MAX), the
+    least damped direction decays at about 5.4 1/s from 35.7 s (the continuous loop at about 160 1/s): unstable by
+    the damping finding. The same gains at the default 1 kHz: stable (nothing undamped)."""
+    from dataclasses import replace
+    from orchestration.analysis import horizon as H
+    from orchestration.runspec import RunOptions, resolve_run
+    sets = (("kinematic", "k1", 0.6456), ("kinematic", "k2", 1.505), ("kinematic", "alpha1", 0.2094))
+    r = resolve_run("paper-tracking-2", RunOptions(level="kinematic", sets=sets, fmu_dir=ssmr_fmu_dir))
+    system, info = replace(r.system, scheme="jacobi"), r.info
+    v = H.horizon_verdict(system, info, {"kinematic": 179.4}, cache_dir=None)
+    assert v.predicted == "unstable" and v.kinds == ["damping"] and v.growth < H.GROWTH_MAX, v.reason
+    assert 34.0 < v.first_time < 36.5 and "almost undamped" in v.reason
+    fine = H.horizon_verdict(system, info, cache_dir=None)
+    assert fine.predicted == "stable", fine.reason

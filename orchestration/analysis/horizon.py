@@ -19,6 +19,10 @@ Method (docs/analysis.md 3.4, 3.5).
      with the master's schedule (`tangent.growth`, decay counted), over the intervals after the start
      at the levels with an actuation limit and over the whole run at the kinematic level (no limit: a
      linear start is the run's start). GROWTH_MAX or more is unstable;
+   * ``damping``: a direction that the continuous loop damps at `tangent.DAMPED_MIN` or faster and that the
+     sampled loop leaves almost undamped (`tangent.Growth.damping`, its mean rate over `tangent.DAMPING_WINDOW`,
+     at DAMPING_MAX or above) is unstable: the run's own excitation drives it into bursts of oscillation
+     that the growth, which counts only what grows, does not see (docs/analysis.md 3.5, 7.4);
    * ``start`` (levels with an actuation limit): `chatter.start_run` co-simulates the first
      `chatter.WINDOW` = 16 s at the rates; an actuation locked into chatter (or a failed start) is
      unstable. The linearization cannot tell whether a saturated start's chatter dies out: at the
@@ -47,7 +51,7 @@ from . import tangent as Tg
 from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
-__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "HorizonPoints", "HorizonVerdict", "Finding",
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "DAMPING_MAX", "LINEAR_KINDS", "HorizonPoints", "HorizonVerdict", "Finding",
            "findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared",
            "rates_of", "rates_text", "resolve_rates"]
 
@@ -67,6 +71,23 @@ predicted stable grew 6.9. Changed after that judgement, so judged again on a ne
 Runs beside it (docs/analysis.md 3.5): paper-tracking-2, kinematic level, Gauss-Seidel, the kinematic
 controller alone at 76.92-83.33 Hz: 11-119 e-folds, the runs diverge or end near the bounds; Jacobi at
 200 Hz: 8.0, the run settles (now on the safe side)."""
+
+DAMPING_MAX = -8.0
+"""[1/s] From this least-damped rate (`tangent.Growth.damping`: the sampled loop's mean rate over 2 s in a direction
+the continuous loop damps at 50 1/s or faster) a run is predicted unstable: sampling has left that direction
+almost undamped, and the run's own excitation (the reference's motion, the time-varying gains) drives it into
+bursts of oscillation that the growth, which counts only what grows, does not see. Added after the second
+held-out sample (docs/analysis.md 7.2): its two predicted-stable locks (paper-tracking-2, kinematic, Jacobi, the
+plant alone at 176.5 Hz and the kinematic controller alone at 179.4 Hz) have -5.1 and -5.4 1/s from 35.7 s, where
+their commands oscillate in bursts (up to 0.6 m/s per step at 36.5-37.6 s); the settled runs predicted stable of
+the two held-out samples' kinematic level are at -10.1 1/s or below. Set at the middle of that gap, so judged on
+a third sample (docs/analysis.md 7.4)."""
+
+
+LINEAR_KINDS = frozenset({"growth", "damping"})
+"""The findings computed from the linearization alone (no co-simulation): the slowest-rate search's cheap first
+pass judges these."""
+
 
 def growth_margin(growth: float) -> float:
     """ln(growth / GROWTH_MAX): negative where the growth finding passes, the quantity whose root the
@@ -220,12 +241,18 @@ def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bo
         out = [Finding("growth", False, math.nan,
                        f"{where} a perturbation grows at most {g.growth:.3g} e-folds more than in the continuous "
                        f"loop (< {GROWTH_MAX:g})")]
+    if g.damping >= DAMPING_MAX:
+        out.append(Finding("damping", True, g.damping_from,
+                           f"{where} sampling leaves a direction almost undamped: from t = {g.damping_from:.4g} s to "
+                           f"{g.damping_to:.4g} s it decays at {-g.damping:.3g} 1/s in the sampled loop against "
+                           f"{-g.damping_continuous:.3g} 1/s in the continuous one (undamped from "
+                           f"{-DAMPING_MAX:g} 1/s: bursts of oscillation)"))
     if pts.reached < float(system.stop_time) - 1e-9:
         out.append(Finding("trajectory", False, math.nan,
                            f"the continuous closed loop slides along a limit from t = {pts.reached:.4g} s (its "
                            f"integration stopped after {Tg.MAX_EVALUATIONS} evaluations): the growth after it is "
                            "not judged"))
-    if background is not None and not out[0].unstable:
+    if background is not None and not any(f.unstable for f in out):
         run = background.result()
         locked = run is not None and run.outcome != "recovered"
         out.append(Finding("start", locked, float(system.start_time) if locked else math.nan,

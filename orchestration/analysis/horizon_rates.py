@@ -13,7 +13,7 @@ from scipy.optimize import brentq
 
 from ..engine.master import DEFAULT_MAX_TICKS
 from . import tangent as Tg
-from .horizon import HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
+from .horizon import LINEAR_KINDS, HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
 from .sampled import slowest_passing
 
 __all__ = ["GROWTH_RTOL", "START_RTOL", "slowest_stable_rate", "slowest_cached"]
@@ -31,8 +31,8 @@ candidate there is 16 s of co-simulation, 2-3 s at the motor level; the growth's
 
 class _Candidate:
     """Verdicts at candidate rates: the book's when it has one, else `horizon.judge`'s; with `co_simulate`
-    False only the findings that need no co-simulation (the growth), the cheap first pass. Each rate is judged
-    once."""
+    False only the findings that need no co-simulation (LINEAR_KINDS: the growth, the damping), the cheap first
+    pass. Each rate is judged once."""
 
     def __init__(self, hp, system, info, co_simulate: bool = True):
         self.hp, self.system, self.info, self.co_simulate = hp, system, info, co_simulate
@@ -51,9 +51,9 @@ class _Candidate:
         return self.seen[key]
 
     def __call__(self, rates: dict) -> bool:
-        """Whether the rates pass: the whole verdict, or with `co_simulate` False the growth finding alone."""
+        """Whether the rates pass: the whole verdict, or with `co_simulate` False the linear findings alone."""
         v = self.verdict(rates)
-        return v.stable if self.co_simulate else "growth" not in v.kinds
+        return v.stable if self.co_simulate else not LINEAR_KINDS.intersection(v.kinds)
 
 
 def _typed(f: float) -> float:
@@ -75,7 +75,7 @@ def _bracket_up(passes, lo: float, hi: float, fails_at: float | None) -> tuple[f
 
 def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fails_at: float | None,
                      rtol: float) -> float:
-    """The slowest rate in [lo, hi] that passes the growth finding (nan if none): bracketed upwards by doubling
+    """The slowest rate in [lo, hi] that passes the linear findings (growth and damping; nan if none): bracketed upwards by doubling
     from `fails_at`, then Brent's method (scipy.optimize.brentq) on the growth's margin (`horizon.growth_margin`,
     log of the growth over its threshold) in log(rate), to `rtol`: where the growth changes gradually with the
     rate it interpolates (fewer candidates than the log2(width / rtol) of bisection on pass/fail), at a cliff
@@ -87,7 +87,7 @@ def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fail
         f = _typed(f)
         if f not in judged:
             v = candidate.verdict(rates_at(f))
-            ok = "growth" not in v.kinds
+            ok = not LINEAR_KINDS.intersection(v.kinds)
             m = growth_margin(v.growth)
             judged[f] = (ok, m if (m < 0) == ok else (-1e-9 if ok else 1e-9))   # the finding decides the sign
         return judged[f]

@@ -53,7 +53,7 @@ from ..files import atomic_write
 from .composition import model_of
 from .event_maps import chunk_maps, event_runs, iter_chunks
 
-__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "Points", "points", "Growth", "growth",
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "DAMPING_WINDOW", "DAMPED_MIN", "Points", "points", "Growth", "growth",
            "linearize_block", "event_steps", "point_times", "cache_key"]
 
 START_WINDOW = 8.0
@@ -78,6 +78,11 @@ this: pushed through e^150 of growth in one interval (a held-out draw of paper-r
 level, right after its start, in intervals where the continuous loop itself is unstable; tests/test_tangent.py),
 the directions past the first had lost every digit to the first, and the growth of the intervals after it
 changed by 26 % with the order of the products."""
+DAMPING_WINDOW = 2.0
+"""[s] The window over which `Growth.damping` averages the rates of a direction (the least damped finding)."""
+DAMPED_MIN = 50.0
+"""[1/s] A direction counts for `Growth.damping` where the continuous loop damps it at least this fast on average
+over the window (a time constant under 20 ms: on the scale of the steps that sampling acts on)."""
 RTOL, ATOL = 1e-4, 1e-6
 """scipy BDF tolerances of the continuous trajectory (a point to linearize at, not a result: the
 linearizations change by less than 1e-3 relative between 1e-4 and 1e-8, docs/analysis.md 3.5)."""
@@ -473,10 +478,15 @@ def _push(Q: NDArray, seq: Sequence[tuple[NDArray, int]]) -> tuple[NDArray, NDAr
 
 
 def _zoh(A: NDArray, B: NDArray, h: float) -> tuple[NDArray, NDArray]:
-    """(Ad, Bd) of (A, B) stacked over points, zero-order hold over h (one batched expm)."""
+    """(Ad, Bd) of (A, B) stacked over points, zero-order hold over h (one batched expm). When A is zero at every
+    point (the kinematic controller: its phase rate does not depend on its phase) the hold is exact without one:
+    exp([[0, B h], [0, 0]]) = I + [[0, B h], [0, 0]] (scipy.linalg.expm loops over the stack's slices in Python,
+    a fifth of a kinematic-level verdict)."""
     K, n, m = B.shape
     if n == 0:
         return np.zeros((K, 0, 0)), np.zeros((K, 0, m))
+    if not A.any():
+        return np.broadcast_to(np.eye(n), (K, n, n)).copy(), B * h
     M = np.zeros((K, n + m, n + m))
     M[:, :n, :n] = A * h
     M[:, :n, n:] = B * h
@@ -518,6 +528,15 @@ class Growth:
     peak_rate: float = math.nan
     """The largest excess rate of that direction [1/s] over the counted intervals, and where."""
     t_peak: float = math.nan
+    damping: float = -math.inf
+    """The least damped direction [1/s]: the largest mean rate of the sampled loop over DAMPING_WINDOW in a direction
+    that the continuous loop damps at DAMPED_MIN or faster over the same window, judged intervals only (-inf if no
+    window has one); a value near 0 means that sampling has taken nearly all of that direction's damping."""
+    damping_from: float = math.nan
+    damping_to: float = math.nan
+    """The window of `damping` [s]."""
+    damping_continuous: float = math.nan
+    """The continuous loop's mean rate [1/s] of that direction over that window."""
     events: int = 0
     seconds: float = 0.0
 
@@ -538,6 +557,36 @@ def _kadane(e: NDArray, t_end: NDArray, t_start: NDArray, thresholds: Sequence[f
             if cur >= th and not math.isfinite(cross[th]):
                 cross[th] = float(t_end[j])
     return best, span, cross
+
+
+def _least_damped(ls: NDArray, lc: NDArray, judged: NDArray, t_end: NDArray, dts: NDArray,
+                  window: float = DAMPING_WINDOW, damped_min: float = DAMPED_MIN) -> tuple[float, float, float, float]:
+    """(rate, window start, window end, continuous rate) of `Growth.damping`: over every window of judged intervals
+    ending at an interval and covering at least `window` seconds of them, the mean rates sum(ls) / sum(dt) and
+    sum(lc) / sum(dt) of each direction (ls, lc: (K, P) logs per interval); the largest sampled mean among the
+    directions whose continuous mean is -`damped_min` or below. (-inf, nan, nan, nan) if none."""
+    ok = judged & np.isfinite(ls).all(axis=1)
+    if not ok.any():
+        return -math.inf, math.nan, math.nan, math.nan
+    zero = np.zeros((1, ls.shape[1]))
+    cls = np.concatenate([zero, np.cumsum(np.where(ok[:, None], ls, 0.0), axis=0)])
+    clc = np.concatenate([zero, np.cumsum(np.where(ok[:, None], lc, 0.0), axis=0)])
+    ct = np.concatenate([[0.0], np.cumsum(np.where(ok, dts, 0.0))])
+    # the window ending at interval j starts at the last interval a with ct[j+1] - ct[a] >= window
+    ends = np.arange(1, ls.shape[0] + 1)
+    starts = np.searchsorted(ct, ct[ends] - window * (1.0 - 1e-9), side="right") - 1   # 40 x 0.05 s is 2 s
+    full = starts >= 0
+    if not full.any():
+        return -math.inf, math.nan, math.nan, math.nan
+    e, a = ends[full], starts[full]
+    span = (ct[e] - ct[a])[:, None]
+    rs, rc = (cls[e] - cls[a]) / span, (clc[e] - clc[a]) / span
+    cand = np.where(rc <= -damped_min, rs, -np.inf)
+    w, k = np.unravel_index(int(np.argmax(cand)), cand.shape)
+    if not np.isfinite(cand[w, k]):
+        return -math.inf, math.nan, math.nan, math.nan
+    t_start = np.concatenate([[t_end[0] - dts[0]], t_end[:-1]])
+    return float(cand[w, k]), float(t_start[a[w]]), float(t_end[e[w] - 1]), float(rc[w, k])
 
 
 def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
@@ -642,6 +691,8 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     best.sampled_rate = ls[:, k] / dts
     best.continuous_rate = lc[:, k] / dts
     best.judged = judged
+    best.damping, best.damping_from, best.damping_to, best.damping_continuous = _least_damped(
+        ls, lc, judged, t_end, dts)
     best.events = int(n_events)
     best.seconds = time.perf_counter() - started
     return best
