@@ -229,3 +229,34 @@ def test_the_lock_the_growth_missed_is_predicted_by_the_damping(ssmr_fmu_dir):
     assert 34.0 < v.first_time < 36.5 and "almost undamped" in v.reason
     fine = H.horizon_verdict(system, info, cache_dir=None)
     assert fine.predicted == "stable", fine.reason
+
+
+def test_a_continuous_loop_that_saturates_after_the_start_is_unstable_at_every_rate(ssmr_fmu_dir):
+    """The third held-out sample's predicted-stable divergence at the dynamic level (docs/analysis.md 7.3):
+    paper-tracking-2, Gauss-Seidel, every instance at 1602 Hz, k1 0.6645, k2 0.5118, alpha1 0.509, k3 6.3,
+    eps2 2.505 and the robot's mass 0.8377 (the controllers keep m0). Its continuous closed loop itself runs into
+    the torque limit at about 14 s (demands a thousand times tau_max) and its integration stops there; the run
+    diverges at this rate and at four times it. So the verdict is unstable by the trajectory finding, the same at
+    any rate, and the slowest-rate search answers nan without judging a candidate. A run whose integration stops
+    with the robot at rest (paper-regulation-2, motor level, actuation at 4 % of u_max, the run settles) keeps its
+    growth verdict: stable, the intervals after the stop not judged."""
+    from dataclasses import replace
+    from orchestration.analysis import horizon as H
+    from orchestration.analysis.horizon_rates import slowest_stable_rate
+    from orchestration.runspec import RunOptions, resolve_run
+    sets = (("kinematic", "k1", 0.6645), ("kinematic", "k2", 0.5118), ("kinematic", "alpha1", 0.509),
+            ("dynamic", "k3", 6.3), ("dynamic", "eps2", 2.505), ("plant", "m", 0.8377))
+    r = resolve_run("paper-tracking-2", RunOptions(level="dynamic", sets=sets, fmu_dir=ssmr_fmu_dir))
+    rates = {i.name: 1602.0 for i in r.system.instances}
+    v = H.horizon_verdict(r.system, r.info, rates, cache_dir=None)
+    assert v.predicted == "unstable" and v.kinds == ["trajectory"], v.reason
+    assert H.START_WINDOW < v.first_time < 16.0 and "saturates" in v.reason
+    fast = H.horizon_verdict(r.system, r.info, {k: 4 * f for k, f in rates.items()}, cache_dir=None)
+    assert fast.kinds == ["trajectory"] and fast.first_time == v.first_time
+    assert math.isnan(slowest_stable_rate(r.system, r.info, cache_dir=None))
+    sets = (("kinematic", "k1", 1.578), ("kinematic", "k2", 0.5323), ("kinematic", "alpha1", 0.3259),
+            ("dynamic", "k3", 3.184), ("dynamic", "eps2", 3.047), ("motor", "k4", 2.595), ("plant", "m", 0.8355))
+    r = resolve_run("paper-regulation-2", RunOptions(level="motor", sets=sets, fmu_dir=ssmr_fmu_dir))
+    rest = H.horizon_verdict(replace(r.system, scheme="jacobi"), r.info, {i.name: 6746.0 for i in r.system.instances},
+                             cache_dir=None)
+    assert rest.predicted == "stable" and "slides along a limit" in rest.reason and "not judged" in rest.reason

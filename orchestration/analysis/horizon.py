@@ -29,8 +29,10 @@ Method (docs/analysis.md 3.4, 3.5).
      default 1 kHz every motor-level start chatters briefly, its linear growth is hundreds of e-folds
      over 0.5 s, and the runs recover (docs/analysis.md 3.2).
 
-   * ``trajectory``: where the continuous closed loop slides along a limit, its integration stops
-     (`tangent.MAX_EVALUATIONS`) and the growth after it is not judged; the verdict says so (not a failure).
+   * ``trajectory`` (rate-independent, `trajectory_findings`): where the continuous closed loop slides along a
+     limit, its integration stops (`tangent.MAX_EVALUATIONS`) and the growth after it is not judged. After the
+     start with the limited actuation at its limit (SATURATED) the loop itself saturates there: unstable at every
+     rate (docs/analysis.md 3.5, 7.5). Otherwise the verdict says so (not a failure).
 
    Each verdict is kept in a JSON book beside the points, by scheme and rates.
 3. `horizon_rates.slowest_stable_rate`: the slowest rate of some instances with verdict "stable".
@@ -51,8 +53,8 @@ from . import tangent as Tg
 from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
-__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "DAMPING_MAX", "LINEAR_KINDS", "HorizonPoints", "HorizonVerdict", "Finding",
-           "findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared",
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "DAMPING_MAX", "SATURATED", "LINEAR_KINDS", "HorizonPoints", "HorizonVerdict", "Finding",
+           "findings", "trajectory_findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared",
            "rates_of", "rates_text", "resolve_rates"]
 
 START_WINDOW = Tg.START_WINDOW
@@ -84,9 +86,18 @@ the two held-out samples' kinematic level are at -10.1 1/s or below. Set at the 
 a third sample (docs/analysis.md 7.4)."""
 
 
-LINEAR_KINDS = frozenset({"growth", "damping"})
-"""The findings computed from the linearization alone (no co-simulation): the slowest-rate search's cheap first
-pass judges these."""
+SATURATED = 0.99
+"""Share of its limit from which the limited actuation counts as at the limit where the continuous closed loop's
+integration stopped (`trajectory_findings`). Where the stop came after the start in the held-out samples of
+docs/analysis.md 7.1, 7.2 and 7.4, the two runs that diverged had their actuation at the limit (demands 90 and 7300 times
+it) and the seven that settled at 4 % of it or less (the robot at rest, the solver crawling on the friction's
+switch at zero speed); the five other stops came within the start (dynamic level, before 4.5 s, at the limit in
+the start's transient, which the co-simulated start judges) and settled. Added after the third sample, so judged
+on a fourth (docs/analysis.md 7.5)."""
+
+LINEAR_KINDS = frozenset({"growth", "damping", "trajectory"})
+"""The findings computed without co-simulation (the linearization, the trajectory): the slowest-rate search's
+cheap first pass judges these."""
 
 
 def growth_margin(growth: float) -> float:
@@ -148,7 +159,8 @@ class HorizonPoints:
     @property
     def points(self) -> Tg.Points:
         if self._points is None:
-            self._points = Tg.points(self.system, self.info, self.cache_dir, self.after)
+            self._points = Tg.points(self.system, self.info, self.cache_dir, self.after,
+                                     actuation(self.system, self.info))
             if not self._points.cached:
                 self.seconds = self._points.seconds
         return self._points
@@ -247,11 +259,7 @@ def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bo
                            f"{g.damping_to:.4g} s it decays at {-g.damping:.3g} 1/s in the sampled loop against "
                            f"{-g.damping_continuous:.3g} 1/s in the continuous one (undamped from "
                            f"{-DAMPING_MAX:g} 1/s: bursts of oscillation)"))
-    if pts.reached < float(system.stop_time) - 1e-9:
-        out.append(Finding("trajectory", False, math.nan,
-                           f"the continuous closed loop slides along a limit from t = {pts.reached:.4g} s (its "
-                           f"integration stopped after {Tg.MAX_EVALUATIONS} evaluations): the growth after it is "
-                           "not judged"))
+    out.extend(trajectory_findings(hp))
     if background is not None and not any(f.unstable for f in out):
         run = background.result()
         locked = run is not None and run.outcome != "recovered"
@@ -259,6 +267,25 @@ def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bo
                            ("the co-simulated start " if locked else "co-simulated, the start ") + run.summary()
                            if run is not None else "start not co-simulated"))
     return out, g
+
+
+def trajectory_findings(hp: HorizonPoints) -> list[Finding]:
+    """The rate-independent finding of the continuous closed loop (none if it was integrated to the stop time):
+    where its integration stopped (`tangent.MAX_EVALUATIONS`), unstable when that is after the start
+    (`HorizonPoints.after`) with the limited actuation at its limit (`tangent.Points.stop_share` >= SATURATED):
+    the loop itself runs into its limit there, whatever the rates. Else (at rest on the friction's switch, or in
+    the start, which is co-simulated) the growth after it is not judged, and the verdict says so."""
+    pts, stop = hp.points, float(hp.system.stop_time)
+    if pts.reached >= stop - 1e-9:
+        return []
+    where = (f"the continuous closed loop slides along a limit from t = {pts.reached:.4g} s (its integration stopped "
+             f"after {Tg.MAX_EVALUATIONS} evaluations)")
+    if hp.after is not None and pts.reached > hp.after and pts.stop_share >= SATURATED:
+        return [Finding("trajectory", True, pts.reached,
+                        f"{where} with its actuation at {100 * pts.stop_share:.0f}% of its limit after the start: "
+                        "the loop itself saturates there, whatever the rates (no rate is stable; change the gains or "
+                        "the limit)")]
+    return [Finding("trajectory", False, math.nan, f"{where}: the growth after it is not judged")]
 
 
 def decide(found: list[Finding]) -> tuple[str, float, str]:

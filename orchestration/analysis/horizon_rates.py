@@ -13,7 +13,8 @@ from scipy.optimize import brentq
 
 from ..engine.master import DEFAULT_MAX_TICKS
 from . import tangent as Tg
-from .horizon import LINEAR_KINDS, HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
+from .horizon import (LINEAR_KINDS, HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of,
+                      trajectory_findings)
 from .sampled import slowest_passing
 
 __all__ = ["GROWTH_RTOL", "START_RTOL", "slowest_stable_rate", "slowest_cached"]
@@ -107,7 +108,8 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
                         fails_at: float | None = None) -> float:
     """Slowest common rate [Hz] of the instances `names` (default all; the others keep the system's
     rates) with `horizon.judge` "stable" (any rate: the check composes the master's step events). nan if
-    even `hi` is not stable, `lo` if it is. First the growth alone (`_growth_boundary`: Brent's method on its
+    even `hi` is not stable or the continuous loop itself saturates (`horizon.trajectory_findings`: at every rate,
+    so no candidate is judged), `lo` if it is. First the growth alone (`_growth_boundary`: Brent's method on its
     margin, to `rtol`), bracketed upwards by doubling from `fails_at` (a rate known to be unstable; default:
     the slowest own rate of `names` when the book calls the system's own rates unstable, since every instance
     is then at or below its own rate, else the fastest): a candidate costs as many step events as it has, so
@@ -127,6 +129,8 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     if unknown:
         raise ValueError(f"slowest rate of {', '.join(unknown)}: no such instance (instances: {', '.join(all_names)})")
     hp = horizon_points(system, info, cache_dir=cache_dir)
+    if any(f.unstable for f in trajectory_findings(hp)):   # the continuous loop itself saturates: no rate helps
+        return math.nan
     base = rates_of(system)
 
     def rates_at(f: float) -> dict:

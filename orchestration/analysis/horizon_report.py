@@ -52,12 +52,16 @@ def horizon_lines(system, info, compute: bool = True, *,
         msg = f"note: {v.summary()}"
     else:
         common = len(set(rates.values())) == 1
-        try:
-            slow = slowest_cached(system, info, cache_dir=cache_dir, fails_at=max(rates.values()) if common else None)
-            safe = (f"the slowest common rate stable over the whole run is {slow:.4g} Hz" if math.isfinite(slow)
-                    else "no common rate up to 100 kHz is stable over the whole run")
-        except Exception as exc:          # the verdict stands without the search (it must never stop a run)
-            safe = f"the slowest safe common rate was not found ({type(exc).__name__}: {exc})"
+        if "trajectory" in v.kinds:       # rate-independent: no search
+            safe = "no rate is stable: the continuous closed loop itself saturates"
+        else:
+            try:
+                slow = slowest_cached(system, info, cache_dir=cache_dir,
+                                      fails_at=max(rates.values()) if common else None)
+                safe = (f"the slowest common rate stable over the whole run is {slow:.4g} Hz" if math.isfinite(slow)
+                        else "no common rate up to 100 kHz is stable over the whole run")
+            except Exception as exc:          # the verdict stands without the search (it must never stop a run)
+                safe = f"the slowest safe common rate was not found ({type(exc).__name__}: {exc})"
         msg = (f"rates {rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
                f"t = {v.first_time:.4g} s ({v.reason}" + (f"; {v.mode}" if v.mode else "") + f"); {safe} "
                "(`ssmr-cosim analyze` gives it per instance)")

@@ -164,7 +164,7 @@ class Points:
 
     def __init__(self, system, info, t: NDArray, insts: list[_Inst], lin: dict[str, list[NDArray]],
                  pairs: list[tuple[str, str]], motor: dict[str, dict], seconds: float = 0.0, cached: bool = False,
-                 t0: float | None = None, reached: float | None = None):
+                 t0: float | None = None, reached: float | None = None, stop_share: float = math.nan):
         self.system, self.info = system, info
         self.t = t
         self.t0 = float(system.start_time) if t0 is None else float(t0)
@@ -172,6 +172,9 @@ class Points:
         self.reached = float(system.stop_time) if reached is None else float(reached)
         """How far the continuous closed loop was integrated [s]: the stop time, or where it crawled
         (`MAX_EVALUATIONS`); no point after it."""
+        self.stop_share = float(stop_share)
+        """Where the integration stopped before the stop time: the limited actuation's largest |value| there over
+        its limit (1 at the limit; `points`' `limited`); nan if it reached the stop time or has no limit."""
         self.insts = insts
         self.lin = lin
         """By instance: [A, B, C, D] stacked over the points (continuous laws, L_a for the motor)."""
@@ -361,17 +364,27 @@ def _integrate(comp, t0: float, t1: float):
     return (lambda t: sol(t)), float(solver.t)
 
 
-def _no_points(system, info, insts: list[_Inst], pairs, t0: float, reached: float | None, started: float) -> Points:
+def _no_points(system, info, insts: list[_Inst], pairs, t0: float, reached: float | None, started: float,
+               stop_share: float = math.nan) -> Points:
     """`Points` without a point (no interval to judge)."""
     lin = {i.name: [np.zeros((0, i.nx, i.nx)), np.zeros((0, i.nx, len(i.inputs))),
                     np.zeros((0, len(i.outputs), i.nx)), np.zeros((0, len(i.outputs), len(i.inputs)))] for i in insts}
     motor = {i.name: {"x": np.zeros((0, i.nx)), "u": np.zeros((0, len(i.input_names)))}
              for i in insts if i.model == "MotorController"}
     return Points(system, info, np.zeros(0), insts, lin, pairs, motor, time.perf_counter() - started, t0=t0,
-                  reached=reached)
+                  reached=reached, stop_share=stop_share)
 
 
-def _points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
+def _share(comp, dense, t: float, limited) -> float:
+    """max |signal| / limit of the `limited` (signals, limit) at `t` on the trajectory (nan without a limit)."""
+    if limited is None:
+        return math.nan
+    table = comp.signals(float(t), np.asarray(dense(t), float).reshape(-1))
+    cols, limit = limited
+    return max(abs(float(table[c])) for c in cols) / float(limit)
+
+
+def _points(system, info, cache_dir: Path | None = None, after: float | None = None, limited=None) -> Points:
     """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there)."""
     from .composition import compose
 
@@ -400,17 +413,20 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
                 motor = {i.name: {"x": data[f"{i.name}:x"], "u": data[f"{i.name}:u"]}
                          for i in insts if i.model == "MotorController"}
                 return Points(system, info, data["t"], insts, lin, pairs, motor,
-                              time.perf_counter() - started, cached=True, t0=t0, reached=float(data["reached"]))
+                              time.perf_counter() - started, cached=True, t0=t0, reached=float(data["reached"]),
+                              stop_share=float(data["stop_share"]))
             except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
                 pass                       # unreadable: computed again below
     if not times.size:                    # nothing after `after`: no interval to judge
         return _no_points(system, info, insts, pairs, t0, None, started)
     comp = compose(system, models)
     dense, reached = _integrate(comp, float(system.start_time), float(times[-1]))
+    stop_share = math.nan
     if reached < times[-1]:      # the points the trajectory reached; the rest is not judged (`Points.reached`)
+        stop_share = _share(comp, dense, reached, limited)
         times = times[times <= reached + 1e-12]
         if not times.size:
-            return _no_points(system, info, insts, pairs, t0, reached, started)
+            return _no_points(system, info, insts, pairs, t0, reached, started, stop_share)
     states = dense(times)
     order = {p.name: k for k, p in enumerate(comp.parts)}
     slices = {p.name: comp.slices[k] for k, p in enumerate(comp.parts)}
@@ -438,9 +454,10 @@ def _points(system, info, cache_dir: Path | None = None, after: float | None = N
         for n, v in motor.items():
             arrays.update({f"{n}:x": v["x"], f"{n}:u": v["u"]})
         arrays["reached"] = np.array(reached)
+        arrays["stop_share"] = np.array(stop_share)
         atomic_write(path, lambda f: np.savez_compressed(f, **arrays), binary=True, mkdir=True)
     return Points(system, info, times, insts, lin, pairs, motor, time.perf_counter() - started, t0=t0,
-                  reached=reached)
+                  reached=reached, stop_share=stop_share)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -706,11 +723,12 @@ def _one_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def points(system, info, cache_dir: Path | None = None, after: float | None = None) -> Points:
+def points(system, info, cache_dir: Path | None = None, after: float | None = None, limited=None) -> Points:
     """The `Points` of a resolved run (read from `cache_dir` when there, else computed and kept there);
-    `after`: only the intervals after this time (`point_times`)."""
+    `after`: only the intervals after this time (`point_times`); `limited`: (signals, limit) of the level's limited
+    actuation (`chatter.actuation`), whose share of its limit `Points.stop_share` gives where the integration stops."""
     with _one_thread():
-        return _points(system, info, cache_dir, after)
+        return _points(system, info, cache_dir, after, limited)
 
 
 def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",

@@ -29,12 +29,18 @@ COLUMNS = ("run_hash", "index", "scenario", "level", "coupling", "label", "predi
            "kinds", "reason", "seconds", "check_commit", "written")
 
 
-def _commit() -> str:
+def _commit(own: Path | None = None) -> str:
+    """The checkout's short commit, "+dirty" when orchestration/ or components/ differ from it (the file `own`,
+    the predictions being written, aside: a resumed call would otherwise flag its own output)."""
+    root = Path(__file__).resolve().parents[2]
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-        dirty = subprocess.run(["git", "status", "--porcelain", "orchestration", "components"], capture_output=True,
-                               text=True, timeout=10, cwd=Path(__file__).resolve().parents[2]).stdout.strip()
+                             cwd=root)
+        status = subprocess.run(["git", "status", "--porcelain", "orchestration", "components"], capture_output=True,
+                                text=True, timeout=10, cwd=root).stdout.splitlines()
+        mine = own.resolve().relative_to(root).as_posix() if own is not None and own.resolve().is_relative_to(root) \
+            else None
+        dirty = [line for line in status if line[3:].strip() != mine]
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -53,7 +59,7 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
     if out.exists():
         with out.open(newline="") as fh:
             done = {r["run_hash"]: r for r in csv.DictReader(fh)}
-    commit = _commit()
+    commit = _commit(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     new = not out.exists()
     with out.open("a", newline="") as fh:
