@@ -476,7 +476,7 @@ def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_f
     system, info = resolve("paper-regulation-1", "motor")
     judged = []
 
-    def fake_judge(hp, system, info, rates, co_simulate=True):
+    def fake_judge(hp, system, info, rates, co_simulate=True, stop_over=None):
         f = rates[name]
         judged.append((f, co_simulate))
         kinds = ["growth"] if f < growth_from else ["start"] if co_simulate and f < start_from else []
@@ -521,7 +521,7 @@ def test_the_slowest_rate_is_co_simulated_once(resolve, monkeypatch, tmp_path):
     system, info = resolve("paper-regulation-1", "motor")
     judged = []
 
-    def fake_judge(hp, system, info, rates, co_simulate=True):
+    def fake_judge(hp, system, info, rates, co_simulate=True, stop_over=None):
         f = rates["motor"]
         judged.append((f, co_simulate))
         kinds = ["growth"] if f < 300.0 else ["start"] if co_simulate and f < 700.0 else []

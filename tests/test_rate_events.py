@@ -72,3 +72,21 @@ def test_the_growth_changes_continuously_off_the_grid(level):
     assert max(ratios) < 2.0, list(zip(rates, np.round(g, 1)))
     assert g[0] > 2 * g[-1]                 # slower is worse, over the range
     assert math.isfinite(sum(g))
+
+
+def test_a_growth_stopped_early_is_the_whole_runs_up_to_its_stop(level):
+    """`tangent.growth`'s stop_over (the slowest-rate search's first pass): composed up to where a running excess
+    reaches it, the growth is at least stop_over, it passed GROWTH_MAX where the whole run's did, and it stopped no
+    later than the whole run reaches stop_over; with stop_over above the whole run's growth nothing changes.
+    The kinematic controller at 80 Hz (61 e-folds) and 79 Hz."""
+    system, info, cache = level
+    pts = H.horizon_points(system, info, cache_dir=cache).points
+    for rate in (80.0, 79.0):
+        rates = {"kinematic": rate}
+        whole = T.growth(pts, rates, "gauss_seidel", thresholds=(H.GROWTH_MAX, 20.0))
+        part = T.growth(pts, rates, "gauss_seidel", thresholds=(H.GROWTH_MAX,), stop_over=20.0)
+        assert whole.growth > 20.0 and math.isnan(whole.stopped)
+        assert 20.0 <= part.growth <= whole.growth and part.stopped <= whole.first_time(20.0) + 1e-9
+        assert part.first_time(H.GROWTH_MAX) == whole.first_time(H.GROWTH_MAX)
+        same = T.growth(pts, rates, "gauss_seidel", thresholds=(H.GROWTH_MAX,), stop_over=2 * whole.growth)
+        assert math.isnan(same.stopped) and same.growth == whole.growth and same.damping == whole.damping

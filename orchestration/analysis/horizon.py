@@ -112,6 +112,9 @@ CACHE_DIR = Path("results") / "analysis" / ".cache"
 """Where the points and the book of verdicts are kept, beside the reports of ``ssmr-cosim analyze``
 (relative to the working directory; run output, not committed)."""
 
+GROWTHS_KEPT = 32
+"""Growths a `HorizonPoints` keeps in memory (a search judges about ten rates)."""
+
 _MEMO: dict[str, "HorizonPoints"] = {}
 """Points already read in this process, by cache file (a study asks for many rates)."""
 
@@ -148,6 +151,7 @@ class HorizonPoints:
         self.lin_path = self.cache_dir / f"tangent-{key}.npz" if key else None
         self.book_path = self.cache_dir / f"tangent-{key}-{_book_digest()}.json" if key else None
         self._points: Tg.Points | None = None
+        self._growths: dict[str, Tg.Growth] = {}
         self.seconds = 0.0
         """Time spent computing (not reading) the points [s]."""
 
@@ -164,6 +168,23 @@ class HorizonPoints:
             if not self._points.cached:
                 self.seconds = self._points.seconds
         return self._points
+
+    def growth(self, rates: Mapping[str, float], scheme: str, stop_over: float | None = None) -> Tg.Growth:
+        """`tangent.growth` along the points at `rates` with `scheme` (thresholds GROWTH_MAX), computed once per
+        rates and scheme in this process (the slowest-rate search judges its answer's growth in its first pass and
+        again in the whole verdict). `stop_over`: the composition may stop once a running excess reaches it
+        (`tangent.Growth.stopped`); a growth that did not stop is the whole one and serves every later call."""
+        key = self.key(rates, scheme)
+        if key in self._growths:
+            return self._growths[key]
+        part = f"{key}|{stop_over!r}"
+        if stop_over is not None and part in self._growths:
+            return self._growths[part]
+        g = Tg.growth(self.points, rates, scheme, thresholds=(GROWTH_MAX,), stop_over=stop_over)
+        if len(self._growths) >= GROWTHS_KEPT:
+            self._growths.pop(next(iter(self._growths)))
+        self._growths[part if math.isfinite(g.stopped) else key] = g
+        return g
 
     def key(self, rates: Mapping[str, float], scheme: str) -> str:
         return scheme + "|" + ",".join(f"{k}={float(rates[k])!r}" for k in sorted(rates))
@@ -227,25 +248,28 @@ class Finding:
 
 
 def findings(hp: HorizonPoints, system, info, rates: Mapping[str, float],
-             co_simulate: bool = True) -> tuple[list[Finding], Tg.Growth]:
+             co_simulate: bool = True, stop_over: float | None = None) -> tuple[list[Finding], Tg.Growth]:
     """The checks of the module docstring at `rates`. The co-simulated start decides only when the growth has
     not already: it runs in a forked process on the other core while this one computes the points and the
-    growth (`chatter.StartInBackground`), and is stopped unread when the growth decides."""
+    growth (`chatter.StartInBackground`), and is stopped unread when the growth decides. `stop_over`: the growth
+    may stop composing once it reaches that many e-folds (`HorizonPoints.growth`; its text then says "at least")."""
     limited = actuation(system, info) is not None
     background = StartInBackground(system, info, rates) if limited and co_simulate else None
     try:
-        return _findings(hp, system, rates, limited, background)
+        return _findings(hp, system, rates, limited, background, stop_over)
     finally:
         if background is not None:
             background.close()
 
 
-def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bool, background):
+def _findings(hp: HorizonPoints, system, rates: Mapping[str, float], limited: bool, background,
+              stop_over: float | None = None):
     pts = hp.points
-    g = Tg.growth(pts, rates, system.scheme, thresholds=(GROWTH_MAX,))
+    g = hp.growth(rates, system.scheme, stop_over)
     where = "after the start" if limited else "over the run"
     if g.growth >= GROWTH_MAX:
-        text = (f"{where} a perturbation grows {g.growth:.3g} e-folds more than in the continuous loop from "
+        least = "at least " if math.isfinite(g.stopped) else ""
+        text = (f"{where} a perturbation grows {least}{g.growth:.3g} e-folds more than in the continuous loop from "
                 f"t = {g.t_from:.4g} s to {g.t_to:.4g} s (composed step event by step event, decay counted; "
                 f">= {GROWTH_MAX:g} from t = {g.first_time(GROWTH_MAX):.4g} s)")
         out = [Finding("growth", True, g.first_time(GROWTH_MAX), text)]
@@ -360,11 +384,13 @@ def resolve_rates(system, rates: Mapping[str, float] | None) -> dict[str, float]
     return full
 
 
-def judge(hp: HorizonPoints, system, info, rates: Mapping[str, float], co_simulate: bool = True) -> HorizonVerdict:
+def judge(hp: HorizonPoints, system, info, rates: Mapping[str, float], co_simulate: bool = True,
+          stop_over: float | None = None) -> HorizonVerdict:
     """The verdict of `system` at `rates` (`hp` holds its points; `hp.system` may be another system with
-    the same points: the other coupling, another motor rate, so the co-simulated start uses `system`)."""
+    the same points: the other coupling, another motor rate, so the co-simulated start uses `system`).
+    `stop_over`: see `findings` (the slowest-rate search's first pass; such a verdict is not kept in the book)."""
     t0 = time.perf_counter()
-    found, g = findings(hp, system, info, rates, co_simulate)
+    found, g = findings(hp, system, info, rates, co_simulate, stop_over)
     predicted, first, reason = decide(found)
     v = HorizonVerdict(predicted, reason, first, rates=dict(rates), scheme=system.scheme, growth=g.growth,
                        t_from=g.t_from, t_to=g.t_to, kinds=[f.kind for f in found if f.unstable], events=g.events)

@@ -13,11 +13,10 @@ from scipy.optimize import brentq
 
 from ..engine.master import DEFAULT_MAX_TICKS
 from . import tangent as Tg
-from .horizon import (LINEAR_KINDS, HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of,
-                      trajectory_findings)
+from .horizon import GROWTH_MAX, LINEAR_KINDS, HorizonVerdict, growth_margin, horizon_points, horizon_verdict, judge, rates_of
 from .sampled import slowest_passing
 
-__all__ = ["GROWTH_RTOL", "START_RTOL", "slowest_stable_rate", "slowest_cached"]
+__all__ = ["GROWTH_RTOL", "START_RTOL", "STOP_OVER", "slowest_stable_rate", "slowest_cached"]
 
 GROWTH_RTOL = 0.05
 """Relative width [log rate] to which the search resolves the growth's boundary: the rate returned passes, at most
@@ -28,6 +27,17 @@ START_RTOL = 0.1
 """Relative width [log rate] to which the search resolves a boundary that the co-simulated start decides (each
 candidate there is 16 s of co-simulation, 2-3 s at the motor level; the growth's own boundary is resolved to
 `rtol`): a rate the search returns is one the whole verdict called stable, at most 10 % above the boundary."""
+
+
+STOP_OVER = 20.0 * GROWTH_MAX
+"""[e-folds] The first pass composes a candidate only until a running excess reaches this (`tangent.growth`'s
+`stop_over`): it fails then, and the rest of its run is not needed. Twenty times the threshold, so that the margins
+Brent's method interpolates stay at least ln 20 = 3 on the failing side (a candidate growing past it fails early
+in its run: paper-tracking-2 at the dynamic level, k3 15, 1-4 kHz, from 8.7-12.6 s of 40 s)."""
+
+
+class _EveryRateFails(Exception):
+    """A verdict has the rate-independent trajectory finding: no candidate can pass."""
 
 
 class _Candidate:
@@ -46,9 +56,12 @@ class _Candidate:
             if entry is not None:
                 self.seen[key] = HorizonVerdict.from_dict(entry)
             else:
-                self.seen[key] = v = judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate)
+                self.seen[key] = v = judge(self.hp, self.system, self.info, rates, co_simulate=self.co_simulate,
+                                           stop_over=None if self.co_simulate else STOP_OVER)
                 if self.co_simulate and self.hp.book_path is not None:   # a whole verdict: `horizon_verdict` reads it back
                     self.hp.store(key, v.to_dict())
+        if "trajectory" in self.seen[key].kinds:
+            raise _EveryRateFails
         return self.seen[key]
 
     def __call__(self, rates: dict) -> bool:
@@ -109,7 +122,7 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     """Slowest common rate [Hz] of the instances `names` (default all; the others keep the system's
     rates) with `horizon.judge` "stable" (any rate: the check composes the master's step events). nan if
     even `hi` is not stable or the continuous loop itself saturates (`horizon.trajectory_findings`: at every rate,
-    so no candidate is judged), `lo` if it is. First the growth alone (`_growth_boundary`: Brent's method on its
+    so the search stops at the first verdict that says so), `lo` if it is. First the growth alone (`_growth_boundary`: Brent's method on its
     margin, to `rtol`), bracketed upwards by doubling from `fails_at` (a rate known to be unstable; default:
     the slowest own rate of `names` when the book calls the system's own rates unstable, since every instance
     is then at or below its own rate, else the fastest): a candidate costs as many step events as it has, so
@@ -129,8 +142,13 @@ def slowest_stable_rate(system, info, names: Sequence[str] | None = None, *, lo:
     if unknown:
         raise ValueError(f"slowest rate of {', '.join(unknown)}: no such instance (instances: {', '.join(all_names)})")
     hp = horizon_points(system, info, cache_dir=cache_dir)
-    if any(f.unstable for f in trajectory_findings(hp)):   # the continuous loop itself saturates: no rate helps
+    try:
+        return _slowest(system, info, hp, names, all_names, lo, hi, cache_dir, rtol, fails_at)
+    except _EveryRateFails:      # the continuous loop itself saturates (`horizon.trajectory_findings`)
         return math.nan
+
+
+def _slowest(system, info, hp, names, all_names, lo, hi, cache_dir, rtol, fails_at) -> float:
     base = rates_of(system)
 
     def rates_at(f: float) -> dict:

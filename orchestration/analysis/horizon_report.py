@@ -81,7 +81,7 @@ def horizon_profile(system, info, rates: Mapping[str, float] | None = None, *,
                     cache_dir: Path | str | bool | None = True) -> Tg.Growth:
     """`tangent.growth` over the whole run at `rates` (default the system's), for a figure or a table."""
     hp = horizon_points(system, info, cache_dir=cache_dir)
-    return Tg.growth(hp.points, resolve_rates(system, rates), system.scheme, thresholds=(GROWTH_MAX,))
+    return hp.growth(resolve_rates(system, rates), system.scheme)
 
 
 def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: str = ""):

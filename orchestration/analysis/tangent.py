@@ -555,6 +555,9 @@ class Growth:
     damping_continuous: float = math.nan
     """The continuous loop's mean rate [1/s] of that direction over that window."""
     events: int = 0
+    stopped: float = math.nan
+    """Where the composition stopped because a running excess reached `growth`'s `stop_over` [s] (nan: the whole
+    run): `growth` is then at least stop_over, and nothing after it was composed."""
     seconds: float = 0.0
 
     def first_time(self, threshold: float) -> float:
@@ -607,7 +610,7 @@ def _least_damped(ls: NDArray, lc: NDArray, judged: NDArray, t_end: NDArray, dts
 
 
 def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
-            thresholds: Sequence[float] = ()) -> Growth:
+            thresholds: Sequence[float] = (), stop_over: float | None = None) -> Growth:
     """`growth`, BLAS threads as they are."""
     started = time.perf_counter()
     insts = pts.insts
@@ -676,16 +679,28 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     ls = np.zeros((K, P))
     runs = event_runs(K_start, K_end, ticks)
     n_events = runs.events
+    lc, judged = pts.continuous()           # the continuous loop over the same intervals
+    floor = np.maximum(lc, 0.0)
+    cur = np.zeros(P)                       # the running excess of each direction, decay counted (`_kadane`)
+    stopped = math.nan
     for j0, j1 in iter_chunks(K):
         for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0):
             pushed = _push(Q, seq)
             if pushed is None:                 # over 700 e-folds within a few events: unbounded
                 ls[j] = math.inf
-                continue
-            Z, logs = pushed
-            Q, d = _qr(Z)
-            ls[j] = logs + np.log(np.maximum(d, 1e-300))
-    lc, judged = pts.continuous()           # the continuous loop over the same intervals
+            else:
+                Z, logs = pushed
+                Q, d = _qr(Z)
+                ls[j] = logs + np.log(np.maximum(d, 1e-300))
+            if stop_over is not None and judged[j]:
+                cur = np.maximum(cur, 0.0) + (ls[j] - floor[j])
+                if not cur.max() < stop_over:  # decided: the rest of the run is not composed
+                    stopped = float(pts.t[j])
+                    break
+        if math.isfinite(stopped):
+            break
+    if math.isfinite(stopped):
+        judged = judged & (pts.t <= stopped)   # the intervals after the stop count for nothing
     dts = pts.dts
     t_end = pts.t
     t_start = np.concatenate([[pts.t0], t_end[:-1]])
@@ -711,6 +726,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     best.damping, best.damping_from, best.damping_to, best.damping_continuous = _least_damped(
         ls, lc, judged, t_end, dts)
     best.events = int(n_events)
+    best.stopped = stopped
     best.seconds = time.perf_counter() - started
     return best
 
@@ -732,9 +748,10 @@ def points(system, info, cache_dir: Path | None = None, after: float | None = No
 
 
 def growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel",
-           thresholds: Sequence[float] = ()) -> Growth:
+           thresholds: Sequence[float] = (), stop_over: float | None = None) -> Growth:
     """The excess growth of the sampled loop at `rates` [Hz by instance; the others keep their step]
     with `scheme`, along the points (module docstring). `thresholds`: e-folds whose first passing
-    time to report."""
+    time to report. `stop_over` [e-folds]: stop composing once a running excess reaches it (`Growth.stopped`; the
+    slowest-rate search needs only to know that a candidate fails); None: the whole run."""
     with _one_thread():
-        return _growth(pts, rates, scheme, thresholds)
+        return _growth(pts, rates, scheme, thresholds, stop_over)
