@@ -254,6 +254,11 @@ def test_a_continuous_loop_that_saturates_after_the_start_is_unstable_at_every_r
     fast = H.horizon_verdict(r.system, r.info, {k: 4 * f for k, f in rates.items()}, cache_dir=None)
     assert fast.kinds == ["trajectory"] and fast.first_time == v.first_time
     assert math.isnan(slowest_stable_rate(r.system, r.info, cache_dir=None))
+    from orchestration.analysis.horizon_report import horizon_messages
+    fast_system = replace(r.system, output_interval=0.5,
+                          instances=tuple(replace(i, step=1.0 / 1602.0) for i in r.system.instances))
+    msg = list(horizon_messages(fast_system, r.info, cache_dir=None))[-1]   # what `ssmr-cosim run` warns
+    assert "predicted UNSTABLE" in msg and "whatever the rates" in msg and "slowest" not in msg, msg
     sets = (("kinematic", "k1", 1.578), ("kinematic", "k2", 0.5323), ("kinematic", "alpha1", 0.3259),
             ("dynamic", "k3", 3.184), ("dynamic", "eps2", 3.047), ("motor", "k4", 2.595), ("plant", "m", 0.8355))
     r = resolve_run("paper-regulation-2", RunOptions(level="motor", sets=sets, fmu_dir=ssmr_fmu_dir))

@@ -51,10 +51,12 @@ def horizon_lines(system, info, compute: bool = True, *,
     if v.stable:
         msg = f"note: {v.summary()}"
     else:
-        common = len(set(rates.values())) == 1
-        if "trajectory" in v.kinds:       # rate-independent: no search
-            safe = "no rate is stable: the continuous closed loop itself saturates"
+        head = (f"rates {rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
+                f"t = {v.first_time:.4g} s ({v.reason}" + (f"; {v.mode}" if v.mode else "") + ")")
+        if "trajectory" in v.kinds:       # rate-independent: the finding's text says that no rate helps
+            msg = head
         else:
+            common = len(set(rates.values())) == 1
             try:
                 slow = slowest_cached(system, info, cache_dir=cache_dir,
                                       fails_at=max(rates.values()) if common else None)
@@ -62,9 +64,7 @@ def horizon_lines(system, info, compute: bool = True, *,
                         else "no common rate up to 100 kHz is stable over the whole run")
             except Exception as exc:          # the verdict stands without the search (it must never stop a run)
                 safe = f"the slowest safe common rate was not found ({type(exc).__name__}: {exc})"
-        msg = (f"rates {rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
-               f"t = {v.first_time:.4g} s ({v.reason}" + (f"; {v.mode}" if v.mode else "") + f"); {safe} "
-               "(`ssmr-cosim analyze` gives it per instance)")
+            msg = f"{head}; {safe} (`ssmr-cosim analyze` gives it per instance)"
     took = time.perf_counter() - t0
     if not v.cached and took > 1.0:
         yield Line(f"note: whole-horizon check took {took:.1f} s (cached now)", False)
@@ -110,6 +110,10 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
         if skipped.any():               # the continuous loop itself unstable there (ABSCISSA_MAX): not judged
             ax.fill_between(t, 0, 1, where=skipped, step="pre", transform=ax.get_xaxis_transform(), color="0.88",
                             lw=0, label="not judged: the continuous loop itself unstable")
+        if math.isfinite(res.reached) and res.reached < res.stop_time - 1e-9:   # the trajectory's integration stopped
+            ax.axvspan(res.reached, res.stop_time, color="tan", alpha=0.35, lw=0, hatch="//",
+                       label=f"not computed: the continuous loop's integration stopped at {res.reached:.4g} s "
+                             "(it slides along a limit)")
         ax.axvline(START_WINDOW, color="0.5", ls=":", lw=1.0)
         if verdict is not None and math.isfinite(verdict.first_time):
             ax.axvline(verdict.first_time, color="r", ls="--", lw=1.0)
@@ -125,6 +129,7 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
                       "end of the start") + "; dashed: first time predicted unstable)")
     top.set_title((title or f"rate check over the whole run, rates {rates_text(res.rates)} ({res.scheme})")
                   + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
-    bot.set_xlim(0.0, float(t.max()) if t.size else 1.0)
+    end = res.stop_time if math.isfinite(res.stop_time) else (float(t.max()) if t.size else 1.0)
+    bot.set_xlim(0.0, end)
     fig.tight_layout()
     return fig

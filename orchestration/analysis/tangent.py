@@ -555,6 +555,10 @@ class Growth:
     damping_continuous: float = math.nan
     """The continuous loop's mean rate [1/s] of that direction over that window."""
     events: int = 0
+    reached: float = math.nan
+    """How far the continuous closed loop was integrated [s] (`Points.reached`) and the run's stop time: no
+    interval after `reached` (the figure shades them)."""
+    stop_time: float = math.nan
     stopped: float = math.nan
     """Where the composition stopped because a running excess reached `growth`'s `stop_over` [s] (nan: the whole
     run): `growth` is then at least stop_over, and nothing after it was composed."""
@@ -726,6 +730,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     best.damping, best.damping_from, best.damping_to, best.damping_continuous = _least_damped(
         ls, lc, judged, t_end, dts)
     best.events = int(n_events)
+    best.reached, best.stop_time = pts.reached, float(pts.system.stop_time)
     best.stopped = stopped
     best.seconds = time.perf_counter() - started
     return best
