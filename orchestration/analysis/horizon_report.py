@@ -123,10 +123,11 @@ def plot_horizon(res: Tg.Growth, verdict: HorizonVerdict | None = None, title: s
         bot.set_yscale("symlog", linthresh=GROWTH_MAX)
     bot.set_ylim(bottom=0.0)             # the running growth is never below 0
     bot.set_ylabel("excess growth [e-folds]")
-    limited = verdict is not None and bool(verdict.start)
+    limited = bool(t.size) and t[0] - float(res.dt[0]) >= START_WINDOW - 1e-9   # judged after the start only
+    started = verdict is not None and bool(verdict.start)                   # the start was co-simulated
     bot.set_xlabel(f"t [s] (dotted: {START_WINDOW:g} s, "
-                   + (f"the growth judged from here, the first {WINDOW:g} s co-simulated" if limited else
-                      "end of the start") + "; dashed: first time predicted unstable)")
+                   + ("the growth judged from here" + (f", the first {WINDOW:g} s co-simulated" if started else "")
+                      if limited else "end of the start") + "; dashed: first time predicted unstable)")
     top.set_title((title or f"rate check over the whole run, rates {rates_text(res.rates)} ({res.scheme})")
                   + (f" (verdict: {verdict.predicted})" if verdict is not None else ""), fontsize=10)
     end = res.stop_time if math.isfinite(res.stop_time) else (float(t.max()) if t.size else 1.0)
