@@ -480,7 +480,8 @@ def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_f
         f = rates[name]
         judged.append((f, co_simulate))
         kinds = ["growth"] if f < growth_from else ["start"] if co_simulate and f < start_from else []
-        return SimpleNamespace(stable=not kinds, kinds=kinds, growth=H.GROWTH_MAX * (growth_from / f) ** 4)
+        return SimpleNamespace(stable=not kinds, kinds=kinds, growth=H.GROWTH_MAX * (growth_from / f) ** 4,
+                               at_every_rate=False)
     monkeypatch.setattr(HRt, "judge", fake_judge)
     monkeypatch.setattr(HRt, "horizon_verdict", lambda *a, **k: None)
     return HRt.slowest_stable_rate(system, info, [name], cache_dir=None), judged

@@ -53,7 +53,7 @@ from . import tangent as Tg
 from .chatter import StartInBackground, actuation
 from .sampled import rates_of, rates_text
 
-__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "DAMPING_MAX", "SATURATED", "LINEAR_KINDS", "HorizonPoints", "HorizonVerdict", "Finding",
+__all__ = ["START_WINDOW", "DT_START", "DT_LATE", "GROWTH_MAX", "DAMPING_MAX", "SATURATED", "RATE_INDEPENDENT_KINDS", "LINEAR_KINDS", "HorizonPoints", "HorizonVerdict", "Finding",
            "findings", "trajectory_findings", "decide", "growth_margin", "forget", "horizon_points", "horizon_verdict", "is_prepared",
            "rates_of", "rates_text", "resolve_rates"]
 
@@ -95,7 +95,11 @@ switch at zero speed); the five other stops came within the start (dynamic level
 the start's transient, which the co-simulated start judges) and settled. Added after the third sample, so judged
 on a fourth (docs/analysis.md 7.5)."""
 
-LINEAR_KINDS = frozenset({"growth", "damping", "trajectory"})
+RATE_INDEPENDENT_KINDS = frozenset({"trajectory"})
+"""The findings of the continuous closed loop alone: one of them unstable is unstable at every rate
+(`HorizonVerdict.at_every_rate`)."""
+
+LINEAR_KINDS = frozenset({"growth", "damping"}) | RATE_INDEPENDENT_KINDS
 """The findings computed without co-simulation (the linearization, the trajectory): the slowest-rate search's
 cheap first pass judges these."""
 
@@ -360,6 +364,11 @@ class HorizonVerdict:
     @property
     def stable(self) -> bool:
         return self.predicted == "stable"
+
+    @property
+    def at_every_rate(self) -> bool:
+        """Whether a rate-independent finding makes it unstable (RATE_INDEPENDENT_KINDS): no rate is stable."""
+        return bool(RATE_INDEPENDENT_KINDS.intersection(self.kinds))
 
     def summary(self) -> str:
         head = f"rates {rates_text(self.rates)} ({self.scheme}): whole horizon {self.predicted}"

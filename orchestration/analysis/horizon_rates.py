@@ -37,12 +37,13 @@ in its run: paper-tracking-2 at the dynamic level, k3 15, 1-4 kHz, from 8.7-12.6
 
 
 class _EveryRateFails(Exception):
-    """A verdict has the rate-independent trajectory finding: no candidate can pass."""
+    """A verdict is unstable by a rate-independent finding (`HorizonVerdict.at_every_rate`): no candidate can
+    pass."""
 
 
 class _Candidate:
     """Verdicts at candidate rates: the book's when it has one, else `horizon.judge`'s; with `co_simulate`
-    False only the findings that need no co-simulation (LINEAR_KINDS: the growth, the damping), the cheap first
+    False only the findings that need no co-simulation (LINEAR_KINDS: the growth, the damping, the trajectory), the cheap first
     pass. Each rate is judged once."""
 
     def __init__(self, hp, system, info, co_simulate: bool = True):
@@ -60,7 +61,7 @@ class _Candidate:
                                            stop_over=None if self.co_simulate else STOP_OVER)
                 if self.co_simulate and self.hp.book_path is not None:   # a whole verdict: `horizon_verdict` reads it back
                     self.hp.store(key, v.to_dict())
-        if "trajectory" in self.seen[key].kinds:
+        if self.seen[key].at_every_rate:
             raise _EveryRateFails
         return self.seen[key]
 
@@ -89,7 +90,7 @@ def _bracket_up(passes, lo: float, hi: float, fails_at: float | None) -> tuple[f
 
 def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fails_at: float | None,
                      rtol: float) -> float:
-    """The slowest rate in [lo, hi] that passes the linear findings (growth and damping; nan if none): bracketed upwards by doubling
+    """The slowest rate in [lo, hi] that passes the linear findings (LINEAR_KINDS; nan if none): bracketed upwards by doubling
     from `fails_at`, then Brent's method (scipy.optimize.brentq) on the growth's margin (`horizon.growth_margin`,
     log of the growth over its threshold) in log(rate), to `rtol`: where the growth changes gradually with the
     rate it interpolates (fewer candidates than the log2(width / rtol) of bisection on pass/fail), at a cliff

@@ -53,7 +53,7 @@ def horizon_lines(system, info, compute: bool = True, *,
     else:
         head = (f"rates {rates_text(v.rates)} ({v.scheme}): predicted UNSTABLE over the whole run from "
                 f"t = {v.first_time:.4g} s ({v.reason}" + (f"; {v.mode}" if v.mode else "") + ")")
-        if "trajectory" in v.kinds:       # rate-independent: the finding's text says that no rate helps
+        if v.at_every_rate:               # the finding's text says that no rate helps: no search
             msg = head
         else:
             common = len(set(rates.values())) == 1

@@ -687,22 +687,21 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     floor = np.maximum(lc, 0.0)
     cur = np.zeros(P)                       # the running excess of each direction, decay counted (`_kadane`)
     stopped = math.nan
-    for j0, j1 in iter_chunks(K):
-        for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0):
-            pushed = _push(Q, seq)
-            if pushed is None:                 # over 700 e-folds within a few events: unbounded
-                ls[j] = math.inf
-            else:
-                Z, logs = pushed
-                Q, d = _qr(Z)
-                ls[j] = logs + np.log(np.maximum(d, 1e-300))
-            if stop_over is not None and judged[j]:
-                cur = np.maximum(cur, 0.0) + (ls[j] - floor[j])
-                if not cur.max() < stop_over:  # decided: the rest of the run is not composed
-                    stopped = float(pts.t[j])
-                    break
-        if math.isfinite(stopped):
-            break
+    intervals = ((j, seq) for j0, j1 in iter_chunks(K)
+                 for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0))
+    for j, seq in intervals:
+        pushed = _push(Q, seq)
+        if pushed is None:                 # over 700 e-folds within a few events: unbounded
+            ls[j] = math.inf
+        else:
+            Z, logs = pushed
+            Q, d = _qr(Z)
+            ls[j] = logs + np.log(np.maximum(d, 1e-300))
+        if stop_over is not None and judged[j]:
+            cur = np.maximum(cur, 0.0) + (ls[j] - floor[j])
+            if not cur.max() < stop_over:  # decided: the rest of the run is not composed
+                stopped = float(pts.t[j])
+                break
     if math.isfinite(stopped):
         judged = judged & (pts.t <= stopped)   # the intervals after the stop count for nothing
     dts = pts.dts

@@ -36,11 +36,9 @@ def _commit(own: Path | None = None) -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                              cwd=root)
-        status = subprocess.run(["git", "status", "--porcelain", "orchestration", "components"], capture_output=True,
-                                text=True, timeout=10, cwd=root).stdout.splitlines()
-        mine = own.resolve().relative_to(root).as_posix() if own is not None and own.resolve().is_relative_to(root) \
-            else None
-        dirty = [line for line in status if line[3:].strip() != mine]
+        aside = [f":(exclude){own.resolve()}"] if own is not None and own.resolve().is_relative_to(root) else []
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "orchestration", "components", *aside],
+                               capture_output=True, text=True, timeout=10, cwd=root).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
