@@ -6,22 +6,42 @@ of the point that stands for it) and on which instances are due (its *pattern*),
 so the maps of one pattern are built for a chunk of consecutive intervals at once (stacked matrix products),
 as are the powers of a map for long runs of one pattern. What stays sequential is the (N x N) @ (N x P)
 products of the events with the perturbations and one QR per interval (`tangent._growth`).
+
+Where an interval's events repeat (its run list is periodic: at 2 kHz beside 5 kHz and 1 kHz the six events of
+every millisecond; at 80 Hz beside 1 kHz the runs of every 25 ms), `interval_maps` composes the whole interval
+into one map instead: the period once, raised to its repeat count by squaring, the rest from the period's
+partial products, stacked over the chunk's intervals that have the same run list. The same products in another
+order: the growth is the same to rounding (tests/test_event_maps.py). It does so only where its cost model says
+the (N x N) products cost less than pushing the perturbations event by event (not at one common rate: there
+every interval is one run, whose power costs more than its pushes).
+
+Every map is kept as its columns that are not zero (`live_columns`, `Item`): an event overwrites most of the
+inputs and table entries before it uses them (at one common rate at the motor level, 27 of 85 columns are
+live), and a product needs only the live columns. The same sums without their terms 0 x z.
+
+Measured (session 13, docs/analysis.md 3.5): paper-tracking-2's dynamic level at 2 kHz beside 5 and 1 kHz, 192000
+events, 1.1 -> 0.4-0.7 s; paper-regulation-1's at its default rates 0.7-0.9 -> 0.21-0.35 s; the motor level at one
+common rate 0.18-0.21 -> 0.14-0.15 s; growths equal to 1e-10 relative (1e-6 where the sixth direction decides).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..engine.master import due_ticks
 
-__all__ = ["CHUNK", "EventRuns", "event_runs", "chunk_maps", "iter_chunks"]
+__all__ = ["CHUNK", "CALL_COST", "EventRuns", "Item", "event_runs", "chunk_maps", "interval_maps", "iter_chunks", "period",
+           "live_columns", "times"]
 
 CHUNK = 64
 """Consecutive intervals whose maps are built together: bounds the memory to CHUNK x patterns x N^2 floats."""
+CALL_COST = 15_000.0
+"""[flops] What one matrix product called from Python costs beyond its arithmetic (about 1.5 us on these machines,
+where numpy multiplies these small matrices at about 10 Gflop/s): `interval_maps`' cost model."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +59,33 @@ class EventRuns:
 
     def due(self, code: int, n_instances: int) -> tuple[bool, ...]:
         return tuple(bool((code >> i) & 1) for i in range(n_instances))
+
+
+class Item(NamedTuple):
+    """One step of an interval's product: an event map (or a product of them) applied `count` times, kept as its
+    columns `cols` only (`live_columns`; all of them when None)."""
+
+    map: NDArray
+    count: int
+    cols: NDArray | None = None
+
+    def apply(self, z: NDArray) -> NDArray:
+        """The map times `z` (once)."""
+        return self.map @ (z if self.cols is None else z[self.cols])
+
+    def full(self) -> NDArray:
+        """The whole (n x n) map."""
+        if self.cols is None:
+            return self.map
+        out = np.zeros((self.map.shape[0], self.map.shape[0]))
+        out[:, self.cols] = self.map
+        return out
+
+
+def _items(m: NDArray) -> tuple[NDArray, NDArray | None]:
+    """(the stack `m` cut to its `live_columns`, those columns)."""
+    cols = live_columns(m)
+    return (m if cols is None else np.ascontiguousarray(m[..., cols])), cols
 
 
 def event_runs(k_start: NDArray, k_end: NDArray, counts: Sequence[int]) -> EventRuns:
@@ -59,34 +106,164 @@ def event_runs(k_start: NDArray, k_end: NDArray, counts: Sequence[int]) -> Event
 
 def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
                pattern_map: Callable[[int, slice], NDArray],
-               stretch_max: float = math.inf) -> list[list[tuple[NDArray, int]]]:
-    """Per interval j0 <= j < j1, its runs in time order as (event map, count) (empty: no event, the identity).
+               stretch_max: float = math.inf, maps: dict[int, NDArray] | None = None) -> list[list[Item]]:
+    """Per interval j0 <= j < j1, its runs in time order as `Item`s (event map, count; empty: no event, the identity).
     `pattern_map(code, chunk)`: the event map of a pattern at each interval of the chunk slice, stacked
     (len(chunk), n, n). A run of `count` events whose `count` products with an (n x p) perturbation cost more
     than squaring (n x n) maps is one power of the map, shared by the chunk's intervals that have that run, unless an
     entry of the power passes `stretch_max` (its directions past the first would have lost their digits): then the
-    events one by one."""
+    events one by one. `maps`: the chunk's pattern maps by code, filled here (shared with `interval_maps`)."""
     r0, r1 = np.searchsorted(runs.interval, [j0, j1])
     where = (runs.interval[r0:r1] - j0).tolist()
     codes, lengths = runs.code[r0:r1].tolist(), runs.length[r0:r1].tolist()
     chunk = slice(j0, j1)
-    maps: dict[int, NDArray] = {}
-    powers: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
-    out: list[list[tuple[NDArray, int]]] = [[] for _ in range(j1 - j0)]
+    maps = {} if maps is None else maps
+    cut: dict[int, tuple[NDArray, NDArray | None]] = {}
+    powers: dict[tuple[int, int], tuple[NDArray, NDArray | None, NDArray]] = {}
+    out: list[list[Item]] = [[] for _ in range(j1 - j0)]
     for local, code, count in zip(where, codes, lengths):
-        m = maps.get(code)
-        if m is None:
-            m = maps[code] = pattern_map(code, chunk)
-        if count > 1 and count * p > 2 * n * math.log2(count):
+        if code not in cut:
+            if code not in maps:
+                maps[code] = pattern_map(code, chunk)
+            cut[code] = _items(maps[code])
+        m, cols = cut[code]
+        if _powered(count, n, p):
             key = (code, count)
             if key not in powers:
-                pw = np.linalg.matrix_power(m, count)
-                powers[key] = (pw, np.abs(pw).max(axis=(1, 2)) <= stretch_max)
-            pw, fine = powers[key]
-            out[local].append((pw[local], 1) if fine[local] else (m[local], count))
+                with np.errstate(over="ignore", invalid="ignore"):   # past 1e308: not fine, the events one by one
+                    pw = np.linalg.matrix_power(maps[code], count)
+                powers[key] = (*_items(pw), np.abs(pw).max(axis=(1, 2)) <= stretch_max)
+            pw, pcols, fine = powers[key]
+            out[local].append(Item(pw[local], 1, pcols) if fine[local] else Item(m[local], count, cols))
         else:
-            out[local].append((m[local], count))
+            out[local].append(Item(m[local], count, cols))
     return out
+
+
+def live_columns(m: NDArray) -> NDArray | None:
+    """The columns of the map `m` (or of any map of a stack) that are not zero, where they are fewer than three
+    quarters of them (None otherwise): an event map's column is zero where the event overwrites that entry before
+    it uses it (an input Set before its instance steps, a table entry Read again), and a product needs only those
+    columns and the rows of the other factor that match them (the same sums without their terms 0 x z)."""
+    nz = np.flatnonzero(np.abs(m).max(axis=tuple(range(m.ndim - 1))) > 0.0)
+    return nz if nz.size < 0.75 * m.shape[-1] else None
+
+
+def times(m: NDArray, z: NDArray) -> NDArray:
+    """m @ z (stacked or not) over `live_columns(m)` only."""
+    nz = live_columns(m)
+    return m @ z if nz is None else m[..., nz] @ z[..., nz, :]
+
+
+def period(seq: Sequence) -> int:
+    """The smallest p >= 1 with seq[i] == seq[i - p] for every i >= p (len(seq) if none is shorter; 0 if empty):
+    the prefix function of Knuth, Morris and Pratt."""
+    n = len(seq)
+    if n == 0:
+        return 0
+    border, k = [0] * n, 0
+    for i in range(1, n):
+        while k and seq[i] != seq[k]:
+            k = border[k - 1]
+        if seq[i] == seq[k]:
+            k += 1
+        border[i] = k
+    return n - border[-1]
+
+
+def _powered(count: int, n: int, p: int) -> bool:
+    """Whether `chunk_maps` pushes a run of `count` events as one power of its map (fewer flops than the pushes)."""
+    return count > 1 and count * p > 2 * n * math.log2(count)
+
+
+def _push_cost(seq: Sequence[tuple[int, int]], n: int, p: int) -> float:
+    """[flops] Pushing (n x p) perturbations through the runs `seq` as `chunk_maps` gives them."""
+    return sum(1 if _powered(c, n, p) else c for _, c in seq) * (2.0 * n * n * p + CALL_COST)
+
+
+def _squarings(k: int) -> int:
+    """Products in raising a map to the power k by squaring."""
+    return max(k.bit_length() - 1, 0) + bin(k).count("1") - 1 if k > 0 else 0
+
+
+def _compose_cost(seq: Sequence[tuple[int, int]], n: int, p: int, group: int) -> float:
+    """[flops per interval] `interval_maps`' way for `group` intervals (stacked) with the runs `seq`: the powers of
+    the period's runs, the period's products, its power and the rest, then one push."""
+    per = period(seq)
+    block, k, rest = seq[:per], len(seq) // per, len(seq) % per
+    products = sum(_squarings(c) for c in {c for _, c in block}) + (per - 1) + _squarings(k) + (1 if rest else 0)
+    return products * (2.0 * n ** 3 + CALL_COST / group) + 2.0 * n * n * p + CALL_COST
+
+
+def _power(m: NDArray, k: int, top: NDArray) -> NDArray:
+    """m^k (stacked) by squaring; `top` (per slice) raised to the largest |entry| of every factor formed."""
+    out = None
+    while True:
+        if k & 1:
+            out = m if out is None else times(m, out)
+            np.maximum(top, np.abs(out).max(axis=(1, 2)), out=top)
+        k >>= 1
+        if not k:
+            return out
+        m = times(m, m)
+        np.maximum(top, np.abs(m).max(axis=(1, 2)), out=top)
+
+
+def interval_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
+                  pattern_map: Callable[[int, slice], NDArray],
+                  stretch_max: float = math.inf) -> list[list[Item]]:
+    """`chunk_maps`' runs with an interval composed into one map where that is cheaper (module docstring): per
+    interval j0 <= j < j1, [Item(its map, 1)], or its runs as `chunk_maps` gives them where composing costs more
+    (`_compose_cost` against `_push_cost`) or where an entry of any product formed on the way passes `stretch_max`
+    or is not finite (the directions past the first would have lost their digits there)."""
+    maps: dict[int, NDArray] = {}
+    seqs = chunk_maps(runs, j0, j1, n, p, pattern_map, stretch_max, maps)
+    r0, r1 = np.searchsorted(runs.interval, [j0, j1])
+    lists: list[list[tuple[int, int]]] = [[] for _ in range(j1 - j0)]
+    for local, code, count in zip((runs.interval[r0:r1] - j0).tolist(), runs.code[r0:r1].tolist(),
+                                  runs.length[r0:r1].tolist()):
+        lists[local].append((code, count))
+    groups: dict[tuple, list[int]] = {}
+    for local, runs_of in enumerate(lists):
+        if len(runs_of) > 1 or (runs_of and not _powered(runs_of[0][1], n, p) and runs_of[0][1] > 1):
+            groups.setdefault(tuple(runs_of), []).append(local)
+    chunk = slice(j0, j1)
+    for seq, members in groups.items():
+        if _compose_cost(seq, n, p, len(members)) < _push_cost(seq, n, p):
+            with np.errstate(over="ignore", invalid="ignore"):   # a power past 1e308: that interval is pushed
+                _compose(seq, members, seqs, maps, pattern_map, chunk, stretch_max)
+    return seqs
+
+
+def _compose(seq, members: list[int], seqs: list, maps: dict, pattern_map, chunk: slice, stretch_max: float) -> None:
+    """`interval_maps` for the intervals `members` (local) of one run list `seq`: their entries of `seqs` replaced."""
+    idx = np.asarray(members)
+    top = np.zeros(idx.size)
+    per = period(seq)
+    k, rest = len(seq) // per, len(seq) % per
+    partial, phi, powers = [], None, {}     # the period's products m_i ... m_1, in time order
+    for code, count in seq[:per]:
+        if code not in maps:
+            maps[code] = pattern_map(code, chunk)
+        if (code, count) not in powers:
+            powers[code, count] = _power(maps[code][idx], count, top) if count > 1 else maps[code][idx]
+        m = powers[code, count]
+        phi = m if phi is None else times(m, phi)
+        np.maximum(top, np.abs(phi).max(axis=(1, 2)), out=top)
+        partial.append(phi)
+    top_period = top.copy()
+    whole = _power(phi, k, top) if k > 1 else phi
+    if rest:
+        whole = times(partial[rest - 1], whole)
+        np.maximum(top, np.abs(whole).max(axis=(1, 2)), out=top)
+    whole, wcols = _items(whole)
+    phi, pcols = _items(phi)
+    last = _items(partial[rest - 1]) if rest else None
+    for g, local in enumerate(members):
+        if top[g] <= stretch_max:            # also false where an entry is nan
+            seqs[local] = [Item(whole[g], 1, wcols)]
+        elif top_period[g] <= stretch_max:   # the period's map pushed k times, the rest once
+            seqs[local] = [Item(phi[g], k, pcols)] + ([Item(last[0][g], 1, last[1])] if rest else [])
 
 
 def iter_chunks(k: int, size: int = CHUNK) -> Iterator[tuple[int, int]]:

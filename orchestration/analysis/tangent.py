@@ -51,7 +51,7 @@ from ..engine.schedule import Read, Set, build_schedule
 from ..engine.ticks import base_tick
 from ..files import atomic_write
 from .composition import model_of
-from .event_maps import chunk_maps, event_runs, iter_chunks
+from .event_maps import Item, event_runs, interval_maps, iter_chunks
 
 __all__ = ["START_WINDOW", "DT_START", "DT_LATE", "P_DIRECTIONS", "DAMPING_WINDOW", "DAMPED_MIN", "Points", "points", "Growth", "growth",
            "linearize_block", "event_steps", "point_times", "cache_key"]
@@ -478,14 +478,15 @@ def _qr(Z: NDArray) -> tuple[NDArray, NDArray]:
     return q, d
 
 
-def _push(Q: NDArray, seq: Sequence[tuple[NDArray, int]]) -> tuple[NDArray, NDArray | float] | None:
-    """The perturbations `Q` through an interval's events `seq` ((map, count) in time order), orthonormalized
+def _push(Q: NDArray, seq: Sequence[Item]) -> tuple[NDArray, NDArray | float] | None:
+    """The perturbations `Q` through an interval's events `seq` (`event_maps.Item`s in time order), orthonormalized
     again whenever an entry passes STRETCH_MAX (checked every 8 events and at the end of each run): (Z, the sum
     of the logs of the R diagonals taken on the way), or None once Z is not finite."""
     Z, logs = Q, 0.0
-    for m, count in seq:
+    for item in seq:
+        m, count, cols = item              # the map cut to the columns its events use (`event_maps.live_columns`)
         for e in range(count):
-            Z = m @ Z
+            Z = m @ (Z if cols is None else Z[cols])
             if (e & 7 == 7 or e == count - 1) and not np.abs(Z).max() <= STRETCH_MAX:
                 if not np.all(np.isfinite(Z)):
                     return None
@@ -688,7 +689,7 @@ def _growth(pts: Points, rates: Mapping[str, float], scheme: str = "gauss_seidel
     cur = np.zeros(P)                       # the running excess of each direction, decay counted (`_kadane`)
     stopped = math.nan
     intervals = ((j, seq) for j0, j1 in iter_chunks(K)
-                 for j, seq in enumerate(chunk_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0))
+                 for j, seq in enumerate(interval_maps(runs, j0, j1, N, P, pattern_map, STRETCH_MAX), start=j0))
     for j, seq in intervals:
         pushed = _push(Q, seq)
         if pushed is None:                 # over 700 e-folds within a few events: unbounded
