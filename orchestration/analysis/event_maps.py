@@ -106,16 +106,20 @@ def event_runs(k_start: NDArray, k_end: NDArray, counts: Sequence[int]) -> Event
 
 def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
                pattern_map: Callable[[int, slice], NDArray],
-               stretch_max: float = math.inf, maps: dict[int, NDArray] | None = None) -> list[list[Item]]:
+               stretch_max: float = math.inf, maps: dict[int, NDArray] | None = None,
+               skip: Sequence[int] = ()) -> list[list[Item]]:
     """Per interval j0 <= j < j1, its runs in time order as `Item`s (event map, count; empty: no event, the identity).
     `pattern_map(code, chunk)`: the event map of a pattern at each interval of the chunk slice, stacked
     (len(chunk), n, n). A run of `count` events whose `count` products with an (n x p) perturbation cost more
     than squaring (n x n) maps is one power of the map, shared by the chunk's intervals that have that run, unless an
     entry of the power passes `stretch_max` (its directions past the first would have lost their digits): then the
-    events one by one. `maps`: the chunk's pattern maps by code, filled here (shared with `interval_maps`)."""
+    events one by one. `maps`: the chunk's pattern maps by code, filled here (shared with `interval_maps`); `skip`:
+    intervals (local to the chunk) left empty (`interval_maps` composes them)."""
     r0, r1 = np.searchsorted(runs.interval, [j0, j1])
-    where = (runs.interval[r0:r1] - j0).tolist()
-    codes, lengths = runs.code[r0:r1].tolist(), runs.length[r0:r1].tolist()
+    local = runs.interval[r0:r1] - j0
+    keep = ~np.isin(local, np.asarray(skip, np.int64)) if len(skip) else slice(None)
+    where = local[keep].tolist()
+    codes, lengths = runs.code[r0:r1][keep].tolist(), runs.length[r0:r1][keep].tolist()
     chunk = slice(j0, j1)
     maps = {} if maps is None else maps
     cut: dict[int, tuple[NDArray, NDArray | None]] = {}
@@ -156,19 +160,17 @@ def times(m: NDArray, z: NDArray) -> NDArray:
 
 
 def period(seq: Sequence) -> int:
-    """The smallest p >= 1 with seq[i] == seq[i - p] for every i >= p (len(seq) if none is shorter; 0 if empty):
-    the prefix function of Knuth, Morris and Pratt."""
-    n = len(seq)
-    if n == 0:
-        return 0
-    border, k = [0] * n, 0
-    for i in range(1, n):
-        while k and seq[i] != seq[k]:
-            k = border[k - 1]
-        if seq[i] == seq[k]:
-            k += 1
-        border[i] = k
-    return n - border[-1]
+    """The smallest p >= 1 with seq[i] == seq[i - p] for every i >= p (len(seq) if none is shorter; 0 if empty);
+    `seq` a sequence of values or of rows (an (R, 2) array of runs' codes and counts)."""
+    a = np.asarray(seq)
+    n = len(a)
+    if n <= 1:
+        return n
+    same = (a[1:] == a[0]).reshape(n - 1, -1).all(axis=1)
+    for q in np.flatnonzero(same) + 1:        # a period starts again where the first value comes back
+        if np.array_equal(a[q:], a[:n - q]):
+            return int(q)
+    return n
 
 
 def _powered(count: int, n: int, p: int) -> bool:
@@ -186,10 +188,9 @@ def _squarings(k: int) -> int:
     return max(k.bit_length() - 1, 0) + bin(k).count("1") - 1 if k > 0 else 0
 
 
-def _compose_cost(seq: Sequence[tuple[int, int]], n: int, p: int, group: int) -> float:
-    """[flops per interval] `interval_maps`' way for `group` intervals (stacked) with the runs `seq`: the powers of
-    the period's runs, the period's products, its power and the rest, then one push."""
-    per = period(seq)
+def _compose_cost(seq: Sequence[tuple[int, int]], per: int, n: int, p: int, group: int) -> float:
+    """[flops per interval] `interval_maps`' way for `group` intervals (stacked) with the runs `seq` of period `per`:
+    the powers of the period's runs, the period's products, its power and the rest, then one push."""
     block, k, rest = seq[:per], len(seq) // per, len(seq) % per
     products = sum(_squarings(c) for c in {c for _, c in block}) + (per - 1) + _squarings(k) + (1 if rest else 0)
     return products * (2.0 * n ** 3 + CALL_COST / group) + 2.0 * n * n * p + CALL_COST
@@ -216,30 +217,35 @@ def interval_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
     interval j0 <= j < j1, [Item(its map, 1)], or its runs as `chunk_maps` gives them where composing costs more
     (`_compose_cost` against `_push_cost`) or where an entry of any product formed on the way passes `stretch_max`
     or is not finite (the directions past the first would have lost their digits there)."""
-    maps: dict[int, NDArray] = {}
-    seqs = chunk_maps(runs, j0, j1, n, p, pattern_map, stretch_max, maps)
     r0, r1 = np.searchsorted(runs.interval, [j0, j1])
-    lists: list[list[tuple[int, int]]] = [[] for _ in range(j1 - j0)]
-    for local, code, count in zip((runs.interval[r0:r1] - j0).tolist(), runs.code[r0:r1].tolist(),
-                                  runs.length[r0:r1].tolist()):
-        lists[local].append((code, count))
-    groups: dict[tuple, list[int]] = {}
-    for local, runs_of in enumerate(lists):
-        if len(runs_of) > 1 or (runs_of and not _powered(runs_of[0][1], n, p) and runs_of[0][1] > 1):
-            groups.setdefault(tuple(runs_of), []).append(local)
+    codes, lengths = runs.code[r0:r1], runs.length[r0:r1]
+    bounds = np.searchsorted(runs.interval[r0:r1] - j0, np.arange(j1 - j0 + 1)).tolist()   # each interval's runs
+    groups: dict[tuple[bytes, bytes], tuple[int, int, list[int]]] = {}
+    for local in range(j1 - j0):
+        a, b = bounds[local], bounds[local + 1]
+        if b - a > 1 or (b - a == 1 and lengths[a] > 1 and not _powered(int(lengths[a]), n, p)):
+            groups.setdefault((codes[a:b].tobytes(), lengths[a:b].tobytes()), (a, b, []))[2].append(local)
     chunk = slice(j0, j1)
-    for seq, members in groups.items():
-        if _compose_cost(seq, n, p, len(members)) < _push_cost(seq, n, p):
+    maps: dict[int, NDArray] = {}
+    composed: dict[int, list[Item]] = {}
+    for a, b, members in groups.values():
+        seq = list(zip(codes[a:b].tolist(), lengths[a:b].tolist()))
+        per = period(np.stack([codes[a:b], lengths[a:b]], axis=1))
+        if _compose_cost(seq, per, n, p, len(members)) < _push_cost(seq, n, p):
             with np.errstate(over="ignore", invalid="ignore"):   # a power past 1e308: that interval is pushed
-                _compose(seq, members, seqs, maps, pattern_map, chunk, stretch_max)
+                composed.update(_compose(seq, per, members, maps, pattern_map, chunk, stretch_max))
+    seqs = chunk_maps(runs, j0, j1, n, p, pattern_map, stretch_max, maps, skip=list(composed))
+    for local, items in composed.items():
+        seqs[local] = items
     return seqs
 
 
-def _compose(seq, members: list[int], seqs: list, maps: dict, pattern_map, chunk: slice, stretch_max: float) -> None:
-    """`interval_maps` for the intervals `members` (local) of one run list `seq`: their entries of `seqs` replaced."""
+def _compose(seq, per: int, members: list[int], maps: dict, pattern_map, chunk: slice,
+             stretch_max: float) -> dict[int, list[Item]]:
+    """`interval_maps` for the intervals `members` (local) of one run list `seq` of period `per`: their items, by
+    interval, where every product formed stays within `stretch_max` (the others are left to the pushes)."""
     idx = np.asarray(members)
     top = np.zeros(idx.size)
-    per = period(seq)
     k, rest = len(seq) // per, len(seq) % per
     partial, phi, powers = [], None, {}     # the period's products m_i ... m_1, in time order
     for code, count in seq[:per]:
@@ -259,11 +265,13 @@ def _compose(seq, members: list[int], seqs: list, maps: dict, pattern_map, chunk
     whole, wcols = _items(whole)
     phi, pcols = _items(phi)
     last = _items(partial[rest - 1]) if rest else None
+    out = {}
     for g, local in enumerate(members):
         if top[g] <= stretch_max:            # also false where an entry is nan
-            seqs[local] = [Item(whole[g], 1, wcols)]
+            out[local] = [Item(whole[g], 1, wcols)]
         elif top_period[g] <= stretch_max:   # the period's map pushed k times, the rest once
-            seqs[local] = [Item(phi[g], k, pcols)] + ([Item(last[0][g], 1, last[1])] if rest else [])
+            out[local] = [Item(phi[g], k, pcols)] + ([Item(last[0][g], 1, last[1])] if rest else [])
+    return out
 
 
 def iter_chunks(k: int, size: int = CHUNK) -> Iterator[tuple[int, int]]:
