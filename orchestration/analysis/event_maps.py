@@ -247,8 +247,8 @@ def _compose(seq, per: int, members: list[int], maps: dict, pattern_map, chunk: 
     idx = np.asarray(members)
     top = np.zeros(idx.size)
     k, rest = len(seq) // per, len(seq) % per
-    partial, phi, powers = [], None, {}     # the period's products m_i ... m_1, in time order
-    for code, count in seq[:per]:
+    partial, phi, powers = None, None, {}   # the period's product m_per ... m_1 and its first `rest` factors'
+    for i, (code, count) in enumerate(seq[:per]):
         if code not in maps:
             maps[code] = pattern_map(code, chunk)
         if (code, count) not in powers:
@@ -256,15 +256,16 @@ def _compose(seq, per: int, members: list[int], maps: dict, pattern_map, chunk: 
         m = powers[code, count]
         phi = m if phi is None else times(m, phi)
         np.maximum(top, np.abs(phi).max(axis=(1, 2)), out=top)
-        partial.append(phi)
+        if i == rest - 1:
+            partial = phi
     top_period = top.copy()
     whole = _power(phi, k, top) if k > 1 else phi
     if rest:
-        whole = times(partial[rest - 1], whole)
+        whole = times(partial, whole)
         np.maximum(top, np.abs(whole).max(axis=(1, 2)), out=top)
     whole, wcols = _items(whole)
     phi, pcols = _items(phi)
-    last = _items(partial[rest - 1]) if rest else None
+    last = _items(partial) if rest else None
     out = {}
     for g, local in enumerate(members):
         if top[g] <= stretch_max:            # also false where an entry is nan
