@@ -19,9 +19,10 @@ Every map is kept as its columns that are not zero (`live_columns`, `Item`): an 
 inputs and table entries before it uses them (at one common rate at the motor level, 27 of 85 columns are
 live), and a product needs only the live columns. The same sums without their terms 0 x z.
 
-Measured (session 13, docs/analysis.md 3.5): paper-tracking-2's dynamic level at 2 kHz beside 5 and 1 kHz, 192000
-events, 1.1 -> 0.4-0.7 s; paper-regulation-1's at its default rates 0.7-0.9 -> 0.21-0.35 s; the motor level at one
-common rate 0.18-0.21 -> 0.14-0.15 s; growths equal to 1e-10 relative (1e-6 where the sixth direction decides).
+Measured (session 13, docs/analysis.md 3.5, minimum of 3 in one process): paper-tracking-2's dynamic level at 2 kHz
+beside 5 and 1 kHz, 192000 events, 1.09 -> 0.50 s; paper-regulation-1's at its default rates 0.72 -> 0.16 s; the
+motor level at one common rate 0.18-0.27 -> 0.14-0.23 s; growths equal to 1e-10 relative (9e-7 where the sixth
+direction decides).
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from numpy.typing import NDArray
 from ..engine.master import due_ticks
 
 __all__ = ["CHUNK", "CALL_COST", "EventRuns", "Item", "event_runs", "chunk_maps", "interval_maps", "iter_chunks", "period",
-           "live_columns", "times"]
+           "live_columns"]
 
 CHUNK = 64
 """Consecutive intervals whose maps are built together: bounds the memory to CHUNK x patterns x N^2 floats."""
@@ -68,10 +69,6 @@ class Item(NamedTuple):
     map: NDArray
     count: int
     cols: NDArray | None = None
-
-    def apply(self, z: NDArray) -> NDArray:
-        """The map times `z` (once)."""
-        return self.map @ (z if self.cols is None else z[self.cols])
 
     def full(self) -> NDArray:
         """The whole (n x n) map."""
@@ -135,7 +132,7 @@ def chunk_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
             key = (code, count)
             if key not in powers:
                 with np.errstate(over="ignore", invalid="ignore"):   # past 1e308: not fine, the events one by one
-                    pw = np.linalg.matrix_power(maps[code], count)
+                    pw = _power(maps[code], count)
                 powers[key] = (*_items(pw), np.abs(pw).max(axis=(1, 2)) <= stretch_max)
             pw, pcols, fine = powers[key]
             out[local].append(Item(pw[local], 1, pcols) if fine[local] else Item(m[local], count, cols))
@@ -153,7 +150,7 @@ def live_columns(m: NDArray) -> NDArray | None:
     return nz if nz.size < 0.75 * m.shape[-1] else None
 
 
-def times(m: NDArray, z: NDArray) -> NDArray:
+def _times(m: NDArray, z: NDArray) -> NDArray:
     """m @ z (stacked or not) over `live_columns(m)` only."""
     nz = live_columns(m)
     return m @ z if nz is None else m[..., nz] @ z[..., nz, :]
@@ -196,18 +193,21 @@ def _compose_cost(seq: Sequence[tuple[int, int]], per: int, n: int, p: int, grou
     return products * (2.0 * n ** 3 + CALL_COST / group) + 2.0 * n * n * p + CALL_COST
 
 
-def _power(m: NDArray, k: int, top: NDArray) -> NDArray:
-    """m^k (stacked) by squaring; `top` (per slice) raised to the largest |entry| of every factor formed."""
+def _power(m: NDArray, k: int, top: NDArray | None = None) -> NDArray:
+    """m^k (stacked) by squaring, over live columns (`_times`); `top` (per slice), when given, raised to the largest
+    |entry| of every factor formed."""
     out = None
     while True:
         if k & 1:
-            out = m if out is None else times(m, out)
-            np.maximum(top, np.abs(out).max(axis=(1, 2)), out=top)
+            out = m if out is None else _times(m, out)
+            if top is not None:
+                np.maximum(top, np.abs(out).max(axis=(1, 2)), out=top)
         k >>= 1
         if not k:
             return out
-        m = times(m, m)
-        np.maximum(top, np.abs(m).max(axis=(1, 2)), out=top)
+        m = _times(m, m)
+        if top is not None:
+            np.maximum(top, np.abs(m).max(axis=(1, 2)), out=top)
 
 
 def interval_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
@@ -230,7 +230,7 @@ def interval_maps(runs: EventRuns, j0: int, j1: int, n: int, p: int,
     composed: dict[int, list[Item]] = {}
     for a, b, members in groups.values():
         seq = list(zip(codes[a:b].tolist(), lengths[a:b].tolist()))
-        per = period(np.stack([codes[a:b], lengths[a:b]], axis=1))
+        per = period(seq)
         if _compose_cost(seq, per, n, p, len(members)) < _push_cost(seq, n, p):
             with np.errstate(over="ignore", invalid="ignore"):   # a power past 1e308: that interval is pushed
                 composed.update(_compose(seq, per, members, maps, pattern_map, chunk, stretch_max))
@@ -254,14 +254,14 @@ def _compose(seq, per: int, members: list[int], maps: dict, pattern_map, chunk: 
         if (code, count) not in powers:
             powers[code, count] = _power(maps[code][idx], count, top) if count > 1 else maps[code][idx]
         m = powers[code, count]
-        phi = m if phi is None else times(m, phi)
+        phi = m if phi is None else _times(m, phi)
         np.maximum(top, np.abs(phi).max(axis=(1, 2)), out=top)
         if i == rest - 1:
             partial = phi
     top_period = top.copy()
     whole = _power(phi, k, top) if k > 1 else phi
     if rest:
-        whole = times(partial, whole)
+        whole = _times(partial, whole)
         np.maximum(top, np.abs(whole).max(axis=(1, 2)), out=top)
     whole, wcols = _items(whole)
     phi, pcols = _items(phi)

@@ -18,7 +18,8 @@ Method (docs/analysis.md 3.5).
    every step event of the master (the base ticks where some instance is due) is one linear map on
    [instance states, inputs as set in the FMUs, value table of connected outputs], made of the schedule's
    Read / Set / Step operations with each instance's linearization discretized with zero-order hold over its
-   own step; consecutive events with the same due instances are one map raised to a power. An orthonormal
+   own step; consecutive events with the same due instances are one map raised to a power, and an interval whose
+   events repeat is one map (`event_maps.interval_maps`). An orthonormal
    set of P_DIRECTIONS perturbations is pushed through the product and re-orthonormalized (QR) once per
    interval: the log of R's diagonal is the growth of the leading 1, 2, ... directions over the interval (the
    finite-time Lyapunov exponents of the sampled loop). The same is done for the continuous closed loop
