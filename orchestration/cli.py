@@ -398,6 +398,26 @@ def cmd_sweep(args) -> int:
     return EXIT_OK if all(s == "ok" for s in summary.statuses) else EXIT_FAILED
 
 
+def cmd_cache(args) -> int:
+    from . import usercache
+    if args.clear is not None:
+        kinds = tuple(args.clear) or usercache.KINDS
+        n, size = usercache.clear(kinds)
+        print(f"removed {n} entries ({size / 1e6:.1f} MB) of {', '.join(kinds)} from {usercache.home()}")
+        return EXIT_OK
+    try:
+        limit = usercache.max_bytes()
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    use = usercache.usage()
+    total = sum(size for _, size in use.values())
+    print(f"cache: {usercache.home()} ({total / 1e6:.1f} MB of at most {limit / 1e6:.0f} MB; "
+          f"${usercache.HOME_ENV} moves it, ${usercache.MAX_ENV} bounds it)")
+    for kind, (n, size) in use.items():
+        print(f"  {kind:9s} {n:5d} entries {size / 1e6:9.1f} MB")
+    return EXIT_OK
+
+
 def _run_parent() -> argparse.ArgumentParser:
     """The run options shared by run, paper, analyze and export-ssp (`RunOptions`).
 
@@ -444,6 +464,7 @@ def _output_parent() -> argparse.ArgumentParser:
 
 def _parser() -> argparse.ArgumentParser:
     from .compare import DEFAULT_TOL, METHODS
+    from .usercache import KINDS
     parser = argparse.ArgumentParser(prog="ssmr-cosim", description=__doc__)
     parser.add_argument("--fmu-dir", type=Path, default=None, help="folder of the FMUs (default: $SSMR_COSIM_FMU_DIR, else <project>/fmus in a checkout, else the user cache; docs/install.md)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress")
@@ -540,6 +561,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-runs", action="store_true", help="write each run's CSV and sidecar to DIR/runs/")
     p.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("cache", help="where the user cache is and how big (rate-check verdicts, compiled model math, "
+                                     "FMUs); --clear empties it")
+    p.add_argument("--clear", nargs="*", metavar="KIND", choices=KINDS, default=None,
+                   help="remove the entries of these kinds (default: all)")
+    p.set_defaults(func=cmd_cache)
 
     p = sub.add_parser("export-ssp", parents=[_run_parent()],
                        help="write a scenario (or system file) as an SSP 1.0 package for other tools")
