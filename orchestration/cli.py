@@ -169,13 +169,35 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
             print(f"note: no rate check: it needs the [analysis] extra ({module} is not installed): "
                   "pip install 'ssmr-cosim[analysis]'", file=sys.stderr)
         return
-    from .analysis import precheck_messages
-    for msg in precheck_messages(resolved.system, resolved.info):
-        if msg.startswith("note: "):
+    from .check import Case, Level, messages
+    for msg in messages(Case.from_run(resolved), check_mode()):
+        if msg.level is Level.NOTE:
             if not quiet:
-                print(msg, file=sys.stderr)
+                print(f"note: {msg.text}", file=sys.stderr)
         else:   # named: under --quiet (no "running" line) a warning of `paper` must say which run it is for
-            print(f"warning: {resolved.name} at level {resolved.level}: {msg}", file=sys.stderr)
+            print(f"warning: {resolved.name} at level {resolved.level}: {msg.text}", file=sys.stderr)
+
+
+CHECK_ENV = "SSMR_COSIM_HORIZON"
+"""Environment variable: when the rate check runs (`orchestration.check.Mode`): ``on`` (default) computes a verdict
+that is not cached, ``cached`` gives only a cached one, ``off`` none."""
+
+
+def check_mode() -> str:
+    """CHECK_ENV's value (default ``on``; case and spaces ignored).
+
+    Raises
+    ------
+    ConfigError
+        For another value, naming the variable and the values it takes.
+    """
+    from .check import Mode
+    raw = os.environ.get(CHECK_ENV, "on")
+    mode = raw.strip().lower()
+    if mode not in {m.value for m in Mode}:
+        raise ConfigError(f"{CHECK_ENV}={raw!r}: expected one of on, cached, off (on: compute the rate check when not "
+                          "cached; cached: only a cached verdict; off: no rate check)")
+    return mode
 
 
 def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
@@ -593,6 +615,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    from .compiled import activate
+    activate()      # the compiled model math of these sources, if built, before anything imports modelmath
     with _signals_interrupt():
         try:
             return args.func(args)

@@ -60,22 +60,22 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
     ConfigError
         If an operating point cannot be parsed or computed.
     """
+    from ..check import Case
     from ..engine.errors import EXIT_OK, ConfigError
-    from . import loops as Lp
+    from . import loops
+    from .operating import check_at
     from .report import (analyze_scenario, horizon_frame, margins_frame, markdown, poles_frame, rates_frame, slug,
                          summary_lines)
 
-    from .operating import check_at
-
-    system, info, name = resolved.system, resolved.info, resolved.name
+    case, name = Case.from_run(resolved), resolved.name
     for point in list(at) or ["auto"]:
         try:
-            check_at(point, system, info)
+            check_at(point, case)
         except ValueError as exc:
             raise ConfigError(f"analyze: {exc}") from None
     try:
-        an = analyze_scenario(system, info, list(at) or ["auto"], rate_limits=rate_limits,
-                              per_instance=per_instance, horizon=horizon)
+        an = analyze_scenario(case, list(at) or ["auto"], rate_limits=rate_limits, per_instance=per_instance,
+                              horizon=horizon)
     except ValueError as exc:
         raise ConfigError(f"analyze: {exc}") from None
     out = Path(out_dir) if out_dir else RESULTS_DIR / name
@@ -87,18 +87,18 @@ def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None
             names = []
             base = f"{lv}_{slug(pa.op.name)}"
             for r in pa.loops:
-                names.append(_save(Lp.plot_bode(r, sampled=pa.sampled_responses.get(r.loop.name),
+                names.append(_save(loops.plot_bode(r, sampled=pa.sampled_responses.get(r.loop.name),
                                                 title=f"{name} {lv} {pa.op.name}: {r.loop.name} loop"),
                                    out / f"{base}_{r.loop.name}_bode.png"))
-                names.append(_save(Lp.plot_nyquist(r, title=f"{pa.op.name}: {r.loop.name} loop (|L| < 3)"),
+                names.append(_save(loops.plot_nyquist(r, title=f"{pa.op.name}: {r.loop.name} loop (|L| < 3)"),
                                    out / f"{base}_{r.loop.name}_nyquist.png"))
-            names.append(_save(Lp.plot_poles(pa.poles, pa.sampled.poles["z_real"].to_numpy()
+            names.append(_save(loops.plot_poles(pa.poles, pa.sampled.poles["z_real"].to_numpy()
                                              + 1j * pa.sampled.poles["z_imag"].to_numpy(),
                                              pa.sampled.period, title=f"{pa.op.name}: closed-loop poles"),
                                out / f"{base}_poles.png"))
             figures[pa.op.name] = names
         if an.horizon_profile is not None:
-            from .horizon_report import plot_horizon
+            from .horizon_figure import plot_horizon
             figures["horizon"] = [_save(plot_horizon(an.horizon_profile, an.horizon,
                                                      f"{name} {lv}: sampled-data check over the whole horizon"),
                                         out / f"{lv}_horizon.png")]

@@ -196,9 +196,9 @@ def closed_loop_poles(sys_: ct.StateSpace) -> pd.DataFrame:
     return df
 
 
-def pole_table(op: OperatingPoint, method: str = "central") -> pd.DataFrame:
+def pole_table(op: OperatingPoint) -> pd.DataFrame:
     """Closed-loop poles of the level at the point (see `closed_loop_poles`)."""
-    return closed_loop_poles(linear_closed_loop(op, method=method))
+    return closed_loop_poles(linear_closed_loop(op))
 
 
 @dataclass
@@ -212,10 +212,10 @@ class LoopResult:
     poles: pd.DataFrame | None = None
 
 
-def analyze_loops(op: OperatingPoint, omega: NDArray = FREQUENCIES, method: str = "central",
+def analyze_loops(op: OperatingPoint, omega: NDArray = FREQUENCIES,
                   loops: Sequence[Loop] | None = None) -> tuple[list[LoopResult], pd.DataFrame]:
     """Margins, crossover, bandwidth of every loop of the point, and the closed-loop poles."""
-    comps = linear_components(op, method)
+    comps = linear_components(op)
     poles = closed_loop_poles(linear_closed_loop(op, components=comps))
     results = []
     for loop in loops if loops is not None else level_loops(op.connections):

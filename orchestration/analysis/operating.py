@@ -1,40 +1,29 @@
-"""Operating points of a level and their linearizations.
+"""Operating points of a level, for `ssmr-cosim analyze`'s loops (`loops`) and frozen-point check (`frozen`).
 
 Kinds (the `--at` argument of ``ssmr-cosim analyze``):
 
 ``standstill[@T]``
-    The end state of a regulation: q at the set-point up to the oscillator circle, z = z_d with
-    ||z_d|| = delta_d(T), w = 0, at rest. psi is fixed at the scenario's phi (every psi is an
-    equilibrium: the set is a circle, docs/paper-notes.md). Found with `ct.find_operating_point`.
+    The end state of a regulation: q at the set-point up to the oscillator circle, z = z_d with ||z_d|| =
+    delta_d(T), w = 0, at rest; psi at the scenario's phi (every psi is an equilibrium: the set is a circle,
+    docs/paper-notes.md). Found with `ct.find_operating_point`.
 ``straight:V[@T]`` / ``turn:R[,V][@T]``
-    Steady motion along an analysis-only reference (systems.ANALYSIS_REFERENCE): a straight line
-    at V m/s (default 0.2), or a circle of signed radius R m (R > 0 turns left) at V m/s. The
-    closed loop has no equilibrium in the world frame there, but it has a relative equilibrium
-    (the error coordinates w, z, u~, tau~ are constant while the pose translates or rotates
-    about the circle's centre with the reference); `ct.find_operating_point` finds it on the
-    closed loop with that rigid motion subtracted from the pose rates. The oscillator sits at a
-    stable root of psi_dot = 0 (e.g. z_d = (0, -delta_d) on a straight line: the robot trails the
-    reference by delta_d, the delay the paper observes).
+    Steady motion along an analysis-only reference (`systems.STEADY_REFERENCE`): a straight line at V m/s
+    (default 0.2), or a circle of signed radius R m (R > 0 turns left). The closed loop has a relative
+    equilibrium there (the error coordinates are constant while the pose moves with the reference), found on the
+    closed loop with that rigid motion subtracted from the pose rates; the oscillator sits at a stable root of
+    psi_dot = 0 (on a straight line the robot trails the reference by delta_d, the delay the paper observes).
 ``reference:T``
-    A point on the scenario's own (time-varying) reference at time T: q~ from z = z_d at the
-    quasi-steady oscillator phase, the robot at the desired velocity, the torque at the demand.
-    Not an equilibrium (the reference accelerates); an explicit point on a trajectory.
+    A point on the scenario's own reference at T: q~ from z = z_d at the quasi-steady oscillator phase, the robot
+    at the desired velocity, the torque at the demand. Not an equilibrium: an explicit point on a trajectory.
 ``csv:FILE@T``
-    The state of a recorded co-simulation (columns ``plant.X``, ``kinematic.z_d1``, ...) at
-    the row nearest T. The CSV must come from the same level.
+    The state of a recorded co-simulation of the same level at the row nearest T.
 ``start``
-    The scenario's initial pose and oscillator phase at t = 0, the robot already moving at the
-    velocity the kinematic law demands (u~ = 0, tau~ = 0): a proxy of the first instants of the
-    transient, where l is largest (`rest`: the same at zero velocity, the wrapper's initial
-    state, dominated by the steep friction smooth sign at v = 0).
+    The initial pose and phase at t = 0, the robot already moving at the velocity the kinematic law demands
+    (`rest`: the same at zero velocity, the wrapper's initial state).
 
-T defaults to the scenario's stop time (delta_d(T) is then eps1 to within 1e-5 for the shipped
-scenarios). The time-varying laws are linearized with t frozen at T: A = df/dx(T, x*, u*).
-
-Linearization: `linearize` uses central differences with steps 1e-6 max(1, |x_j|) by default
-(`method="central"`); `method="ct"` is `ct.linearize`, i.e. forward differences with the fixed
-step 1e-6 (python-control 0.10.2), which is not scaled to the variable. Both are compared with
-the analytic velocity Jacobians of modelmath.dynamics in the tests.
+T defaults to the scenario's stop time. The time-varying laws are frozen at T. The nonlinear closed loop is
+`modelmath.composition.Composition` (the model math the FMUs call, every controller continuous); the
+linearization is the one linearizer (`systems.linear_component`).
 """
 from __future__ import annotations
 
@@ -50,35 +39,58 @@ from numpy.typing import NDArray
 
 from modelmath import kinematic_law as kl
 from modelmath import transform as tr
+from modelmath.blocks import Block
+from modelmath.composition import Composition
 
+from ..check.case import record
 from . import systems as S
 
-__all__ = ["OperatingPoint", "parse_at", "check_at", "reachable_speed", "icr_mismatch_effect",
-           "operating_point", "standstill_point", "steady_point",
-           "reference_point", "csv_point", "start_point", "linearize", "linear_components",
-           "linear_closed_loop", "oscillator_phase", "with_states"]
+__all__ = ["Component", "OperatingPoint", "parse_at", "check_at", "reachable_speed", "operating_point",
+           "oscillator_phase", "trim_plant", "linear_components", "linear_closed_loop", "icr_mismatch_effect"]
+
+
+@dataclass(frozen=True)
+class Component:
+    """One instance at an operating point: its model, FMU parameter values, communication step and block."""
+
+    name: str
+    model: str
+    params: Mapping[str, Any]
+    step: float
+    block: Block
+    limits: bool = True
+    """Whether the block keeps the wrapper's limits."""
+
+    @property
+    def nx(self) -> int:
+        return len(self.block.states)
+
+    @property
+    def states(self) -> list[str]:
+        return list(self.block.states)
+
+    @property
+    def inputs(self) -> list[str]:
+        return list(S.interface(self.model).input_names)
+
+    @property
+    def outputs(self) -> list[str]:
+        return list(S.interface(self.model).output_names)
+
+    @property
+    def feedthrough_inputs(self) -> frozenset[str]:
+        """Inputs some output depends on directly."""
+        return frozenset(i for deps in S.interface(self.model).depends.values() for i in deps)
 
 
 @dataclass
 class OperatingPoint:
     """A state of a level at a frozen time t, with every signal evaluated.
 
-    Attributes
-    ----------
-    name : str
-        The `--at` text that produced it (e.g. ``"turn:0.5"``).
-    kind : str
-        standstill, straight, turn, reference, csv or start.
-    t : float
-        Time at which the time-varying laws are frozen [s].
-    models : list of systems.Model
-        The instances (with the steady reference substituted for straight/turn).
-    connections : tuple of (source, target)
-    states, inputs, outputs : dict instance -> array
-        In each system's state/input/output order.
-    notes : dict
-        Derived quantities: delta_d, psi, w, l, g, Omega1, lambda_min(M2), ||Y_d||, the ICR
-        mismatch v_y + x0 omega, the residual of the equilibrium conditions.
+    `models`: the instances (`Component`; the steady reference substituted for straight/turn); `connections`:
+    (source, target) pairs; `states`, `inputs`, `outputs`: by instance, in each one's interface order; `notes`:
+    derived quantities (delta_d, psi, w, l, g, Omega1, lambda_min(M2), ||Y_d||, the ICR mismatch v_y + x0 omega,
+    the equilibrium's residual).
     """
 
     name: str
@@ -86,15 +98,16 @@ class OperatingPoint:
     t: float
     models: list
     connections: tuple
+    comp: Composition
     states: dict
     inputs: dict = field(default_factory=dict)
     outputs: dict = field(default_factory=dict)
     notes: dict = field(default_factory=dict)
 
     def signal(self, port: str) -> float:
-        """Value of ``"instance.variable"`` (an output, else an input) at the point."""
+        """Value of ``"instance.variable"`` (an output, else an input, else a state) at the point."""
         inst, var = port.split(".", 1)
-        m = next(m for m in self.models if m.name == inst)
+        m = self.model(inst)
         if var in m.outputs:
             return float(self.outputs[inst][m.outputs.index(var)])
         if var in m.inputs:
@@ -103,17 +116,34 @@ class OperatingPoint:
 
     @property
     def x(self) -> NDArray[np.float64]:
-        """Closed-loop state vector (interconnect order)."""
-        return S.stack_states(self.models, self.states)
+        """Closed-loop state vector (instance order)."""
+        return np.concatenate([np.asarray(self.states[m.name], float).reshape(-1) for m in self.models] or
+                              [np.zeros(0)])
 
-    def model(self, name: str):
+    def split(self, x: Sequence[float]) -> dict[str, NDArray]:
+        """Per-instance states from a closed-loop state vector."""
+        out, k = {}, 0
+        for m in self.models:
+            out[m.name] = np.asarray(x[k:k + m.nx], float)
+            k += m.nx
+        return out
+
+    def model(self, name: str) -> Component:
         return next(m for m in self.models if m.name == name)
 
     def refresh(self) -> "OperatingPoint":
         """Re-evaluate inputs, outputs and notes from the states."""
-        self.inputs, self.outputs = S.evaluate_signals(self.models, self.connections, self.t, self.states)
+        ports = self.comp.ports(self.t, self.x.tolist())
+        self.inputs = {m.name: np.array(ports[m.name][0], float) for m in self.models}
+        self.outputs = {m.name: np.array(ports[m.name][1], float) for m in self.models}
         self.notes.update(_notes(self))
         return self
+
+
+def _params(case, model: str) -> dict:
+    """The parameters of the case's instance of `model` (empty: the defaults, Table 1's)."""
+    inst = next((i for i in case.system.instances if case.models[i.name] == model), None)
+    return dict(inst.parameters) if inst is not None else {}
 
 
 def _number(text: str, what: str, whole: str) -> float:
@@ -182,22 +212,19 @@ def parse_at(text: str) -> tuple[str, dict[str, Any]]:
     return kind, args
 
 
-def reachable_speed(system, info) -> tuple[float, str]:
+def reachable_speed(case) -> tuple[float, str]:
     """The largest wheel rim speed the drive can reach [m/s], and what limits it.
 
     The free-running wheel speed of (59) at the supply limit, u_max / (2 k_e n), times the wheel radius r;
     the drive of the system's Drive instance, else Table 1's (the robot has that drive at every level).
     """
-    drive = next((i for i in system.instances if S.model_of(i, info) == "Drive"), None)
-    dp = S.drive_params(dict(drive.parameters) if drive is not None else {})
-    plant = next((i for i in system.instances if S.model_of(i, info) == "Plant"), None)
-    pp = S.plant_params(dict(plant.parameters) if plant is not None else {})
+    dp, pp = record("Drive", _params(case, "Drive")), record("Plant", _params(case, "Plant"))
     from modelmath import drive as drv
     speed = pp.r * drv.free_running_speed(dp.u_max, dp)
     return speed, f"the {dp.u_max:g} V drive (free-running wheel speed x r = {speed:.3g} m/s)"
 
 
-def check_at(text: str, system, info) -> None:
+def check_at(text: str, case) -> None:
     """Refuse an `--at` point outside the analysis' domain or beyond the actuator limits.
 
     ``turn:R``: |R| must exceed |x0| (the ICR offset; asin(x0 / R) of the analysis reference);
@@ -222,60 +249,52 @@ def check_at(text: str, system, info) -> None:
         except Exception as exc:
             raise ValueError(f"--at {text!r}: {exc}") from None
         return
-    kin = next((i for i in system.instances if S.model_of(i, info) == "KinematicController"), None)
-    x0 = float(kin.parameters.get("x0", -0.015)) if kin is not None else -0.015
-    plant = next((i for i in system.instances if S.model_of(i, info) == "Plant"), None)
-    c = S.plant_params(dict(plant.parameters) if plant is not None else {}).c
+    x0 = record("KinematicController", _params(case, "KinematicController")).x0
+    c = record("Plant", _params(case, "Plant")).c
     v = args["v"]
     radius = args.get("radius", math.inf)
     if kind == "turn" and not abs(radius) > abs(x0):
         raise ValueError(f"--at {text!r}: the radius R = {radius:g} m must exceed |x0| = {abs(x0):g} m in "
                          "magnitude (a circle about a point inside the ICR offset has no steady motion)")
     rim = abs(v) * (1.0 + (c / abs(radius) if math.isfinite(radius) else 0.0))
-    limit, what = reachable_speed(system, info)
+    limit, what = reachable_speed(case)
     if rim > limit:
         raise ValueError(f"--at {text!r}: the wheels would need {rim:.3g} m/s, beyond {what}; "
                          f"choose |V| <= {limit / (rim / abs(v)):.3g} m/s")
 
 
+
+
 # ---------------------------------------------------------------------------------------------
 
-def _instance(models, model_id: str):
+def _model(models, model_id: str):
     return next((m for m in models if m.model == model_id), None)
 
 
-def _kin_model(models):
-    return _instance(models, "KinematicController")
+def _plant(models):
+    return _model(models, "Plant") or _model(models, "KinematicPlant")
 
 
-def _plant_model(models):
-    return _instance(models, "Plant") or _instance(models, "KinematicPlant")
-
-
-def _ref_model(models):
-    return _instance(models, "Reference") or _instance(models, S.ANALYSIS_REFERENCE)
+def _reference(models):
+    return _model(models, "Reference") or _model(models, S.STEADY_REFERENCE)
 
 
 def _notes(op: OperatingPoint) -> dict[str, float]:
     notes: dict[str, float] = {}
-    kin = _kin_model(op.models)
+    kin = _model(op.models, "KinematicController")
     if kin is not None:
         s = S.kinematic_signals(op.t, op.states[kin.name][0], op.inputs[kin.name], kin.params)
-        notes.update({k: float(s[k]) for k in ("delta_d", "w", "z1", "z2", "l", "g", "Omega1", "f",
-                                               "psi_dot")})
+        notes.update({k: float(s[k]) for k in ("delta_d", "w", "z1", "z2", "l", "g", "Omega1", "f", "psi_dot")})
         notes["psi"] = float(op.states[kin.name][0])
         notes["z_tilde"] = math.hypot(s["z_d1"] - s["z1"], s["z_d2"] - s["z2"])
-        k = S.kinematic_gains(kin.params)
-        notes["w_gain"] = k.k1 / s["delta_d"]           # |d u_a / d w| through g J z_d
-    dyn_ = _instance(op.models, "DynamicController")
-    if dyn_ is not None:
-        s = S.dynamic_signals(op.inputs[dyn_.name], dyn_.params)
-        g = S.dynamic_gains(dyn_.params)
-        Y = np.array(s["Y_d"])
-        l = s["l"]
-        plant = _instance(op.models, "Plant")
-        pp = S.plant_params(plant.params) if plant is not None else None
-        m, I = (pp.m, pp.I) if pp else (g.m0, g.I0)
+        notes["w_gain"] = record("KinematicController", kin.params).k1 / s["delta_d"]   # |d u_a / d w| through g J z_d
+    dyn = _model(op.models, "DynamicController")
+    if dyn is not None:
+        s = S.dynamic_signals(op.inputs[dyn.name], dyn.params)
+        g = record("DynamicController", dyn.params)
+        Y, l = np.array(s["Y_d"]), s["l"]
+        plant = _model(op.models, "Plant")
+        m, I = (record("Plant", plant.params).m, record("Plant", plant.params).I) if plant else (g.m0, g.I0)
         T = np.array([[l, 1.0], [1.0, 0.0]])
         M2 = T.T @ np.diag([m, I + m * g.x0 ** 2]) @ T
         notes["lambda_min_M2"] = float(np.linalg.eigvalsh(M2)[0])
@@ -283,27 +302,45 @@ def _notes(op: OperatingPoint) -> dict[str, float]:
         notes["robust_gain"] = float(g.rho ** 2 * np.linalg.norm(Y, 2) ** 2 / g.eps2)
         notes["k3_over_lambda_min"] = g.k3 / notes["lambda_min_M2"]
         notes["u_tilde1"], notes["u_tilde2"] = float(s["u_tilde1"]), float(s["u_tilde2"])
-    plant = _instance(op.models, "Plant")
+    plant = _model(op.models, "Plant")
     if plant is not None:
-        pp = S.plant_params(plant.params)
+        pp = record("Plant", plant.params)
         y = dict(zip(plant.outputs, op.outputs[plant.name]))
-        x0 = S.kinematic_gains(kin.params).x0 if kin is not None else pp.x_icr0
+        x0 = record("KinematicController", kin.params).x0 if kin is not None else pp.x_icr0
         notes["icr_mismatch"] = float(y["v_y"] + x0 * y["omega"])
         notes["v_x"], notes["omega"], notes["v_y"] = float(y["v_x"]), float(y["omega"]), float(y["v_y"])
     return notes
 
 
-def with_states(models, connections, t, states, name, kind, **notes) -> OperatingPoint:
-    """An OperatingPoint of `models` at time t with the given per-instance states (`notes` go to .notes)."""
-    op = OperatingPoint(name, kind, float(t), list(models), tuple(S.connection_pairs(connections)),
-                        {k: np.asarray(v, float) for k, v in states.items()})
-    op.notes.update(notes)
+def _point(case, t: float, name: str, kind: str, limits: bool, replace: Mapping[str, tuple] | None = None,
+           ref_state=None) -> OperatingPoint:
+    """The point of `case` at t with every instance at its initial state (the steady reference in place of the
+    instances of `replace`: name -> (model, params)), signals evaluated."""
+    models, blocks = [], {}
+    for inst in case.system.instances:
+        model, params = case.models[inst.name], dict(inst.parameters)
+        if replace and inst.name in replace:
+            model, params = replace[inst.name][0], dict(replace[inst.name][1])
+            blocks[inst.name] = S.steady_block(params)
+        elif model not in S.INTERFACES:
+            raise ValueError(f"{inst.name}: unknown model {model!r}")
+        models.append(Component(inst.name, model, params, inst.step, blocks.get(inst.name)
+                                or S.block_of(model, params, limits), limits))
+    comp = Composition(case.system, case.models, limits, blocks)
+    states = {}
+    for m in models:
+        start = {**S.interface(m.model).parameter_starts, **m.params}
+        states[m.name] = np.array(m.block.initial(start, float(t)), float)
+    ref = _reference(models)
+    if ref is not None and ref_state is not None:
+        states[ref.name] = np.asarray(ref_state, float)
+    op = OperatingPoint(name, kind, float(t), models, tuple(S.connection_pairs(case.system.connections)), comp, states)
     return op.refresh()
 
 
 def _settle_motor_filter(op: OperatingPoint) -> None:
     """x_f = tau_d input (the filtered derivative of a constant demand is zero)."""
-    motor = _instance(op.models, "MotorController")
+    motor = _model(op.models, "MotorController")
     if motor is None:
         return
     for _ in range(3):
@@ -320,7 +357,7 @@ def oscillator_phase(t: float, kin_params, v_r: float, omega_r: float, guess: fl
     At rest every psi is a root; `guess` (or 0) is returned.
     """
     from scipy.optimize import brentq
-    k = S.kinematic_gains(kin_params)
+    k = record("KinematicController", kin_params)
     if math.hypot(v_r, omega_r) < 1e-12:
         return float(guess if guess is not None else k.phi)
     d = kl.delta_d(t, k)[0]
@@ -343,71 +380,83 @@ def _error_pose(q_r: Sequence[float], z1: float, z2: float, x0: float) -> tuple[
     return (q_r[0] + z2 * c + l * s, q_r[1] + z2 * s - l * c, theta)
 
 
-def _explicit_tracking_state(models, connections, t, psi=None, ref_state=None) -> dict[str, NDArray]:
-    """States with z = z_d(psi), w = 0, the robot at the desired velocity, tau = tau_d.
 
-    psi defaults to the quasi-steady phase (`oscillator_phase`); the reference state to the
-    steady value (steady reference) or the FMU's initial heading; `ref_state` overrides it.
-    """
-    states = {m.name: S.initial_state(m.model, m.params, t) for m in models}
-    ref, kin, plant = _ref_model(models), _kin_model(models), _plant_model(models)
-    if ref is not None and ref_state is not None:
-        states[ref.name] = np.asarray(ref_state, float)
-    ins, outs = S.evaluate_signals(models, connections, t, states)
-    r = dict(zip(ref.outputs, outs[ref.name])) if ref is not None else {
+
+def _error_pose(q_r: Sequence[float], z1: float, z2: float, x0: float) -> tuple[float, float, float]:
+    """Pose q with theta~ = z1, z2 given and w = 0 of (88): l = x0 z1 + z1 z2 / 2."""
+    theta = q_r[2] + z1
+    l = x0 * z1 + 0.5 * z1 * z2
+    c, s = math.cos(theta), math.sin(theta)
+    return (q_r[0] + z2 * c + l * s, q_r[1] + z2 * s - l * c, theta)
+
+
+def _at_demand(op: OperatingPoint, trim: bool = False) -> None:
+    """The robot at the desired velocity eta_d = T u_d + Pi (u~ = 0), a free-body plant trimmed with `trim`
+    (`trim_plant`), and the drive at the demanded torque (tau~ = 0), in place."""
+    kin, plant = _model(op.models, "KinematicController"), _plant(op.models)
+    if kin is None or plant is None or plant.model != "Plant":
+        return
+    x0 = record("KinematicController", kin.params).x0
+    for _ in range(4):
+        op.refresh()
+        ks = dict(zip(kin.outputs, op.outputs[kin.name]))
+        x = op.states[plant.name]
+        x[3], x[-1] = ks["v_d"], ks["omega_d"]
+        if len(x) == 6:
+            x[4] = -x0 * ks["omega_d"]
+    if trim and len(op.states[plant.name]) == 6:
+        op.states[plant.name] = trim_plant(plant, op.states[plant.name], op.t)[0]
+    drive, dyn = _model(op.models, "Drive"), _model(op.models, "DynamicController")
+    if drive is not None and dyn is not None:
+        op.refresh()
+        dd = dict(zip(dyn.outputs, op.outputs[dyn.name]))
+        p = record("Drive", drive.params)
+        op.states[drive.name] = np.array([dd["tau_d_L"], dd["tau_d_R"]]) / (2.0 * p.k_i * p.n)
+
+
+def _tracking(op: OperatingPoint, psi: float | None = None) -> OperatingPoint:
+    """The point with z = z_d(psi), w = 0, the robot at the desired velocity, tau = tau_d; psi defaults to the
+    quasi-steady phase (`oscillator_phase`)."""
+    ref, kin, plant = _reference(op.models), _model(op.models, "KinematicController"), _plant(op.models)
+    r = dict(zip(ref.outputs, op.outputs[ref.name])) if ref is not None else {
         "X_r": 0.0, "Y_r": 0.0, "theta_r": 0.0, "v_r": 0.0, "omega_r": 0.0}
-    k = S.kinematic_gains(kin.params)
+    k = record("KinematicController", kin.params)
     if psi is None:
-        psi = oscillator_phase(t, kin.params, r["v_r"], r["omega_r"])
-    states[kin.name] = np.array([psi])
-    d = kl.delta_d(t, k)[0]
-    x = states[plant.name]
-    x[:3] = _error_pose((r["X_r"], r["Y_r"], r["theta_r"]), d * math.cos(psi), d * math.sin(psi), k.x0)
-    for _ in range(4):   # the robot at the desired velocity eta_d = T u_d + Pi (u~ = 0)
-        ins, outs = S.evaluate_signals(models, connections, t, states)
-        ks = dict(zip(kin.outputs, outs[kin.name]))
-        if plant.model == "Plant":
-            x[3] = ks["v_d"]
-            x[-1] = ks["omega_d"]
-            if len(x) == 6:
-                x[4] = -k.x0 * ks["omega_d"]
-    if plant.model == "Plant" and len(states[plant.name]) == 6:
-        states[plant.name] = trim_plant(plant, states[plant.name], t)[0]
-    drive, dyn_ = _instance(models, "Drive"), _instance(models, "DynamicController")
-    if drive is not None and dyn_ is not None:
-        ins, outs = S.evaluate_signals(models, connections, t, states)
-        dd = dict(zip(dyn_.outputs, outs[dyn_.name]))
-        p = S.drive_params(drive.params)
-        states[drive.name] = np.array([dd["tau_d_L"], dd["tau_d_R"]]) / (2.0 * p.k_i * p.n)
-    return states
+        psi = oscillator_phase(op.t, kin.params, r["v_r"], r["omega_r"])
+    op.states[kin.name] = np.array([psi])
+    d = kl.delta_d(op.t, k)[0]
+    op.states[plant.name][:3] = _error_pose((r["X_r"], r["Y_r"], r["theta_r"]), d * math.cos(psi), d * math.sin(psi),
+                                            k.x0)
+    _at_demand(op, trim=True)
+    _settle_motor_filter(op)
+    return op.refresh()
 
 
-def trim_plant(plant, x, t: float = 0.0) -> tuple[NDArray, NDArray]:
-    """`ct.find_operating_point` on the Plant alone: pose, v_x and omega held, the torques and
-    (free body) v_y free, velocity derivatives zero. Returns (state, torques)."""
+def trim_plant(plant: Component, x, t: float = 0.0) -> tuple[NDArray, NDArray]:
+    """`ct.find_operating_point` on the Plant alone: pose, v_x and omega held, the torques and (free body) v_y
+    free, velocity derivatives zero. Returns (state, torques)."""
+    sys_ = S.component_system(plant.model, plant.name, plant.params)
     x = np.asarray(x, float).copy()
-    nx = len(x)
-    vel = list(range(3, nx))
-    y0 = np.asarray(plant.system.output(t, x, np.zeros(2)), float)
+    y0 = np.asarray(sys_.output(t, x, np.zeros(2)), float)
     iy = [plant.outputs.index("v_x"), plant.outputs.index("omega")]
-    res = ct.find_operating_point(plant.system, x, np.zeros(2), y0=y0, iy=iy, ix=[0, 1, 2], idx=vel, t=t,
-                                  return_result=True)
+    res = ct.find_operating_point(sys_, x, np.zeros(2), y0=y0, iy=iy, ix=[0, 1, 2], idx=list(range(3, len(x))),
+                                  t=t, return_result=True)
     if res.states is None:
         return x, np.zeros(2)
     return np.asarray(res.states, float), np.asarray(res.inputs, float)
 
 
-def _rigid_motion(models, ref_params, t):
+def _rigid_motion(models, ref_params):
     """Pose rates of the rigid motion the reference makes at t (straight: translation; circle:
     rotation about its centre), as a function of the closed-loop state."""
     p = {**S.STEADY_REFERENCE_PARAMETERS, **ref_params}
     v, R, h0 = p["v"], p["radius"], p["heading"]
-    plant = _plant_model(models)
+    plant = _plant(models)
     offset, k = 0, None
     for m in models:
         if m.name == plant.name:
             k = offset
-        offset += m.system.nstates
+        offset += m.nx
     n = offset
 
     if not math.isfinite(R):
@@ -430,282 +479,171 @@ def _rigid_motion(models, ref_params, t):
     return motion, om
 
 
-def _find(models, connections, t, x_guess, fixed: Sequence[int], motion, name: str):
-    """`ct.find_operating_point` on the closed loop minus the rigid motion, states `fixed` held."""
-    loop = S.closed_loop(models, connections)
-    u = S.closed_loop_inputs(models, loop)
 
-    def rhs(tt, x, uu, params):
-        return loop.dynamics(tt, x, uu) - motion(x)
+def _find(op: OperatingPoint, fixed: Sequence[int], motion) -> tuple[NDArray, float, bool]:
+    """`ct.find_operating_point` on the closed loop minus the rigid motion, states `fixed` held: (x, residual,
+    found)."""
+    comp, t, guess = op.comp, op.t, op.x
 
-    search = ct.nlsys(rhs, None, states=loop.nstates, inputs=loop.ninputs, outputs=0,
-                      name="operating_point_search")
-    free = [i for i in range(loop.nstates) if i not in fixed]
-    res = ct.find_operating_point(search, x_guess, u, t=t, iu=list(range(loop.ninputs)),
-                                  ix=list(fixed), idx=free, return_result=True,
+    def rhs(tt, x, u, params):
+        return np.asarray(comp.rhs(tt, x), float) - motion(x)
+
+    search = ct.nlsys(rhs, None, states=guess.size, inputs=0, outputs=0, name="operating_point_search")
+    free = [i for i in range(guess.size) if i not in fixed]
+    res = ct.find_operating_point(search, guess, [], t=t, ix=list(fixed), idx=free, return_result=True,
                                   root_kwargs={"tol": 1e-13})
-    xs = res.states if res.states is not None else res.result.x
-    x = np.array(x_guess, float)
-    x[free] = np.asarray(res.result.x[:len(free)] if res.states is None else np.asarray(xs)[free])
-    residual = float(np.max(np.abs(rhs(t, x, u, None)[free]))) if free else 0.0
+    x = np.array(guess, float)
+    x[free] = np.asarray(res.result.x[:len(free)] if res.states is None else np.asarray(res.states)[free])
+    residual = float(np.max(np.abs(rhs(t, x, None, None)[free]))) if free else 0.0
     return x, residual, residual < 1e-8
 
 
-def _residual(models, connections, t, x, fixed, motion) -> float:
-    loop = S.closed_loop(models, connections)
-    u = S.closed_loop_inputs(models, loop)
-    free = [i for i in range(loop.nstates) if i not in fixed]
-    return float(np.max(np.abs((loop.dynamics(t, x, u) - motion(x))[free]))) if free else 0.0
-
-
-def _state_index(models, inst: str, state: str) -> int:
+def _state_index(op: OperatingPoint, inst: str, state: str) -> int:
     k = 0
-    for m in models:
+    for m in op.models:
         if m.name == inst:
             return k + m.states.index(state)
-        k += m.system.nstates
+        k += m.nx
     raise KeyError(f"{inst}.{state}")
 
 
-def standstill_point(system, info, t: float | None = None, psi: float | None = None,
-                     continuous_motor: bool = True, limits: bool = True) -> OperatingPoint:
+def standstill_point(case, t: float | None = None, psi: float | None = None, limits: bool = True) -> OperatingPoint:
     """Rest at the set-point on the oscillator circle (see the module docstring)."""
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
-    t = float(system.stop_time if t is None else t)
-    kin = _kin_model(models)
+    t = float(case.system.stop_time if t is None else t)
+    op = _point(case, t, f"standstill@{t:g}", "standstill", limits)
+    kin, ref = _model(op.models, "KinematicController"), _reference(op.models)
     if kin is None:
         raise ValueError("standstill needs the kinematic controller")
-    ref = _ref_model(models)
     if ref is not None and int(ref.params.get("kind", 0)) != 0:
         raise ValueError("standstill is the end state of a regulation (reference kind 0); "
                          "use reference:T, straight:V or turn:R for a tracking scenario")
-    psi = float(S.kinematic_gains(kin.params).phi if psi is None else psi)
-    states = _explicit_tracking_state(models, system.connections, t, psi)
-    op = with_states(models, system.connections, t, states, f"standstill@{t:g}", "standstill")
-    _settle_motor_filter(op)
-    fixed = [_state_index(models, kin.name, "psi")]
-    if ref is not None:
-        fixed.append(_state_index(models, ref.name, "theta_r"))
-    x, residual, ok = _find(models, system.connections, t, op.x, fixed, lambda x: 0.0 * x, "standstill")
-    op.states = S.split_states(models, x)
+    _tracking(op, float(record("KinematicController", kin.params).phi if psi is None else psi))
+    fixed = [_state_index(op, kin.name, "psi")] + ([_state_index(op, ref.name, "theta_r")] if ref is not None else [])
+    x, residual, ok = _find(op, fixed, lambda x: 0.0 * x)
+    op.states = op.split(x)
     op.notes.update(residual=residual, found=ok)
     return op.refresh()
 
 
-def steady_point(system, info, v: float = 0.2, radius: float = math.inf, t: float | None = None,
-                 continuous_motor: bool = True, limits: bool = True) -> OperatingPoint:
+def steady_point(case, v: float = 0.2, radius: float = math.inf, t: float | None = None,
+                 limits: bool = True) -> OperatingPoint:
     """Relative equilibrium on a straight line or a circle (see the module docstring)."""
-    ref_inst = next((m.name for m in S.level_models(system, info) if m.model == "Reference"), "reference")
-    kin_inst = next(i for i in system.instances if S.model_of(i, info) == "KinematicController")
-    x0 = float(kin_inst.parameters.get("x0", S.SPECS["KinematicController"].parameters["x0"]))
+    ref_inst = next((n for n, m in case.models.items() if m == "Reference"), "reference")
+    x0 = record("KinematicController", _params(case, "KinematicController")).x0
     ref_params = {"v": v, "radius": radius, "heading": 0.0, "X_r0": 0.0, "Y_r0": 0.0, "x0": x0}
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits,
-                            replace={ref_inst: (S.ANALYSIS_REFERENCE, ref_params)})
-    t = float(system.stop_time if t is None else t)
+    t = float(case.system.stop_time if t is None else t)
     kind = "straight" if not math.isfinite(radius) else "turn"
     name = f"straight:{v:g}@{t:g}" if kind == "straight" else f"turn:{radius:g},{v:g}@{t:g}"
-    states = _explicit_tracking_state(models, system.connections, t)
-    op = with_states(models, system.connections, t, states, name, kind)
-    _settle_motor_filter(op)
-    motion, _ = _rigid_motion(models, ref_params, t)
-    fixed = [_state_index(models, ref_inst, "theta_r")]
-    x, residual, ok = _find(models, system.connections, t, op.x, fixed, motion, name)
-    guess_residual = _residual(models, system.connections, t, op.x, fixed, motion)
+    op = _tracking(_point(case, t, name, kind, limits, {ref_inst: (S.STEADY_REFERENCE, ref_params)}))
+    motion, _ = _rigid_motion(op.models, ref_params)
+    fixed = [_state_index(op, ref_inst, "theta_r")]
+    guess = op.x
+    x, residual, ok = _find(op, fixed, motion)
+    free = [i for i in range(guess.size) if i not in fixed]
+    guess_residual = float(np.max(np.abs((np.asarray(op.comp.rhs(t, guess)) - motion(guess))[free]))) if free else 0.0
     if ok or residual < guess_residual:
-        op.states = S.split_states(models, x)
+        op.states = op.split(x)
     else:
         residual = guess_residual   # keep the explicit point (robot at eta_d, plant trimmed)
     op.notes.update(residual=residual, found=ok, v_ref=v, radius=radius)
     return op.refresh()
 
 
-def reference_point(system, info, t: float, continuous_motor: bool = True, limits: bool = True) -> OperatingPoint:
+def reference_point(case, t: float, limits: bool = True) -> OperatingPoint:
     """Quasi-steady point on the scenario's own reference at t (explicit, not an equilibrium)."""
     from modelmath import reference as rf
     from modelmath.integrate import rk4, substeps_for
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
-    ref = _ref_model(models)
     t = float(t)
     ref_state = None
-    if ref is not None and ref.model == "Reference" and int(ref.params.get("kind", 1)) != 0 and t > 0:
-        # theta_r(t) of (64), integrated from theta_r(0) as the FMU does (RK4, <= 1 ms)
-        p = ref.params
-        th = [rf.initial_heading(int(p["kind"]), 0.0)]
-        ref_state = rk4(rf.theta_r_rate, 0.0, th, int(p["kind"]), t, p["x0"], substeps_for(t, 1e-3))
-    states = _explicit_tracking_state(models, system.connections, t, ref_state=ref_state)
-    op = with_states(models, system.connections, t, states, f"reference:{t:g}", "reference")
-    _settle_motor_filter(op)
-    return op
+    ref = next((i for i in case.system.instances if case.models[i.name] == "Reference"), None)
+    if ref is not None:
+        p = {**S.INTERFACES["Reference"].parameter_starts, **ref.parameters}
+        if int(p.get("kind", 1)) != 0 and t > 0:     # theta_r(t) of (64) from theta_r(0), as the FMU (RK4, <= 1 ms)
+            ref_state = rk4(rf.theta_r_rate, 0.0, [rf.initial_heading(int(p["kind"]), 0.0)], int(p["kind"]), t,
+                            p["x0"], substeps_for(t, 1e-3))
+    return _tracking(_point(case, t, f"reference:{t:g}", "reference", limits, ref_state=ref_state))
 
 
-def start_point(system, info, t: float = 0.0, moving: bool = True,
-                continuous_motor: bool = True, limits: bool = True) -> OperatingPoint:
-    """The scenario's initial pose and oscillator phase at time t (default 0).
-
-    With `moving` (default) the robot already has the velocity the kinematic law demands there
-    (u~ = 0) and the drive the torque the dynamic law demands (tau~ = 0): a proxy of the first
-    instants of the transient, where l (hence M2 and B2) and the friction regressor are largest.
-    Without it the robot is at rest (the wrapper's initial state), where the linearization is
-    dominated by the steep smooth sign of the friction at zero velocity.
-    """
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
-    states = {m.name: S.initial_state(m.model, m.params, 0.0) for m in models}
-    op = with_states(models, system.connections, t, states, "start" if moving else "rest", "start")
+def start_point(case, t: float = 0.0, moving: bool = True, limits: bool = True) -> OperatingPoint:
+    """The initial pose and oscillator phase at time t (default 0). With `moving` the robot already has the
+    velocity the kinematic law demands there (u~ = 0) and the drive the torque the dynamic law demands (tau~ = 0):
+    a proxy of the first instants of the transient. Without it the robot is at rest (the wrapper's initial state),
+    where the linearization is dominated by the friction's steep smooth sign at zero velocity."""
+    op = _point(case, 0.0, "start" if moving else "rest", "start", limits)
+    op.t = float(t)
     if moving:
-        kin, plant = _kin_model(models), _plant_model(models)
-        if kin is not None and plant is not None and plant.model == "Plant":
-            k = S.kinematic_gains(kin.params)
-            for _ in range(4):
-                op.refresh()
-                ks = dict(zip(kin.outputs, op.outputs[kin.name]))
-                x = op.states[plant.name]
-                x[3], x[-1] = ks["v_d"], ks["omega_d"]
-                if len(x) == 6:
-                    x[4] = -k.x0 * ks["omega_d"]
-            drive, dyn_ = _instance(models, "Drive"), _instance(models, "DynamicController")
-            if drive is not None and dyn_ is not None:
-                op.refresh()
-                dd = dict(zip(dyn_.outputs, op.outputs[dyn_.name]))
-                p = S.drive_params(drive.params)
-                op.states[drive.name] = np.array([dd["tau_d_L"], dd["tau_d_R"]]) / (2.0 * p.k_i * p.n)
+        _at_demand(op)
     _settle_motor_filter(op)
-    return op
+    return op.refresh()
 
 
-def csv_point(system, info, source: str | Path | pd.DataFrame, t: float,
-              continuous_motor: bool = True, limits: bool = True) -> OperatingPoint:
+def csv_point(case, source: str | Path | pd.DataFrame, t: float, limits: bool = True) -> OperatingPoint:
     """The recorded state at the row of `source` nearest t (see the module docstring)."""
     frame = pd.read_csv(source) if not isinstance(source, pd.DataFrame) else source
-    models = S.level_models(system, info, continuous_motor=continuous_motor, limits=limits)
     row = frame.iloc[int(np.argmin(np.abs(frame["time"].to_numpy() - t)))]
     t_row = float(row["time"])
-    pairs = S.connection_pairs(system.connections)
+    name = f"csv:{Path(str(source)).name if not isinstance(source, pd.DataFrame) else 'frame'}@{t_row:g}"
+    op = _point(case, t_row, name, "csv", limits)
+    pairs = op.connections
 
     def col(port):
         if port not in row.index:
             raise ValueError(f"CSV has no column {port!r}; it must be a run of this level with all outputs")
         return float(row[port])
 
-    states = {}
-    for m in models:
+    for m in op.models:
         if m.model in ("Plant", "KinematicPlant"):
-            states[m.name] = np.array([col(f"{m.name}.{s}") for s in m.states])
+            op.states[m.name] = np.array([col(f"{m.name}.{s}") for s in m.states])
         elif m.model == "Drive":
-            states[m.name] = np.array([col(f"{m.name}.i_L"), col(f"{m.name}.i_R")])
+            op.states[m.name] = np.array([col(f"{m.name}.i_L"), col(f"{m.name}.i_R")])
         elif m.model == "Reference":
-            states[m.name] = np.array([col(f"{m.name}.theta_r")])
+            op.states[m.name] = np.array([col(f"{m.name}.theta_r")])
         elif m.model == "KinematicController":
-            states[m.name] = np.array([math.atan2(col(f"{m.name}.z_d2"), col(f"{m.name}.z_d1"))])
+            op.states[m.name] = np.array([math.atan2(col(f"{m.name}.z_d2"), col(f"{m.name}.z_d1"))])
         elif m.model == "MotorController":
-            tf = S.motor_gains(m.params).tau_f
-            xs = []
-            for side in ("L", "R"):
-                src = next(s for s, tgt in pairs if tgt == f"{m.name}.tau_d_{side}")
-                xs.append(col(src) - tf * col(f"{m.name}.tau_d_dot_{side}"))
-            states[m.name] = np.array(xs)
-        else:
-            states[m.name] = np.zeros(m.system.nstates)
-    name = f"csv:{Path(str(source)).name if not isinstance(source, pd.DataFrame) else 'frame'}@{t_row:g}"
-    return with_states(models, system.connections, t_row, states, name, "csv")
+            tf = record("MotorController", m.params).tau_f
+            op.states[m.name] = np.array([col(next(s for s, tgt in pairs if tgt == f"{m.name}.tau_d_{side}"))
+                                          - tf * col(f"{m.name}.tau_d_dot_{side}") for side in ("L", "R")])
+    return op.refresh()
 
 
-def operating_point(system, info, at: str = "auto", *, continuous_motor: bool = True,
-                    limits: bool = True) -> OperatingPoint:
-    """The operating point named by an `--at` text (see the module docstring).
-
-    `limits=False` linearizes the laws without their clips (see systems.component_system).
-
-    ``"auto"``: standstill for a regulation (reference kind 0), else ``reference:T`` with T the
-    paper's settling time (or the stop time).
-    """
+def operating_point(case, at: str = "auto", *, limits: bool = True) -> OperatingPoint:
+    """The operating point named by an `--at` text (see the module docstring). `limits=False` linearizes the laws
+    without their clips. ``"auto"``: standstill for a regulation (reference kind 0), else ``reference:T`` with T
+    the paper's settling time (or the stop time)."""
     kind, args = parse_at(at)
     if kind == "auto":
-        ref = next((i for i in system.instances if S.model_of(i, info) == "Reference"), None)
-        kind_ref = int(ref.parameters.get("kind", 1)) if ref is not None else 0
-        if kind_ref == 0:
+        ref = next((i for i in case.system.instances if case.models[i.name] == "Reference"), None)
+        if ref is None or int(ref.parameters.get("kind", 1)) == 0:
             kind = "standstill"
         else:
-            kind = "reference"
-            args = {"t": float((info.get("paper") or {}).get("settling_time", system.stop_time))}
-    kw = dict(continuous_motor=continuous_motor, limits=limits)
+            kind, args = "reference", {"t": float(case.paper.get("settling_time", case.system.stop_time))}
     if kind == "standstill":
-        return standstill_point(system, info, args.get("t"), **kw)
-    if kind == "straight":
-        return steady_point(system, info, args["v"], math.inf, args.get("t"), **kw)
-    if kind == "turn":
-        return steady_point(system, info, args["v"], args["radius"], args.get("t"), **kw)
+        return standstill_point(case, args.get("t"), limits=limits)
+    if kind in ("straight", "turn"):
+        return steady_point(case, args["v"], args.get("radius", math.inf), args.get("t"), limits=limits)
     if kind == "reference":
-        return reference_point(system, info, args.get("t", system.stop_time), **kw)
+        return reference_point(case, args.get("t", case.system.stop_time), limits=limits)
     if kind == "csv":
-        return csv_point(system, info, args["path"], args["t"], **kw)
+        return csv_point(case, args["path"], args["t"], limits=limits)
     if kind == "rest":
-        return start_point(system, info, moving=False, **kw)
-    return start_point(system, info, args.get("t", 0.0), **kw)
+        return start_point(case, moving=False, limits=limits)
+    return start_point(case, args.get("t", 0.0), limits=limits)
 
 
-# ---------------------------------------------------------------------------------------------
-# linearization
-
-def linearize(sys, x, u, t: float = 0.0, method: str = "central", rel_step: float = 1e-6) -> ct.StateSpace:
-    """Linearize an I/O system at (t, x, u), names copied.
-
-    method ``"central"``: central differences with steps rel_step max(1, |v|) per variable;
-    ``"ct"``: `ct.linearize` (forward differences, fixed step 1e-6).
-    """
-    x = np.asarray(x, float).reshape(-1)
-    u = np.asarray(u, float).reshape(-1)
-    names = dict(states=list(sys.state_labels), inputs=list(sys.input_labels),
-                 outputs=list(sys.output_labels), name=sys.name)
-    nx, nu = x.size, u.size
-    if method == "ct":
-        if nx == 1 and nu == 0:   # python-control 0.10.2 cannot build an (1 x 0) B matrix
-            raise ValueError("ct.linearize cannot represent a 1-state system without inputs")
-        lin = ct.linearize(sys, x, u, t=t)
-        return ct.ss(lin.A, lin.B, lin.C, lin.D, **names)
-
-    def f(xx, uu):
-        return np.asarray(sys.dynamics(t, xx, uu), float).reshape(-1) if nx else np.zeros(0)
-
-    def g(xx, uu):
-        return np.asarray(sys.output(t, xx, uu), float).reshape(-1)
-
-    ny = g(x, u).size
-    A, B = np.zeros((nx, nx)), np.zeros((nx, nu))
-    C, D = np.zeros((ny, nx)), np.zeros((ny, nu))
-    for j in range(nx):
-        h = rel_step * max(1.0, abs(x[j]))
-        dx = np.zeros(nx)
-        dx[j] = h
-        A[:, j] = (f(x + dx, u) - f(x - dx, u)) / (2 * h)
-        C[:, j] = (g(x + dx, u) - g(x - dx, u)) / (2 * h)
-    for j in range(nu):
-        h = rel_step * max(1.0, abs(u[j]))
-        du = np.zeros(nu)
-        du[j] = h
-        if nx:
-            B[:, j] = (f(x, u + du) - f(x, u - du)) / (2 * h)
-        D[:, j] = (g(x, u + du) - g(x, u - du)) / (2 * h)
-    if nx == 1 and nu == 0:
-        # python-control 0.10.2 turns an (1 x 0) B matrix into (0 x 0) and rejects it: give the
-        # system an unused input "_pad" (never connected: systems.closed_loop leaves it at 0)
-        B, D = np.zeros((1, 1)), np.zeros((ny, 1))
-        names["inputs"] = ["_pad"]
-    return ct.ss(A, B, C, D, **names)
-
-
-def linear_components(op: OperatingPoint, method: str = "central") -> dict[str, ct.StateSpace]:
+def linear_components(op: OperatingPoint) -> dict[str, ct.StateSpace]:
     """Each instance linearized at the point (its own inputs from the connections)."""
-    return {m.name: linearize(m.system, op.states[m.name], op.inputs[m.name], op.t, method)
+    return {m.name: S.linear_component(m.name, m.model, m.block, op.t, op.states[m.name], op.inputs[m.name])
             for m in op.models}
 
 
-def linear_closed_loop(op: OperatingPoint, *, open_at=(), inject_at=(), method: str = "central",
+def linear_closed_loop(op: OperatingPoint, *, open_at=(), inject_at=(),
                        components: Mapping[str, ct.StateSpace] | None = None):
-    """LTI closed loop (or broken loop) at the point: `systems.closed_loop` of the linearized
-    components. Inputs and outputs are deviations from the point."""
-    lin = dict(components) if components is not None else linear_components(op, method)
-    return S.closed_loop(op.models, op.connections, open_at=open_at, inject_at=inject_at,
-                         linear=lin, name=f"lin_{op.kind}")
+    """The LTI closed loop (or broken loop) at the point: `systems.closed_loop` of the linearized components;
+    inputs and outputs are deviations from the point."""
+    lin = dict(components) if components is not None else linear_components(op)
+    return S.closed_loop([lin[m.name] for m in op.models], op.connections, open_at=open_at, inject_at=inject_at,
+                         name=f"lin_{op.kind}")
 
 
 def icr_mismatch_effect(op: OperatingPoint) -> dict[str, float]:
@@ -728,9 +666,9 @@ def icr_mismatch_effect(op: OperatingPoint) -> dict[str, float]:
         (k1 / delta_d), g_gain (k1 / delta_d^2), psi_dot (at the point), psi_dot_estimate
         (k1 |w_ss| / delta_d^2 when no equilibrium).
     """
-    kin = _kin_model(op.models)
-    ref = _ref_model(op.models)
-    k = S.kinematic_gains(kin.params)
+    kin = _model(op.models, "KinematicController")
+    ref = _reference(op.models)
+    k = record("KinematicController", kin.params)
     n = op.notes
     d = float(n.get("icr_mismatch", 0.0))
     r = dict(zip(ref.outputs, op.outputs[ref.name])) if ref is not None else {"v_r": 0.0, "omega_r": 0.0}

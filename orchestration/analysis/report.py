@@ -14,10 +14,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from . import loops as Lp
-from . import sampled as Sm
-from .operating import OperatingPoint, linear_components, operating_point
-from .tangent import START_WINDOW as H_START
+from ..check import Case, Verdict, profile, rules, slowest_rate, verdict
+from . import frozen, loops
+from .operating import OperatingPoint, operating_point
 
 __all__ = ["PointAnalysis", "Analysis", "analyze_scenario", "margins_frame", "poles_frame",
            "rates_frame", "horizon_frame", "markdown", "summary_lines", "slug"]
@@ -33,9 +32,9 @@ class PointAnalysis:
     """Everything computed at one operating point."""
 
     op: OperatingPoint
-    loops: list[Lp.LoopResult]
+    loops: list[loops.LoopResult]
     poles: pd.DataFrame
-    sampled: Sm.SampledCheck
+    sampled: frozen.SampledCheck
     sampled_responses: dict[str, dict[str, tuple]] = field(default_factory=dict)
     """loop -> channel -> (omega, L(e^{j omega h})) of the sampled loop (single rate only)."""
 
@@ -50,19 +49,19 @@ class Analysis:
     scheme: str
     points: list[PointAnalysis]
     parameters: dict[str, dict[str, Any]]
-    horizon: Any = None
-    """horizon.HorizonVerdict at the scenario's rates (or None): the verdict, the one `ssmr-cosim run` gives."""
+    horizon: Verdict | None = None
+    """The rate check's verdict at the scenario's rates (or None): the one `ssmr-cosim run` gives."""
     horizon_profile: Any = None
-    """tangent.Growth over the whole horizon at the scenario's rates (for the figure and the table)."""
+    """The check's growth over the whole horizon at the scenario's rates (for the figure and the table)."""
     horizon_slowest: dict = field(default_factory=dict)
     """Slowest rate stable over the whole horizon: "(all)" for the common rate, then (with ``per_instance``) per
     instance, the others at the scenario's rates."""
 
     @property
     def verdict(self) -> str:
-        """The whole-horizon verdict at the scenario's rates (`horizon.decide`; "not checked" without it).
-        The quasi-steady points' sampled checks are information per point, not a second verdict."""
-        return self.horizon.predicted if self.horizon is not None else "not checked"
+        """The rate check's verdict at the scenario's rates ("not checked" without it). The frozen points'
+        sampled checks are information per point, not a second verdict."""
+        return self.horizon.status.value if self.horizon is not None else "not checked"
 
     @property
     def slowest_safe_hz(self) -> float:
@@ -70,56 +69,48 @@ class Analysis:
         return float(self.horizon_slowest.get("(all)", math.nan))
 
 
-def analyze_scenario(system, info: Mapping[str, Any], at: Sequence[str] = ("auto",), *,
-                     rate_limits: bool = True, per_instance: bool = False, responses: bool = True,
-                     horizon: bool = True) -> Analysis:
-    """Analyze a resolved scenario (`build_system`'s System and info), stage by stage.
+def analyze_scenario(case: Case, at: Sequence[str] = ("auto",), *, rate_limits: bool = True,
+                     per_instance: bool = False, responses: bool = True, horizon: bool = True) -> Analysis:
+    """Analyze a case (`orchestration.check.Case`), stage by stage.
 
     Parameters
     ----------
     at : sequence of str
         Operating points (`operating.parse_at`), each analysed in full: loops, margins, poles (python-control)
-        and the sampled-data check frozen at the point, at the scenario's rates (information, not a verdict).
+        and the frozen-point sampled check at the scenario's rates (`frozen.check`: information, not a verdict).
     horizon : bool
-        The whole-horizon verdict (`horizon.horizon_verdict`, the one `ssmr-cosim run` gives: one trajectory,
-        one cache, shared with it) and its profile.
+        The rate check's verdict (`orchestration.check.verdict`, the one `ssmr-cosim run` gives, from the same
+        cache) and its profile.
     rate_limits : bool
-        With `horizon`, the slowest common rate stable over the whole horizon (`horizon_rates.slowest_cached`).
+        With `horizon`, the slowest common rate the check calls stable (`orchestration.check.slowest_rate`).
     per_instance : bool
-        With `rate_limits`, also the slowest rate of each instance with the others at the scenario's rates (a
-        search each: at the levels with an actuation limit each candidate the growth passes is a co-simulated
-        start of 16 s; about two minutes at the motor level).
+        With `rate_limits`, also the slowest rate of each instance with the others at the scenario's rates.
     responses : bool
         Compute the sampled loop responses for the Bode plots (single-rate systems only).
     """
-    rates = Sm.rates_of(system)
+    rates = case.rates
+    scheme = case.scheme
     points = []
     for text in at:
-        op = operating_point(system, info, text)
-        comps = linear_components(op)
-        res, poles = Lp.analyze_loops(op)
-        chk = Sm.check(op, rates, system.scheme, components=comps)
-        pa = PointAnalysis(op, res, poles, chk)
+        op = operating_point(case, text)
+        res, poles = loops.analyze_loops(op)
+        pa = PointAnalysis(op, res, poles, frozen.check(op, rates, scheme))
         if responses and len(set(rates.values())) == 1:
             for r in res:
                 pa.sampled_responses[r.loop.name] = {
-                    Lp.channel_key(ch): Sm.sampled_loop_response(op, ch, Lp.FREQUENCIES, rates, system.scheme,
-                                                                 components=comps)
+                    loops.channel_key(ch): frozen.sampled_loop_response(op, ch, loops.FREQUENCIES, rates, scheme)
                     for ch in r.loop.channels}
         points.append(pa)
-    params = {i.name: dict(i.parameters) for i in system.instances}
-    an = Analysis(info.get("scenario", ""), info.get("level", ""), rates, system.scheme, points, params)
+    params = {i.name: dict(i.parameters) for i in case.system.instances}
+    an = Analysis(case.name, case.level, rates, scheme, points, params)
     if horizon:
-        from . import horizon as H
-        from .horizon_rates import slowest_cached
-        from .horizon_report import horizon_profile
-        an.horizon = H.horizon_verdict(system, info)
-        an.horizon_profile = horizon_profile(system, info)
+        an.horizon = verdict(case)
+        an.horizon_profile = profile(case)
         if rate_limits:
-            an.horizon_slowest["(all)"] = slowest_cached(system, info)
+            an.horizon_slowest["(all)"] = slowest_rate(case)
             if per_instance:
-                for i in system.instances:
-                    an.horizon_slowest[i.name] = slowest_cached(system, info, [i.name])
+                for name in case.instances:
+                    an.horizon_slowest[name] = slowest_rate(case, [name])
     return an
 
 
@@ -202,7 +193,7 @@ def summary_lines(an: Analysis) -> list[str]:
                              f"PM {_fmt(m['pm_deg'])} deg, GM {_fmt(m['gm_db'])} dB, "
                              f"min|1+L| {_fmt(m['sm'])}, bandwidth {_fmt(m['bandwidth'])} rad/s")
     if an.horizon is not None:
-        lines.append(f"  verdict, whole horizon ({an.horizon.scheme}): {an.horizon.predicted}: {an.horizon.reason}")
+        lines.append(f"  verdict, whole horizon ({an.horizon.scheme}): {an.horizon.status.value}: {an.horizon.message}")
     if an.horizon_slowest:
         lines.append("  slowest rates stable over the whole horizon: "
                      + ", ".join(f"{k} {_fmt(v, 4)} Hz" for k, v in an.horizon_slowest.items()))
@@ -213,7 +204,8 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
     """The report: rates, per point the loops' margins, the poles and the sampled check."""
     figures = figures or {}
     md = [f"# Loop analysis: {an.scenario} at the {an.level} level", "",
-          "Generated by `ssmr-cosim analyze` (orchestration/analysis; method: docs/analysis.md).", "",
+          "Generated by `ssmr-cosim analyze` (orchestration/analysis; methods: docs/analysis.md, docs/rate-check.md).",
+          "",
           "Rates: " + ", ".join(f"{k} {v:g} Hz" for k, v in an.rates.items()) + f"; coupling {an.scheme}.", ""]
     for pa in an.points:
         op = pa.op
@@ -246,11 +238,10 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
     if an.horizon is not None:
         hv = an.horizon
         md += ["## The whole horizon", "",
-               "The sampled-data loop's tangent map composed at the master's step events along the continuous "
-               "closed loop from 0 to the stop time (modules orchestration/analysis/tangent.py and horizon.py, "
-               "docs/analysis.md 3.5); at the levels with an actuation limit the first "
-               f"{H_START:g} s co-simulated at the rates.", "",
-               f"At the scenario's rates: **{hv.predicted}**: {hv.reason}." + (f" Mode: {hv.mode}." if hv.mode else ""),
+               "The rate check (orchestration/check, docs/rate-check.md): the sampled-data loop's tangent map composed "
+               "at the master's step events along the continuous closed loop from 0 to the stop time; at the levels "
+               f"with an actuation limit the first {rules.get('start.window'):g} s co-simulated at the rates.", "",
+               f"At the scenario's rates: **{hv.status.value}**: {hv.message}." + (f" Mode: {hv.mode}." if hv.mode else ""),
                ""]
         if an.horizon_slowest:
             md += ["Slowest rates stable over the whole horizon (per instance: the others at the scenario's "
@@ -263,7 +254,7 @@ def markdown(an: Analysis, figures: Mapping[str, Sequence[str]] | None = None) -
     md += ["## Verdict", ""]
     if an.horizon is not None:
         md += [f"Over the whole horizon at the scenario's rates (the verdict `ssmr-cosim run` gives): "
-               f"**{an.horizon.predicted}**: {an.horizon.reason}."
+               f"**{an.horizon.status.value}**: {an.horizon.message}."
                + (f" The slowest common rate stable over the whole horizon: {_fmt(an.slowest_safe_hz, 4)} Hz."
                   if math.isfinite(an.slowest_safe_hz) else ""), ""]
     else:

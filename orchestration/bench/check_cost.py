@@ -22,8 +22,8 @@ UNSTABLE = {
     "motor": ("paper-tracking-2", {k: 700.0 for k in ("reference", "kinematic", "dynamic", "motor", "drive", "plant")},
               (), "gauss_seidel"),
 }
-"""Per level: scenario, rates, parameter sets and coupling of a run predicted unstable (issue 20's examples; its
-ratio is to that run's own wall time, the run stopping where it fails)."""
+"""Per level: scenario, rates, parameter sets and coupling of a run predicted unstable (its ratio is to that run's own
+wall time, the run stopping where it fails)."""
 
 
 @dataclass(frozen=True)
@@ -39,50 +39,49 @@ class CheckCost:
     slowest_hz: float
 
 
-def _system(scenario: str, level: str, sets=(), fmu_dir: Path | None = None, stop_time: float | None = None):
+def _case(scenario: str, level: str, sets=(), fmu_dir: Path | None = None, stop_time: float | None = None):
+    from ..check import Case
     from ..runspec import RunOptions, resolve_run
-    r = resolve_run(scenario, RunOptions(level=level, sets=tuple(sets), fmu_dir=fmu_dir, stop_time=stop_time))
-    return r.system, r.info
+    return Case.from_run(resolve_run(scenario, RunOptions(level=level, sets=tuple(sets), fmu_dir=fmu_dir,
+                                                          stop_time=stop_time)))
 
 
 def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("kinematic", "dynamic", "motor"),
                 fmu_dir: Path | None = None, stop_time: float | None = None) -> list[CheckCost]:
     """The costs of the module docstring, per level (`stop_time`: another than the scenario's, for tests)."""
-    from ..analysis import horizon as H
-    from ..analysis.horizon_rates import slowest_cached
+    from ..check import book, slowest_rate, verdict
     from ..engine.master import run_system
     out = []
     for level in levels:
-        system, info = _system(scenario, level, fmu_dir=fmu_dir, stop_time=stop_time)
+        case = _case(scenario, level, fmu_dir=fmu_dir, stop_time=stop_time)
         t0 = time.perf_counter()
-        run = run_system(system)
+        run = run_system(case.system)
         run_s = time.perf_counter() - t0 if run.success else float("nan")
         with tempfile.TemporaryDirectory() as cache:
-            H.forget()
+            book.forget()
             t0 = time.perf_counter()
-            v = H.horizon_verdict(system, info, cache_dir=cache)
+            v = verdict(case, cache=cache)
             first = time.perf_counter() - t0
-            H.forget()
+            book.forget()
             t0 = time.perf_counter()
-            H.horizon_verdict(system, info, cache_dir=cache)
+            verdict(case, cache=cache)
             cached = time.perf_counter() - t0
         bad_scenario, rates, sets, scheme = UNSTABLE[level]
-        bad, bad_info = _system(bad_scenario, level, sets, fmu_dir, stop_time)
-        bad = replace(bad, scheme=scheme, instances=tuple(
-            replace(i, step=1.0 / rates[i.name]) if i.name in rates else i for i in bad.instances))
+        bad = _case(bad_scenario, level, sets, fmu_dir, stop_time)
+        bad = replace(bad, system=replace(bad.system, scheme=scheme, instances=tuple(
+            replace(i, step=1.0 / rates[i.name]) if i.name in rates else i for i in bad.system.instances)))
         with tempfile.TemporaryDirectory() as cache:
-            H.forget()
+            book.forget()
             t0 = time.perf_counter()
-            vb = H.horizon_verdict(bad, bad_info, cache_dir=cache)
-            common = len(set(1.0 / i.step for i in bad.instances)) == 1
-            slow = slowest_cached(bad, bad_info, cache_dir=cache,
-                                  fails_at=max(rates.values()) if common and not vb.stable else None) \
+            vb = verdict(bad, cache=cache)
+            common = len(set(bad.rates.values())) == 1
+            slow = slowest_rate(bad, cache=cache, fails_at=max(rates.values()) if common else None) \
                 if not vb.stable else float("nan")
             unstable = time.perf_counter() - t0
         t0 = time.perf_counter()
-        run_system(bad)
+        run_system(bad.system)
         bad_run = time.perf_counter() - t0
-        out.append(CheckCost(level, run_s, first, cached, v.predicted, vb.predicted, unstable, bad_run, slow))
+        out.append(CheckCost(level, run_s, first, cached, v.status.value, vb.status.value, unstable, bad_run, slow))
     return out
 
 

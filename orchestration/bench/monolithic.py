@@ -32,7 +32,7 @@ fastest accurate one so far is stopped)."""
 TOLERANCES = (1e-4, 1e-6, 1e-8)
 """rtol = atol of each try, loosest first; a method stops at its first accurate one (tighter is slower)."""
 
-from ..analysis.composition import Composition, compose  # noqa: E402  (the one composition)
+from modelmath.composition import Composition, compose  # noqa: E402  (the one composition)
 
 
 @dataclass(frozen=True)

@@ -398,7 +398,7 @@ def _connections(layout: Layout) -> list[tuple[int, str, int, str]]:
 
 def due_ticks(a: int, b: int, counts) -> np.ndarray:
     """The ticks in [a, b) at which an instance stepping every `counts[i]` ticks is due (a step event of the
-    master), ascending (the rate check composes its maps at these: `analysis.tangent`)."""
+    master), ascending (the rate check composes its maps at these: `orchestration.check.maps`)."""
     parts = [np.arange(-(-a // n) * n, b, n, dtype=np.int64) for n in counts]
     return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 

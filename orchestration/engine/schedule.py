@@ -1,7 +1,7 @@
 """The coupling schedule: which outputs are read, which inputs set and which instances stepped, in which order.
 
 This module is the one description of the master's ordering. `orchestration.engine.master` compiles it into ctypes
-calls; `orchestration.analysis.sampled.lift` compiles the same plan into matrices, so the rate verdicts
+calls; `orchestration.check.maps` compiles the same plan into matrices, so the rate verdicts
 describe the master that runs. It is pure: no FMI, no fmpy, no numpy.
 
 Time is an integer tick counter ``k``. Instance ``i`` makes one communication step every ``ticks[i]`` ticks

@@ -4,7 +4,7 @@
 state, rhs and outputs, the functions its FMU wrapper calls too), connected as the system's connections say,
 with every controller continuous (the motor law with the inductance L_a of (145), not its ZOH gain). The
 bench's monolithic run integrates it (`orchestration.bench.monolithic`), the rate check takes its trajectory
-and linearizations from it (`orchestration.analysis.tangent`).
+and linearizations from it (`orchestration.check.trajectory`), `ssmr-cosim analyze` its operating points.
 
 Algebraic evaluation per right-hand side: the instances whose connected outputs depend on no input (plant,
 drive, reference) first, then those with direct feedthrough (kinematic, dynamic, motor controllers) in
@@ -19,20 +19,10 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from modelmath import blocks
-from modelmath.interfaces import INTERFACES
+from . import blocks
+from .interfaces import INTERFACES
 
-__all__ = ["Composition", "compose", "model_of"]
-
-
-def model_of(instance, info: Mapping[str, Any] | None = None) -> str:
-    """FMU model identifier of a System instance: from `build_system`'s info if it names it
-    (``"models"``, formerly ``"fmus"``), else the FMU file name (model identifier = file name)."""
-    for key in ("models", "fmus"):
-        table = (info or {}).get(key)
-        if isinstance(table, Mapping) and isinstance(table.get(instance.name), str):
-            return table[instance.name]
-    return Path(instance.fmu).stem
+__all__ = ["Composition", "compose"]
 
 
 @dataclass(frozen=True)
@@ -49,12 +39,13 @@ class _Part:
     feedthrough: bool
 
 
-def _part(name: str, model: str, parameters: Mapping[str, Any], t0: float, consumed: set[str], limits: bool = True):
-    """(_Part, initial state) of one instance from its model's modelmath functions."""
+def _part(name: str, model: str, parameters: Mapping[str, Any], t0: float, consumed: set[str], limits: bool = True,
+          blk: blocks.Block | None = None):
+    """(_Part, initial state) of one instance from its model's modelmath functions (or the block `blk`)."""
     iface = INTERFACES[model]
     values = {**iface.parameter_starts, **parameters}
-    p = iface.params(values)
-    blk = blocks.block(model, p, limits=limits, t0=t0)
+    if blk is None:
+        blk = blocks.block(model, iface.params(values), limits=limits, t0=t0)
     x0 = blk.initial(values, t0)
     feedthrough = any(iface.depends.get(o) for o in iface.output_names if f"{name}.{o}" in consumed)
     return _Part(name, model, len(x0), blk.rhs, blk.outputs, iface.input_names, iface.output_names, feedthrough), \
@@ -72,15 +63,19 @@ class Composition:
         instance -> model, where the FMU's file name is not the model (`build_system`'s info).
     limits : bool
         The wrappers' limits (`modelmath.blocks.block`).
+    blocks : mapping, optional
+        instance -> the `modelmath.blocks.Block` to use in place of its model's (with the model's interface).
     """
 
-    def __init__(self, system, models: Mapping[str, str] | None = None, limits: bool = True) -> None:
+    def __init__(self, system, models: Mapping[str, str] | None = None, limits: bool = True,
+                 blocks: Mapping[str, Any] | None = None) -> None:
         t0 = system.start_time
         consumed = {c.source for c in system.connections}
         parts, x0, starts = [], [], {}
         for inst in system.instances:
             model = (models or {}).get(inst.name) or Path(inst.fmu).stem
-            part, xi, input_starts = _part(inst.name, model, inst.parameters, t0, consumed, limits)
+            part, xi, input_starts = _part(inst.name, model, inst.parameters, t0, consumed, limits,
+                                           (blocks or {}).get(inst.name))
             parts.append(part)
             x0.extend(xi)
             starts.update({f"{inst.name}.{k}": float(inst.parameters.get(k, v)) for k, v in input_starts.items()})
@@ -135,6 +130,14 @@ class Composition:
         self._evaluate(t, xs, vals)
         self._evaluate(t, xs, vals)     # again: the first instances' unconsumed outputs see every input now
         return dict(zip(self._keys, vals))
+
+    def ports(self, t: float, x) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """By instance: (its inputs, its outputs) at (t, x), in its interface's order."""
+        vals = self._base.copy()
+        xs = list(x)
+        self._evaluate(t, xs, vals)
+        inputs = self._evaluate(t, xs, vals)
+        return {p.name: (tuple(u), tuple(vals[o0:o1])) for p, u, (o0, o1) in zip(self.parts, inputs, self._out_spans)}
 
     def _evaluate(self, t: float, x: list[float], vals: list[float]) -> list[tuple[Any, ...]]:
         """Every instance's outputs into the table `vals`, in evaluation order; returns each one's inputs. `x` a list
