@@ -266,12 +266,12 @@ def run_verdict(resolved: ResolvedRun) -> dict[str, Any]:
     of the resolved run, on the client (`run_sweep` computes them in study order while the workers run). A check that raises gives an empty ``predicted`` and the error as the
     reason (the analysis must never stop a sweep)."""
     try:
-        from ..analysis.horizon import horizon_verdict
-        verdict = horizon_verdict(resolved.system, resolved.info)
+        from ..check import Case, verdict as check_verdict
+        verdict = check_verdict(Case.from_run(resolved))
     except Exception as exc:    # the analysis must never stop a sweep: the row says why it has no verdict
         logger.warning("rate check of %s failed: %s: %s", resolved.name, type(exc).__name__, exc)
         return dict(zip(VERDICT_COLUMNS, ("", f"check failed: {type(exc).__name__}: {exc}", math.nan, "")))
-    return dict(zip(VERDICT_COLUMNS, (verdict.predicted, " ".join(str(verdict.reason).split()),
+    return dict(zip(VERDICT_COLUMNS, (verdict.status.value, " ".join(str(verdict.message).split()),
                                       verdict.first_time, str(verdict.mode))))
 
 
@@ -394,12 +394,12 @@ def _delta_d(resolved: ResolvedRun, t: float) -> float:
     """delta_d(t) (102) of the run's kinematic controller (its parameters, else the FMU defaults)."""
     from modelmath.kinematic_law import delta_d
 
-    from ..analysis.systems import kinematic_gains
+    from ..check.case import record
     inst = next((i for i in resolved.system.instances if i.name == "kinematic"), None)
     if inst is None:
         raise ConfigError(f"{resolved.name}: bounds = \"reachable\" needs the kinematic controller's delta_d, and "
                           "the run has no instance named kinematic; give bounds = \"paper\" or a table")
-    return delta_d(t, kinematic_gains(dict(inst.parameters)))[0]
+    return delta_d(t, record("KinematicController", inst.parameters))[0]
 
 
 def _study_record(study: Study, runs: list[StudyRun], resolved: list[ResolvedRun], ids: list[str],
@@ -447,8 +447,10 @@ def _start_cluster(workers: int | None, scheduler: str | None, quiet: bool):
         # terminal reaches the whole process group, and the client alone stops the sweep and closes them
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
         try:
+            # the workers' own logs below CRITICAL are silenced: a run that fails is its row, and a worker
+            # losing the scheduler while the sweep closes (after Ctrl-C, on a loaded machine) is no error
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                   silence_logs=logging.CRITICAL if quiet else logging.ERROR)
+                                   silence_logs=logging.CRITICAL)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
@@ -700,6 +702,7 @@ def _save_outputs(out_dir: Path, run: StudyRun, resolved: ResolvedRun, outcome: 
 
 
 def _close(client: Any, cluster: Any) -> None:
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)     # closing: the connections' ends are no news
     for thing in (client, cluster):
         if thing is None:
             continue

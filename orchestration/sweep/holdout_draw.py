@@ -71,9 +71,8 @@ def _defaults(scenario: str, level: str) -> tuple[dict[str, float], dict[str, fl
     params = {f"{i.name}.{k}": float(v) for i in system.instances for k, v in i.parameters.items()
               if isinstance(v, (int, float)) and not isinstance(v, bool)}
     from modelmath.interfaces import INTERFACES
-    from ..analysis.composition import model_of
     for i in system.instances:       # the FMU defaults where the scenario sets none
-        for k, v in INTERFACES[model_of(i, info)].parameter_starts.items():
+        for k, v in INTERFACES[info["models"][i.name]].parameter_starts.items():
             params.setdefault(f"{i.name}.{k}", float(v))
     return rates, params
 

@@ -47,7 +47,7 @@ def _commit(own: Path | None = None) -> str:
 def write_predictions(study_path: str | Path, out: str | Path, progress: bool = True) -> int:
     """The predictions file of a study (see the module docstring); returns the number of rows. Rows already in
     `out` (by hash) are kept, so an interrupted call goes on where it stopped."""
-    from ..analysis.horizon import horizon_verdict
+    from ..check import Case, verdict
     from ..runspec import resolve_run
 
     study = load_study(study_path)
@@ -70,17 +70,17 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
             if key in done:
                 continue
             t0 = time.perf_counter()
-            v = horizon_verdict(resolved.system, resolved.info)
+            v = verdict(Case.from_run(resolved))
             row = dict(run_hash=key, index=run.index, scenario=run.values.get("scenario", resolved.name),
                        level=resolved.level, coupling=run.values.get("coupling", resolved.system.scheme),
-                       label=run.values.get("label", ""), predicted=v.predicted, growth=f"{v.growth:.6g}",
-                       first_time=f"{v.first_time:.6g}", kinds=" ".join(v.kinds), reason=" ".join(v.reason.split()),
+                       label=run.values.get("label", ""), predicted=v.status.value, growth=f"{v.growth:.6g}",
+                       first_time=f"{v.first_time:.6g}", kinds=" ".join(v.kinds), reason=" ".join(v.message.split()),
                        seconds=f"{time.perf_counter() - t0:.2f}", check_commit=commit,
                        written=time.strftime("%Y-%m-%dT%H:%M:%S"))
             w.writerow(row)
             fh.flush()
             if progress:
-                print(f"[{n + 1}/{len(runs)}] {row['level']} {row['scenario']} {row['coupling']}: {v.predicted} "
+                print(f"[{n + 1}/{len(runs)}] {row['level']} {row['scenario']} {row['coupling']}: {v.status.value} "
                       f"(growth {v.growth:.3g}, {row['seconds']} s)", file=sys.stderr, flush=True)
     return len(runs)
 

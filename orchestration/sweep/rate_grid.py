@@ -110,24 +110,23 @@ def candidate_steps(others_us: Sequence[int], longest_us: float) -> list[int]:
 def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, lo: float = LO,
                           hi: float = HI) -> float:
     """The slowest rate [Hz] of `names` (None: every instance, a common rate; else the others at the system's
-    rates, over `candidate_steps`) at which no quasi-steady point (`orchestration.analysis.sampled.
-    default_points`) is destabilized by sampling (``check(...).stable``, no margin): the quasi-steady part of
-    the whole-horizon check, by bisection. For one instance the search is below the others' rate if that
-    passes, else above it. nan if no rate of the search passes, `lo` if `lo` does."""
-    from ..analysis import sampled
-    from ..analysis.operating import linear_components
-    ops = sampled.default_points(system, info)
-    comps = [linear_components(op) for op in ops]
-    conts = [sampled.continuous_poles(op, c) for op, c in zip(ops, comps)]
-    caches = [dict() for _ in ops]
+    rates, over `candidate_steps`) at which no quasi-steady point (`orchestration.analysis.frozen.
+    default_points`) is destabilized by sampling (``check(...).stable``, no margin), by bisection. For one
+    instance the search is below the others' rate if that passes, else above it. nan if no rate of the search
+    passes, `lo` if `lo` does."""
+    from ..analysis import frozen
+    from ..check import Case
+    from ..check.search import slowest_passing
+    ops = frozen.default_points(Case.of(system, info.get("models"), info.get("paper")))
+    conts = [frozen.continuous_poles(op) for op in ops]
     own = {i.name: 1.0 / i.step for i in system.instances}
 
     def passes(rates: Mapping[str, float]) -> bool:
-        return all(sampled.check(op, rates, system.scheme, components=c, continuous=sc, margin=1.0,
-                                 cache=cache).stable for op, c, sc, cache in zip(ops, comps, conts, caches))
+        return all(frozen.check(op, rates, system.scheme, continuous=sc, margin=1.0).stable
+                   for op, sc in zip(ops, conts))
 
     if names is None:
-        return sampled.slowest_passing(lambda f: passes({k: f for k in own}), lo, hi, rtol=0.01)
+        return slowest_passing(lambda f: passes({k: f for k in own}), lo, hi, rtol=0.01)
     others = [round(1e6 / hz) for k, hz in own.items() if k not in names]
     rates = [1e6 / s for s in reversed(candidate_steps(others, 1e6 / lo)) if lo <= 1e6 / s <= hi]
     trial = lambda f: passes(dict(own, **{k: f for k in names}))   # noqa: E731
@@ -393,8 +392,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         def boundary(system, info, names):
             if args.method == "quasi-steady":
                 return float(quasi_steady_boundary(system, info, names))
-            from ..analysis.horizon_rates import slowest_stable_rate
-            return float(slowest_stable_rate(system, info, names, lo=LO, hi=HI))
+            from ..check import Case, slowest_rate
+            return float(slowest_rate(Case.of(system, info.get("models"), info.get("paper")), names, lo=LO, hi=HI))
         started = time.perf_counter()
 
         def progress(key: str, entry: Mapping[str, Any]) -> None:
