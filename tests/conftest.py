@@ -7,6 +7,16 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # as orchestration/cli.py
     os.environ.setdefault(_var, "1")
 
+# The rate check's cache (orchestration.usercache, kind "check") starts empty for each session and is not the
+# user's; the compiled model math stays where it is (compiled once per source hash, reused).
+if "SSMR_COSIM_CACHE_DIR" not in os.environ:
+    import tempfile as _tempfile
+    from orchestration import usercache as _usercache
+    os.environ.setdefault("SSMR_COSIM_COMPILED_DIR", str(_usercache.home() / "compiled"))
+    os.environ["SSMR_COSIM_CACHE_DIR"] = _SESSION_CACHE = _tempfile.mkdtemp(prefix="ssmr-cosim-test-cache-")
+else:
+    _SESSION_CACHE = None
+
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)
 # Small pythonfmu FMUs with known answers, built once per session from tests/fmu_sources/tfmu_*.py.
@@ -243,6 +253,9 @@ def pytest_unconfigure(config):
     import sys
 
     if not hasattr(config, "workerinput"):  # not inside an xdist worker
+        if _SESSION_CACHE is not None:
+            import shutil
+            shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_EXIT_STATUS[0])

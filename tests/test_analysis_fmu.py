@@ -8,8 +8,6 @@
 """
 from __future__ import annotations
 
-import importlib
-
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -18,15 +16,48 @@ import control as ct
 import numpy as np
 import pytest
 
+from orchestration.analysis import frozen as F
 from orchestration.analysis import loops as Lp
 from orchestration.analysis import operating as O
-from orchestration.analysis import sampled as Sm
 from orchestration.analysis import systems as S
+from orchestration.check import Case, rules, verdict
+from orchestration.check import book as Bk
+from orchestration.check import maps as Mp
+from orchestration.check import start as St
+from orchestration.check.linearization import Linear, Part
 from orchestration.engine.master import run_system
-from orchestration.scenarios import build_system, load_scenario
 from orchestration.engine.system import Connection, Instance, System
+from orchestration.engine.ticks import base_tick
+from orchestration.scenarios import build_system, load_scenario
 
 pytestmark = pytest.mark.fmu
+
+
+def _case(system, info) -> Case:
+    """The rate check's `Case` of `build_system`'s system and info."""
+    return Case.of(system, info["models"], info["paper"], info["scenario"], info["level"])
+
+
+def _built(name, level, fmu_dir, **options) -> Case:
+    return _case(*build_system(load_scenario(name), level=level, fmu_dir=fmu_dir, **options))
+
+
+def _nonlinear_loop(op):
+    """The nonlinear closed loop of the point's instances (each `systems.component_system`, the continuous law)
+    and the values of its inputs: the FMU start values of the unconnected inputs."""
+    comps = [S.component_system(m.model, m.name, m.params, limits=m.limits) for m in op.models]
+    loop = S.closed_loop(comps, op.connections)
+    starts = {S.label(f"{m.name}.{i}"): v for m in op.models for i, v in S.interface(m.model).input_starts.items()}
+    return loop, np.array([starts.get(label, 0.0) for label in loop.input_labels], float)
+
+
+@pytest.fixture
+def fresh_book(tmp_path, monkeypatch):
+    """The check's book in an empty user cache of this test."""
+    monkeypatch.setenv("SSMR_COSIM_CACHE_DIR", str(tmp_path / "cache"))
+    Bk.forget()
+    yield
+    Bk.forget()
 
 INJECTOR_SOURCE = '''"""Test-only FMU: y = u + a multisine, to measure a loop's frequency response at its break."""
 import math
@@ -98,9 +129,8 @@ def test_closed_loop_matches_fmu_run_near_the_point(ssmr_fmu_dir):
                                 fmu_dir=ssmr_fmu_dir)
     result = run_system(system).check()
     frame = result.frame
-    op = O.csv_point(system, info, frame, t_star)
-    loop = S.closed_loop(op.models, op.connections)
-    u = S.closed_loop_inputs(op.models, loop)
+    op = O.csv_point(_case(system, info), frame, t_star)
+    loop, u = _nonlinear_loop(op)
     window = frame[frame["time"] >= op.t - 1e-9]
     timepts = window["time"].to_numpy()
     resp = ct.input_output_response(loop, timepts, np.tile(u[:, None], (1, timepts.size)), op.x,
@@ -137,7 +167,7 @@ def test_frequency_response_measured_through_the_master(ssmr_fmu_dir, injector_f
     base, info = build_system(sc, level="motor", stop_time=t_on + settle + span, output_interval=h,
                               fmu_dir=ssmr_fmu_dir)
     fb = run_system(base).check().frame
-    op = O.csv_point(base, info, fb, t_on + settle + span / 2)
+    op = O.csv_point(_case(base, info), fb, t_on + settle + span / 2)
     comps = O.linear_components(op)
     win = (fb["time"] >= t_on + settle - 1e-9) & (fb["time"] < t_on + settle + span - 1e-9)
     t = fb["time"][win].to_numpy()
@@ -151,7 +181,7 @@ def test_frequency_response_measured_through_the_master(ssmr_fmu_dir, injector_f
         du = f[src][win].to_numpy() - fb[src][win].to_numpy()           # what comes back
         dy = f["inject.y"][win].to_numpy() - fb[src][win].to_numpy()    # what the target gets
         measured = -(dft @ du) / (dft @ dy)
-        _, sampled = Sm.sampled_loop_response(op, (src, tgt), omega, Sm.rates_of(base), components=comps)
+        _, sampled = F.sampled_loop_response(op, (src, tgt), omega, _case(base, info).rates)
         db = 20 * np.log10(np.abs(measured / sampled))
         deg = np.degrees(np.angle(measured / sampled))
         assert np.all(np.abs(db) < 1.0) and np.all(np.abs(deg) < 5.0), (name, db, deg)
@@ -177,18 +207,16 @@ def _rates(system, f):
 
 def test_quasi_steady_points_call_a_diverging_rate_unstable(ssmr_fmu_dir):
     """paper-tracking-2 at the motor level, all instances at one rate: the quasi-steady points
-    (sampled.default_points) call 600 Hz unstable; the run hits the 12 V / 1.2 A limits most of the time and
+    (frozen.default_points) call 600 Hz unstable; the run hits the 12 V / 1.2 A limits most of the time and
     the errors leave the paper's bounds by far."""
     sc = load_scenario("paper-tracking-2")
     system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
-    ops = Sm.default_points(system, info)
-    comps = [O.linear_components(op) for op in ops]
-    f_stable = Sm.uniform_rate_limit(ops, criterion="stable", components=comps)
-    f_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps)
-    assert 650 < f_stable < 800 and f_ok == pytest.approx(Sm.RATE_MARGIN * f_stable, rel=0.03)
+    ops = F.default_points(_case(system, info))
+    f_stable = F.uniform_rate_limit(ops, criterion="stable")
+    f_ok = F.uniform_rate_limit(ops, criterion="ok")
+    assert 650 < f_stable < 800 and f_ok == pytest.approx(F.RATE_MARGIN * f_stable, rel=0.03)
     bad = 600.0
-    assert not all(Sm.check(op, {m.name: bad for m in op.models}, components=c).stable
-                   for op, c in zip(ops, comps))
+    assert not all(F.check(op, {m.name: bad for m in op.models}).stable for op in ops)
     slow, _ = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
                            output_interval=1 / bad * 6, fmu_dir=ssmr_fmu_dir)
     fr = run_system(slow).frame
@@ -197,24 +225,20 @@ def test_quasi_steady_points_call_a_diverging_rate_unstable(ssmr_fmu_dir):
     assert np.abs(late["kinematic.X_err"]).max() > 10 * sc.paper["X_err"]
 
 
-def test_the_verdict_sees_a_lock_the_quasi_steady_points_miss(ssmr_fmu_dir, tmp_path, monkeypatch):
+def test_the_verdict_sees_a_lock_the_quasi_steady_points_miss(ssmr_fmu_dir, fresh_book):
     """paper-tracking-1 at the motor level, all instances at 700 Hz: the quasi-steady points call it stable
     with the 1.25x margin, but the run locks into chattering between the 12 V limits for good (runs at 750
     and 800 Hz too; 850 Hz and faster converge). The whole-horizon verdict (the one `ssmr-cosim run` gives)
     calls it unstable, by its co-simulated start."""
-    from orchestration.analysis import horizon as H
-    monkeypatch.setattr(H, "CACHE_DIR", tmp_path)
     sc = load_scenario("paper-tracking-1")
     system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
-    ops = Sm.default_points(system, info)
-    comps = [O.linear_components(op) for op in ops]
-    f_ok = Sm.uniform_rate_limit(ops, criterion="ok", components=comps)
+    ops = F.default_points(_case(system, info))
+    f_ok = F.uniform_rate_limit(ops, criterion="ok")
     bad = 700.0
-    assert f_ok < bad and all(Sm.check(op, {m.name: bad for m in op.models}, components=c).ok
-                              for op, c in zip(ops, comps))
+    assert f_ok < bad and all(F.check(op, {m.name: bad for m in op.models}).ok for op in ops)
     slow, slow_info = build_system(sc, level="motor", rates=_rates(system, bad), fmu_dir=ssmr_fmu_dir)
-    verdict = H.horizon_verdict(slow, slow_info)
-    assert not verdict.stable and "start" in verdict.kinds, verdict
+    v = verdict(_case(slow, slow_info))
+    assert not v.stable and "start" in v.kinds, v
     short, _ = build_system(sc, level="motor", rates=_rates(system, bad), stop_time=6.0,
                             output_interval=6 / bad, fmu_dir=ssmr_fmu_dir)
     late = run_system(short).frame
@@ -239,7 +263,7 @@ def test_free_body_late_in_a_tracking_run(ssmr_fmu_dir):
     x0 = -0.015
     t_crit = []
     for t in (10.0, 14.0):
-        op = O.csv_point(system, info, frame, t)
+        op = O.csv_point(_case(system, info), frame, t)
         fx = O.icr_mismatch_effect(op)
         row = frame.iloc[int(np.argmin(np.abs(frame["time"] - t)))]
         assert fx["d"] == pytest.approx(row["plant.v_y"] + x0 * row["plant.omega"], rel=1e-9, abs=1e-12)
@@ -280,28 +304,53 @@ def test_default_rate_against_ten_times_faster(ssmr_fmu_dir):
     a, b = frames
     for col, tol in (("kinematic.X_err", 2e-3), ("kinematic.Y_err", 5e-4), ("kinematic.theta_err", 2e-3)):
         assert np.max(np.abs(a[col].to_numpy() - b[col].to_numpy())) < tol, col
-    system, info = build_system(sc, level="motor", fmu_dir=ssmr_fmu_dir)
-    op = O.operating_point(system, info, "reference:20")
-    res = Sm.check(op, Sm.rates_of(system))
+    case = _built("paper-tracking-2", "motor", ssmr_fmu_dir)
+    op = O.operating_point(case, "reference:20")
+    res = F.check(op, case.rates)
     slow = res.poles[np.hypot(res.poles.s_c_real, res.poles.s_c_imag) < 5.0]
     assert len(slow) >= 3
     assert_allclose = np.testing.assert_allclose
     assert_allclose(slow.s_d_real, slow.s_c_real, rtol=0.01)
 
 
-def _linear_point(k: float, steps: dict[str, float]) -> O.OperatingPoint:
-    """The analysis model of the test FMUs' loop plant (integrator) -> ctrl (gain k) -> slow (integrator)
-    -> plant, at the given steps."""
-    integ = {n: ct.nlsys(lambda t, x, u, p: [u[0]], lambda t, x, u, p: [x[0]], states=["x"], inputs=["u"],
-                         outputs=["x"], name=n) for n in ("plant", "slow")}
-    gain = ct.nlsys(None, lambda t, x, u, p: [k * u[0]], inputs=["u"], outputs=["y"], name="ctrl")
-    integrator = S.ComponentSpec("I", {"u": 0.0}, ("x",), {})
-    specs = {"plant": integrator, "slow": integrator, "ctrl": S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})}
-    systems = {**integ, "ctrl": gain}
-    models = [S.Model(n, specs[n].model, {}, systems[n], steps[n], True, specs[n]) for n in ("ctrl", "slow", "plant")]
-    conns = (("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"), ("slow.x", "plant.u"))
-    return O.OperatingPoint("linear", "linear", 0.0, models, conns,
-                            {m.name: np.zeros(m.system.nstates) for m in models}).refresh()
+_LINEAR = ("ctrl", "slow", "plant")
+_LINEAR_PAIRS = [("plant.x", "ctrl.u"), ("ctrl.y", "slow.u"), ("slow.x", "plant.u")]
+
+
+def _linear_parts() -> list[Part]:
+    return [Part("ctrl", "G", 0, (0,), (0,), frozenset({"u"}), ("u",), ("y",)),
+            Part("slow", "I", 1, (0,), (0,), frozenset(), ("u",), ("x",)),
+            Part("plant", "I", 1, (0,), (0,), frozenset(), ("u",), ("x",))]
+
+
+def _linear_mats(k: float, counts, h: float) -> dict:
+    """The gain and the two integrators held over their steps (counts[i] base ticks of h): exact, x += u h."""
+    one, zero = np.ones((1, 1, 1)), np.zeros((1, 1, 1))
+    lin = {"ctrl": Linear(np.zeros((1, 0, 0)), np.zeros((1, 0, 1)), np.zeros((1, 1, 0)), k * one),
+           "slow": Linear(zero, one, one, zero), "plant": Linear(zero, one, one, zero)}
+    return {n: lin[n].zoh(c * h) for n, c in zip(_LINEAR, counts)}
+
+
+def _linear_lift(k: float, steps: dict[str, float], scheme: str) -> F.Lifted:
+    """The master's hyperperiod map (`frozen.lift_parts`) of the test FMUs' loop plant (integrator) -> ctrl
+    (gain k) -> slow (integrator) -> plant at the given steps."""
+    grid = base_tick([steps[n] for n in _LINEAR], names=list(_LINEAR))
+    return F.lift_parts(_linear_parts(), _LINEAR_PAIRS, _linear_mats(k, grid.counts, grid.h), list(grid.counts),
+                        grid.h, scheme)
+
+
+def _tick_product(lifted: F.Lifted, k: float) -> np.ndarray:
+    """The plain product of the master's maps of every base tick of one hyperperiod, one after the other (an
+    idle tick changes nothing), from the same schedule and linearizations as `lifted`."""
+    ticks = [lifted.ticks[n] for n in _LINEAR]
+    compiler = Mp.Compiler(_linear_parts(), lifted.layout, _linear_mats(k, ticks, lifted.base_step),
+                           lifted.schedule)
+    plain = np.eye(lifted.Phi.shape[0])
+    for tick in range(math.lcm(*ticks)):
+        code = sum(1 << i for i, t in enumerate(ticks) if tick % t == 0)
+        if code:
+            plain = compiler.pattern_map(code, slice(0, 1))[0] @ plain
+    return plain
 
 
 def _run_linear_loop(tfmu, k: float, x0: float, steps: dict[str, float], stop_time: float, interval: float,
@@ -318,17 +367,11 @@ def _run_linear_loop(tfmu, k: float, x0: float, steps: dict[str, float], stop_ti
 
 @pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
 def test_lift_by_runs_of_equal_ticks_is_the_tick_by_tick_product(scheme):
-    """`lift` composes runs of ticks with the same instances due by repeated squaring; the plain product of
-    its tick maps, one after the other (the master's order), is the same map; the runs are `Schedule.due`'s."""
-    steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
-    lifted = Sm.lift(_linear_point(-40.0, steps), None, scheme)
-    plain = np.eye(lifted.Phi.shape[0])
-    for M in lifted.tick_maps:
-        plain = M @ plain
-    assert lifted.log_scale == 0.0
-    np.testing.assert_allclose(lifted.Phi, plain, rtol=1e-12, atol=1e-12)
-    runs = Sm._due_runs(tuple(lifted.schedule.ticks))
-    assert [d for d, n in runs for _ in range(n)] == [lifted.schedule.due(k) for k in range(lifted.schedule.period)]
+    """`lift_parts` composes runs of events with the same instances due by repeated squaring; the plain product
+    of the master's tick maps, one tick after the other, is the same map."""
+    lifted = _linear_lift(-40.0, {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}, scheme)
+    assert lifted.log_scale == 0.0 and len(set(lifted.ticks.values())) == 3
+    np.testing.assert_allclose(lifted.Phi, _tick_product(lifted, -40.0), rtol=1e-12, atol=1e-12)
 
 
 def test_lift_of_a_hugely_unstable_loop_does_not_overflow():
@@ -336,16 +379,14 @@ def test_lift_of_a_hugely_unstable_loop_does_not_overflow():
     as exp(log_scale) Phi and its largest pole given as Lifted.POLE_MAX, finite, where the plain product of the
     tick maps is inf/nan (the study's dynamic level with a 41 ms kinematic step raised LinAlgError there)."""
     steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
-    lifted = Sm.lift(_linear_point(1e100, steps), None, "gauss_seidel")
-    plain = np.eye(lifted.Phi.shape[0])
+    lifted = _linear_lift(1e100, steps, "gauss_seidel")
     with np.errstate(over="ignore", invalid="ignore"):
-        for M in lifted.tick_maps:
-            plain = M @ plain
+        plain = _tick_product(lifted, 1e100)
     assert not np.all(np.isfinite(plain))
     assert lifted.log_scale > math.log(1e308) and np.all(np.isfinite(lifted.Phi))
     with np.errstate(over="raise", invalid="raise", divide="raise"):     # tiny modes too: no nan, no warning
         z = lifted.poles()
-    assert np.all(np.isfinite(z)) and float(np.max(np.abs(z))) == pytest.approx(Sm.Lifted.POLE_MAX, rel=1e-9)
+    assert np.all(np.isfinite(z)) and float(np.max(np.abs(z))) == pytest.approx(F.POLE_MAX, rel=1e-9)
 
 
 @pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
@@ -356,17 +397,18 @@ def test_lift_at_non_multiple_rates_is_the_masters_hyperperiod(tfmu, scheme):
     k, x0, n = -40.0, 1.0, 12
     steps = {"ctrl": 1 / 80, "slow": 1 / 300, "plant": 1 / 1000}
     system_run = _run_linear_loop(tfmu, k, x0, steps, n * 0.05, 0.05, scheme)
-    lifted = Sm.lift(_linear_point(k, steps), None, scheme)
+    lifted = _linear_lift(k, steps, scheme)
     assert lifted.base_step == 1 / 6000 and lifted.ticks == {"ctrl": 75, "slow": 20, "plant": 6}
-    assert lifted.period == pytest.approx(0.05, rel=1e-12) and len(lifted.tick_maps) == 300
+    assert lifted.period == pytest.approx(0.05, rel=1e-12)
+    assert Mp.hyperperiod_events((75, 20, 6)) == 4 + 15 + 50 - 1 - 2 - 5 + 1
     assert system_run.base_step == lifted.base_step
     v = np.zeros(lifted.Phi.shape[0])
-    v[lifted.layout["x:plant"]] = x0
-    v[lifted.layout["u:ctrl"]] = x0           # Schedule.initial: the gain's input made consistent (Jacobi uses it)
+    v[lifted.layout.x["plant"]] = x0
+    v[lifted.layout.u["ctrl"]] = x0           # Schedule.initial: the gain's input made consistent (Jacobi uses it)
     predicted = {"plant": [], "slow": []}
     for _ in range(n + 1):
         for name in predicted:
-            predicted[name].append(v[lifted.layout[f"x:{name}"]][0])
+            predicted[name].append(v[lifted.layout.x[name]][0])
         v = lifted.Phi @ v
     frame = system_run.frame
     assert abs(frame["plant.x"].iloc[-1] - x0) > 0.1          # the loop moves: the comparison can fail
@@ -379,10 +421,9 @@ def test_chattering_start_locks_or_recovers(ssmr_fmu_dir, rate, outcome):
     """paper-tracking-1 at the motor level, every instance at one rate: the start chatters at
     both rates (frozen-time growth 197 and 100 e-folds); the 40 s runs lock at 700 Hz (voltage at
     12 V all the time after 30 s) and recover at 850 Hz (docs/analysis.md 3.2). The co-simulated
-    first 16 s (`chatter.start_run`) tells them apart in their last second."""
-    from orchestration.analysis.chatter import start_run
-    system, info = build_system(load_scenario("paper-tracking-1"), level="motor", fmu_dir=ssmr_fmu_dir)
-    run = start_run(system, info, {i.name: rate for i in system.instances})
+    first 16 s (`start.start_run`) tells them apart in their last second."""
+    case = _built("paper-tracking-1", "motor", ssmr_fmu_dir)
+    run = St.start_run(case, {n: rate for n in case.instances})
     print(f"{rate:g} Hz: {run.summary()} in {run.seconds:.1f} s")
     assert run.outcome == outcome
 
@@ -391,39 +432,35 @@ def test_a_start_that_locks_at_8_s_recovers_by_16_s(ssmr_fmu_dir):
     """paper-regulation-1 at the dynamic level, Jacobi, every instance at 625 Hz (the validation study's run at
     half its boundary; the 40 s run settles, torque RMS 2 % of tau_max at the end): at 7-8 s the torque still
     chatters, at 15-16 s it is calm. Co-simulated over the first 8 s (the check's first versions) the start
-    is called locked, over `chatter.WINDOW` = 16 s recovered (docs/analysis.md 7)."""
-    from dataclasses import replace
-    from orchestration.analysis.chatter import WINDOW, start_run
-    system, info = build_system(load_scenario("paper-regulation-1"), level="dynamic", fmu_dir=ssmr_fmu_dir)
-    system = replace(system, scheme="jacobi")
-    rates = {i.name: 625.0 for i in system.instances}
-    short = start_run(system, info, rates, window=8.0)
-    full = start_run(system, info, rates)
-    assert WINDOW == 16.0 and full.window == 16.0
+    is called locked, over the rule `start.window` = 16 s recovered (docs/analysis.md 7)."""
+    case = _built("paper-regulation-1", "dynamic", ssmr_fmu_dir, scheme="jacobi")
+    assert case.scheme == "jacobi"
+    rates = {n: 625.0 for n in case.instances}
+    short = St.start_run(case, rates, window=8.0)
+    full = St.start_run(case, rates)
+    assert rules.get("start.window") == 16.0 and full.window == 16.0
     assert short.outcome == "locked" and full.outcome == "recovered", (short.summary(), full.summary())
 
 
-def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_path, monkeypatch):
+def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, fresh_book):
     """paper-tracking-1 at the motor level with the kinematic controller alone at 50 Hz (the others at
     1 kHz): the staircase of commands pins the actuation at its limit from about 1 s on and the 40 s run of the
     validation study diverges (docs/analysis.md 7). The whole-horizon verdict co-simulates the start at every
     level with an actuation limit and calls it unstable (3 s: no interval after the start to grow over); the run
     itself shows the pinned voltage. At the default rates the start chatters for half a second and recovers:
     stable."""
-    from orchestration.analysis import horizon as H
-    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
     sc = load_scenario("paper-tracking-1")
     slow, info = build_system(sc, level="motor", rates={"kinematic": 50.0}, stop_time=3.0, output_interval=1e-3,
                               fmu_dir=ssmr_fmu_dir)
-    v = H.horizon_verdict(slow, info)
-    assert v.predicted == "unstable" and v.kinds == ["start"] and "locks" in v.start, v.reason
-    assert "the co-simulated start" in v.reason
+    v = verdict(_case(slow, info))
+    assert not v.stable and v.kinds == ["start"] and "locks" in v.start, v.message
+    assert "the co-simulated start" in v.message
     fr = run_system(slow).check().frame
     last = fr[fr["time"] > 2.0]
     assert (np.abs(last["motor.u_L"]) >= 0.99 * 12.0).mean() > 0.5
     ok, ok_info = build_system(sc, level="motor", stop_time=3.0, fmu_dir=ssmr_fmu_dir)
-    fast = H.horizon_verdict(ok, ok_info)
-    assert fast.predicted == "stable" and "dies out" in fast.reason, fast.reason
+    fast = verdict(_case(ok, ok_info))
+    assert fast.stable and "dies out" in fast.message, fast.message
 
 
 def test_co_simulated_start_counts_a_held_bang_bang_as_chatter(ssmr_fmu_dir):
@@ -432,11 +469,10 @@ def test_co_simulated_start_counts_a_held_bang_bang_as_chatter(ssmr_fmu_dir):
     the plant's pose, so it is held 12 base ticks between the plant's steps: counted over every row, its
     reversals looked like none (the study's first rerun: 0 % reverse, 50 % at the limit, "dies out"); counted where
     it changed, the bang-bang is seen (21 % of the changes reverse at 2-3 s) and the start is locked."""
-    from orchestration.analysis.chatter import CHATTER_MAX, start_run
-    sc = load_scenario("paper-regulation-2")
-    system, info = build_system(sc, level="dynamic", rates={"plant": 1e6 / 2400}, fmu_dir=ssmr_fmu_dir)
-    run = start_run(system, info, Sm.rates_of(system), window=3.0)
-    assert run.outcome == "locked" and run.chatter > 2 * CHATTER_MAX and run.pinned < 0.5, run.summary()
+    case = _built("paper-regulation-2", "dynamic", ssmr_fmu_dir, rates={"plant": 1e6 / 2400})
+    run = St.start_run(case, case.rates, window=3.0)
+    assert run.outcome == "locked" and run.chatter > 2 * rules.get("start.chatter_max") and run.pinned < 0.5, \
+        run.summary()
 
 
 @pytest.mark.parametrize("scheme", ["gauss_seidel", "jacobi"])
@@ -447,46 +483,42 @@ def test_lift_of_a_long_hyperperiod_composes_its_events(tfmu, scheme):
     after second, to rounding."""
     k, x0, n = -20.0, 1.0, 3
     steps = {"ctrl": 1 / 79, "slow": 1 / 300, "plant": 1 / 1000}
-    lifted = Sm.lift(_linear_point(k, steps), None, scheme)
+    lifted = _linear_lift(k, steps, scheme)
     assert lifted.period == pytest.approx(1.0, rel=1e-12) and lifted.ticks == {"ctrl": 3000, "slow": 790, "plant": 237}
-    assert Sm.hyperperiod_events(tuple(lifted.ticks.values())) == 79 + 300 + 1000 - 1 - 1 - 100 + 1   # ctrl&slow, ctrl&plant, slow&plant, all
+    assert Mp.hyperperiod_events(tuple(lifted.ticks.values())) == 79 + 300 + 1000 - 1 - 1 - 100 + 1   # ctrl&slow, ctrl&plant, slow&plant, all
     system_run = _run_linear_loop(tfmu, k, x0, steps, float(n), 1.0, scheme)
     v = np.zeros(lifted.Phi.shape[0])
-    v[lifted.layout["x:plant"]] = x0
-    v[lifted.layout["u:ctrl"]] = x0
+    v[lifted.layout.x["plant"]] = x0
+    v[lifted.layout.u["ctrl"]] = x0
     predicted = []
     for _ in range(n + 1):
-        predicted.append(v[lifted.layout["x:plant"]][0])
+        predicted.append(v[lifted.layout.x["plant"]][0])
         v = math.exp(lifted.log_scale) * (lifted.Phi @ v)
     frame = system_run.frame
     assert np.max(np.abs(frame["plant.x"].to_numpy() - x0)) > 0.5      # the loop moves: the comparison can fail
     np.testing.assert_allclose(frame["plant.x"], predicted, rtol=1e-9, atol=1e-12)
 
 
-def test_due_runs_are_the_schedules_ticks_built_from_events():
-    """`_due_runs` from the step events alone is `Schedule.due` tick by tick (idle ticks included), and
-    `hyperperiod_events` counts what it enumerates; over MAX_EVENTS it says so and names the steps."""
-    import math as m
+def test_hyperperiod_events_count_what_the_schedule_enumerates():
+    """`maps.hyperperiod_events` (inclusion-exclusion) is the number of base ticks of a hyperperiod with an
+    instance due; past the rule `maps.max_frozen_events` the frozen lift says so and names the steps."""
     for ticks in ((75, 20, 6), (1000, 79), (2, 25), (1, 3), (7,)):
-        runs = Sm._due_runs(ticks)
-        assert [d for d, n in runs for _ in range(n)] == [tuple(k % t == 0 for t in ticks) for k in range(m.lcm(*ticks))]
-        assert Sm.hyperperiod_events(ticks) == sum(1 for k in range(m.lcm(*ticks)) if any(k % t == 0 for t in ticks))
-    with pytest.raises(ValueError, match=r"steps 3, 1000003 .* repeat only after 1000005 step events"):
-        Sm._due_runs((3, 1000003))
+        assert Mp.hyperperiod_events(ticks) == sum(1 for k in range(math.lcm(*ticks)) if any(k % t == 0 for t in ticks))
+    with pytest.raises(ValueError, match=r"steps 3, 1000003 \(base ticks\) repeat only after 1000005 step events"):
+        Mp.hyperperiod(None, (3, 1000003))
 
 
 @pytest.mark.parametrize("fork", [True, False])
 def test_the_start_in_the_background_is_the_start_in_process(ssmr_fmu_dir, monkeypatch, fork):
-    """`chatter.StartInBackground` (a forked process while this one computes the growth; in this process where it
+    """`start.StartInBackground` (a forked process while this one computes the growth; in this process where it
     cannot fork) gives the StartRun that `start_run` gives here, field for field but the time it took."""
-    from orchestration.analysis import chatter as Ch
-    monkeypatch.setattr(Ch, "_can_fork", lambda: fork)
-    system, info = build_system(load_scenario("paper-tracking-1"), level="motor", stop_time=3.0, fmu_dir=ssmr_fmu_dir)
-    rates = {i.name: 700.0 for i in system.instances}
-    background = Ch.StartInBackground(system, info, rates)
+    monkeypatch.setattr(St, "_can_fork", lambda: fork)
+    case = _built("paper-tracking-1", "motor", ssmr_fmu_dir, stop_time=3.0)
+    rates = {n: 700.0 for n in case.instances}
+    background = St.StartInBackground(case, rates)
     assert (background.proc is not None) == fork
     got = background.result()
-    here = Ch.start_run(system, info, rates)
+    here = St.start_run(case, rates)
     strip = lambda r: {k: v for k, v in r.to_dict().items() if k != "seconds"}
     assert strip(got) == strip(here) and got.outcome in ("locked", "recovered"), (got, here)
     assert background.proc is None          # closed once read
@@ -498,13 +530,12 @@ def test_a_start_in_the_background_stopped_unread_leaves_nothing(ssmr_fmu_dir, t
     import tempfile
     import time
     from orchestration.engine import unzip
-    from orchestration.analysis import chatter as Ch
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     monkeypatch.setattr(tempfile, "tempdir", None)
     monkeypatch.setattr(unzip, "_ROOT", [])        # as in a process that has extracted nothing yet
     monkeypatch.setattr(unzip, "_FOLDERS", {})
-    system, info = build_system(load_scenario("paper-regulation-1"), level="motor", fmu_dir=ssmr_fmu_dir)
-    background = Ch.StartInBackground(system, info, {i.name: 1000.0 for i in system.instances})
+    case = _built("paper-regulation-1", "motor", ssmr_fmu_dir)
+    background = St.StartInBackground(case, {n: 1000.0 for n in case.instances})
     deadline = time.monotonic() + 60
     while not any(tmp_path.glob("ssmr-cosim-fmus-*")) and time.monotonic() < deadline:
         time.sleep(0.05)

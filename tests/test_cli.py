@@ -283,7 +283,7 @@ def test_analyze_system_file_refuses_level(system_file, analyzed, capsys):
 
 
 def test_analyze_system_file_end_to_end(system_file, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setenv("SSMR_COSIM_CACHE_DIR", str(tmp_path / "cache"))
     out = tmp_path / "an"
     assert main(["analyze", str(system_file), "--rate", "kinematic=500", "--at", "standstill", "--no-rates",
                  "--no-horizon", "--no-plot", "--out-dir", str(out)]) == EXIT_OK
@@ -309,11 +309,10 @@ def test_unknown_horizon_mode_is_refused_before_the_run(ssmr_fmu_dir, tmp_path, 
 
 
 def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
-    """Same CSV bytes with and without --quiet; the pre-check's warnings are printed either way
-    (kinematic at 20 Hz is predicted unstable in a turn by the quasi-steady points; the whole-horizon
-    check, off here, judges the 0.2 s run itself and finds it too short to diverge)."""
+    """Same CSV bytes with and without --quiet; the pre-check's warnings are printed either way (the kinematic
+    controller at 2 Hz steps once in the 0.2 s run), its notes (the rate check off) only without it."""
     monkeypatch.setenv("SSMR_COSIM_HORIZON", "off")
-    argv = ["run", "paper-regulation-1", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2",
+    argv = ["run", "paper-regulation-1", "--level", "kinematic", "--rate", "kinematic=2", "--stop-time", "0.2",
             "--no-plot"]
     assert _run([*argv, "--out", str(tmp_path / "loud.csv")], ssmr_fmu_dir) == EXIT_OK
     loud = capsys.readouterr()
@@ -321,7 +320,8 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
     quiet = capsys.readouterr()
     assert (tmp_path / "loud.csv").read_bytes() == (tmp_path / "quiet.csv").read_bytes()
     for err in (loud.err, quiet.err):
-        assert "warning: paper-regulation-1 at level kinematic: rates" in err and "predicted UNSTABLE" in err, err
+        assert "warning: paper-regulation-1 at level kinematic: kinematic steps every 0.5 s" in err, err
+    assert "note: no rate check (SSMR_COSIM_HORIZON=off)" in loud.err and "note:" not in quiet.err
     assert "running paper-regulation-1" in loud.err and "running" not in quiet.err
     assert "ok:" in loud.out and "ok:" not in quiet.out
     assert all(line.startswith("warning: ") for line in quiet.err.splitlines()), quiet.err   # no notes, no bar
@@ -329,18 +329,17 @@ def test_quiet_changes_output_only(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
 
 def test_quiet_paper_still_warns_of_every_unstable_scenario(ssmr_fmu_dir, tmp_path, capsys, monkeypatch):
     """`paper --quiet` runs each scenario through the same pre-check: its warnings reach stderr, nothing else
-    does (kinematic at 20 Hz is predicted unstable for every paper scenario by the quasi-steady points; the
-    whole-horizon check is off: over 0.2 s it finds no divergence)."""
+    does (the kinematic controller at 2 Hz steps once in each 0.2 s run; the rate check is off)."""
     monkeypatch.setenv("SSMR_COSIM_HORIZON", "off")
     from orchestration.paper import PAPER_SCENARIOS
-    code = _run(["paper", "--level", "kinematic", "--rate", "kinematic=20", "--stop-time", "0.2", "--quiet",
+    code = _run(["paper", "--level", "kinematic", "--rate", "kinematic=2", "--stop-time", "0.2", "--quiet",
                  "--no-plot", "--out-dir", str(tmp_path / "paper")], ssmr_fmu_dir)
     assert code == EXIT_FAILED            # 0.2 s is short of every settling time: the bounds are missed
     err = capsys.readouterr().err
     lines = err.splitlines()
     assert lines and all(line.startswith("warning: paper-") for line in lines), err
-    unstable = {line.split()[1] for line in lines if "predicted UNSTABLE" in line}
-    assert unstable == set(PAPER_SCENARIOS) and len(PAPER_SCENARIOS) >= 4, err
+    warned = {line.split()[1] for line in lines if "longer than the run" in line}
+    assert warned == set(PAPER_SCENARIOS) and len(PAPER_SCENARIOS) >= 4, err
 
 
 @pytest.mark.parametrize("rate, tick, steps", [(80, 0.0005, 40), (300, 1 / 3000, 150)])

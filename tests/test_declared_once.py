@@ -27,12 +27,13 @@ ANCHOR = '''    phi: float = param(0.0, "rad", "oscillator phase phi of (109), i
 
 ANALYSIS = """
 import json, sys
-from orchestration.analysis import systems as S
+from orchestration.analysis import systems
+from orchestration.check.case import record
 import modelmath
-sys_ = S.component_system("KinematicController", "kinematic", {"k_new": 0.5})
-default = S.component_system("KinematicController", "kinematic")
+sys_ = systems.component_system("KinematicController", "kinematic", {"k_new": 0.5})
+default = systems.component_system("KinematicController", "kinematic")
 print(json.dumps({"modelmath": modelmath.__file__, "params": dict(sys_.params),
-                  "default": default.params["k_new"], "record": S.kinematic_gains({"k_new": 0.5}).k_new}))
+                  "default": default.params["k_new"], "record": record("KinematicController", {"k_new": 0.5}).k_new}))
 """
 
 

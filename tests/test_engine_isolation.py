@@ -12,6 +12,7 @@ import orchestration.engine
 
 ENGINE = Path(orchestration.engine.__file__).parent
 FORBIDDEN = ("modelmath", "ssmr_components", "orchestration.scenarios", "orchestration.analysis",
+             "orchestration.check",
              "orchestration.sweep", "orchestration.runspec", "orchestration.bench")
 
 

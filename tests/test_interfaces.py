@@ -15,7 +15,7 @@ import pytest
 from modelmath import blocks
 from modelmath.interfaces import INTERFACES, parameter_vars
 from modelmath.params import (KinematicGains, MotorGains, ParameterError, PlantParams, from_values)
-from orchestration.analysis import systems as S
+from orchestration.analysis import systems
 
 MODELS = sorted(INTERFACES)
 
@@ -52,24 +52,26 @@ def test_built_fmu_has_the_interface(ssmr_fmu_dir, model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_analysis_system_has_the_interface(model):
-    """component_system: inputs, outputs (in order), parameters with their starts, and the spec's
-    dependencies are the interface's."""
+    """component_system: inputs and outputs (in order) and parameters with their starts are the interface's; the
+    linearization has the same names."""
     iface = INTERFACES[model]
-    spec = S.SPECS[model]
-    sys_ = S.component_system(model, "x")
-    assert tuple(sys_.input_labels) == iface.input_names == tuple(spec.inputs)
-    assert tuple(sys_.output_labels) == iface.output_names == spec.outputs
-    assert dict(sys_.params) == iface.parameter_starts == dict(spec.parameters)
-    assert dict(spec.inputs) == iface.input_starts
-    assert dict(spec.depends) == iface.depends
+    sys_ = systems.component_system(model, "x")
+    assert tuple(sys_.input_labels) == iface.input_names
+    assert tuple(sys_.output_labels) == iface.output_names
+    assert dict(sys_.params) == iface.parameter_starts
+    blk = systems.block_of(model, {})
+    x0 = blk.initial({**iface.parameter_starts}, 0.0)
+    lin = systems.linear_component("x", model, blk, 0.0, x0, [iface.input_starts[n] for n in iface.input_names])
+    assert tuple(lin.output_labels) == iface.output_names and tuple(lin.state_labels) == tuple(blk.states)
+    assert tuple(lin.input_labels) == (iface.input_names or ("_pad",) if x0 else iface.input_names)
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_block_outputs_follow_the_interface_order(model):
     """Every output function returns the interface's outputs first (the wrapper assigns them in
     that order), at the default parameters and starts."""
-    sys_ = S.component_system(model, "x")
-    x0 = S.initial_state(model, {})
+    sys_ = systems.component_system(model, "x")
+    x0 = systems.block_of(model, {}).initial(dict(INTERFACES[model].parameter_starts), 0.0)
     u0 = [INTERFACES[model].input_starts[n] for n in INTERFACES[model].input_names]
     y = sys_.output(0.0, x0, u0)
     assert len(y) == len(INTERFACES[model].output_names) and all(math.isfinite(v) for v in y)

@@ -1,6 +1,6 @@
 """A stop signal during the rate check of a first `ssmr-cosim run` stops the command (issue 21).
 
-The check co-simulates the start of the run (`orchestration.analysis.chatter`) before the real run; a signal
+The check co-simulates the start of the run (`orchestration.check.start`) before the real run; a signal
 inside that co-simulation used to stop only it, and the run then started and completed with exit code 0."""
 
 from __future__ import annotations

@@ -64,13 +64,14 @@ def test_the_cache_key_follows_every_byte_of_the_sources(tmp_path):
 
 
 def test_the_build_compiles_the_modules_fmukit_imports_and_every_law_module():
-    """components/native.py compiles, in fmukit's import order, every modelmath module but the records."""
+    """components/native.py compiles, in fmukit's import order, every modelmath module but the records and the
+    composition (the laws composed into one loop for the rate check and the bench; no FMU imports it)."""
     import importlib.util
     spec = importlib.util.spec_from_file_location("fmukit_native_probe", COMPONENTS_DIR / "fmukit" / "native.py")
     probe = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(probe)   # the module alone: fmukit/__init__ would import modelmath
     assert _native().COMPILED_MODULES == tuple(m for m in probe.LAW_MODULES if m not in ("params", "interfaces"))
-    on_disk = {f.stem for f in (COMPONENTS_DIR / "modelmath").glob("*.py")} - {"__init__"}
+    on_disk = {f.stem for f in (COMPONENTS_DIR / "modelmath").glob("*.py")} - {"__init__", "composition"}
     assert set(probe.LAW_MODULES) == on_disk
 
 

@@ -30,13 +30,13 @@ FOUND = {
     ("paper-tracking-2", "kinematic", "jacobi", "plant x2 of 250.0 Hz"): ("settled", "stable"),
     # the dynamic level, every instance at 625 Hz with Jacobi coupling: the torque still chatters at 7-8 s and the
     # run settles (RMS 2 % of tau_max at the end); the check co-simulating 8 s called it unstable, over
-    # chatter.WINDOW = 16 s the start recovers and the verdict is stable
+    # the co-simulated start's 16 s (rule start.window) the start recovers and the verdict is stable
     ("paper-regulation-1", "dynamic", "jacobi", "common x0.5 of 1390.9 Hz"): ("settled", "stable"),
 }
 
 
 def test_study_subset_classes_and_verdicts(tmp_path, ssmr_fmu_dir, monkeypatch):
-    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setenv("SSMR_COSIM_CACHE_DIR", str(tmp_path / "cache"))
     with open(STUDY_DIR / "rate-validation.toml", "rb") as fh:
         data = tomllib.load(fh)
     runs = [r for r in data["runs"] if (r["scenario"], r["level"], r["coupling"], r["label"]) in FOUND]

@@ -2,7 +2,7 @@
 
 The plans are derived by hand from the rules in the schedule's module docstring. The master compiles a plan
 into ctypes calls (`orchestration.engine.calls.CallTable`, given stand-in calls here); the sampled-data analysis
-composes the same plan into matrices (`orchestration.analysis.sampled.lift`).
+composes the same plan into matrices (`orchestration.check.maps`, `orchestration.analysis.frozen.lift`).
 """
 
 from __future__ import annotations
@@ -212,20 +212,15 @@ def test_a_step_cannot_be_compiled_as_a_read_or_set():
 
 
 def integrator_and_gain(k: float, h: float, order=("plant", "ctrl")):
-    """The loop of tests/test_master.py::feedback_loop (x' = u, u = k x) as an OperatingPoint for `lift`."""
-    from orchestration.analysis import operating as O
-    from orchestration.analysis import systems as S
-
-    plant = ct.nlsys(lambda t, x, u, p: [u[0]], lambda t, x, u, p: [x[0]], states=["x"], inputs=["u"],
-                     outputs=["x"], name="plant")
-    gain = ct.nlsys(None, lambda t, x, u, p: [k * u[0]], inputs=["u"], outputs=["y"], name="ctrl")
-    specs = {"plant": S.ComponentSpec("P", {"u": 0.0}, ("x",), {}),
-             "ctrl": S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})}
-    sysm = {"plant": plant, "ctrl": gain}
-    models = [S.Model(n, specs[n].model, {}, sysm[n], h, True, specs[n]) for n in order]
-    conns = (("plant.x", "ctrl.u"), ("ctrl.y", "plant.u"))
-    return O.OperatingPoint("loop", "loop", 0.0, models, conns,
-                            {m.name: np.zeros(m.system.nstates) for m in models}).refresh()
+    """The loop of tests/test_master.py::feedback_loop (x' = u, u = k x) as parts and their maps held over h for
+    `frozen.lift_parts`: the plant x' = u, y = x (Ad = 1, Bd = h), the gain y = k u (direct feedthrough)."""
+    from orchestration.check.linearization import Part
+    parts = {"plant": Part("plant", "P", 1, (0,), (0,), frozenset(), ("u",), ("x",)),
+             "ctrl": Part("ctrl", "G", 0, (0,), (0,), frozenset({"u"}), ("u",), ("y",))}
+    one = np.ones((1, 1, 1))
+    mats = {"plant": (one, h * one, one, 0 * one),
+            "ctrl": (np.zeros((1, 0, 0)), np.zeros((1, 0, 1)), np.zeros((1, 1, 0)), k * one)}
+    return [parts[n] for n in order], (("plant.x", "ctrl.u"), ("ctrl.y", "plant.u")), mats
 
 
 @pytest.mark.parametrize("scheme, poly", [
@@ -235,10 +230,10 @@ def integrator_and_gain(k: float, h: float, order=("plant", "ctrl")):
 def test_lift_follows_the_recurrences_the_master_is_tested_for(scheme, poly):
     """tests/test_master.py checks that the master runs these recurrences on FMUs; the lifted map of the
     same loop has their roots as poles, and it was composed from the schedule the master compiles."""
-    from orchestration.analysis import sampled as Sm
+    from orchestration.analysis import frozen
 
-    op = integrator_and_gain(-3.0, 0.01)
-    lifted = Sm.lift(op, None, scheme)
+    parts, pairs, mats = integrator_and_gain(-3.0, 0.01)
+    lifted = frozen.lift_parts(parts, pairs, mats, [1, 1], 0.01, scheme)
     assert_allclose(np.sort_complex(lifted.poles()), np.sort_complex(np.roots(poly)), atol=1e-12)
     assert lifted.schedule == plant_and_controller(scheme)
     assert lifted.schedule.describe(lifted.schedule.at(0).ops) == plant_and_controller(scheme).describe(
@@ -246,13 +241,10 @@ def test_lift_follows_the_recurrences_the_master_is_tested_for(scheme, poly):
 
 
 def test_lift_reports_an_algebraic_loop():
-    from orchestration.analysis import operating as O
-    from orchestration.analysis import sampled as Sm
-    from orchestration.analysis import systems as S
+    from orchestration.analysis import frozen
+    from orchestration.check.linearization import Part
 
-    gain = ct.nlsys(None, lambda t, x, u, p: [2.0 * u[0]], inputs=["u"], outputs=["y"], name="a")
-    spec = S.ComponentSpec("G", {"u": 0.0}, ("y",), {}, {"y": ("u",)})
-    op = O.OperatingPoint("loop", "loop", 0.0, [S.Model("a", "G", {}, gain, 0.01, True, spec)],
-                          (("a.y", "a.u"),), {"a": np.zeros(0)}).refresh()
+    part = Part("a", "G", 0, (0,), (0,), frozenset({"u"}), ("u",), ("y",))
+    mats = {"a": (np.zeros((1, 0, 0)), np.zeros((1, 0, 1)), np.zeros((1, 1, 0)), 2.0 * np.ones((1, 1, 1)))}
     with pytest.raises(ValueError, match="algebraic loop between instances a"):
-        Sm.lift(op)
+        frozen.lift_parts([part], (("a.y", "a.u"),), mats, [1], 0.01)

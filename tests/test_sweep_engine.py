@@ -289,25 +289,27 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
 
 def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monkeypatch):
     """A [[runs]] study with the outcome and verdict metrics: the verdicts are computed on the client in study
-    order (here a stand-in for orchestration.analysis.horizon that records its calls; one raises), the outcome
+    order (here a stand-in for orchestration.check.verdict that records its calls; one raises), the outcome
     on the worker; an axis a run leaves out is an empty cell; --resume computes a verdict a kept row lacks."""
     import types
     calls = []
 
+    import orchestration.check
+    from orchestration.check import Status
+
     class Verdict:
         def __init__(self, rates):
-            self.predicted = "unstable" if rates["kinematic"] < 100 else "stable"
-            self.reason, self.first_time, self.mode = f"made up\nat {rates['kinematic']:g} Hz", 1.5, "psi"
+            self.status = Status.UNSTABLE if rates["kinematic"] < 100 else Status.STABLE
+            self.message, self.first_time, self.mode = f"made up\nat {rates['kinematic']:g} Hz", 1.5, "psi"
 
-    def horizon_verdict(system, info, rates=None, *, cache_dir=True):
-        calls.append(system.scheme)
-        hz = {i.name: 1.0 / i.step for i in system.instances}
+    def verdict(case, rates=None, *, cache=True):
+        calls.append(case.scheme)
+        hz = case.rates
         if hz["plant"] == 500.0:
             raise RuntimeError("no trajectory")
         return Verdict(hz)
 
-    monkeypatch.setitem(sys.modules, "orchestration.analysis.horizon",
-                        types.SimpleNamespace(horizon_verdict=horizon_verdict))
+    monkeypatch.setattr(orchestration.check, "verdict", verdict)
     study_path = _write(tmp_path, textwrap.dedent("""\
         stop_time = 2.0
         [metrics]

@@ -233,17 +233,16 @@ def test_quasi_steady_boundary_bisects_over_runnable_rates(monkeypatch):
     """With a stand-in check that passes from 300 Hz of the instance up: the common boundary is 300 Hz to 1 %,
     one instance's is the slowest runnable rate above it beside 1 kHz (1 kHz / 3)."""
     import types
-    from orchestration.analysis import operating, sampled
+    from orchestration.analysis import frozen
     from orchestration.sweep.rate_grid import quasi_steady_boundary
     watched = {"name": "kinematic"}
 
     def check(op, rates, scheme, **kw):
         return types.SimpleNamespace(stable=rates[watched["name"]] >= 300.0)
-    monkeypatch.setattr(sampled, "default_points", lambda system, info: [object()])
-    monkeypatch.setattr(sampled, "check", check)
-    monkeypatch.setattr(sampled, "continuous_poles", lambda op, c: None)
-    monkeypatch.setattr(operating, "linear_components", lambda op: {})
-    inst = [types.SimpleNamespace(name=n, step=1e-3) for n in ("reference", "kinematic", "plant")]
+    monkeypatch.setattr(frozen, "default_points", lambda case: [object()])
+    monkeypatch.setattr(frozen, "check", check)
+    monkeypatch.setattr(frozen, "continuous_poles", lambda op: None)
+    inst = [types.SimpleNamespace(name=n, step=1e-3, fmu=f"{n}.fmu") for n in ("reference", "kinematic", "plant")]
     system = types.SimpleNamespace(instances=inst, scheme="jacobi")
     assert quasi_steady_boundary(system, {}, None) == pytest.approx(300.0, rel=0.011)
     assert quasi_steady_boundary(system, {}, None) >= 300.0
@@ -258,17 +257,16 @@ def test_quasi_steady_boundary_of_one_instance_searches_beside_its_default(monke
     others): the boundary is found below the default (200 Hz = 1 kHz / 5), not given up because 100 kHz fails;
     stable only above 2 kHz: found above it."""
     import types
-    from orchestration.analysis import operating, sampled
+    from orchestration.analysis import frozen
     from orchestration.sweep.rate_grid import quasi_steady_boundary
     window = {"lo": 200.0, "hi": 1000.0}
 
     def check(op, rates, scheme, **kw):
         return types.SimpleNamespace(stable=window["lo"] <= rates["drive"] <= window["hi"] * (1 + 1e-9))
-    monkeypatch.setattr(sampled, "default_points", lambda system, info: [object()])
-    monkeypatch.setattr(sampled, "check", check)
-    monkeypatch.setattr(sampled, "continuous_poles", lambda op, c: None)
-    monkeypatch.setattr(operating, "linear_components", lambda op: {})
-    inst = [types.SimpleNamespace(name=n, step=1e-3) for n in ("motor", "drive", "plant")]
+    monkeypatch.setattr(frozen, "default_points", lambda case: [object()])
+    monkeypatch.setattr(frozen, "check", check)
+    monkeypatch.setattr(frozen, "continuous_poles", lambda op: None)
+    inst = [types.SimpleNamespace(name=n, step=1e-3, fmu=f"{n}.fmu") for n in ("motor", "drive", "plant")]
     system = types.SimpleNamespace(instances=inst, scheme="gauss_seidel")
     assert quasi_steady_boundary(system, {}, ["drive"]) == pytest.approx(200.0)
     window.update(lo=2000.0, hi=1e9)

@@ -1,6 +1,6 @@
-"""The rate check's tangent map on the master's step events (orchestration.analysis.tangent), against
-hand-derived poles and a direct simulation of the sampled-data recurrence, at rates on and off the
-integer grid; and the one composition of the model math (modelmath.blocks.block) it linearizes."""
+"""The rate check's growth on the master's step events (orchestration.check.growth), against hand-derived poles
+and a direct simulation of the sampled-data recurrence, at rates on and off the integer grid; and its findings on
+held-out runs of the model math."""
 from __future__ import annotations
 
 import math
@@ -9,23 +9,37 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from orchestration.analysis import tangent as T
+from orchestration.check import Case, rules, slowest_rate, verdict
+from orchestration.check.growth import growth, least_damped
+from orchestration.check.linearization import Linear, Part
+from orchestration.check.trajectory import Points, compute_points
 
 
-def _loop(k: float, h_ctrl: float, h_plant: float, stop: float, dt: float = 0.01) -> T.Points:
-    """A static controller u = -k e (direct feedthrough) around an integrator x' = u, y = x, as
-    constant linearizations at points every `dt`."""
+def _loops(gains, h_ctrl: float, h_plant: float, stop: float, dt: float = 0.01) -> Points:
+    """Static controllers u = -k e (direct feedthrough) around integrators x' = u, y = x, one loop per gain in
+    `gains` (a number, or a function of the points' times giving k at each), as linearizations at points every
+    `dt`; loop i is ctrl<i> and plant<i>."""
     t = dt * np.arange(1, int(round(stop / dt)) + 1)
-    K = t.size
-    insts = [T._Inst("ctrl", "Ctrl", 0, [0], [0], frozenset({"e"}), ("e",), ("u",)),
-             T._Inst("plant", "Int", 1, [0], [0], frozenset(), ("u",), ("y",))]
-    z = np.zeros
-    lin = {"ctrl": [z((K, 0, 0)), z((K, 0, 1)), z((K, 1, 0)), np.full((K, 1, 1), -k)],
-           "plant": [z((K, 1, 1)), np.ones((K, 1, 1)), np.ones((K, 1, 1)), z((K, 1, 1))]}
-    system = SimpleNamespace(instances=[SimpleNamespace(name="ctrl", step=h_ctrl),
-                                        SimpleNamespace(name="plant", step=h_plant)],
-                             start_time=0.0, stop_time=stop)
-    return T.Points(system, None, t, insts, lin, [("plant.y", "ctrl.e"), ("ctrl.u", "plant.u")], {})
+    K, z = t.size, np.zeros
+    parts, lin, instances, connections = [], {}, [], []
+    for i, k in enumerate(gains):
+        c, p = f"ctrl{i}", f"plant{i}"
+        parts += [Part(c, "Ctrl", 0, (0,), (0,), frozenset({"e"}), ("e",), ("u",)),
+                  Part(p, "Int", 1, (0,), (0,), frozenset(), ("u",), ("y",))]
+        gain = np.asarray(k(t) if callable(k) else np.full(K, float(k)), float)
+        lin[c] = Linear(z((K, 0, 0)), z((K, 0, 1)), z((K, 1, 0)), -gain.reshape(K, 1, 1))
+        lin[p] = Linear(z((K, 1, 1)), np.ones((K, 1, 1)), np.ones((K, 1, 1)), z((K, 1, 1)))
+        instances += [SimpleNamespace(name=c, step=h_ctrl), SimpleNamespace(name=p, step=h_plant)]
+        connections += [SimpleNamespace(source=f"{p}.y", target=f"{c}.e"),
+                        SimpleNamespace(source=f"{c}.u", target=f"{p}.u")]
+    system = SimpleNamespace(instances=instances, connections=connections, start_time=0.0, stop_time=stop,
+                             scheme="gauss_seidel")
+    return Points(SimpleNamespace(system=system), t, parts, lin, {}, 0.0)
+
+
+def _loop(k: float, h_ctrl: float, h_plant: float, stop: float, dt: float = 0.01) -> Points:
+    """One such loop."""
+    return _loops([k], h_ctrl, h_plant, stop, dt)
 
 
 @pytest.mark.parametrize("scheme, pole", [
@@ -38,7 +52,7 @@ def test_single_rate_growth_is_the_hand_derived_pole(scheme, pole):
     (the continuous loop, -k, decays: nothing subtracted)."""
     h, stop = 1e-3, 1.0
     for kh in (2.5, 1.2):
-        g = T.growth(_loop(kh / h, h, h, stop), {}, scheme)
+        g = growth(_loop(kh / h, h, h, stop), {}, scheme)
         expect = stop / h * math.log(pole(kh))
         if expect > 0:
             assert g.growth == pytest.approx(expect, rel=0.01), (kh, g.growth, expect)
@@ -84,14 +98,14 @@ def test_off_grid_rates_are_composed_event_by_event(rate):
     within 1 % (the norm of the first perturbation), unstable at k = 250; at k = 170 the recurrence decays
     at 79 and 81 Hz and the check finds no growth."""
     stop = 4.0
-    g = T.growth(_loop(250.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel")
+    g = growth(_loop(250.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel")
     truth = _direct(250.0, 1.0 / rate, 1e-3, stop)
     assert truth > 100.0
     assert g.growth == pytest.approx(truth, rel=0.01), (rate, g.growth, truth)
     assert g.events == len(_event_times(1.0 / rate, 1e-3, stop)[2])
     if rate in (79.0, 81.0):
         assert _direct(170.0, 1.0 / rate, 1e-3, stop) < -10.0
-        assert T.growth(_loop(170.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel").growth < 1.0
+        assert growth(_loop(170.0, 1.0 / rate, 1e-3, stop), {}, "gauss_seidel").growth < 1.0
 
 
 def test_first_time_and_the_interval_of_a_growth_that_starts_late():
@@ -100,8 +114,8 @@ def test_first_time_and_the_interval_of_a_growth_that_starts_late():
     h, stop = 1e-3, 3.0
     pts = _loop(500.0, h, h, stop)
     late = pts.t > 2.0 + 1e-9
-    pts.lin["ctrl"][3][late] = -2500.0             # z = -1.5 from 2 s on, z = 0.5 before
-    g = T.growth(pts, {}, "gauss_seidel", thresholds=(10.0,))
+    pts.lin["ctrl0"].D[late] = -2500.0             # z = -1.5 from 2 s on, z = 0.5 before
+    g = growth(pts, {}, "gauss_seidel", thresholds=(10.0,))
     assert g.t_from == pytest.approx(2.0, abs=0.011)
     per_step = math.log(1.5)
     assert g.first_time(10.0) == pytest.approx(2.0 + math.ceil(10.0 / per_step / 10) * 0.01, abs=0.011)
@@ -113,58 +127,52 @@ def test_the_motor_gain_is_the_step_the_fmu_takes(ssmr_fmu_dir):
     step_hint until its first step, then from the step it takes (ssmr_motor_controller.advance), so the
     check must not change. The hyperperiod lift used step_hint (a different loop was judged); both now
     take the step."""
-    from dataclasses import replace
-    from orchestration.analysis import operating as O
-    from orchestration.analysis import sampled as Sm
-    from orchestration.scenarios import build_system, load_scenario
-    system, info = build_system(load_scenario("paper-tracking-2"), level="motor", fmu_dir=ssmr_fmu_dir,
-                                stop_time=9.0)
-    hinted, _ = build_system(load_scenario("paper-tracking-2"), level="motor", fmu_dir=ssmr_fmu_dir,
-                             stop_time=9.0, sets=[("motor", "step_hint", 1e-4)])
-    assert [i.parameters.get("step_hint") for i in hinted.instances if i.name == "motor"] == [1e-4]
-    g = [T.growth(T.points(s, info, after=8.0), {}, "gauss_seidel") for s in (system, hinted)]
+    from orchestration.analysis import frozen, operating
+    from orchestration.runspec import RunOptions, resolve_run
+    cases = [Case.from_run(resolve_run("paper-tracking-2", RunOptions(level="motor", fmu_dir=ssmr_fmu_dir,
+                                                                      stop_time=9.0, sets=sets)))
+             for sets in ((), (("motor", "step_hint", 1e-4),))]
+    assert [i.parameters.get("step_hint") for i in cases[1].system.instances if i.name == "motor"] == [1e-4]
+    g = [growth(compute_points(c, after=8.0), {}, "gauss_seidel") for c in cases]
     assert g[0].t.size == 20 and g[0].growth == g[1].growth
     assert np.array_equal(g[0].sampled_rate, g[1].sampled_rate)
-    op = O.reference_point(system, info, 8.5)
-    op_h = O.reference_point(hinted, info, 8.5)
-    z = [np.sort_complex(Sm.lift(p, Sm.rates_of(system)).poles()) for p in (op, op_h)]
+    z = [np.sort_complex(frozen.lift(operating.reference_point(c, 8.5), cases[0].rates).poles()) for c in cases]
     assert np.allclose(z[0], z[1], rtol=0, atol=1e-12)
 
 
-def test_directions_past_the_first_keep_their_digits_through_a_burst(ssmr_fmu_dir, monkeypatch):
+def test_directions_past_the_first_keep_their_digits_through_a_burst(ssmr_fmu_dir):
     """paper-regulation-1 at the dynamic level, a held-out draw (k1 0.291, k2 1.941, alpha1 0.5707, k3 7.872, eps2
     1.899, m 0.9359, every instance at 1657 Hz, Gauss-Seidel; 12 s): right after the start window the sampled loop
     grows e^150 per 50 ms interval where the continuous loop itself is unstable (not judged). Orthonormalized only
     once per interval, the second direction had lost its digits to the first and the growth of the intervals after
     it came out at 5.66 e-folds (4.49 with the products in another order: the held-out study's verdict); once an
-    entry passes STRETCH_MAX the directions are orthonormalized again within the interval, and the growth (0.354)
-    no longer depends on how often (1e4 against 1e2)."""
-    from orchestration.analysis import horizon as H
+    entry passes ``growth.stretch_max`` the directions are orthonormalized again within the interval, and the
+    growth (0.354) no longer depends on how often (1e4 against 1e2)."""
     from orchestration.runspec import RunOptions, resolve_run
     sets = (("kinematic", "k1", 0.291), ("kinematic", "k2", 1.941), ("kinematic", "alpha1", 0.5707),
             ("dynamic", "k3", 7.872), ("dynamic", "eps2", 1.899), ("plant", "m", 0.9359))
     r = resolve_run("paper-regulation-1", RunOptions(level="dynamic", sets=sets, stop_time=12.0,
                                                          fmu_dir=ssmr_fmu_dir))
-    pts = T.points(r.system, r.info, None, H.START_WINDOW)
+    pts = compute_points(Case.from_run(r), rules.get("points.start_window"))
     rates = {i.name: 1657.0 for i in r.system.instances}
     grown = {}
     for stretch in (1e4, 1e2):
-        monkeypatch.setattr(T, "STRETCH_MAX", stretch)
-        grown[stretch] = T.growth(pts, rates, "gauss_seidel").growth
+        with rules.override({"growth.stretch_max": stretch}):
+            grown[stretch] = growth(pts, rates, "gauss_seidel").growth
     assert abs(grown[1e4] - grown[1e2]) <= 1e-3 * grown[1e2], grown
     assert grown[1e4] < 1.0, grown
 
 
-def test_the_figures_curve_is_the_direction_whose_growth_decides(ssmr_fmu_dir):
-    """paper-regulation-1 at the motor level, default rates: the growth (3.4 e-folds) is the second direction's,
-    the leading one peaks lower (1.9). `Growth.excess`, the horizon figure's curve, is the deciding direction's:
-    its running sum, decay counted as the figure draws it, peaks at the growth."""
-    from orchestration.analysis import horizon as H
-    from orchestration.runspec import RunOptions, resolve_run
-    r = resolve_run("paper-regulation-1", RunOptions(level="motor", fmu_dir=ssmr_fmu_dir))
-    pts = T.points(r.system, r.info, None, H.START_WINDOW)
-    g = T.growth(pts, {i.name: 1.0 / i.step for i in r.system.instances}, r.system.scheme)
-    assert g.directions > 1 and g.growth > 3.0
+def test_the_figures_curve_is_the_direction_whose_growth_decides():
+    """Two loops that do not interact, both stable continuously: loop 0 grows (z = -1.5, kh = 2.5) over the first
+    second and then decays (z = 0.1); loop 1 grows at z = -1.3 over both seconds. The leading direction is loop 0's
+    (its excess peaks at 1000 ln 1.5 = 405 e-folds over the first second), the growth is the second direction's
+    (2000 ln 1.3 = 525 e-folds over the run). `Growth.excess`, the horizon figure's curve, is the deciding
+    direction's: its running sum, decay counted as the figure draws it, peaks at the growth."""
+    h = 1e-3
+    pts = _loops([lambda t: np.where(t <= 1.0 + 1e-9, 2.5, 0.9) / h, 2.3 / h], h, h, 2.0)
+    g = growth(pts, {}, "gauss_seidel")
+    assert g.directions == 2 and g.growth == pytest.approx(2000 * math.log(1.3), rel=0.01)
     run, peak = 0.0, 0.0
     for e in g.excess * g.dt:
         run = max(run, 0.0) + e
@@ -185,10 +193,10 @@ def test_least_damped_is_the_windowed_mean_of_the_damped_directions():
     ls[40:80, 0] = -3.0 * dt
     ls[:, 1] = 0.0
     judged = np.arange(K) >= 10
-    rate, t0, t1, cont = T._least_damped(ls, lc, judged, t_end, dts, window=2.0, damped_min=50.0)
+    rate, t0, t1, cont = least_damped(ls, lc, judged, t_end, dts, window=2.0, damped_min=50.0)
     assert rate == pytest.approx(-3.0) and cont == pytest.approx(-100.0)
     assert t0 == pytest.approx(2.0) and t1 == pytest.approx(4.0)
-    assert T._least_damped(ls, lc, np.zeros(K, bool), t_end, dts)[0] == -math.inf
+    assert least_damped(ls, lc, np.zeros(K, bool), t_end, dts)[0] == -math.inf
 
 
 @pytest.mark.parametrize("kh", [1.99, 1.995, 0.5])
@@ -199,16 +207,17 @@ def test_the_least_damped_direction_is_the_hand_derived_pole(kh):
     perturbation starts in the state with the table and the input as the master initializes them (its norm
     changes once, by about an e-fold: 1.04 at kh = 0.5, 0.52 1/s over the 2 s window)."""
     h = 1e-3
-    g = T.growth(_loop(kh / h, h, h, 3.0), {}, "gauss_seidel")
-    assert g.damping == pytest.approx(math.log(abs(1.0 - kh)) / h, abs=1.2 / T.DAMPING_WINDOW)
+    g = growth(_loop(kh / h, h, h, 3.0), {}, "gauss_seidel")
+    window = rules.get("damping.window")
+    assert g.damping == pytest.approx(math.log(abs(1.0 - kh)) / h, abs=1.2 / window)
     assert g.damping_continuous == pytest.approx(-kh / h, rel=1e-3)
-    assert g.damping_to - g.damping_from >= T.DAMPING_WINDOW - 1e-9 and g.growth < 1.0
+    assert g.damping_to - g.damping_from >= window - 1e-9 and g.growth < 1.0
 
 
-def test_a_direction_damped_less_than_DAMPED_MIN_continuously_is_not_counted():
-    """The same loop at kh = 0.04 (k = 40 1/s): the continuous loop damps slower than DAMPED_MIN, so no
+def test_a_direction_damped_less_than_the_damped_rule_continuously_is_not_counted():
+    """The same loop at kh = 0.04 (k = 40 1/s): the continuous loop damps slower than ``damping.damped``, so no
     direction counts and the finding has nothing to say (-inf), whatever the sampled rate (-40.8 1/s)."""
-    g = T.growth(_loop(40.0, 1e-3, 1e-3, 3.0), {}, "gauss_seidel")
+    g = growth(_loop(40.0, 1e-3, 1e-3, 3.0), {}, "gauss_seidel")
     assert g.damping == -math.inf and math.isnan(g.damping_from)
 
 
@@ -218,17 +227,15 @@ def test_the_lock_the_growth_missed_is_predicted_by_the_damping(ssmr_fmu_dir):
     ends with bursts of oscillation of its commands from 36.5 s; the growth is 3.9 e-folds (under GROWTH_MAX), the
     least damped direction decays at about 5.4 1/s from 35.7 s (the continuous loop at about 160 1/s): unstable by
     the damping finding. The same gains at the default 1 kHz: stable (nothing undamped)."""
-    from dataclasses import replace
-    from orchestration.analysis import horizon as H
     from orchestration.runspec import RunOptions, resolve_run
     sets = (("kinematic", "k1", 0.6456), ("kinematic", "k2", 1.505), ("kinematic", "alpha1", 0.2094))
-    r = resolve_run("paper-tracking-2", RunOptions(level="kinematic", sets=sets, fmu_dir=ssmr_fmu_dir))
-    system, info = replace(r.system, scheme="jacobi"), r.info
-    v = H.horizon_verdict(system, info, {"kinematic": 179.4}, cache_dir=None)
-    assert v.predicted == "unstable" and v.kinds == ["damping"] and v.growth < H.GROWTH_MAX, v.reason
-    assert 34.0 < v.first_time < 36.5 and "almost undamped" in v.reason
-    fine = H.horizon_verdict(system, info, cache_dir=None)
-    assert fine.predicted == "stable", fine.reason
+    case = Case.from_run(resolve_run("paper-tracking-2", RunOptions(level="kinematic", sets=sets, scheme="jacobi",
+                                                                    fmu_dir=ssmr_fmu_dir)))
+    v = verdict(case, {"kinematic": 179.4}, cache=None)
+    assert not v.stable and v.kinds == ["damping"] and v.growth < rules.get("growth.max"), v.message
+    assert 34.0 < v.first_time < 36.5 and "almost undamped" in v.message
+    fine = verdict(case, cache=None)
+    assert fine.stable, fine.message
 
 
 def test_a_continuous_loop_that_saturates_after_the_start_is_unstable_at_every_rate(ssmr_fmu_dir):
@@ -240,28 +247,26 @@ def test_a_continuous_loop_that_saturates_after_the_start_is_unstable_at_every_r
     any rate, and the slowest-rate search answers nan without judging a candidate. A run whose integration stops
     with the robot at rest (paper-regulation-2, motor level, actuation at 4 % of u_max, the run settles) keeps its
     growth verdict: stable, the intervals after the stop not judged."""
-    from dataclasses import replace
-    from orchestration.analysis import horizon as H
-    from orchestration.analysis.horizon_rates import slowest_stable_rate
+    from orchestration.check import messages
     from orchestration.runspec import RunOptions, resolve_run
     sets = (("kinematic", "k1", 0.6645), ("kinematic", "k2", 0.5118), ("kinematic", "alpha1", 0.509),
             ("dynamic", "k3", 6.3), ("dynamic", "eps2", 2.505), ("plant", "m", 0.8377))
-    r = resolve_run("paper-tracking-2", RunOptions(level="dynamic", sets=sets, fmu_dir=ssmr_fmu_dir))
-    rates = {i.name: 1602.0 for i in r.system.instances}
-    v = H.horizon_verdict(r.system, r.info, rates, cache_dir=None)
-    assert v.predicted == "unstable" and v.kinds == ["trajectory"], v.reason
-    assert H.START_WINDOW < v.first_time < 16.0 and "saturates" in v.reason
-    fast = H.horizon_verdict(r.system, r.info, {k: 4 * f for k, f in rates.items()}, cache_dir=None)
+    case = Case.from_run(resolve_run("paper-tracking-2", RunOptions(level="dynamic", sets=sets,
+                                                                    fmu_dir=ssmr_fmu_dir)))
+    rates = {name: 1602.0 for name in case.instances}
+    v = verdict(case, rates, cache=None)
+    assert not v.stable and v.kinds == ["trajectory"] and v.at_every_rate, v.message
+    assert rules.get("points.start_window") < v.first_time < 16.0 and "saturates" in v.message
+    fast = verdict(case, {k: 4 * f for k, f in rates.items()}, cache=None)
     assert fast.kinds == ["trajectory"] and fast.first_time == v.first_time
-    assert math.isnan(slowest_stable_rate(r.system, r.info, cache_dir=None))
-    from orchestration.analysis.horizon_report import horizon_messages
-    fast_system = replace(r.system, output_interval=0.5,
-                          instances=tuple(replace(i, step=1.0 / 1602.0) for i in r.system.instances))
-    msg = list(horizon_messages(fast_system, r.info, cache_dir=None))[-1]   # what `ssmr-cosim run` warns
-    assert "predicted UNSTABLE" in msg and "whatever the rates" in msg and "slowest" not in msg, msg
+    assert math.isnan(slowest_rate(case, cache=None))
+    at_rates = case.at({name: 1602.0 for name in case.instances})
+    msg = list(messages(at_rates, cache=None))[-1]   # what `ssmr-cosim run` warns
+    assert msg.level.value == "warning" and "predicted UNSTABLE" in msg.text and "whatever the rates" in msg.text
+    assert "slowest" not in msg.text, msg.text
     sets = (("kinematic", "k1", 1.578), ("kinematic", "k2", 0.5323), ("kinematic", "alpha1", 0.3259),
             ("dynamic", "k3", 3.184), ("dynamic", "eps2", 3.047), ("motor", "k4", 2.595), ("plant", "m", 0.8355))
-    r = resolve_run("paper-regulation-2", RunOptions(level="motor", sets=sets, fmu_dir=ssmr_fmu_dir))
-    rest = H.horizon_verdict(replace(r.system, scheme="jacobi"), r.info, {i.name: 6746.0 for i in r.system.instances},
-                             cache_dir=None)
-    assert rest.predicted == "stable" and "slides along a limit" in rest.reason and "not judged" in rest.reason
+    case = Case.from_run(resolve_run("paper-regulation-2", RunOptions(level="motor", sets=sets, scheme="jacobi",
+                                                                      fmu_dir=ssmr_fmu_dir)))
+    rest = verdict(case, {name: 6746.0 for name in case.instances}, cache=None)
+    assert rest.stable and "slides along a limit" in rest.message and "not judged" in rest.message
