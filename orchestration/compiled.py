@@ -24,6 +24,8 @@ import sys
 import sysconfig
 from pathlib import Path
 
+from .components import component_module
+
 __all__ = ["activate", "mode"]
 
 logger = logging.getLogger(__name__)
@@ -48,7 +50,6 @@ def activate() -> str | None:
     if "modelmath" in sys.modules:
         return None
     try:
-        from .fmus import component_module
         native = component_module("native.py")
         if native is None or os.environ.get(native.PURE_PYTHON_ENV) == "1":
             return None

@@ -14,28 +14,21 @@ this one otherwise (docs/install.md).
 """
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import logging
 import os
 import zipfile
-from functools import lru_cache
 from collections.abc import Mapping
 from pathlib import Path
-from types import ModuleType
 
+from .components import COMPONENTS_DIR, PROJECT_ROOT, SOURCE_CHECKOUT, build_module
 from .engine.errors import ConfigError
 
-__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module", "component_module",
-           "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath", "check_same_stamp"]
+__all__ = ["FMU_DIR_ENV", "MODELS", "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath",
+           "check_same_stamp"]
 
 logger = logging.getLogger(__name__)
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-"""The folder holding the `orchestration` package: the checkout root, or site-packages when installed."""
-SOURCE_CHECKOUT = (PROJECT_ROOT / "pyproject.toml").is_file() and (PROJECT_ROOT / "components" / "build.py").is_file()
-"""True when running from a source checkout (plain or editable install), False for an installed wheel."""
-COMPONENTS_DIR = PROJECT_ROOT / ("components" if SOURCE_CHECKOUT else "ssmr_components")
-"""The FMU wrapper scripts and build.py: components/ of the checkout, or the installed ssmr_components."""
 FMU_DIR_ENV = "SSMR_COSIM_FMU_DIR"
 MODELS = ("Plant", "KinematicPlant", "Drive", "Reference", "KinematicController",
           "DynamicController", "MotorController")
@@ -77,24 +70,6 @@ def _package_version() -> str:
         return version("ssmr-cosim")
     except PackageNotFoundError:
         return "unknown"
-
-
-@lru_cache(maxsize=None)
-def component_module(file: str) -> ModuleType | None:
-    """`COMPONENTS_DIR`/`file` (``build.py``, ``native.py``) as the module ``ssmr_components_<stem>``, or None
-    when the FMU sources are not installed. Loaded from its file: components/ is not a package in a checkout."""
-    path = COMPONENTS_DIR / file
-    if not path.exists():
-        return None
-    spec = importlib.util.spec_from_file_location(f"ssmr_components_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def build_module() -> ModuleType | None:
-    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
-    return component_module("build.py")
 
 
 def fmu_stamp(fmu: Path) -> str | None:

@@ -11,7 +11,7 @@ import shutil
 from pathlib import Path
 
 from .files import atomic_write
-from .fmus import PROJECT_ROOT, SOURCE_CHECKOUT
+from .components import PROJECT_ROOT, SOURCE_CHECKOUT
 
 __all__ = ["REFERENCE_DIR", "REFERENCE_SIGNALS", "REFERENCE_INTERVAL", "REFERENCE_TOL", "reference_path",
            "write_references"]

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestration.fmus import COMPONENTS_DIR, MODELS, component_module
+from orchestration.components import COMPONENTS_DIR, component_module
+from orchestration.fmus import MODELS
 
 ROOT = Path(__file__).resolve().parents[1]
 SUFFIX = sysconfig.get_config_var("EXT_SUFFIX")
