@@ -194,11 +194,14 @@ def _patch_description(xml: bytes, cls, version: str) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def build_all(dest: Path | str | None = None, models: list[str] | None = None) -> list[Path]:
+def build_all(dest: Path | str | None = None, models: list[str] | None = None,
+              compiled_cache: Path | str | None = None) -> list[Path]:
     """Build the FMUs (all seven by default) into `dest` (default: <project>/fmus of a source checkout).
 
     Returns the paths of the FMUs written. Existing FMUs of the same names are replaced
-    atomically (written to a temporary file, then renamed).
+    atomically (written to a temporary file, then renamed). The model math is compiled into, or
+    reused from, the folder `compiled_cache` (components/native.py; `ssmr-cosim build` passes the
+    user cache's); without one it is compiled for this build only, in a temporary folder.
 
     Raises
     ------
@@ -223,13 +226,13 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     dest.mkdir(parents=True, exist_ok=True)
     version = source_version()
     stamp = _stamp_name()
-    compiled, why = ensure_compiled(package_dir("modelmath"))
-    if compiled is None:
-        print(f"note: the FMUs ship pure-Python model math ({why})", file=sys.stderr)
-    extensions = compiled_files(compiled) if compiled is not None else []
     written = []
     with tempfile.TemporaryDirectory(prefix="ssmr_build_") as tmp:
         tmp = Path(tmp)
+        compiled, why = ensure_compiled(package_dir("modelmath"), compiled_cache or tmp / "compiled")
+        if compiled is None:
+            print(f"note: the FMUs ship pure-Python model math ({why})", file=sys.stderr)
+        extensions = compiled_files(compiled) if compiled is not None else []
         for model in models or list(FMU_SCRIPTS):
             script = COMPONENTS / FMU_SCRIPTS[model]
             cls = _model_class(model)
@@ -257,6 +260,20 @@ def build_all(dest: Path | str | None = None, models: list[str] | None = None) -
     return written
 
 
-if __name__ == "__main__":  # pragma: no cover - manual use: python components/build.py [DEST]
-    for path in build_all(sys.argv[1] if len(sys.argv) > 1 else None, sys.argv[2:] or None):
+def main(argv: list[str] | None = None) -> int:
+    """``python build.py [DEST] [MODEL ...] [--compiled-cache DIR]``: build, print each FMU's path."""
+    import argparse
+    parser = argparse.ArgumentParser(prog="python build.py", description="Build the SSMR FMUs from these sources.")
+    parser.add_argument("dest", nargs="?", default=None, help="the folder of the FMUs (default: <checkout>/fmus)")
+    parser.add_argument("models", nargs="*", help=f"models to build (default all: {', '.join(FMU_SCRIPTS)})")
+    parser.add_argument("--compiled-cache", type=Path, default=None,
+                        help="folder of the compiled model math, reused by later builds (default: compiled for "
+                             "this build only)")
+    args = parser.parse_args(argv)
+    for path in build_all(args.dest, args.models or None, args.compiled_cache):
         print(path)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - run by orchestration.fmus.build_fmus, or by hand
+    sys.exit(main())

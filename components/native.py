@@ -7,11 +7,14 @@ copy of a law exists anywhere. mypyc compiles the type annotations the modules a
 and tables, not on a step's hot path) stay Python. The C compiler gets ``-ffp-contract=off`` and no
 fast-math flag, so each floating-point operation is the one Python evaluates, in Python's order.
 
-The result of one compilation is a folder ``<cache>/<key>/`` (`cache_root`): ``modelmath/<module><EXT>``
-for each compiled module and mypyc's shared library ``<group>__mypyc<EXT>``, where ``<key>`` hashes the
-bytes of every ``modelmath/*.py``, the interpreter's extension suffix, mypy's version and the compiler
-flags (`cache_key`). An edited ``.py`` gives another key, so compiled modules never stand in for sources
-they were not built from; nothing is ever written into the source folder.
+The result of one compilation is a folder ``<cache>/<key>/``: ``modelmath/<module><EXT>`` for each compiled
+module and mypyc's shared library ``<group>__mypyc<EXT>``, where ``<key>`` hashes the bytes of every
+``modelmath/*.py``, the interpreter's extension suffix, mypy's version and the compiler flags (`cache_key`).
+An edited ``.py`` gives another key, so compiled modules never stand in for sources they were not built from;
+nothing is ever written into the source folder. ``<cache>`` is the caller's: this build-time module, loaded
+from its file, knows no location. The orchestration passes the user cache's kind ``compiled``
+(`orchestration.compiled.cache_folder`, `orchestration.usercache`), to build.py as ``--compiled-cache``; it
+also bounds that cache after each build and marks a folder used when a process loads it.
 
 Without a C compiler or mypy, or with ``SSMR_COSIM_PURE_PYTHON=1``, `ensure_compiled` returns no folder
 and the reason, and the FMUs ship pure Python.
@@ -27,27 +30,21 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-__all__ = ["COMPILED_MODULES", "PURE_PYTHON_ENV", "CACHE_ENV", "CFLAGS", "cache_root", "cache_key",
-           "group_name", "lookup", "ensure_compiled", "compiled_files"]
+__all__ = ["COMPILED_MODULES", "PURE_PYTHON_ENV", "CFLAGS", "pure_python_requested", "cache_key", "group_name",
+           "lookup", "ensure_compiled", "compiled_files"]
 
 COMPILED_MODULES = ("records", "kinematics", "friction", "transform", "drive", "integrate", "reference", "motor_law",
                     "kinematic_law", "dynamics", "dynamic_law", "blocks")
 """The `modelmath` modules compiled, leaves first (each imports only modules before it, params excepted)."""
 PURE_PYTHON_ENV = "SSMR_COSIM_PURE_PYTHON"
-CACHE_ENV = "SSMR_COSIM_COMPILED_DIR"
 CFLAGS = "-ffp-contract=off -fno-fast-math"
 """Added to the compiler's flags: IEEE evaluation as Python does it (no FMA contraction, no fast-math)."""
 _DONE = "complete.txt"
 
 
-def cache_root() -> Path:
-    """``$SSMR_COSIM_COMPILED_DIR`` if set, else ``$XDG_CACHE_HOME/ssmr-cosim/compiled`` (``~/.cache``)."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser()
-    cache = os.environ.get("XDG_CACHE_HOME", "")
-    base = Path(cache) if os.path.isabs(cache) else Path.home() / ".cache"
-    return base / "ssmr-cosim" / "compiled"
+def pure_python_requested() -> bool:
+    """Whether ``SSMR_COSIM_PURE_PYTHON=1`` asks for pure-Python model math (builds and processes alike)."""
+    return os.environ.get(PURE_PYTHON_ENV) == "1"
 
 
 def _mypy_version() -> str | None:
@@ -80,12 +77,12 @@ def compiled_files(folder: Path) -> list[tuple[str, Path]]:
     return sorted((f.relative_to(folder).as_posix(), f) for f in folder.rglob(f"*{sysconfig.get_config_var('EXT_SUFFIX')}"))
 
 
-def lookup(package: Path) -> Path | None:
-    """The compiled folder of these exact sources for this Python, or None (not compiled yet, or
-    ``SSMR_COSIM_PURE_PYTHON=1``). Never compiles."""
-    if os.environ.get(PURE_PYTHON_ENV) == "1" or _mypy_version() is None:
+def lookup(package: Path, cache: Path) -> Path | None:
+    """The compiled folder of these exact sources for this Python in the folder `cache`, or None (not compiled
+    yet, or ``SSMR_COSIM_PURE_PYTHON=1``). Never compiles."""
+    if pure_python_requested() or _mypy_version() is None:
         return None
-    folder = cache_root() / cache_key(package)
+    folder = Path(cache) / cache_key(package)
     return folder if (folder / _DONE).is_file() else None
 
 
@@ -94,8 +91,9 @@ def _compiler() -> str | None:
     return shutil.which(cc)
 
 
-def ensure_compiled(package: Path) -> tuple[Path | None, str]:
-    """The compiled folder of the `modelmath` folder `package` for this Python, compiling it if needed.
+def ensure_compiled(package: Path, cache: Path) -> tuple[Path | None, str]:
+    """The compiled folder of the `modelmath` folder `package` for this Python in the folder `cache`,
+    compiling it there if needed.
 
     Returns (folder, "") or (None, why the model math stays pure Python). The compilation runs in a
     subprocess in a temporary folder (a copy of the package), is checked by importing every compiled
@@ -103,14 +101,14 @@ def ensure_compiled(package: Path) -> tuple[Path | None, str]:
     and interrupted ones leave no half folder behind.
     """
     package = Path(package)
-    if os.environ.get(PURE_PYTHON_ENV) == "1":
+    if pure_python_requested():
         return None, f"{PURE_PYTHON_ENV}=1"
     if _mypy_version() is None:
         return None, "mypy (mypyc) is not installed"
     if _compiler() is None:
         return None, "no C compiler found"
     key = cache_key(package)
-    final = cache_root() / key
+    final = Path(cache) / key
     if (final / _DONE).is_file():
         return final, ""
     final.parent.mkdir(parents=True, exist_ok=True)

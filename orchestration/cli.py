@@ -24,6 +24,7 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from .compiled import use_model_math
 from .engine.errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
 from .engine.master import DEFAULT_MAX_TICKS
@@ -595,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     with _signals_interrupt():
         try:
+            use_model_math("auto")      # compiled model math if built, else pure Python: chosen here, once
             return args.func(args)
         except (KeyboardInterrupt, Interrupted) as exc:
             print(f"interrupted{f' ({exc})' if str(exc) else ''}", file=sys.stderr)

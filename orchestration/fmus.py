@@ -21,6 +21,7 @@ import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 
+from . import compiled
 from .components import COMPONENTS_DIR, PROJECT_ROOT, SOURCE_CHECKOUT, build_module
 from .engine.errors import ConfigError
 
@@ -87,8 +88,9 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
     The build runs in a fresh interpreter (`python <COMPONENTS_DIR>/build.py DEST`): a process that has
     loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
     building there would write FMUs without binaries; the builder also imports the FMU scripts.
-    The build's notes (model math shipped as pure Python, and why: components/native.py) are logged as
-    warnings.
+    The model math is compiled into the user cache (`compiled.cache_folder`), which is bounded after the
+    build (`compiled.after_build`). The build's notes (model math shipped as pure Python, and why:
+    components/native.py) are logged as warnings.
     """
     import subprocess
     import sys
@@ -96,10 +98,11 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
         raise ConfigError(f"cannot build FMUs: the sources {COMPONENTS_DIR} are not present "
                           "(reinstall the project: `pip install .` or, from its repository, `pip install -e .`)")
     dest = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-    proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest)],
-                          capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest),
+                           "--compiled-cache", str(compiled.cache_folder())], capture_output=True, text=True)
     if proc.returncode != 0:
         raise ConfigError(f"building the FMUs into {dest} failed:\n{proc.stderr[-3000:]}")
+    compiled.after_build()
     for line in proc.stderr.splitlines():   # the build's notes (pure-Python model math and why), once
         if line.startswith("note: "):
             logger.warning("%s", line[len("note: "):])
@@ -184,10 +187,9 @@ def share_modelmath() -> None:
     Reference probe); FMUs loaded later then fail to import the `modelmath` submodules not yet
     imported (an installed wheel), or import them from whatever else the import system finds
     (an editable install: that checkout's files). Importing it here first makes every FMU in the
-    process use one copy whose folder stays. A no-op once `modelmath` is imported.
+    process use one copy whose folder stays. A no-op once `modelmath` is imported (by the program's
+    `compiled.use_model_math`, which chose compiled or pure Python); without that choice, the sources.
     """
-    from .compiled import activate
-    activate()           # the compiled modules of exactly these sources first, when built (compiled.py)
     try:
         importlib.import_module("modelmath")
     except ImportError:  # not importable: the FMUs keep their bundled copies

@@ -7,6 +7,10 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # as orchestration/cli.py
     os.environ.setdefault(_var, "1")
 
+from orchestration.compiled import use_model_math  # noqa: E402
+
+use_model_math("auto")   # as the command line does first: before any test module imports modelmath
+
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)
 # Small pythonfmu FMUs with known answers, built once per session from tests/fmu_sources/tfmu_*.py.

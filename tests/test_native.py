@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestration.compiled import cache_folder
 from orchestration.components import COMPONENTS_DIR, component_module
 from orchestration.fmus import MODELS
 
@@ -24,7 +25,7 @@ def _native():
 
 
 def _compiler_available() -> bool:
-    folder, _ = _native().ensure_compiled(COMPONENTS_DIR / "modelmath")
+    folder, _ = _native().ensure_compiled(COMPONENTS_DIR / "modelmath", cache_folder())
     return folder is not None
 
 
@@ -75,14 +76,15 @@ def test_the_build_compiles_the_modules_fmukit_imports_and_every_law_module():
     assert set(probe.LAW_MODULES) == on_disk
 
 
-def test_pure_python_on_request_or_without_a_compiler(monkeypatch):
+def test_pure_python_on_request_or_without_a_compiler(monkeypatch, tmp_path):
     native = _native()
     monkeypatch.setenv(PURE, "1")
-    assert native.ensure_compiled(COMPONENTS_DIR / "modelmath") == (None, f"{PURE}=1")
-    assert native.lookup(COMPONENTS_DIR / "modelmath") is None
+    assert native.ensure_compiled(COMPONENTS_DIR / "modelmath", tmp_path) == (None, f"{PURE}=1")
+    assert native.lookup(COMPONENTS_DIR / "modelmath", cache_folder()) is None
     monkeypatch.delenv(PURE)
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    assert native.ensure_compiled(COMPONENTS_DIR / "modelmath")[1] == "no C compiler found"
+    assert native.ensure_compiled(COMPONENTS_DIR / "modelmath", tmp_path)[1] == "no C compiler found"
+    assert not list(tmp_path.iterdir())       # nothing left behind
 
 
 @pytest.mark.fmu
@@ -175,7 +177,7 @@ def test_compiled_cosimulation_equals_pure_python_bit_for_bit(level, pure_fmu_di
     if not _compiler_available():
         pytest.skip("no C compiler or mypy here: the FMUs are pure Python")
     cli = ["ssmr-cosim"]   # from PATH, as the other CLI subprocess tests
-    probe = "import orchestration.analysis; from orchestration.compiled import mode; print(mode())"
+    probe = "from orchestration.compiled import use_model_math; print(use_model_math())"
     out = {}
     for name, fmu_dir, env in (("compiled", ssmr_fmu_dir, {}), ("pure", pure_fmu_dir, {PURE: "1"})):
         mode = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=_env(**env),
@@ -188,14 +190,86 @@ def test_compiled_cosimulation_equals_pure_python_bit_for_bit(level, pure_fmu_di
     assert out["compiled"] == out["pure"]
 
 
-def test_asking_the_mode_first_does_not_fix_the_process_on_python(ssmr_fmu_dir, monkeypatch):
-    """`compiled.mode()` asked before anything imported modelmath (the bench's first line) activates the compiled
-    modules instead of importing the pure ones; it printed "pure Python" and left the bench's monolithic run so.
-    (`ssmr_fmu_dir`: the FMUs built, so the compiled modules of these sources are in the cache.)"""
-    probe = ("from orchestration.compiled import mode; first = mode(); import orchestration.analysis; "
-             "print(first, mode())")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, env=_env())
+def _probe(code: str, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env=_env(**env))
+
+
+def test_importing_chooses_nothing_the_one_call_does(ssmr_fmu_dir):
+    """Compiled or pure model math is chosen by `use_model_math` alone: importing the analysis (which once
+    switched the process) or asking the mode leaves the sources; the call gives the compiled modules when a
+    build left them (`ssmr_fmu_dir`: built, so they are in the cache), once, and refuses to come after an
+    import of modelmath or to change its choice. The command line makes the call first thing."""
+    built = "compiled" if _compiler_available() else "python"
+    out = _probe("from orchestration.compiled import mode; first = mode(); import orchestration.analysis; "
+                 "import modelmath.blocks; print(first, mode(), modelmath.blocks.__file__.endswith('.py'))")
     assert out.returncode == 0, out.stderr
-    first, after = out.stdout.split()
-    monkeypatch.delenv(PURE, raising=False)   # the probe runs without it (`_env`): so does the expectation
-    assert first == after and first == ("compiled" if _compiler_available() else "python"), out.stdout
+    assert out.stdout.split() == ["python", "python", "True"]
+    out = _probe("from orchestration.compiled import use_model_math, mode; a = use_model_math(); "
+                 "import orchestration.analysis, modelmath.blocks; print(a, mode(), use_model_math('auto'), "
+                 "modelmath.blocks.__file__.endswith('.py'))")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [built, built, built, str(built == "python")]
+    other = "python" if built == "compiled" else "compiled"
+    out = _probe(f"from orchestration.compiled import use_model_math; use_model_math(); use_model_math({other!r})")
+    assert out.returncode != 0 and "already runs" in out.stderr
+    out = _probe("import modelmath; from orchestration.compiled import use_model_math; use_model_math()")
+    assert out.returncode != 0 and "call it at program start" in out.stderr
+    out = _probe("from orchestration.cli import main; from orchestration.compiled import mode; import io, "
+                 "contextlib; contextlib.redirect_stdout(io.StringIO()).__enter__(); code = main(['cache']); "
+                 "import sys; print(code, mode(), file=sys.stderr)")
+    assert out.returncode == 0 and out.stderr.split()[-2:] == ["0", built], out.stderr
+    out = _probe("from orchestration.compiled import use_model_math; print(use_model_math())", **{PURE: "1"})
+    assert out.stdout.split() == ["python"]
+
+
+def test_compiled_asked_without_a_build_is_an_error_and_auto_is_python(tmp_path):
+    """An empty user cache (SSMR_COSIM_CACHE_DIR elsewhere): "compiled" names why it cannot be had; "auto"
+    runs the sources."""
+    env = {"SSMR_COSIM_CACHE_DIR": str(tmp_path)}
+    out = _probe("from orchestration.compiled import use_model_math; use_model_math('compiled')", **env)
+    assert out.returncode != 0 and "no build of the current sources in the cache" in out.stderr
+    assert str(tmp_path / "compiled") in out.stderr
+    out = _probe("from orchestration.compiled import use_model_math; print(use_model_math())", **env)
+    assert out.returncode == 0 and out.stdout.split() == ["python"]
+
+
+def test_the_compiled_cache_is_the_user_cache_bounded_after_a_build_and_touched_on_use(tmp_path, monkeypatch):
+    """The compiled model math lives in the user cache's kind "compiled" (the build puts it there:
+    `fmus.build_fmus` passes `compiled.cache_folder()`); `after_build` bounds the cache, removing the least
+    recently used entries first and the current sources' folder last; a process that loads a folder marks it
+    used, so the next eviction keeps it longer."""
+    import shutil
+    import time
+    from orchestration import compiled, usercache
+    real = _native().lookup(COMPONENTS_DIR / "modelmath", cache_folder())
+    monkeypatch.setenv("SSMR_COSIM_CACHE_DIR", str(tmp_path))
+    assert compiled.cache_folder() == usercache.folder("compiled") == tmp_path / "compiled"
+    key = _native().cache_key(COMPONENTS_DIR / "modelmath")
+    current = tmp_path / "compiled" / key
+    current.mkdir(parents=True)
+    (current / "complete.txt").write_text(key)          # a finished build of these sources (as native writes it)
+    (current / "blob").write_bytes(b"x" * 1000)
+    old = []
+    for n in range(3):
+        entry = tmp_path / "compiled" / f"old{n}"
+        entry.mkdir()
+        (entry / "blob").write_bytes(b"x" * 1000)
+        old.append(entry)
+    for age, entry in zip((400, 300, 200, 500), old + [current]):   # the current one the oldest
+        t = time.time() - age
+        os.utime(entry, (t, t))
+    monkeypatch.setenv("SSMR_COSIM_CACHE_MAX", "2500")
+    removed = compiled.after_build()
+    assert removed == [old[0], old[1]] and current.exists() and old[2].exists()
+    assert current.stat().st_mtime > time.time() - 60     # marked used
+    if real is None or _native().pure_python_requested():
+        return
+    shutil.rmtree(current)
+    shutil.copytree(real, current)                        # a real build, not used for a while
+    t = time.time() - 1000
+    os.utime(current, (t, t))
+    out = _probe("from orchestration.compiled import use_model_math; print(use_model_math())",
+                 SSMR_COSIM_CACHE_DIR=str(tmp_path))
+    assert out.stdout.split() == ["compiled"], out.stderr
+    assert current.stat().st_mtime > time.time() - 60

@@ -29,6 +29,7 @@ MODELS = fmus.MODELS
 WHEEL_MUST_HOLD = (
     ["ssmr_components/build.py", "ssmr_components/fmukit/__init__.py", "ssmr_components/fmukit/slave.py",
      "ssmr_components/native.py", "ssmr_components/fmukit/native.py", "orchestration/compiled.py",
+     "orchestration/components.py",
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
@@ -113,6 +114,9 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     built = {m: cache / f"{m}.fmu" for m in MODELS}
     assert all(p.is_file() for p in built.values()), sorted(p.name for p in cache.glob("*"))
     stamp = _checkout_stamp()  # an installed wheel stamps what this checkout stamps
+    if shutil.which("cc"):     # the model math compiled by that build: in the same user cache, kind "compiled"
+        compiled = Path(env["XDG_CACHE_HOME"]) / "ssmr-cosim" / "compiled"
+        assert [d for d in compiled.iterdir() if (d / "complete.txt").is_file()], sorted(compiled.iterdir())
     assert {fmus.fmu_stamp(p) for p in built.values()} == {stamp}
 
     before = {m: p.stat().st_mtime_ns for m, p in built.items()}

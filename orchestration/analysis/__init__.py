@@ -15,10 +15,6 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 
-from ..compiled import activate as _activate_compiled_modelmath
-
-_activate_compiled_modelmath()   # before any analysis module imports modelmath: the compiled modules, if built
-
 __all__ = ["systems", "operating", "loops", "sampled", "composition", "tangent", "horizon", "horizon_rates", "horizon_report",
            "chatter", "report", "cli", "HORIZON_ENV", "HORIZON_MODES", "horizon_mode", "precheck_messages",
            "predict_unstable"]
