@@ -6,6 +6,10 @@ plant step's instructions (callgrind, paper-tracking-2's plant). The laws' publi
 the params record or its native copy (`Plant`, `Kinematic`, `Dynamic`) and read the copy, built once per
 record (`plant_constants`, `kinematic_constants`, `dynamic_constants`). Values are the record's own, and
 the derived ones (alpha0, theta0) the same expressions as the records' properties: the same numbers.
+
+A class mypyc compiles declares its attributes in its body, so each copy lists its record's fields again;
+tests/test_declared_once.py fails, naming the line to add, when a record and its copy differ
+(docs/adding-a-parameter.md).
 """
 from __future__ import annotations
 
