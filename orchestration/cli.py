@@ -377,7 +377,8 @@ def cmd_sweep(args) -> int:
     require_extra("sweep", "sweep")
     from .sweep.engine import run_sweep
     from .sweep.study import load_study
-    study = load_study(args.study)
+    from .validation import METRICS
+    study = load_study(args.study, METRICS)    # the built-in metrics, and the validation's outcome and verdict
     out = Path(args.out) if args.out else RESULTS / "sweeps" / study.name
     if not args.quiet:
         print(f"sweep {study.name}: {study.n_runs} runs -> {out}", file=sys.stderr)

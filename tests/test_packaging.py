@@ -37,7 +37,8 @@ WHEEL_MUST_HOLD = (
      "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py",
      "orchestration/engine/__init__.py", "orchestration/engine/master.py", "orchestration/export/__init__.py",
      "orchestration/export/ssp.py", "orchestration/export/container.py", "orchestration/files.py",
-     "orchestration/sweep/runs.py"]
+     "orchestration/sweep/runs.py", "orchestration/validation/__init__.py", "orchestration/validation/ratecheck.py",
+     "orchestration/validation/outcome.py"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
@@ -91,6 +92,7 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
         names = set(z.namelist())
     assert not [n for n in WHEEL_MUST_HOLD if n not in names], "missing from the wheel"
     assert not [n for n in names if n.startswith(("tests/", "results/", "fmus/", "components/"))]
+    assert not [n for n in names if n.endswith(".csv") or "holdout" in n or "rate-validation" in n]
 
     python = venv / "bin" / "python"
     where = _run([python, "-c", "import orchestration, modelmath, ssmr_components.build as b, sys; "

@@ -1,4 +1,4 @@
-"""A few runs of the shipped rate-validation study (orchestration/sweep/studies/rate-validation.toml), run again
+"""A few runs of the rate-validation study (results/validation/rate-validation.toml), run again
 through the sweep at their full stop time: each run's outcome class and the whole-horizon verdict must be what
 the full study found for it (docs/analysis.md, "Validation study"). Three kinematic runs of one scenario and
 one at the dynamic level (two trajectories for the check, computed afresh in a temporary cache)."""
@@ -10,9 +10,9 @@ import tomllib
 
 import pytest
 
-from orchestration.sweep import STUDY_DIR
 from orchestration.sweep.engine import read_runs, run_sweep
 from orchestration.sweep.study import parse_study
+from orchestration.validation import METRICS, VALIDATION_DIR
 
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
@@ -37,12 +37,12 @@ FOUND = {
 
 def test_study_subset_classes_and_verdicts(tmp_path, ssmr_fmu_dir, monkeypatch):
     monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
-    with open(STUDY_DIR / "rate-validation.toml", "rb") as fh:
+    with open(VALIDATION_DIR / "rate-validation.toml", "rb") as fh:
         data = tomllib.load(fh)
     runs = [r for r in data["runs"] if (r["scenario"], r["level"], r["coupling"], r["label"]) in FOUND]
     assert len(runs) == len(FOUND)                   # the study still has these runs
     sub = {k: v for k, v in data.items() if k not in ("runs", "figures", "name")}
-    study = parse_study(dict(sub, runs=runs, name="rate-validation-subset"))
+    study = parse_study(dict(sub, runs=runs, name="rate-validation-subset"), metrics=METRICS)
     summary = run_sweep(study, tmp_path / "out", workers=1, progress=False, plot=False, quiet=True,
                         fmu_dir=ssmr_fmu_dir)
     assert summary.n_run == len(FOUND)

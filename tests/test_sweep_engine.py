@@ -287,31 +287,27 @@ def test_ctrl_c_keeps_finished_rows_and_resume_completes(tmp_path, ssmr_fmu_dir)
     assert summary.n_skipped == len(done) and summary.n_run == 8 - len(done) and summary.statuses == {"ok": 8}
 
 
-def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monkeypatch):
-    """A [[runs]] study with the outcome and verdict metrics: the verdicts are computed on the client in study
-    order (here a stand-in for orchestration.analysis.horizon that records its calls; one raises), the outcome
-    on the worker; an axis a run leaves out is an empty cell; --resume computes a verdict a kept row lacks."""
-    import types
+def test_run_list_with_worker_and_client_metrics(tmp_path, ssmr_fmu_dir):
+    """A [[runs]] study with a client's metrics hooked in (`Metric`): the validation's outcome on the worker,
+    and a stand-in for a verdict on the client, in study order, that records its calls (one raises: its cells
+    stay empty, the sweep goes on); an axis a run leaves out is an empty cell; --resume computes the client's
+    cells a kept row lacks, without a run."""
+    from orchestration.sweep.metrics import Metric
+    from orchestration.validation import outcome
     calls = []
 
-    class Verdict:
-        def __init__(self, rates):
-            self.predicted = "unstable" if rates["kinematic"] < 100 else "stable"
-            self.reason, self.first_time, self.mode = f"made up\nat {rates['kinematic']:g} Hz", 1.5, "psi"
-
-    def horizon_verdict(system, info, rates=None, *, cache_dir=True):
-        calls.append(system.scheme)
-        hz = {i.name: 1.0 / i.step for i in system.instances}
+    def verdict(resolved):
+        calls.append(resolved.system.scheme)
+        hz = {i.name: 1.0 / i.step for i in resolved.system.instances}
         if hz["plant"] == 500.0:
             raise RuntimeError("no trajectory")
-        return Verdict(hz)
+        return {"guess": "unstable" if hz["kinematic"] < 100 else "stable", "why": f"made up at {hz['kinematic']:g} Hz"}
 
-    monkeypatch.setitem(sys.modules, "orchestration.analysis.horizon",
-                        types.SimpleNamespace(horizon_verdict=horizon_verdict))
+    metrics = {"outcome": outcome.METRIC, "guess": Metric(("guess", "why"), of_resolved=verdict)}
     study_path = _write(tmp_path, textwrap.dedent("""\
         stop_time = 2.0
         [metrics]
-        names = ["late_error", "outcome", "verdict"]
+        names = ["late_error", "outcome", "guess"]
         bounds = "paper"
         [[runs]]
         scenario = "paper-regulation-2"
@@ -330,32 +326,69 @@ def test_run_list_with_outcome_and_verdict_columns(tmp_path, ssmr_fmu_dir, monke
         level = "kinematic"
         label = "defaults"
         """))
+    with pytest.raises(ConfigError, match="unknown metric.s. guess"):
+        load_study(study_path, {"outcome": outcome.METRIC})
     out = tmp_path / "out"
-    summary = run_sweep(load_study(study_path), out, workers=1, progress=False, plot=False, quiet=True,
+    summary = run_sweep(load_study(study_path, metrics), out, workers=1, progress=False, plot=False, quiet=True,
                         fmu_dir=ssmr_fmu_dir)
     assert summary.statuses == {"ok": 3} and calls == ["gauss_seidel", "jacobi", "gauss_seidel"]
     rows = _rows(out)
+    assert list(rows[0])[-5:] == ["guess", "why", "wall_s", "worker", "run_id"]
     assert [r["label"] for r in rows] == ["slow", "plant", "defaults"]
     assert rows[0]["rate.plant"] == "" and rows[1]["rate.kinematic"] == "" and rows[2]["coupling"] == ""
-    assert [r["predicted"] for r in rows] == ["unstable", "", "stable"]
-    assert rows[0]["predicted_reason"] == "made up at 50 Hz" and rows[0]["predicted_mode"] == "psi"
-    assert float(rows[0]["predicted_first_time"]) == 1.5
-    assert rows[1]["predicted_reason"] == "check failed: RuntimeError: no trajectory"
+    assert [r["guess"] for r in rows] == ["unstable", "", "stable"] and rows[0]["why"] == "made up at 50 Hz"
+    assert rows[1]["why"] == ""
     # 2 s of regulation-2 from its start: the errors are far above 10 x the paper bounds (after 25 s: no row,
     # so the late ratio is infinite)
     assert all(r["outcome"] == "diverged" and r["late_bound_ratio"] == "inf" for r in rows)
     assert rows[0]["late_alternation"] != "" and rows[0]["late_limit_share"] == ""
-    # a kept row without its verdict (a sweep stopped before it was known) gets it on --resume, without a run
+    # a kept row without the client's cells (a sweep stopped before they were known) gets them on --resume
     with open(out / "runs.csv", newline="") as fh:
         reader = csv.DictReader(fh)
         fields, kept = reader.fieldnames, list(reader)
-    kept[2].update(predicted="", predicted_reason="", predicted_first_time="", predicted_mode="")
+    kept[2].update(guess="", why="")
     with open(out / "runs.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(kept)
     calls.clear()
-    summary = run_sweep(load_study(study_path), out, resume=True, progress=False, plot=False, quiet=True,
+    summary = run_sweep(load_study(study_path, metrics), out, resume=True, progress=False, plot=False, quiet=True,
                         fmu_dir=ssmr_fmu_dir)
-    assert summary.n_run == 0 and summary.n_workers == 0 and calls == ["gauss_seidel"]
-    assert _rows(out)[2]["predicted"] == "stable" and _rows(out)[:2] == rows[:2]
+    assert summary.n_run == 0 and summary.n_workers == 0 and calls == ["jacobi", "gauss_seidel"]
+    assert _rows(out)[2]["guess"] == "stable" and _rows(out)[:2] == rows[:2]
+
+
+def test_the_verdict_metric_is_the_check_of_the_resolved_run(monkeypatch):
+    """The validation's verdict metric maps the rate check's verdict of a resolved run to its columns (the
+    reason on one line); a check that raises gives no verdict and says why."""
+    import types
+    from orchestration.validation import ratecheck
+
+    def predict(resolved):
+        if resolved.name == "broken":
+            raise RuntimeError("no trajectory")
+        return ratecheck.Prediction("unstable", 3.5, 1.5, ("growth",), "made up at 50 Hz", "psi")
+    monkeypatch.setattr(ratecheck, "predict", predict)
+    assert ratecheck.METRIC.of_resolved(types.SimpleNamespace(name="ok")) == {
+        "predicted": "unstable", "predicted_reason": "made up at 50 Hz", "predicted_first_time": 1.5,
+        "predicted_mode": "psi"}
+    broken = ratecheck.METRIC.of_resolved(types.SimpleNamespace(name="broken"))
+    assert broken["predicted"] == "" and broken["predicted_reason"] == "check failed: RuntimeError: no trajectory"
+
+
+def _worker_model_math(view):
+    from orchestration.compiled import mode
+    return {"model_math": mode()}
+
+
+def test_the_workers_run_the_clients_model_math(tmp_path, ssmr_fmu_dir):
+    """The worker processes make the client's choice of model math (`FmuPlugin`): compiled when the client
+    runs compiled (and the workers have the build), pure Python when it runs pure Python. Seen through a
+    worker-side metric hook."""
+    from orchestration.compiled import mode
+    from orchestration.sweep.metrics import Metric
+    study = load_study(_write(tmp_path, MINIMAL.replace("[0.0, 1.0]", "[0.0]").replace("[500, 1000]", "[1000]")
+                              + '[metrics]\nnames = ["math"]\n'),
+                       {"math": Metric(("model_math",), of_run=_worker_model_math)})
+    run_sweep(study, tmp_path / "out", workers=1, progress=False, plot=False, quiet=True, fmu_dir=ssmr_fmu_dir)
+    assert [r["model_math"] for r in _rows(tmp_path / "out")] == [mode()]

@@ -1,6 +1,7 @@
 """orchestration/sweep without import circles: every module imports its siblings at top level (no import
 inside a function hides a circle), the graph of those imports has no cycle, and each module imports on its
-own in a fresh interpreter."""
+own in a fresh interpreter. And the sweep is generic: it imports nothing of the rate check or its validation
+(a client hooks its metrics in)."""
 
 from __future__ import annotations
 
@@ -58,3 +59,24 @@ def test_sibling_imports_are_top_level_and_acyclic():
 def test_each_module_imports_alone(name):
     module = "orchestration.sweep" + ("" if name == "__init__" else f".{name}")
     subprocess.run([sys.executable, "-c", f"import {module}"], check=True, capture_output=True, text=True)
+
+
+def _absolute_imports(path: Path) -> list[str]:
+    """Every module a file of orchestration/sweep imports, relative imports resolved, top level and lazy."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = "orchestration.sweep".rsplit(".", node.level - 1)[0] if node.level else ""
+            module = ".".join(p for p in (base, node.module or "") if p)
+            found += [module] + [f"{module}.{alias.name}" for alias in node.names]
+    return found
+
+
+def test_the_sweep_knows_nothing_of_the_check_or_its_validation():
+    forbidden = ("orchestration.analysis", "orchestration.check", "orchestration.validation")
+    found = [(p.name, m) for p in sorted(SWEEP.glob("*.py")) for m in _absolute_imports(p)
+             if m.startswith(forbidden)]
+    assert found == []
+    assert "orchestration.compiled" in _absolute_imports(SWEEP / "engine.py")     # the resolution works

@@ -186,7 +186,7 @@ def test_load_study_names_the_file(tmp_path):
 
 
 def test_shipped_studies_parse():
-    assert {"paper-fig11", "regulation-1-tuning"} <= set(list_studies())
+    assert list_studies() == ["paper-fig11", "regulation-1-tuning"]    # the validation's are not the user's
     for name in list_studies():
         study = load_study(name)
         assert study.n_runs == len(expand_study(study)) > 0

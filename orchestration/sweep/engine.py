@@ -47,15 +47,16 @@ from distributed import WorkerPlugin
 from ..engine.errors import ConfigError
 from ..engine.system import System
 from ..files import atomic_write
+from ..compiled import mode as model_math, use_model_math
 from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
 from .figures import plot_study
-from .metrics import MetricSettings, TORQUE, VERDICT_COLUMNS, VOLTAGE, compute_metrics, metric_columns
-from .outcome import actuation_limits, reachable_bounds
+from .metrics import (Metric, MetricSettings, TORQUE, VOLTAGE, client_columns, compute_metrics, metric_columns,
+                      reachable_bounds)
 from .runs import RUNS_CSV, read_runs, write_runs
 from .study import Study, StudyRun, expand_study
 
-__all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_verdict", "run_sweep",
+__all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "run_task", "run_sweep",
            "SIDECAR", "RERUN_STATUSES", "TRACE_COLUMNS"]
 
 logger = logging.getLogger(__name__)
@@ -125,6 +126,9 @@ class FmuPlugin(WorkerPlugin):
     ----------
     blobs : mapping of str to (str, bytes)
         Content digest -> (file name, FMU bytes).
+    model_math : {"compiled", "python"}
+        The client's model math (`orchestration.compiled.mode`): a worker chooses pure Python if the client
+        runs it, else the compiled modules if it has them.
 
     Notes
     -----
@@ -136,11 +140,17 @@ class FmuPlugin(WorkerPlugin):
     name = "ssmr-cosim-sweep-fmus"
     idempotent = False
 
-    def __init__(self, blobs: Mapping[str, tuple[str, bytes]]) -> None:
+    def __init__(self, blobs: Mapping[str, tuple[str, bytes]], model_math: str = "python") -> None:
         self.blobs = dict(blobs)
+        self.model_math = model_math
 
     def setup(self, worker: Any) -> None:
-        """Write every FMU not yet present into ``<worker local directory>/ssmr-fmus/<digest>/``."""
+        """Choose the worker's model math, write every FMU not yet present into
+        ``<worker local directory>/ssmr-fmus/<digest>/``."""
+        try:
+            use_model_math("python" if self.model_math == "python" else "auto")
+        except ConfigError as exc:      # a worker that imported modelmath already keeps it (the same numbers)
+            logger.warning("worker model math: %s", exc)
         root = Path(worker.local_directory) / "ssmr-fmus"
         for digest, (name, data) in self.blobs.items():
             path = root / digest[:16] / name
@@ -251,28 +261,23 @@ def run_task(task: SweepTask) -> RunOutcome:
                           {}, time.perf_counter() - started, address)
     wall = time.perf_counter() - started
     failed_at = getattr(result.error, "time", None)
-    limits = None
-    if "outcome" in task.metrics.names:
-        limits = actuation_limits(_local_system(task))
     metrics = compute_metrics(result.frame, task.metrics, settle_time=task.settle_time, completed=result.success,
-                              failed_at=failed_at, bounds=task.bounds, limits=limits)
+                              failed_at=failed_at, bounds=task.bounds, system=_local_system(task))
     trace = {c: result.frame[c].to_numpy() for c in TRACE_COLUMNS if c in result.frame.columns}
     return RunOutcome(task.index, task.run_id, result.status, result.message, metrics, wall, address, trace,
                       result if task.keep_result else None)
 
 
-def run_verdict(resolved: ResolvedRun) -> dict[str, Any]:
-    """The ``verdict`` columns of a run (`VERDICT_COLUMNS`): `orchestration.analysis.horizon.horizon_verdict`
-    of the resolved run, on the client (`run_sweep` computes them in study order while the workers run). A check that raises gives an empty ``predicted`` and the error as the
-    reason (the analysis must never stop a sweep)."""
-    try:
-        from ..analysis.horizon import horizon_verdict
-        verdict = horizon_verdict(resolved.system, resolved.info)
-    except Exception as exc:    # the analysis must never stop a sweep: the row says why it has no verdict
-        logger.warning("rate check of %s failed: %s: %s", resolved.name, type(exc).__name__, exc)
-        return dict(zip(VERDICT_COLUMNS, ("", f"check failed: {type(exc).__name__}: {exc}", math.nan, "")))
-    return dict(zip(VERDICT_COLUMNS, (verdict.predicted, " ".join(str(verdict.reason).split()),
-                                      verdict.first_time, str(verdict.mode))))
+def _client_values(metrics: list[Metric], resolved: ResolvedRun) -> dict[str, str]:
+    """The cells of the client's metrics (`Metric.of_resolved`) of one run; a metric that raises leaves its
+    cells empty and is logged (a client's metric never stops a sweep)."""
+    out: dict[str, str] = {}
+    for metric in metrics:
+        try:
+            out.update({k: _cell(v) for k, v in metric.of_resolved(resolved).items()})
+        except Exception as exc:
+            logger.warning("a metric of %s failed: %s: %s", resolved.name, type(exc).__name__, exc)
+    return out
 
 
 def _probe() -> dict[str, Any]:
@@ -392,14 +397,13 @@ def _settle_and_bounds(study: Study, resolved: ResolvedRun) -> tuple[float, Mapp
 
 def _delta_d(resolved: ResolvedRun, t: float) -> float:
     """delta_d(t) (102) of the run's kinematic controller (its parameters, else the FMU defaults)."""
+    from modelmath.interfaces import INTERFACES
     from modelmath.kinematic_law import delta_d
-
-    from ..analysis.systems import kinematic_gains
     inst = next((i for i in resolved.system.instances if i.name == "kinematic"), None)
     if inst is None:
         raise ConfigError(f"{resolved.name}: bounds = \"reachable\" needs the kinematic controller's delta_d, and "
                           "the run has no instance named kinematic; give bounds = \"paper\" or a table")
-    return delta_d(t, kinematic_gains(dict(inst.parameters)))[0]
+    return delta_d(t, INTERFACES["KinematicController"].params(dict(inst.parameters)))[0]
 
 
 def _study_record(study: Study, runs: list[StudyRun], resolved: list[ResolvedRun], ids: list[str],
@@ -486,7 +490,9 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     Parameters
     ----------
     study : Study
-        The parsed study (`orchestration.sweep.load_study`).
+        The parsed study (`orchestration.sweep.study.load_study`), with the client's metrics it asks for
+        (`orchestration.sweep.metrics.Metric`: those computed on the client run here, in study order, while
+        the workers run the runs; a kept row without them gets them on `resume`).
     out_dir : path-like
         Output folder (created).
     workers : int, optional
@@ -572,16 +578,19 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     n_workers = 0
     probes: dict[str, Any] = {}
     try:
-        todo = [i for i in range(len(runs)) if "verdict" in study.metrics.names
-                and not (rows.get(i, {}).get("predicted") or rows.get(i, {}).get("predicted_reason"))]
+        hooks = [m for m in study.metrics.added.values() if m.of_resolved is not None]
+        on_worker = dataclasses.replace(study.metrics, added={n: m for n, m in study.metrics.added.items()
+                                                              if m.of_run is not None})
+        hooked = client_columns(study.metrics)
+        todo = [i for i in range(len(runs)) if hooks and not any(rows.get(i, {}).get(c) for c in hooked)]
         if pending:
             client, cluster, n_workers = _start_cluster(workers, scheduler, quiet)
             probes = _check_workers(client, scheduler)
-            client.register_plugin(FmuPlugin(blobs), name=FmuPlugin.name)
+            client.register_plugin(FmuPlugin(blobs, model_math()), name=FmuPlugin.name)
             from distributed import as_completed
             started = time.perf_counter()
             futures = {}
-            verdicts: dict[int, dict[str, Any]] = {}
+            known: dict[int, dict[str, str]] = {}
             bar = tqdm(total=len(runs), initial=len(runs) - len(pending), unit="run", desc=study.name,
                        disable=not progress, file=sys.stderr, dynamic_ncols=True)
             failed = 0
@@ -591,7 +600,7 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                 i = futures.pop(fut)
                 outcome = _outcome(fut, i, ids[i])
                 rows[i] = _row(runs[i], outcome, columns)
-                rows[i].update({k: _cell(v) for k, v in verdicts.get(i, {}).items()})
+                rows[i].update(known.get(i, {}))
                 run_seconds += outcome.wall_s
                 used_workers.add(outcome.worker)
                 _save_outputs(out_dir, runs[i], resolved[i], outcome, keep_runs)
@@ -609,18 +618,18 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                     settle, bounds = settle_bounds[i]
                     task = SweepTask(i, ids[i], resolved[i].system,
                                      {inst.name: digests[inst.fmu] for inst in resolved[i].system.instances},
-                                     study.metrics, settle, bounds, keep_runs)
+                                     on_worker, settle, bounds, keep_runs)
                     fut = client.submit(run_task, task, key=f"ssmr-run-{i}-{ids[i][:16]}", pure=False)
                     futures[fut] = i
                     done.add(fut)
-                # the verdicts, in study order, on the client while the workers run (a verdict depends on the
-                # resolved run only); a row is written when its run ends and again when its verdict is known
+                # the client's metrics, in study order, while the workers run (they depend on the resolved run
+                # only); a row is written when its run ends and again when they are known
                 while futures or todo:
                     if todo and not done.has_ready():
                         i = todo.pop(0)
-                        verdicts[i] = run_verdict(resolved[i])
+                        known[i] = _client_values(hooks, resolved[i])
                         if i in rows:
-                            rows[i].update({k: _cell(v) for k, v in verdicts[i].items()})
+                            rows[i].update(known[i])
                             flush_rows()
                         continue
                     for ready in done.next_batch(block=not todo):
@@ -630,9 +639,9 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                 client.cancel(list(futures))
             finally:
                 bar.close()
-        while todo and not interrupted:          # kept rows of an earlier sweep without their verdict
+        while todo and not interrupted:          # kept rows of an earlier sweep without the client's metrics
             i = todo.pop(0)
-            rows[i].update({k: _cell(v) for k, v in run_verdict(resolved[i]).items()})
+            rows[i].update(_client_values(hooks, resolved[i]))
             flush_rows()
     except KeyboardInterrupt:
         interrupted = True

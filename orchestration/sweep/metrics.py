@@ -1,6 +1,7 @@
-"""The built-in metrics of a sweep run: pure functions of a result frame (no FMUs, no files).
+"""The metrics of a sweep run: the built-ins, pure functions of a result frame (no FMUs, no files), and the
+`Metric` hook through which a client adds its own.
 
-Each metric reads the signals it needs by their recorded names (``kinematic.X_err``, ``drive.i_L``, ...);
+Each built-in reads the signals it needs by their recorded names (``kinematic.X_err``, ``drive.i_L``, ...);
 a signal the run's level does not record gives NaN. The ``[metrics]`` table of a study chooses them:
 
 ===================  ============================================================================  ===========
@@ -16,17 +17,18 @@ metric (``names``)   columns of ``runs.csv``                                    
 ``chatter``          ``chatter_hz``: sign changes per second of the voltage (motor level) or         1/s
                      torque (dynamic level), mean of the two wheels, on the recorded rows
 ``energy``           ``energy_J``: electrical energy sum over both motors of the integral of u i dt   J
-``outcome``          ``outcome`` (diverged / chatter-locked / settled) and the numbers it rests on
-                     (`orchestration.sweep.outcome`); needs ``bounds``; not in the default set
-``verdict``          ``predicted`` (stable / unstable), ``predicted_reason``, ``predicted_first_time``,
-                     ``predicted_mode``: the whole-horizon rate check of the run, computed on the client
-                     while the runs run (`orchestration.analysis.horizon.horizon_verdict`: a function of the
-                     resolved run, never of its result); not in the default set
 ===================  ============================================================================  ===========
 
-``[metrics]`` keys: ``names`` (default: all), ``settle_time`` (default: the scenario's paper settling time,
-else half the stop time), ``bounds`` (``"paper"``: the scenario's ``[paper]`` X_err, Y_err, theta_err; ``"reachable"``: those with
-X_err and theta_err raised to delta_d(settle time), `orchestration.sweep.outcome.reachable_bounds`; or a
+A client adds metrics by name: `load_study(path, metrics={"name": Metric(...)})`; a study then asks for them
+in ``names`` as for a built-in (never by default). A `Metric` is computed either on the worker from the run
+(``of_run``, given a `RunView`) or on the client from the resolved run alone (``of_resolved``: in study order
+while the runs run, never from their results; a kept row that lacks it gets it on ``--resume``). The sweep
+knows no metric beyond the built-ins: ``ssmr-cosim sweep`` hooks in ``outcome`` and ``verdict``
+(`orchestration.validation.METRICS`).
+
+``[metrics]`` keys: ``names`` (default: the built-ins), ``settle_time`` (default: the scenario's paper settling
+time, else half the stop time), ``bounds`` (``"paper"``: the scenario's ``[paper]`` X_err, Y_err, theta_err;
+``"reachable"``: those with X_err and theta_err raised to delta_d(settle time), `reachable_bounds`; or a
 table of them; default none), ``divergence`` (m, default 5), ``reversal_band`` (m/s, default 1e-3).
 The signals are the recorded rows (``output_interval``), so chatter faster than half the output rate and the
 energy between rows are seen only as far as the rows show them.
@@ -34,7 +36,7 @@ energy between rows are seen only as far as the rows show them.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,18 +44,16 @@ import numpy as np
 import pandas as pd
 
 from ..engine.errors import ConfigError
-from .outcome import ERRORS, OUTCOME_COLUMNS, classify_outcome
 
-__all__ = ["METRICS", "OPTIONAL_METRICS", "VERDICT_COLUMNS", "MetricSettings", "metric_settings", "metric_columns", "late_errors", "failure_time",
-           "peak_abs", "direction_reversals", "sign_changes_per_second", "electrical_energy", "compute_metrics",
-           "TORQUE", "VOLTAGE", "CURRENT", "VELOCITY"]
+__all__ = ["METRICS", "ERRORS", "Metric", "RunView", "MetricSettings", "metric_settings", "metric_columns",
+           "client_columns", "late_errors", "failure_time", "peak_abs", "direction_reversals",
+           "sign_changes_per_second", "electrical_energy", "reachable_bounds", "compute_metrics", "TORQUE",
+           "VOLTAGE", "CURRENT", "VELOCITY"]
 
 METRICS = ("late_error", "failure_time", "peaks", "reversals", "chatter", "energy")
-"""The default metrics, in column order."""
-OPTIONAL_METRICS = ("outcome", "verdict")
-"""Metrics a study asks for by name (after the default ones in column order)."""
-VERDICT_COLUMNS = ("predicted", "predicted_reason", "predicted_first_time", "predicted_mode")
-"""The ``runs.csv`` columns of the ``verdict`` metric (`HorizonVerdict` fields)."""
+"""The built-in metrics (the default set), in column order."""
+ERRORS = (("X_err", "kinematic.X_err"), ("Y_err", "kinematic.Y_err"), ("theta_err", "kinematic.theta_err"))
+"""The tracking errors X~, Y~, theta~ of (63): (bound key, column)."""
 TORQUE = (("drive.tau_L", "drive.tau_R"), ("dynamic.tau_L", "dynamic.tau_R"))
 """Applied wheel torques: the drive's at the motor level, else the dynamic controller's (first found)."""
 VOLTAGE = (("drive.u_L_applied", "drive.u_R_applied"), ("motor.u_L", "motor.u_R"))
@@ -61,10 +61,63 @@ VOLTAGE = (("drive.u_L_applied", "drive.u_R_applied"), ("motor.u_L", "motor.u_R"
 CURRENT = (("drive.i_L", "drive.i_R"),)
 VELOCITY = ("plant.v_x", "kinematic.v_d")
 """Linear velocity: the plant's, else (kinematic level) the commanded one the kinematic plant follows."""
-_BOUND_KEYS = ("X_err", "Y_err", "theta_err")
+_BOUND_KEYS = tuple(key for key, _ in ERRORS)
 _COLUMNS = {"late_error": ("late_X_err", "late_Y_err", "late_theta_err"), "failure_time": ("t_fail",),
             "peaks": ("peak_tau", "peak_u", "peak_i"), "reversals": ("reversals",), "chatter": ("chatter_hz",),
-            "energy": ("energy_J",), "outcome": OUTCOME_COLUMNS, "verdict": VERDICT_COLUMNS}
+            "energy": ("energy_J",)}
+
+
+@dataclass(frozen=True)
+class RunView:
+    """What a worker-side metric (`Metric.of_run`) sees of one finished run.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        The recorded rows (those before a failure for a failed run).
+    system : System
+        The resolved run, with the FMU paths of the worker.
+    completed : bool
+        Whether the run reached its stop time.
+    settle_time : float
+        The settle time resolved for this run [s].
+    bounds : mapping, optional
+        The resolved bounds (X_err, Y_err, theta_err).
+    """
+
+    frame: pd.DataFrame
+    system: Any
+    completed: bool
+    settle_time: float
+    bounds: Mapping[str, float] | None = None
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A metric a client adds to a sweep under a name (`metric_settings`, `load_study`).
+
+    Parameters
+    ----------
+    columns : tuple of str
+        The ``runs.csv`` columns it fills, in order (an absent key is an empty cell).
+    of_run : callable, optional
+        ``(RunView) -> mapping``: computed on the worker after the run. A module-level function (it is
+        pickled to the workers by reference).
+    of_resolved : callable, optional
+        ``(ResolvedRun) -> mapping``: computed on the client from the resolved run alone. Exactly one of
+        `of_run` and `of_resolved`.
+    needs_bounds : bool
+        A study that asks for it must give ``bounds``.
+    """
+
+    columns: tuple[str, ...]
+    of_run: Callable[[RunView], Mapping[str, Any]] | None = None
+    of_resolved: Callable[[Any], Mapping[str, Any]] | None = None
+    needs_bounds: bool = False
+
+    def __post_init__(self) -> None:
+        if (self.of_run is None) == (self.of_resolved is None):
+            raise ValueError("a Metric is computed either on the worker (of_run) or on the client (of_resolved)")
 
 
 @dataclass(frozen=True)
@@ -77,6 +130,8 @@ class MetricSettings:
     divergence: float = 5.0
     reversal_band: float = 1e-3
     raw: Mapping[str, Any] = field(default_factory=dict)
+    added: Mapping[str, Metric] = field(default_factory=dict)
+    """The client's metrics the study asks for, by name (`Metric`)."""
 
 
 def _positive(table: Mapping[str, Any], key: str, where: str, default: float | None) -> float | None:
@@ -88,14 +143,16 @@ def _positive(table: Mapping[str, Any], key: str, where: str, default: float | N
     return float(value)
 
 
-def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSettings:
-    """Validate a ``[metrics]`` table.
+def metric_settings(table: Mapping[str, Any], where: str = "study",
+                    metrics: Mapping[str, Metric] | None = None) -> MetricSettings:
+    """Validate a ``[metrics]`` table; `metrics`: the client's metrics the study may ask for by name.
 
     Raises
     ------
     ConfigError
         For an unknown key or metric name, a negative or non-numeric setting, or bad bounds.
     """
+    metrics = dict(metrics or {})
     allowed = ("names", "settle_time", "bounds", "divergence", "reversal_band")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
@@ -103,10 +160,10 @@ def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSet
     names = table.get("names", list(METRICS))
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise ConfigError(f"{where} [metrics]: names must be a non-empty list of metric names, got {names!r}")
-    bad = [n for n in names if n not in METRICS + OPTIONAL_METRICS]
+    known = METRICS + tuple(m for m in metrics if m not in METRICS)
+    bad = [n for n in names if n not in known]
     if bad:
-        raise ConfigError(f"{where} [metrics]: unknown metric(s) {', '.join(bad)}; built-ins: "
-                          f"{', '.join(METRICS + OPTIONAL_METRICS)}")
+        raise ConfigError(f"{where} [metrics]: unknown metric(s) {', '.join(bad)}; known here: {', '.join(known)}")
     bounds = table.get("bounds")
     if isinstance(bounds, Mapping):
         wrong = sorted(set(bounds) - set(_BOUND_KEYS))
@@ -118,23 +175,30 @@ def metric_settings(table: Mapping[str, Any], where: str = "study") -> MetricSet
         raise ConfigError(f"{where} [metrics]: bounds must be \"paper\" (the scenario's [paper] bounds), "
                           f"\"reachable\" (those, X~ and theta~ raised to delta_d at the settle time) or a "
                           f"table {{X_err = 1e-3, Y_err = 0.5e-3, theta_err = 0.01}}, got {bounds!r}")
-    if "outcome" in names and bounds is None:
-        raise ConfigError(f"{where} [metrics]: the outcome metric needs bounds (\"paper\" or a table): "
-                          "a run diverged if its late error is over 10 times them")
-    return MetricSettings(names=tuple(n for n in METRICS + OPTIONAL_METRICS if n in names),
+    needy = [n for n in names if n in metrics and metrics[n].needs_bounds]
+    if needy and bounds is None:
+        raise ConfigError(f"{where} [metrics]: the {', '.join(needy)} metric needs bounds (\"paper\", "
+                          "\"reachable\" or a table)")
+    return MetricSettings(names=tuple(n for n in known if n in names),
                           settle_time=_positive(table, "settle_time", where, None), bounds=bounds,
                           divergence=_positive(table, "divergence", where, 5.0),
-                          reversal_band=_positive(table, "reversal_band", where, 1e-3), raw=dict(table))
+                          reversal_band=_positive(table, "reversal_band", where, 1e-3), raw=dict(table),
+                          added={n: metrics[n] for n in known if n in names and n in metrics})
 
 
 def metric_columns(settings: MetricSettings) -> tuple[str, ...]:
     """The ``runs.csv`` columns of the chosen metrics, in order."""
     cols: list[str] = []
     for name in settings.names:
-        cols.extend(_COLUMNS[name])
+        cols.extend(settings.added[name].columns if name in settings.added else _COLUMNS[name])
         if name == "late_error" and settings.bounds is not None:
             cols.append("meets_bounds")
     return tuple(cols)
+
+
+def client_columns(settings: MetricSettings) -> tuple[str, ...]:
+    """The columns the client computes (`Metric.of_resolved`), in order."""
+    return tuple(c for m in settings.added.values() if m.of_resolved is not None for c in m.columns)
 
 
 def _first_present(frame: pd.DataFrame, candidates) -> tuple[str, ...] | None:
@@ -234,10 +298,32 @@ def electrical_energy(frame: pd.DataFrame) -> float:
     return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
 
 
+def reachable_bounds(bounds: Mapping[str, float], delta_settle: float) -> dict[str, float]:
+    """The paper's bounds raised to what the controller can reach (``bounds = "reachable"``): (105) ends the
+    errors on the oscillator's circle ||(theta~, X~)|| = delta_d, so after the settle time |X~| and |theta~| can
+    be as large as delta_d(settle time) (102) whatever the rate. paper-regulation-1 gives X_err = 1 mm with
+    delta_d(25 s) = 11.1 mm: every run of it ends with X~ between 0.2 and 11.1 mm depending on the oscillator's
+    phase (docs/paper-results.md). Y_err is kept as given.
+
+    Parameters
+    ----------
+    bounds : mapping
+        ``X_err``, ``Y_err`` [m], ``theta_err`` [rad].
+    delta_settle : float
+        delta_d at the settle time (``1`` in units of m for X~ and rad for theta~, as the paper's z).
+    """
+    out = dict(bounds)
+    for key in ("X_err", "theta_err"):
+        if key in out:
+            out[key] = max(float(out[key]), float(delta_settle))
+    return out
+
+
 def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_time: float, completed: bool,
                     failed_at: float | None = None, bounds: Mapping[str, float] | None = None,
-                    limits: Mapping[str, float] | None = None) -> dict[str, Any]:
-    """The chosen metrics of one run, keyed by their ``runs.csv`` columns (`metric_columns`).
+                    system: Any = None) -> dict[str, Any]:
+    """The chosen metrics of one run computed on the worker, keyed by their ``runs.csv`` columns
+    (`metric_columns`): the built-ins and the client's `Metric.of_run`.
 
     Parameters
     ----------
@@ -251,15 +337,19 @@ def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_tim
     failed_at : float, optional
         The failure's time (`failure_time`).
     bounds : mapping, optional
-        The resolved bounds (X_err, Y_err, theta_err), if the study asks for ``meets_bounds`` or ``outcome``.
-    limits : mapping, optional
-        The actuator limits (`orchestration.sweep.outcome.actuation_limits`), for ``outcome``.
+        The resolved bounds (X_err, Y_err, theta_err), if the study asks for ``meets_bounds``.
+    system : System, optional
+        The resolved run, for the client's metrics (`RunView.system`).
 
-    The ``verdict`` columns are not computed here (the engine computes them on the client).
+    The client's `Metric.of_resolved` columns are not computed here (the engine computes them on the client).
     """
     out: dict[str, Any] = {}
     for name in settings.names:
-        if name == "late_error":
+        if name in settings.added:
+            metric = settings.added[name]
+            if metric.of_run is not None:
+                out.update(metric.of_run(RunView(frame, system, completed, settle_time, bounds)))
+        elif name == "late_error":
             late = late_errors(frame, settle_time)
             out.update({f"late_{k}": v for k, v in late.items()})
             if settings.bounds is not None:
@@ -277,7 +367,4 @@ def compute_metrics(frame: pd.DataFrame, settings: MetricSettings, *, settle_tim
             out["chatter_hz"] = sign_changes_per_second(frame, VOLTAGE if _first_present(frame, VOLTAGE) else TORQUE)
         elif name == "energy":
             out["energy_J"] = electrical_energy(frame)
-        elif name == "outcome":
-            out.update(classify_outcome(frame, completed=completed, settle_time=settle_time, bounds=bounds or {},
-                                        limits=limits))
     return out

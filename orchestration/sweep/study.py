@@ -63,7 +63,7 @@ from ..engine.errors import ConfigError
 from ..runspec import RunOptions
 from ..scenarios import LEVELS
 from . import STUDY_DIR, list_studies
-from .metrics import MetricSettings, metric_columns, metric_settings
+from .metrics import Metric, MetricSettings, metric_columns, metric_settings
 
 __all__ = ["Axis", "FigureSpec", "Study", "StudyRun", "COUPLINGS", "load_study", "parse_study", "expand_study"]
 
@@ -265,7 +265,8 @@ def _check_axis_name(where: str, name: str) -> None:
         raise ConfigError(f"{where}: unknown axis {name!r}; an axis is {_AXIS_FORMS}")
 
 
-def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
+def parse_study(data: Mapping[str, Any], path: Path | None = None,
+                metrics: Mapping[str, Metric] | None = None) -> Study:
     """Validate a study's TOML table and return the `Study`.
 
     Parameters
@@ -274,6 +275,9 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
         The parsed TOML (see the module docstring for its keys).
     path : pathlib.Path, optional
         The file it came from (for messages, the default name and relative scenario paths).
+    metrics : mapping of str to Metric, optional
+        The client's metrics the study may ask for by name, beside the built-ins
+        (`orchestration.sweep.metrics.Metric`).
 
     Raises
     ------
@@ -350,13 +354,13 @@ def parse_study(data: Mapping[str, Any], path: Path | None = None) -> Study:
     for inst, hz in data.get("rates", {}).items():
         _check_value(f"{where} [rates] {inst!r}", "rate." + inst, hz)
         rates[inst] = float(hz)
-    metrics = metric_settings(data.get("metrics", {}), where)
-    figures = _figures(where, data.get("figures", {}), [ax.name for f in factors for ax in f], metrics)
+    settings = metric_settings(data.get("metrics", {}), where, metrics)
+    figures = _figures(where, data.get("figures", {}), [ax.name for f in factors for ax in f], settings)
     name = data.get("name", path.stem if path is not None else "study")
     if not isinstance(name, str) or not name:
         raise ConfigError(f"{where}: name must be a non-empty string, got {name!r}")
     return Study(name=name, path=path, scenario=scenario, fixed=fixed, sets=tuple(sets), rates=rates,
-                 factors=tuple(factors), metrics=metrics, figures=figures, description=str(data.get("description", "")),
+                 factors=tuple(factors), metrics=settings, figures=figures, description=str(data.get("description", "")),
                  raw=dict(data))
 
 
@@ -401,8 +405,9 @@ def _figures(where: str, table: Any, axes: list[str], metrics: MetricSettings) -
     return tuple(specs)
 
 
-def load_study(path: str | Path) -> Study:
-    """Read and validate a study file, a shipped study name (`orchestration/sweep/studies/<name>.toml`) or a path.
+def load_study(path: str | Path, metrics: Mapping[str, Metric] | None = None) -> Study:
+    """Read and validate a study file, a shipped study name (`orchestration/sweep/studies/<name>.toml`) or a path;
+    `metrics`: the client's metrics it may ask for (`parse_study`).
 
     Raises
     ------
@@ -422,7 +427,7 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{p}: TOML syntax error: {exc}") from None
     except OSError as exc:
         raise ConfigError(f"cannot read study {p}: {exc.strerror}") from None
-    return parse_study(data, p)
+    return parse_study(data, p, metrics)
 
 
 def _source(study: Study, scenario: str) -> str:

@@ -1,12 +1,12 @@
-"""Generate the rate-check validation study (``studies/rate-validation.toml``) from the predicted boundaries.
+"""Generate the rate-check validation study (``results/validation/rate-validation.toml``) from the predicted boundaries.
 
-``python -m orchestration.sweep.rate_grid [--out FILE] [--rule main|microsecond] [--boundaries FILE.json]``
+``python -m orchestration.validation.rate_grid [--out FILE] [--rule smallest-step|microsecond] [--boundaries FILE.json]``
 
 For each level (kinematic, motor, dynamic) x paper scenario (paper-tracking-1, -2, paper-regulation-1, -2) x
 coupling (Gauss-Seidel, Jacobi) the predicted boundary of the common rate (every instance at one rate) and of
 each instance alone (the others at the level's default rates): ``--method quasi-steady`` (the default)
 `quasi_steady_boundary`, the quasi-steady part of the whole-horizon check, a second or less per rate;
-``--method horizon`` `orchestration.analysis.horizon_rates.slowest_stable_rate`, some 10 whole-horizon verdicts per
+``--method horizon`` the whole-horizon check's slowest stable rate (`ratecheck.slowest_stable_rate`), some 10 verdicts per
 boundary (13-22 s each at the kinematic level on this machine). Either way each run's verdict in the study is
 the whole-horizon one (the ``verdict`` metric). Each boundary gives the runs at `MULTIPLIERS` (0.5, 0.8, 1, 1.25, 2) times it, 40 s each (the
 scenarios' stop time). An instance whose boundary is at the search's lower end (`NO_BOUNDARY_BELOW`: stable at
@@ -14,7 +14,7 @@ every rate down to 20 Hz, e.g. the open-loop Reference) has no boundary and no a
 
 Rates are rounded (`round_rate`) so that the master can run them:
 
-* ``main`` (the default, for a master whose base tick is the smallest step): the step is a whole number of
+* ``smallest-step`` (the default, for a master whose base tick is the smallest step): the step is a whole number of
   microseconds and, for a single instance, a whole multiple of the others' smallest step or a whole divisor of
   their steps' greatest common divisor; the candidate nearest in log to the target.
 * ``microsecond`` (for a master with a GCD base tick): the step is the nearest whole number of microseconds.
@@ -27,7 +27,7 @@ Runs that round to the same rates are one run (their label names every multiplie
 every ``k`` steps of the instance that computes the actuation (the kinematic controller's commands, the
 dynamic controller's torque, the motor controller's voltage), ``k`` the smallest odd number with rows no
 faster than 2 kHz (odd, so that a step-to-step alternation is not sampled away): the outcome classes
-(`orchestration.sweep.outcome`) read the chatter from these rows. Deterministic: the same boundaries give the
+(`orchestration.validation.outcome`) read the chatter from these rows. Deterministic: the same boundaries give the
 same file; ``--boundaries`` caches them in a JSON file (computed once, read on later calls).
 """
 from __future__ import annotations
@@ -41,12 +41,13 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..engine.errors import ConfigError
 from ..files import atomic_write
-from . import STUDY_DIR
+from . import VALIDATION_DIR, ratecheck
 
 __all__ = ["LEVELS", "SCENARIOS", "COUPLINGS", "MULTIPLIERS", "NO_BOUNDARY_BELOW", "ACTUATION", "round_rate",
-           "output_interval", "candidate_steps", "quasi_steady_boundary", "boundaries", "grid_runs", "estimate_seconds",
-           "estimate", "METHODS", "study_toml", "main"]
+           "RULES", "output_interval", "candidate_steps", "quasi_steady_boundary", "boundaries", "grid_runs",
+           "estimate_seconds", "estimate", "METHODS", "study_toml", "main"]
 
 LEVELS = ("kinematic", "motor", "dynamic")
 """In the order of the groups: the cheapest level first (runs are interleaved over the groups)."""
@@ -63,13 +64,18 @@ STOP_US = 40_000_000
 LO, HI = 20.0, 1e5
 """The boundary search's range [Hz] (`slowest_stable_rate`'s lo, hi)."""
 _SCHEMES = {"gauss-seidel": "gauss_seidel", "jacobi": "jacobi"}
+RULES = {"smallest-step": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
+                          "the others' smallest step or a whole divisor of the gcd of their steps (what a master "
+                          "whose base tick is the smallest step runs); the candidate nearest in log",
+         "microsecond": "the step is the nearest whole number of microseconds (a GCD base tick)"}
+"""The rounding rules of `round_rate` (``--rule``), as the study file's header says them."""
 
 
 def _divisors(n: int) -> list[int]:
     return sorted({d for k in range(1, math.isqrt(n) + 1) if n % k == 0 for d in (k, n // k)})
 
 
-def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main") -> int:
+def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "smallest-step") -> int:
     """The step [whole microseconds] nearest in log to 1/`target` that the master can run beside `others_us`.
 
     Parameters
@@ -78,9 +84,9 @@ def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main")
         [Hz] the rate wanted.
     others_us : sequence of int
         The other instances' steps [us] (empty for a common rate: every instance at the rounded rate).
-    rule : {"main", "microsecond"}
-        ``main``: a whole multiple of min(`others_us`) or a whole divisor of their gcd; ``microsecond``: any
-        whole number of microseconds (a master with a GCD base tick).
+    rule : {"smallest-step", "microsecond"}
+        ``smallest-step``: a whole multiple of min(`others_us`) or a whole divisor of their gcd;
+        ``microsecond``: any whole number of microseconds (a master with a GCD base tick).
 
     Returns
     -------
@@ -89,8 +95,8 @@ def round_rate(target: float, others_us: Sequence[int] = (), rule: str = "main")
         the 40 s span: it is the divisor of 40 s (2^a 5^b us) nearest in log, within 12 % of the target.
     """
     want = 1e6 / target
-    if rule not in ("main", "microsecond"):
-        raise ValueError(f"rule {rule!r}: expected 'main' or 'microsecond'")
+    if rule not in RULES:
+        raise ValueError(f"rule {rule!r}: expected one of {', '.join(map(repr, RULES))}")
     if not others_us:          # the step is the base tick, which must divide the span: a divisor of 40 s
         candidates = _divisors(STOP_US)
     elif rule == "microsecond":
@@ -107,27 +113,16 @@ def candidate_steps(others_us: Sequence[int], longest_us: float) -> list[int]:
     return sorted(set(_divisors(g)) | {base * k for k in range(1, max(2, math.ceil(longest_us / base)) + 1)})
 
 
-def quasi_steady_boundary(system: Any, info: Any, names: Sequence[str] | None, lo: float = LO,
-                          hi: float = HI) -> float:
+def quasi_steady_boundary(system: Any, names: Sequence[str] | None, passes: Callable[[Mapping[str, float]], bool],
+                          lo: float = LO, hi: float = HI) -> float:
     """The slowest rate [Hz] of `names` (None: every instance, a common rate; else the others at the system's
-    rates, over `candidate_steps`) at which no quasi-steady point (`orchestration.analysis.sampled.
-    default_points`) is destabilized by sampling (``check(...).stable``, no margin): the quasi-steady part of
-    the whole-horizon check, by bisection. For one instance the search is below the others' rate if that
-    passes, else above it. nan if no rate of the search passes, `lo` if `lo` does."""
-    from ..analysis import sampled
-    from ..analysis.operating import linear_components
-    ops = sampled.default_points(system, info)
-    comps = [linear_components(op) for op in ops]
-    conts = [sampled.continuous_poles(op, c) for op, c in zip(ops, comps)]
-    caches = [dict() for _ in ops]
+    rates, over `candidate_steps`) at which `passes(rates)` holds: with `ratecheck.quasi_steady_test`, no
+    quasi-steady point destabilized by sampling (no margin), the quasi-steady part of the whole-horizon check;
+    by bisection. For one instance the search is below the others' rate if that passes, else above it. nan if
+    no rate of the search passes, `lo` if `lo` does."""
     own = {i.name: 1.0 / i.step for i in system.instances}
-
-    def passes(rates: Mapping[str, float]) -> bool:
-        return all(sampled.check(op, rates, system.scheme, components=c, continuous=sc, margin=1.0,
-                                 cache=cache).stable for op, c, sc, cache in zip(ops, comps, conts, caches))
-
     if names is None:
-        return sampled.slowest_passing(lambda f: passes({k: f for k in own}), lo, hi, rtol=0.01)
+        return ratecheck.slowest_passing(lambda f: passes({k: f for k in own}), lo, hi, rtol=0.01)
     others = [round(1e6 / hz) for k, hz in own.items() if k not in names]
     rates = [1e6 / s for s in reversed(candidate_steps(others, 1e6 / lo)) if lo <= 1e6 / s <= hi]
     trial = lambda f: passes(dict(own, **{k: f for k in names}))   # noqa: E731
@@ -167,7 +162,7 @@ def boundaries(boundary: Callable[[Any, Any, Sequence[str] | None], float],
     Parameters
     ----------
     boundary : callable
-        ``(system, info, names) -> Hz`` (`orchestration.analysis.horizon_rates.slowest_stable_rate`).
+        ``(system, info, names) -> Hz`` (e.g. `ratecheck.slowest_stable_rate`).
     resolve : callable
         ``(scenario, level, coupling) -> ResolvedRun`` at the level's default rates.
     on_entry : callable, optional
@@ -191,7 +186,7 @@ def _has_boundary(hz: float) -> bool:
     return math.isfinite(hz) and LO * NO_BOUNDARY_BELOW <= hz < 0.99 * HI
 
 
-def grid_runs(bounds: Mapping[str, Any], rule: str = "main", multipliers: Sequence[float] = MULTIPLIERS,
+def grid_runs(bounds: Mapping[str, Any], rule: str = "smallest-step", multipliers: Sequence[float] = MULTIPLIERS,
               axes: Sequence[str] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """The runs (tables of ``[[runs]]``) and the notes (boundaries, axes left out) of the study, at
     `multipliers` x each boundary, on every axis or those named in `axes` (``common`` and instance names).
@@ -290,10 +285,10 @@ def _toml_value(value: Any) -> str:
 
 METHODS = {
     "quasi-steady": "the quasi-steady part of the whole-horizon check (rate_grid.quasi_steady_boundary: no "
-                    "quasi-steady point of sampled.default_points destabilized by sampling), which costs a second "
-                    "or less per rate; the whole-horizon slowest_stable_rate costs some 10 verdicts of 13-22 s "
-                    "each per boundary on this machine, too much for the 104 boundaries before the launch",
-    "horizon": "orchestration.analysis.horizon_rates.slowest_stable_rate (the whole-horizon verdict)"}
+                    "quasi-steady point of the run destabilized by sampling), which costs a second "
+                    "or less per rate; the whole-horizon slowest stable rate costs some 10 verdicts of 13-22 s "
+                    "each per boundary on this machine, too much for the grid's 104 boundaries",
+    "horizon": "the whole-horizon check's slowest stable rate (ratecheck.slowest_stable_rate)"}
 """How the boundaries were computed (``--method``), as the file's header says it."""
 
 
@@ -302,33 +297,28 @@ def study_toml(runs: Sequence[Mapping[str, Any]], notes: Sequence[str], rule: st
                multipliers: Sequence[float] = MULTIPLIERS, axes: Sequence[str] | None = None) -> str:
     """The study file's text: a header (how it was made, the rounding rule, the boundaries), the settings and
     the ``[[runs]]``."""
-    rule_text = {"main": "the step is a whole number of microseconds and, for one instance, a whole multiple of "
-                         "the others' smallest step or a whole divisor of the gcd of their steps (what a master "
-                         "whose base tick is the smallest step runs); the candidate nearest in log",
-                 "microsecond": "the step is the nearest whole number of microseconds (a GCD base tick)"}[rule]
     lines = [
-        "# The rate-check validation study (issue 12): generated by `python -m orchestration.sweep.rate_grid "
+        "# The rate-check validation study: generated by `python -m orchestration.validation.rate_grid "
         f"--rule {rule} --method {method}" + _options_text(name, multipliers, axes) + "`; do not edit by hand.",
         "# Levels x the four paper scenarios x Gauss-Seidel and Jacobi x rates: the common rate (every instance) and",
         "# each instance alone (the others at the level's default)" + (f", axes {', '.join(axes)} only" if axes else "")
         + f", at {', '.join(f'{m:g}' for m in multipliers)} times its predicted",
         "# boundary, 40 s each. Every run's verdict (the predicted column) is the whole-horizon one,",
-        "# orchestration.analysis.horizon.horizon_verdict, computed by the sweep on the client (from the resolved run, never its result).",
+        "# the verdict metric (orchestration.validation.ratecheck), computed by the sweep on the client (from the resolved run, never its result).",
         f"# The boundaries that place the grid ({method}): {METHODS[method]}.",
-        f"# Rounding rule ({rule}): {rule_text}.",
+        f"# Rounding rule ({rule}): {RULES[rule]}.",
         "# A common step is the base tick, which must divide the 40 s span: the divisor of 40 s (2^a 5^b us) nearest in",
         "# log (within 12 % of the target; the label gives the target). Runs that round to the same rates are one run",
         "# (the label lists every multiplier it stands for).",
         "# Rows every k steps of the instance computing the actuation (k odd, rows <= 2 kHz): the outcome classes",
-        "# read the chatter from them (orchestration/sweep/outcome.py).",
+        "# read the chatter from them (orchestration/validation/outcome.py).",
         f"# {len(runs)} runs"
         + ("" if not cost else "; estimated wall time to the stop time, back to back (rate_grid.estimate): "
            + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " (a diverged run stops earlier)")
         + ". Boundaries and the axes left out:",
         *(f"#   {n}" for n in notes),
         f'name = "{name}"',
-        'description = "the rate check (horizon_verdict) against the outcome of 40 s runs around each predicted '
-        'boundary"',
+        'description = "the rate check against the outcome of 40 s runs around each predicted boundary"',
         "stop_time = 40.0",
         "",
         "[metrics]",
@@ -365,13 +355,15 @@ def _resolver(fmu_dir: Path | None):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m orchestration.sweep.rate_grid``: write the study file; returns the exit code."""
-    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.rate_grid", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=STUDY_DIR / "rate-validation.toml")
-    parser.add_argument("--rule", choices=("main", "microsecond"), default="main")
+    """``python -m orchestration.validation.rate_grid``: write the study file; returns the exit code (2 for a bad
+    option or a run that does not resolve, named in one line)."""
+    parser = argparse.ArgumentParser(prog="python -m orchestration.validation.rate_grid",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=VALIDATION_DIR / "rate-validation.toml")
+    parser.add_argument("--rule", choices=tuple(RULES), default="smallest-step")
     parser.add_argument("--method", choices=("quasi-steady", "horizon"), default="quasi-steady",
                         help="the boundaries: the quasi-steady part of the check (fast), or the whole-horizon "
-                             "slowest_stable_rate (some 10 verdicts per boundary, 13-22 s each on this machine)")
+                             "slowest stable rate (some 10 verdicts per boundary, 13-22 s each on this machine)")
     parser.add_argument("--boundaries", type=Path, default=None,
                         help="JSON cache of the boundaries (read if it exists, else computed and written)")
     parser.add_argument("--name", default="rate-validation", help="the study's name (default rate-validation)")
@@ -387,29 +379,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not all(m > 0 for m in multipliers):
         parser.error(f"--multipliers {args.multipliers!r}: every factor must be > 0")
     axes = tuple(a.strip() for a in args.axes.split(",")) if args.axes else None
-    if args.boundaries is not None and args.boundaries.exists():
-        bounds = json.loads(args.boundaries.read_text())
-    else:
-        def boundary(system, info, names):
-            if args.method == "quasi-steady":
-                return float(quasi_steady_boundary(system, info, names))
-            from ..analysis.horizon_rates import slowest_stable_rate
-            return float(slowest_stable_rate(system, info, names, lo=LO, hi=HI))
-        started = time.perf_counter()
-
-        def progress(key: str, entry: Mapping[str, Any]) -> None:
-            print(f"{time.perf_counter() - started:7.1f} s  {key}: common {entry['common']:.1f} Hz, "
-                  + ", ".join(f"{k} {v:.1f}" for k, v in entry["instances"].items()), file=sys.stderr, flush=True)
-        bounds = boundaries(boundary, _resolver(None), progress)
-        if args.boundaries is not None:
-            atomic_write(args.boundaries, lambda f: f.write(json.dumps(bounds, indent=1) + "\n"))
-    runs, notes = grid_runs(bounds, args.rule, multipliers, axes)
-    cost = estimate(runs, bounds)
-    text = study_toml(runs, notes, args.rule, cost, args.method, args.name, multipliers, axes)
-    atomic_write(args.out, lambda f: f.write(text))
+    try:
+        bounds = _boundaries(args.boundaries, args.method)
+        runs, notes = grid_runs(bounds, args.rule, multipliers, axes)
+        cost = estimate(runs, bounds)
+        text = study_toml(runs, notes, args.rule, cost, args.method, args.name, multipliers, axes)
+        atomic_write(args.out, lambda f: f.write(text))
+    except (ConfigError, OSError, ValueError, KeyError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     print(f"{args.out}: {len(runs)} runs; to their stop time "
           + ", ".join(f"{k} {v / 3600:.2f} h" for k, v in cost.items()) + " back to back")
     return 0
+
+
+def _boundaries(cache: Path | None, method: str) -> dict[str, Any]:
+    """The boundaries from the JSON file `cache` if it exists, else computed by `method` (and written there)."""
+    if cache is not None and cache.exists():
+        return json.loads(cache.read_text())
+    from ..compiled import use_model_math
+    use_model_math("auto")           # the check runs the model math: compiled if built
+
+    def boundary(system, info, names):
+        if method == "quasi-steady":
+            return float(quasi_steady_boundary(system, names, ratecheck.quasi_steady_test(system, info)))
+        return ratecheck.slowest_stable_rate(system, info, names, LO, HI)
+    started = time.perf_counter()
+
+    def progress(key: str, entry: Mapping[str, Any]) -> None:
+        print(f"{time.perf_counter() - started:7.1f} s  {key}: common {entry['common']:.1f} Hz, "
+              + ", ".join(f"{k} {v:.1f}" for k, v in entry["instances"].items()), file=sys.stderr, flush=True)
+    bounds = boundaries(boundary, _resolver(None), progress)
+    if cache is not None:
+        atomic_write(cache, lambda f: f.write(json.dumps(bounds, indent=1) + "\n"))
+    return bounds
 
 
 if __name__ == "__main__":

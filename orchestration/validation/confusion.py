@@ -1,15 +1,17 @@
 """The rate check against the runs: the confusion matrix of a study with the ``verdict`` and ``outcome`` metrics.
 
-``python -m orchestration.sweep.confusion DIR/runs.csv`` prints, per level and in total, the 2 x 3 matrix of
-the verdict before the run (predicted ``stable`` / ``unstable``, `orchestration.analysis.horizon`) against its
-outcome (``diverged`` / ``chatter-locked`` / ``settled``, `orchestration.sweep.outcome`), the list of misses
-(predicted stable and diverged; predicted unstable and settled) and issue 12's "done when": no run predicted
-stable diverges, at most 10 % of the runs predicted unstable settle. Rows without a verdict (the check
-failed) or without an outcome (a run that crashed or was not run) are counted apart. Markdown on stdout.
+``python -m orchestration.validation.confusion DIR/runs.csv`` prints, per level and in total, the 2 x 3 matrix
+of the verdict before the run (predicted ``stable`` / ``unstable``, the ``verdict`` metric or a predictions file)
+against its outcome (``diverged`` / ``chatter-locked`` / ``settled``, `orchestration.validation.outcome`), the
+list of misses (predicted stable and diverged or locked; predicted unstable and settled) and whether the study
+meets the acceptance bounds: no run predicted stable diverges or locks into chatter, at most
+`MAX_UNSTABLE_SETTLED` (10 %) of the runs predicted unstable settle. Rows without a verdict (the check failed)
+or without an outcome (a run that crashed or was not run) are counted apart. Markdown on stdout.
 """
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +26,8 @@ __all__ = ["PREDICTIONS", "MAX_UNSTABLE_SETTLED", "Confusion", "confusion", "mis
 
 PREDICTIONS = ("stable", "unstable")
 MAX_UNSTABLE_SETTLED = 0.10
-"""Issue 12: at most this share of the runs predicted unstable may settle."""
+"""The acceptance bound: at most this share of the runs predicted unstable may settle (a run predicted stable
+may never diverge or lock)."""
 _MISS = (("stable", "diverged"), ("stable", "chatter-locked"), ("unstable", "settled"))
 _RUN_COLUMNS = ("scenario", "level", "coupling", "label", "status", "outcome", "predicted", "predicted_first_time",
                 "predicted_mode", "predicted_growth", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
@@ -46,23 +49,24 @@ class Confusion:
 
     @property
     def stable_diverged(self) -> int:
-        """Runs predicted stable that diverged (issue 12: none)."""
+        """Runs predicted stable that diverged (accepted: none)."""
         return int(self.total.loc["stable", "diverged"])
 
     @property
     def stable_locked(self) -> int:
-        """Runs predicted stable that locked into chatter (issue 20: none)."""
+        """Runs predicted stable that locked into chatter (accepted: none)."""
         return int(self.total.loc["stable", "chatter-locked"])
 
     @property
     def unstable_settled_share(self) -> float:
-        """Share of the runs predicted unstable that settled (issue 12: at most 10 %); NaN if there are none."""
+        """Share of the runs predicted unstable that settled (accepted: at most `MAX_UNSTABLE_SETTLED`); NaN if
+        there are none."""
         n = int(self.total.loc["unstable"].sum())
         return float(self.total.loc["unstable", "settled"]) / n if n else float("nan")
 
     @property
     def done(self) -> bool:
-        """The "done when" on this study: no run predicted stable diverges (issue 12) or locks (issue 20), at most
+        """Whether this study meets the acceptance bounds: no run predicted stable diverges or locks, at most
         MAX_UNSTABLE_SETTLED of the runs predicted unstable settle."""
         share = self.unstable_settled_share
         return self.stable_diverged == 0 and self.stable_locked == 0 and not share > MAX_UNSTABLE_SETTLED
@@ -123,7 +127,7 @@ def _markdown(frame: pd.DataFrame) -> str:
 
 
 def report(source: str | Path | pd.DataFrame) -> str:
-    """The matrices, the done-when line and the misses as markdown."""
+    """The matrices, the acceptance line and the misses as markdown."""
     df = _read(source)
     conf = confusion(df)
     lines = []
@@ -133,9 +137,9 @@ def report(source: str | Path | pd.DataFrame) -> str:
         table["runs"] = matrix.sum(axis=1).to_numpy()
         lines += [f"**{level}** ({int(matrix.to_numpy().sum())} runs)", "", _markdown(table), ""]
     share = conf.unstable_settled_share
-    lines.append(f"Predicted stable and diverged: {conf.stable_diverged} (issue 12: 0); predicted stable and "
-                 f"locked: {conf.stable_locked} (issue 20: 0); predicted unstable and "
-                 f"settled: {share:.1%} (issue 12: at most {MAX_UNSTABLE_SETTLED:.0%}); done: "
+    lines.append(f"Predicted stable and diverged: {conf.stable_diverged} (accepted: 0); predicted stable and "
+                 f"locked: {conf.stable_locked} (accepted: 0); predicted unstable and "
+                 f"settled: {share:.1%} (accepted: at most {MAX_UNSTABLE_SETTLED:.0%}); accepted: "
                  f"{'yes' if conf.done else 'no'}. Rows without a verdict: {conf.unchecked}; without an outcome "
                  f"(not run, crashed): {conf.unfinished}.")
     wrong = misses(df)
@@ -146,15 +150,17 @@ def report(source: str | Path | pd.DataFrame) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m orchestration.sweep.confusion RUNS.csv``: print the report; 0 if done, 1 if not, 2 for bad input."""
-    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.confusion", description=__doc__.split("\n")[0])
+    """``python -m orchestration.validation.confusion RUNS.csv``: print the report; 0 if the study meets the
+    acceptance bounds, 1 if not, 2 for bad input (named in one line on stderr)."""
+    parser = argparse.ArgumentParser(prog="python -m orchestration.validation.confusion",
+                                     description=__doc__.split("\n")[0])
     parser.add_argument("runs", type=Path, help="a study's runs.csv (or its folder)")
     parser.add_argument("--reclassify", action="store_true",
                         help="class the rows again with the bounds runs.json (beside runs.csv) records per run, as "
-                             "the last --resume of the study wrote it (orchestration.sweep.outcome.reclassify)")
+                             "the last --resume of the study wrote it (orchestration.validation.outcome.reclassify)")
     parser.add_argument("--write", action="store_true", help="with --reclassify: write the classes into runs.csv")
     parser.add_argument("--predictions", type=Path, default=None,
-                        help="verdicts written down before the runs (orchestration.sweep.predictions), joined to the "
+                        help="verdicts written down before the runs (orchestration.validation.predictions), joined to the "
                              "rows by run hash in place of a verdict column")
     args = parser.parse_args(argv)
     path = args.runs / "runs.csv" if args.runs.is_dir() else args.runs
@@ -168,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             df = with_predictions(df, args.predictions)
         text = report(df)
     except (OSError, ValueError, KeyError) as exc:
-        print(f"error: {path}: {exc}")
+        print(f"error: {path}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     print(text, end="")
     return 0 if confusion(df).done else 1

@@ -1,10 +1,10 @@
 """Write down the rate check's verdict of every run of a study before any run is looked at.
 
-``python -m orchestration.sweep.predictions STUDY [--out FILE.csv]``
+``python -m orchestration.validation.predictions STUDY [--out FILE.csv]``
 
-One row per run of the study in its order: the run's hash (`engine.run_hash`, the key ``runs.csv`` has too), its
-scenario, level, coupling and label, and the whole-horizon verdict of the resolved run
-(`orchestration.analysis.horizon.horizon_verdict`: predicted, growth, first time, reason), with the commit of the
+One row per run of the study in its order: the run's hash (`orchestration.sweep.engine.run_hash`, the key
+``runs.csv`` has too), its scenario, level, coupling and label, and the whole-horizon verdict of the resolved run
+(`ratecheck.predict`: predicted, growth, first time, reason), with the commit of the
 check and the time written. The runs themselves are not started: the verdict depends on the resolved run only
 (the co-simulated start of a limited level is the check's own short co-simulation). `confusion --predictions`
 joins the file to a sweep's ``runs.csv`` by hash.
@@ -19,9 +19,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from . import STUDY_DIR
-from .engine import run_hash
-from .study import expand_study, load_study
+from ..engine.errors import ConfigError
+from ..sweep.engine import run_hash
+from ..sweep.study import expand_study, load_study
+from . import METRICS, ratecheck, study_path
 
 __all__ = ["COLUMNS", "write_predictions", "main"]
 
@@ -44,14 +45,12 @@ def _commit(own: Path | None = None) -> str:
         return "unknown"
 
 
-def write_predictions(study_path: str | Path, out: str | Path, progress: bool = True) -> int:
+def write_predictions(study: str | Path, out: str | Path, progress: bool = True) -> int:
     """The predictions file of a study (see the module docstring); returns the number of rows. Rows already in
     `out` (by hash) are kept, so an interrupted call goes on where it stopped."""
-    from ..analysis.horizon import horizon_verdict
     from ..runspec import resolve_run
 
-    study = load_study(study_path)
-    runs = expand_study(study)
+    runs = expand_study(load_study(study, METRICS))
     out = Path(out)
     done: dict[str, dict] = {}
     if out.exists():
@@ -70,11 +69,11 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
             if key in done:
                 continue
             t0 = time.perf_counter()
-            v = horizon_verdict(resolved.system, resolved.info)
+            v = ratecheck.predict(resolved)
             row = dict(run_hash=key, index=run.index, scenario=run.values.get("scenario", resolved.name),
                        level=resolved.level, coupling=run.values.get("coupling", resolved.system.scheme),
                        label=run.values.get("label", ""), predicted=v.predicted, growth=f"{v.growth:.6g}",
-                       first_time=f"{v.first_time:.6g}", kinds=" ".join(v.kinds), reason=" ".join(v.reason.split()),
+                       first_time=f"{v.first_time:.6g}", kinds=" ".join(v.kinds), reason=v.reason,
                        seconds=f"{time.perf_counter() - t0:.2f}", check_commit=commit,
                        written=time.strftime("%Y-%m-%dT%H:%M:%S"))
             w.writerow(row)
@@ -86,18 +85,20 @@ def write_predictions(study_path: str | Path, out: str | Path, progress: bool = 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ..engine.errors import ConfigError
-    parser = argparse.ArgumentParser(prog="python -m orchestration.sweep.predictions", description=__doc__.split("\n")[0])
-    parser.add_argument("study", help="a study file, or the name of a shipped study")
+    """``python -m orchestration.validation.predictions STUDY``: write the verdicts; returns the exit code (2 for
+    a bad study or file, named in one line; 130 when interrupted, the rows written kept)."""
+    parser = argparse.ArgumentParser(prog="python -m orchestration.validation.predictions",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("study", help="a study file, or the name of a validation study (results/validation/)")
     parser.add_argument("--out", type=Path, default=None, help="the CSV (default: STUDY.predictions.csv beside it)")
     args = parser.parse_args(argv)
-    path = Path(args.study)
-    if not path.exists():
-        path = STUDY_DIR / f"{args.study}.toml"
     try:
+        from ..compiled import use_model_math
+        use_model_math("auto")       # the check runs the model math: compiled if built
+        path = study_path(args.study)
         n = write_predictions(path, args.out or path.with_suffix(".predictions.csv"))
     except (ConfigError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -1,7 +1,8 @@
 """How a run ended: ``diverged``, ``chatter-locked`` or ``settled`` (the classes of the rate-check validation study).
 
 Pure functions of a result frame (as `orchestration.sweep.metrics`), plus `actuation_limits`, which reads the
-actuator limits of a resolved system from its FMUs' parameter start values and overrides.
+actuator limits of a resolved system from its FMUs' parameter start values and overrides. `METRIC` is the
+sweep's ``outcome`` metric (computed on the worker from the run; it needs the study's bounds).
 
 =================  ================================================================================================
 class              rule (first that applies)
@@ -44,18 +45,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..sweep.metrics import ERRORS, Metric, RunView
 
-__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "ERRORS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "late_ratio",
-           "limit_chatter", "alternation_share", "classify_outcome", "decide", "is_locked", "reachable_bounds", "reclassify",
-           "actuation_limits"]
+__all__ = ["OUTCOMES", "OUTCOME_COLUMNS", "OutcomeSettings", "LIMITED", "COMMANDS", "POSE", "METRIC", "late_ratio",
+           "limit_chatter", "alternation_share", "classify_outcome", "decide", "is_locked", "reclassify",
+           "actuation_limits", "outcome_of_run"]
 
 OUTCOMES = ("diverged", "chatter-locked", "settled")
 """The classes, in the order of the rules."""
 OUTCOME_COLUMNS = ("outcome", "late_bound_ratio", "late_limit_share", "late_rms_ratio", "late_sign_hz",
                    "late_alternation")
 """The ``runs.csv`` columns of the ``outcome`` metric (`classify_outcome`)."""
-ERRORS = (("X_err", "kinematic.X_err"), ("Y_err", "kinematic.Y_err"), ("theta_err", "kinematic.theta_err"))
-"""The tracking errors X~, Y~, theta~ of (63): (bound key, column)."""
 LIMITED = ((("drive.u_L_applied", "drive.u_R_applied"), "drive", "u_max"),
            (("dynamic.tau_L", "dynamic.tau_R"), "dynamic", "tau_max"))
 """Limited actuation, first found: the voltage the drive applies (motor level), else the dynamic controller's
@@ -242,27 +242,6 @@ def decide(completed: bool, ratio: float, locked: bool, settings: OutcomeSetting
     return "chatter-locked" if locked else "settled"
 
 
-def reachable_bounds(bounds: Mapping[str, float], delta_settle: float) -> dict[str, float]:
-    """The paper's bounds raised to what the controller can reach: (105) ends the errors on the oscillator's
-    circle ||(theta~, X~)|| = delta_d, so after the settle time |X~| and |theta~| can be as large as
-    delta_d(settle time) (102) whatever the rate. paper-regulation-1 gives X_err = 1 mm with delta_d(25 s) =
-    11.1 mm: every run of it ends with X~ between 0.2 and 11.1 mm depending on the oscillator's phase
-    (docs/paper-results.md), so 10 x 1 mm called its best runs diverged. Y_err is kept as given.
-
-    Parameters
-    ----------
-    bounds : mapping
-        ``X_err``, ``Y_err`` [m], ``theta_err`` [rad].
-    delta_settle : float
-        delta_d at the settle time (``1`` in units of m for X~ and rad for theta~, as the paper's z).
-    """
-    out = dict(bounds)
-    for key in ("X_err", "theta_err"):
-        if key in out:
-            out[key] = max(float(out[key]), float(delta_settle))
-    return out
-
-
 def actuation_limits(system: Any) -> dict[str, float]:
     """The actuator limits of a resolved system: ``{"drive.u_max": V, "dynamic.tau_max": N m}`` for the
     instances present, from the parameter overrides, else the FMU's start value (`LIMITED`)."""
@@ -322,3 +301,13 @@ def reclassify(rows: pd.DataFrame, bounds: Mapping[str, Mapping[str, float]],
         out.at[i, "late_bound_ratio"] = repr(ratio) if isinstance(rows.at[i, "late_bound_ratio"], str) else ratio
         out.at[i, "outcome"] = decide(str(row.get("status", "")) == "ok", ratio, locked, settings)
     return out
+
+
+def outcome_of_run(view: RunView) -> dict[str, Any]:
+    """The ``outcome`` metric of a finished run (`classify_outcome` with the system's `actuation_limits`)."""
+    return classify_outcome(view.frame, completed=view.completed, settle_time=view.settle_time,
+                            bounds=view.bounds or {}, limits=actuation_limits(view.system))
+
+
+METRIC = Metric(OUTCOME_COLUMNS, of_run=outcome_of_run, needs_bounds=True)
+"""The sweep's ``outcome`` metric: on the worker, from the run's frame and system; needs ``bounds``."""
