@@ -9,43 +9,14 @@ The minimal form::
     "kinematic.phi" = [0.0, 1.0]
     "rate.kinematic" = [500, 1000]
 
-gives the 4 runs of the grid (the last axis varies fastest). Top-level keys:
-
-==================  =====================================================================================
-key                 meaning
-==================  =====================================================================================
-``scenario``        shipped scenario name or scenario/system ``.toml`` (required unless an axis varies it)
-``level``           modelling level (optional; a system file refuses it)
-``stop_time``       [s] (optional, else the scenario's)
-``output_interval`` [s] (optional)
-``coupling``        ``"gauss-seidel"`` or ``"jacobi"`` (optional, else the scenario's)
-``name``            the study's name (default: the file's stem)
-``description``     free text
-``[set]``           fixed parameters of every run: ``"instance.parameter" = value``
-``[rates]``         fixed communication rates of every run: ``instance = HZ``
-``[axes]``          the grid: ``axis = values``; the runs are the product of all axes and zip groups
-``[zip.<group>]``   axes that vary together (all of one length); the group is one factor of the grid
-``[[runs]]``        an explicit list of runs, each a table ``axis = value``; an axis a run leaves out keeps the
-                    study's setting (the level's default rate, ...); the list is one factor of the grid
-``[metrics]``       which built-in metrics and their settings (`orchestration.sweep.metrics.MetricSettings`)
-``[figures]``       which figures (`FigureSpec`; default: every path, and each metric against the axes)
-==================  =====================================================================================
-
-``[figures]`` holds arrays of tables: ``[[figures.paths]]`` (``axis``, optional ``where``): the paths
-(plant X, Y) of the runs along one axis overlaid, the other axes fixed by ``where = {axis = value}``, as the
-paper's Fig. 11(a), (b); ``[[figures.signals]]`` (``signal`` = ``"torque"`` or ``"voltage"``, ``where``): that
-signal against time of the runs matching ``where``, as Fig. 11(c), (d); ``[[figures.metric]]``
-(``metric``, ``axes`` = one or two axis names, optional ``where``): a metric against one axis (one line per
-value of the second).
-
-An axis is named ``"instance.parameter"`` (a parameter, as ``--set``), ``"rate.instance"`` (Hz, as
-``--rate``), ``"coupling"``, ``"level"``, ``"scenario"``, ``"stop_time"`` and ``"output_interval"`` ([s], as
-``--stop-time``, ``--output-interval``) or ``"label"`` (a string recorded in ``runs.csv`` that does not change
-the run). Its values are a list, a range
-``{start, stop, num}`` (evenly spaced, ``stop`` included unless ``endpoint = false``) or a seeded random
-sample ``{distribution, low, high, n, seed}`` (``distribution`` ``"uniform"``, ``"loguniform"`` or
-``"integers"``; numpy's ``default_rng(seed)``, so the sample is the same on every machine and every run).
-Every error is a `ConfigError` naming the file, the key, what is wrong and what would be right.
+gives the 4 runs of the grid (the last axis varies fastest). The keys (``scenario``, ``level``, ``stop_time``,
+``output_interval``, ``coupling``, ``name``, ``description``, ``[set]``, ``[rates]``, ``[axes]``,
+``[zip.<group>]``, ``[[runs]]``, ``[metrics]``, ``[figures]``), the axes (``"instance.parameter"``,
+``"rate.instance"``, ``"coupling"``, ``"level"``, ``"scenario"``, ``"stop_time"``, ``"output_interval"``,
+``"label"``) and their values (a list, a range ``{start, stop, num}``, a seeded random sample ``{distribution,
+low, high, n, seed}`` drawn with numpy's ``default_rng(seed)``) are the user's guide's, docs/sweep.md, "The
+study file"; `parse_study` is their one reading. Every error is a `ConfigError` naming the file, the key, what
+is wrong and what would be right.
 """
 from __future__ import annotations
 
