@@ -44,10 +44,10 @@ from typing import Any
 import numpy as np
 from distributed import WorkerPlugin
 
+from ..compiled import mode as model_math, use_model_math
 from ..engine.errors import ConfigError
 from ..engine.system import System
 from ..files import atomic_write
-from ..compiled import mode as model_math, use_model_math
 from ..fmus import fmu_stamp
 from ..runspec import ResolvedRun, resolve_run
 from .figures import plot_study
@@ -580,7 +580,7 @@ def run_sweep(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     try:
         hooks = [m for m in study.metrics.added.values() if m.of_resolved is not None]
         on_worker = dataclasses.replace(study.metrics, added={n: m for n, m in study.metrics.added.items()
-                                                              if m.of_run is not None})
+                                                              if m.of_run is not None})  # not shipped: the rest
         hooked = client_columns(study.metrics)
         todo = [i for i in range(len(runs)) if hooks and not any(rows.get(i, {}).get(c) for c in hooked)]
         if pending:
