@@ -24,6 +24,7 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from .compiled import use_model_math
 from .engine.errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, CosimError, Interrupted,
                      exit_code)
 from .engine.master import DEFAULT_MAX_TICKS
@@ -398,7 +399,8 @@ def cmd_sweep(args) -> int:
     require_extra("sweep", "sweep")
     from .sweep.engine import run_sweep
     from .sweep.study import load_study
-    study = load_study(args.study)
+    from .validation import METRICS
+    study = load_study(args.study, METRICS)    # the built-in metrics, and the validation's outcome and verdict
     out = Path(args.out) if args.out else RESULTS / "sweeps" / study.name
     if not args.quiet:
         print(f"sweep {study.name}: {study.n_runs} runs -> {out}", file=sys.stderr)
@@ -615,10 +617,9 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from .compiled import activate
-    activate()      # the compiled model math of these sources, if built, before anything imports modelmath
     with _signals_interrupt():
         try:
+            use_model_math("auto")      # compiled model math if built, else pure Python: chosen here, once
             return args.func(args)
         except (KeyboardInterrupt, Interrupted) as exc:
             print(f"interrupted{f' ({exc})' if str(exc) else ''}", file=sys.stderr)

@@ -14,28 +14,22 @@ this one otherwise (docs/install.md).
 """
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import logging
 import os
 import zipfile
-from functools import lru_cache
 from collections.abc import Mapping
 from pathlib import Path
-from types import ModuleType
 
+from . import compiled
+from .components import COMPONENTS_DIR, PROJECT_ROOT, SOURCE_CHECKOUT, build_module
 from .engine.errors import ConfigError
 
-__all__ = ["PROJECT_ROOT", "SOURCE_CHECKOUT", "COMPONENTS_DIR", "FMU_DIR_ENV", "MODELS", "build_module", "component_module",
-           "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath", "check_same_stamp"]
+__all__ = ["FMU_DIR_ENV", "MODELS", "default_fmu_dir", "fmu_stamp", "ensure_fmus", "build_fmus", "share_modelmath",
+           "check_same_stamp"]
 
 logger = logging.getLogger(__name__)
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-"""The folder holding the `orchestration` package: the checkout root, or site-packages when installed."""
-SOURCE_CHECKOUT = (PROJECT_ROOT / "pyproject.toml").is_file() and (PROJECT_ROOT / "components" / "build.py").is_file()
-"""True when running from a source checkout (plain or editable install), False for an installed wheel."""
-COMPONENTS_DIR = PROJECT_ROOT / ("components" if SOURCE_CHECKOUT else "ssmr_components")
-"""The FMU wrapper scripts and build.py: components/ of the checkout, or the installed ssmr_components."""
 FMU_DIR_ENV = "SSMR_COSIM_FMU_DIR"
 MODELS = ("Plant", "KinematicPlant", "Drive", "Reference", "KinematicController",
           "DynamicController", "MotorController")
@@ -79,24 +73,6 @@ def _package_version() -> str:
         return "unknown"
 
 
-@lru_cache(maxsize=None)
-def component_module(file: str) -> ModuleType | None:
-    """`COMPONENTS_DIR`/`file` (``build.py``, ``native.py``) as the module ``ssmr_components_<stem>``, or None
-    when the FMU sources are not installed. Loaded from its file: components/ is not a package in a checkout."""
-    path = COMPONENTS_DIR / file
-    if not path.exists():
-        return None
-    spec = importlib.util.spec_from_file_location(f"ssmr_components_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def build_module() -> ModuleType | None:
-    """build.py of `COMPONENTS_DIR` as a module, or None when the FMU sources are not installed."""
-    return component_module("build.py")
-
-
 def fmu_stamp(fmu: Path) -> str | None:
     """Source version stamped into a built FMU, or None if it has none (or is not a zip)."""
     try:
@@ -112,8 +88,9 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
     The build runs in a fresh interpreter (`python <COMPONENTS_DIR>/build.py DEST`): a process that has
     loaded pythonfmu FMUs imports `pythonfmu` from an FMU's resources/ (which has no binaries), and
     building there would write FMUs without binaries; the builder also imports the FMU scripts.
-    The build's notes (model math shipped as pure Python, and why: components/native.py) are logged as
-    warnings.
+    The model math is compiled into the user cache (`compiled.cache_folder`), which is bounded after the
+    build (`compiled.after_build`). The build's notes (model math shipped as pure Python, and why:
+    components/native.py) are logged as warnings.
     """
     import subprocess
     import sys
@@ -121,10 +98,11 @@ def build_fmus(fmu_dir: Path | str | None = None) -> list[Path]:
         raise ConfigError(f"cannot build FMUs: the sources {COMPONENTS_DIR} are not present "
                           "(reinstall the project: `pip install .` or, from its repository, `pip install -e .`)")
     dest = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-    proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest)],
-                          capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, str(COMPONENTS_DIR / "build.py"), str(dest),
+                           "--compiled-cache", str(compiled.cache_folder())], capture_output=True, text=True)
     if proc.returncode != 0:
         raise ConfigError(f"building the FMUs into {dest} failed:\n{proc.stderr[-3000:]}")
+    compiled.after_build()
     for line in proc.stderr.splitlines():   # the build's notes (pure-Python model math and why), once
         if line.startswith("note: "):
             logger.warning("%s", line[len("note: "):])
@@ -209,10 +187,9 @@ def share_modelmath() -> None:
     Reference probe); FMUs loaded later then fail to import the `modelmath` submodules not yet
     imported (an installed wheel), or import them from whatever else the import system finds
     (an editable install: that checkout's files). Importing it here first makes every FMU in the
-    process use one copy whose folder stays. A no-op once `modelmath` is imported.
+    process use one copy whose folder stays. A no-op once `modelmath` is imported (by the program's
+    `compiled.use_model_math`, which chose compiled or pure Python); without that choice, the sources.
     """
-    from .compiled import activate
-    activate()           # the compiled modules of exactly these sources first, when built (compiled.py)
     try:
         importlib.import_module("modelmath")
     except ImportError:  # not importable: the FMUs keep their bundled copies

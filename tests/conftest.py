@@ -8,14 +8,20 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # 
     os.environ.setdefault(_var, "1")
 
 # The rate check's cache (orchestration.usercache, kind "check") starts empty for each session and is not the
-# user's; the compiled model math stays where it is (compiled once per source hash, reused).
+# user's; the compiled model math is the user's (compiled once per source hash, reused): a link to it.
 if "SSMR_COSIM_CACHE_DIR" not in os.environ:
     import tempfile as _tempfile
     from orchestration import usercache as _usercache
-    os.environ.setdefault("SSMR_COSIM_COMPILED_DIR", str(_usercache.home() / "compiled"))
+    _compiled = _usercache.home() / "compiled"
+    _compiled.mkdir(parents=True, exist_ok=True)
     os.environ["SSMR_COSIM_CACHE_DIR"] = _SESSION_CACHE = _tempfile.mkdtemp(prefix="ssmr-cosim-test-cache-")
+    os.symlink(_compiled, os.path.join(_SESSION_CACHE, "compiled"))
 else:
     _SESSION_CACHE = None
+
+from orchestration.compiled import use_model_math  # noqa: E402
+
+use_model_math("auto")   # as the command line does first: before any test module imports modelmath
 
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)

@@ -91,7 +91,7 @@ def test_the_declared_sources_cover_what_a_verdict_imports(ssmr_fmu_dir):
     code = (
         "import json, sys\n"
         "from orchestration import compiled\n"
-        "compiled.activate()\n"
+        "compiled.use_model_math(\"auto\")\n"
         "from orchestration.runspec import RunOptions, resolve_run\n"
         "from orchestration.check import Case, verdict\n"
         f"r = resolve_run('paper-tracking-2', RunOptions(level='dynamic', stop_time=2.0, fmu_dir={str(ssmr_fmu_dir)!r}))\n"

@@ -29,6 +29,7 @@ MODELS = fmus.MODELS
 WHEEL_MUST_HOLD = (
     ["ssmr_components/build.py", "ssmr_components/fmukit/__init__.py", "ssmr_components/fmukit/slave.py",
      "ssmr_components/native.py", "ssmr_components/fmukit/native.py", "orchestration/compiled.py",
+     "orchestration/components.py",
      "modelmath/__init__.py", "orchestration/cli.py", "orchestration/analysis/__init__.py",
      "orchestration/scenarios/paper_analysis.md", "ssmr_components/fmuloader.py",
      "ssmr_components/loader/fmi2_loader.c", "orchestration/sweep/engine.py",
@@ -36,7 +37,8 @@ WHEEL_MUST_HOLD = (
      "orchestration/bench/__init__.py", "orchestration/bench/bench_floor.py", "orchestration/bench/monolithic.py",
      "orchestration/engine/__init__.py", "orchestration/engine/master.py", "orchestration/export/__init__.py",
      "orchestration/export/ssp.py", "orchestration/export/container.py", "orchestration/files.py",
-     "orchestration/sweep/runs.py"]
+     "orchestration/sweep/runs.py", "orchestration/validation/__init__.py", "orchestration/validation/ratecheck.py",
+     "orchestration/validation/outcome.py"]
     + [f"ssmr_components/{p.name}" for p in sorted((ROOT / "components").glob("ssmr_*.py"))]
     + [f"modelmath/{p.name}" for p in sorted((ROOT / "components" / "modelmath").glob("*.py"))]
     + [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "orchestration" / "scenarios").rglob("*.toml"))]
@@ -70,7 +72,7 @@ def installed(tmp_path_factory):
     """(wheel, venv, env): the wheel built from a copy of the checkout, installed into a fresh venv."""
     tmp = tmp_path_factory.mktemp("packaging")
     env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", fmus.FMU_DIR_ENV)}
+           if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV", "SSMR_COSIM_CACHE_DIR", fmus.FMU_DIR_ENV)}
     env["XDG_CACHE_HOME"] = str(tmp / "cache")
     src = tmp / "src"
     shutil.copytree(ROOT, src, ignore=_ignore)
@@ -90,6 +92,8 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
         names = set(z.namelist())
     assert not [n for n in WHEEL_MUST_HOLD if n not in names], "missing from the wheel"
     assert not [n for n in names if n.startswith(("tests/", "results/", "fmus/", "components/"))]
+    assert not [n for n in names if n.endswith(".csv")                 # no validation study or record
+                or (n.endswith(".toml") and ("holdout" in n or "rate-validation" in n))]
 
     python = venv / "bin" / "python"
     where = _run([python, "-c", "import orchestration, modelmath, ssmr_components.build as b, sys; "
@@ -113,6 +117,9 @@ def test_installed_wheel_builds_and_runs_the_fmus_from_an_empty_folder(installed
     built = {m: cache / f"{m}.fmu" for m in MODELS}
     assert all(p.is_file() for p in built.values()), sorted(p.name for p in cache.glob("*"))
     stamp = _checkout_stamp()  # an installed wheel stamps what this checkout stamps
+    if shutil.which("cc"):     # the model math compiled by that build: in the same user cache, kind "compiled"
+        compiled = Path(env["XDG_CACHE_HOME"]) / "ssmr-cosim" / "compiled"
+        assert [d for d in compiled.iterdir() if (d / "complete.txt").is_file()], sorted(compiled.iterdir())
     assert {fmus.fmu_stamp(p) for p in built.values()} == {stamp}
 
     before = {m: p.stat().st_mtime_ns for m, p in built.items()}

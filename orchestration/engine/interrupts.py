@@ -7,7 +7,7 @@ effect once the files are written).
 
 `stop_on_signal` marks work during which a stop signal must stop the whole command, not only the
 co-simulation it arrives in: the rate check of `ssmr-cosim run` runs co-simulations of its own
-(`orchestration.analysis.chatter`); a signal inside one stops that run at its next check, and its
+(`orchestration.check.start`); a signal inside one stops that run at its next check, and its
 `stop_flag` then raises `KeyboardInterrupt` when it is left, so the check does not go on to the real run.
 """
 
