@@ -1,10 +1,12 @@
-"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, sweep, export-ssp.
+"""The `ssmr-cosim` command line: build, list, run, plot, paper, analyze, compare, reference, bench, sweep, cache,
+export-ssp, export-fmu.
 
-All argument parsing of the project is here; the library functions behind the commands take typed arguments
-(`runspec.RunOptions` for the shared run options). A run (`run`, `paper`, `analyze`, `export-ssp`, `bench`,
-`reference`) is resolved by `runspec.resolve_run`, for a scenario and for a plain system file alike.
-Exit codes follow `orchestration.engine.errors`: 0 success, 1 the work ran and failed, 2 bad input or usage,
-130 interrupted.
+All argument parsing of the project is here, and only that: each command parses its arguments, calls the Python
+API (`ssmr_cosim`: `run`, `resolve`, `analyze`, `compare`, `sweep`) or a library function with typed arguments,
+prints what it returned and gives the exit code. A run (`run`, `paper`, `analyze`, `export-ssp`, `export-fmu`,
+`bench`, `reference`) is resolved by `runspec.resolve_run` through `ssmr_cosim.resolve`, for a scenario and for a
+plain system file alike. Exit codes follow `orchestration.engine.errors`: 0 success, 1 the work ran and failed,
+2 bad input or usage, 130 interrupted.
 """
 from __future__ import annotations
 
@@ -28,12 +30,14 @@ from .engine.errors import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, 
                      exit_code)
 from .engine.master import DEFAULT_MAX_TICKS
 from .engine.schedule import SCHEMES
-from .runspec import ResolvedRun, RunOptions, resolve_run
+from .runspec import ResolvedRun, RunOptions
 from .scenarios import LEVELS
 
-__all__ = ["main"]
+import ssmr_cosim
+from ssmr_cosim.extras import EXTRAS, require_extra   # EXTRAS: the modules each extra stands for
+from ssmr_cosim.runs import RESULTS, InterruptedAfterWriting, inputs
 
-RESULTS = Path("results")
+__all__ = ["main"]
 
 
 def _print_message(instance: str, status: str, text: str) -> None:
@@ -70,28 +74,23 @@ def cmd_list(args) -> int:
 
 def _scheme(args: argparse.Namespace) -> str | None:
     """The coupling of ``--scheme`` or ``--jacobi`` (None: the scenario's); both, disagreeing, are refused."""
-    from .engine.errors import ConfigError
     scheme = getattr(args, "scheme", None)
     if args.jacobi and scheme not in (None, "jacobi"):
         raise ConfigError(f"--jacobi and --scheme {scheme} name two couplings; give one")
     return "jacobi" if args.jacobi else scheme
 
 
+def _run_kwargs(args: argparse.Namespace) -> dict:
+    """The parsed run options (`_run_parent`) as the API's keyword arguments (`ssmr_cosim.resolve`)."""
+    return dict(level=args.level, set=args.set or [], rates=args.rate or [], stop_time=args.stop_time,
+                output_interval=args.output_interval, scheme=_scheme(args), fmu_dir=args.fmu_dir,
+                build=not args.no_build, max_ticks=args.max_ticks)
+
+
 def _run_options(args: argparse.Namespace) -> RunOptions:
-    """The typed `RunOptions` of the parsed run options (`_run_parent`)."""
-    from .scenarios import parse_assignment, parse_rate
-    sets = tuple(parse_assignment(s) for s in args.set or [])
-    texts = {f"{i}.{p}": text.partition("=")[2].strip() for (i, p, _), text in zip(sets, args.set or [])}
-    return RunOptions(level=args.level, sets=sets, texts=texts,
-                      rates=dict(parse_rate(r) for r in args.rate or []), stop_time=args.stop_time,
-                      output_interval=args.output_interval, scheme=_scheme(args),
-                      fmu_dir=args.fmu_dir, build=not args.no_build, max_ticks=args.max_ticks)
-
-
-def _inputs(resolved: ResolvedRun) -> list[Path]:
-    """The files a resolved run reads: its scenario or system file and its FMUs (never to be overwritten)."""
-    files = [Path(resolved.info[key]) for key in ("scenario_file", "system_file") if resolved.info.get(key)]
-    return files + [inst.fmu for inst in resolved.system.instances]
+    """The typed `RunOptions` of the parsed run options."""
+    from ssmr_cosim.options import run_options
+    return run_options(**_run_kwargs(args))
 
 
 def _check_outputs(outputs, inputs=()) -> None:
@@ -105,114 +104,27 @@ def _folder_outputs(folder: Path, role: str, names) -> list[tuple[str, Path]]:
     return [(role, Path(folder) / name) for name in names]
 
 
-def _rescued(requested: Path, reason: str, written: Path) -> None:
-    print(f"warning: could not write {requested} ({reason}); the result was written to {written} instead",
-          file=sys.stderr)
+def _printer(quiet: bool):
+    """Print a run's messages on stderr: warnings always, notes and the running line unless `quiet`."""
+    def say(message) -> None:
+        if message.kind == "warning" or not quiet:
+            print(message, file=sys.stderr)
+    return say
 
 
-def _default_out(resolved: ResolvedRun) -> Path:
-    stem = f"{resolved.name}-{resolved.level}"
-    return RESULTS / stem / f"{stem}.csv"
+def _run_one(resolved: ResolvedRun, out: Path, args: argparse.Namespace) -> ssmr_cosim.RunResult:
+    """`ssmr_cosim.run` of a resolved run as the command line runs it (messages on stderr, files at `out`)."""
+    try:
+        return ssmr_cosim.run(resolved, max_ticks=args.max_ticks, out=out, plot=not args.no_plot,
+                              progress=not args.quiet and sys.stderr.isatty(), on_message=_printer(args.quiet),
+                              on_fmu_message=_print_message, command=" ".join(sys.argv))
+    except InterruptedAfterWriting as exc:   # written first, then interrupted
+        print(f"CSV: {exc.csv}\nsidecar: {exc.sidecar}")
+        raise
 
 
-EXTRAS = {"analysis": ("control", "scipy", "threadpoolctl"), "sweep": ("distributed", "control", "scipy")}
-"""The optional extras of pyproject.toml, by the modules a command needs from each."""
-
-
-class MissingExtra(ConfigError):
-    """A command needs an optional extra that is not installed."""
-
-
-def missing_extra(extra: str) -> str | None:
-    """The first module of `extra` (`EXTRAS`) that is not installed, or None."""
-    import importlib.util
-    return next((m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None), None)
-
-
-def require_extra(extra: str, command: str) -> None:
-    """Refuse `command` in one line naming the extra when a module of `extra` is missing.
-
-    Raises
-    ------
-    MissingExtra
-        A `ConfigError` (exit code 2): ``ssmr-cosim <command> needs the [<extra>] extra ...``.
-    """
-    module = missing_extra(extra)
-    if module is not None:
-        raise MissingExtra(f"ssmr-cosim {command} needs the [{extra}] extra ({module} is not installed): "
-                           f"pip install 'ssmr-cosim[{extra}]'")
-
-
-def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
-    """The stability pre-check of a run: its warnings always go to stderr, its notes unless `quiet`.
-
-    It runs for scenarios and for system files whose FMU models are those of a level topology (the analysis
-    models closed loops of the project's FMUs only).
-    """
-    span = float(resolved.system.stop_time) - float(resolved.system.start_time)
-    for inst in resolved.system.instances:   # what the rate check cannot call unstable: no feedback at all
-        if inst.step > span:
-            print(f"warning: {resolved.name} at level {resolved.level}: {inst.name} steps every {inst.step:.4g} s "
-                  f"({1.0 / inst.step:.4g} Hz), longer than the run ({span:g} s): it steps only at the start and "
-                  f"holds its outputs for the whole run; give it a rate above {1.0 / span:.4g} Hz", file=sys.stderr)
-    from .scenarios import load_level
-    if resolved.scenario is None:
-        models = sorted(resolved.info.get("models", {}).get(i.name, "?") for i in resolved.system.instances)
-        if all(models != sorted(m for m, _, _ in load_level(lv).instances.values()) for lv in LEVELS):
-            if not quiet:
-                print(f"note: no stability pre-check: the FMU models ({', '.join(models)}) are not those of "
-                      f"a level ({', '.join(LEVELS)})", file=sys.stderr)
-            return
-    module = missing_extra("analysis")
-    if module is not None:   # the engine runs without the analysis stack; only its rate check needs it
-        if not quiet:
-            print(f"note: no rate check: it needs the [analysis] extra ({module} is not installed): "
-                  "pip install 'ssmr-cosim[analysis]'", file=sys.stderr)
-        return
-    from .analysis import precheck_messages
-    for msg in precheck_messages(resolved.system, resolved.info):
-        if msg.startswith("note: "):
-            if not quiet:
-                print(msg, file=sys.stderr)
-        else:   # named: under --quiet (no "running" line) a warning of `paper` must say which run it is for
-            print(f"warning: {resolved.name} at level {resolved.level}: {msg}", file=sys.stderr)
-
-
-def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
-    """Check the outputs, pre-check, run and write CSV, sidecar and figures of a resolved run."""
-    from .engine.master import run_system
-    from .results import sidecar_path, write_result
-    system, name, lv = resolved.system, resolved.name, resolved.level
-    _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
-    from .engine.interrupts import stop_on_signal
-    with stop_on_signal():   # a signal during the rate check (its co-simulated start included) stops the command
-        _precheck(resolved, quiet)
-    if not quiet:
-        print(f"running {name} at level {lv}: stop {system.stop_time:g} s, rates "
-              + ", ".join(f"{i.name} {1 / i.step:g} Hz" for i in system.instances), file=sys.stderr)
-    result = run_system(system, progress=not quiet and sys.stderr.isatty(), on_message=_print_message,
-                        max_ticks=max_ticks)
-    info = dict(resolved.info)
-    info["command"] = " ".join(sys.argv)
-    info["scheme"] = system.scheme
-    from .engine.interrupts import stop_flag
-    with stop_flag() as late:   # a signal while the result is written: written first, then interrupted
-        csv, sidecar = write_result(result, out, info, on_fallback=_rescued)
-    if late[0]:
-        print(f"CSV: {csv}\nsidecar: {sidecar}")
-        raise KeyboardInterrupt(late[0])
-    figures = []
-    if plot and len(result.frame) > 1:
-        from .plots import plot_result
-        try:
-            figures = plot_result(result.frame, csv.parent, csv.stem, resolved.paper.get("settling_time"),
-                                  f"{name} ({lv}): ")
-        except OSError as exc:  # the result is written: a figure that cannot be is a warning
-            print(f"warning: figures not written: {exc}", file=sys.stderr)
-    return result, csv, sidecar, figures
-
-
-def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
+def _report(run: ssmr_cosim.RunResult, quiet: bool = False) -> int:
+    result = run.cosim
     if result.success:
         if result.status == "ended_by_fmu":   # a success, said under --quiet too
             print(f"note: {result.message}; the {len(result.frame)} rows up to then are kept", file=sys.stderr)
@@ -223,20 +135,18 @@ def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
         print(f"run {'stopped' if result.status == 'interrupted' else 'failed'} ({result.status}): "
               f"{result.message}", file=sys.stderr)
         print(f"the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
-    print(f"CSV: {csv}\nsidecar: {sidecar}")
-    if figures:
-        print("figures: " + ", ".join(str(f) for f in figures))
+    print(f"CSV: {run.csv}\nsidecar: {run.sidecar}")
+    if run.figures:
+        print("figures: " + ", ".join(str(f) for f in run.figures))
     if result.success:
         return EXIT_OK
     return exit_code(result.error) if result.error is not None else EXIT_FAILED   # Ctrl-C: 130
 
 
 def cmd_run(args) -> int:
-    resolved = resolve_run(args.scenario, _run_options(args))
-    out = Path(args.out) if args.out else _default_out(resolved)
-    result, csv, sidecar, figures = _run_one(resolved, out, quiet=args.quiet, plot=not args.no_plot,
-                                             max_ticks=args.max_ticks)
-    return _report(result, csv, sidecar, figures, args.quiet)
+    resolved = ssmr_cosim.resolve(args.scenario, **_run_kwargs(args))
+    out = Path(args.out) if args.out else ssmr_cosim.results_path(resolved)
+    return _report(_run_one(resolved, out, args), args.quiet)
 
 
 def cmd_plot(args) -> int:
@@ -263,19 +173,18 @@ def cmd_paper(args) -> int:
     from .paper import PAPER_SCENARIOS, measure, table_markdown
     from .files import atomic_write
     out_dir = Path(args.out_dir)
-    options = _run_options(args)
+    options = _run_kwargs(args)
     names = [f"{n}.{ext}" for n in PAPER_SCENARIOS for ext in ("csv", "json")] + ["paper_table.md"]
     _check_outputs(_folder_outputs(out_dir, "output", names))
     checks, code = [], EXIT_OK
     for name in PAPER_SCENARIOS:
-        resolved = resolve_run(name, options)
-        result, csv, sidecar, figures = _run_one(resolved, out_dir / f"{name}.csv", quiet=args.quiet,
-                                                 plot=not args.no_plot, max_ticks=args.max_ticks)
-        rc = _report(result, csv, sidecar, figures, args.quiet)
+        resolved = ssmr_cosim.resolve(name, **options)
+        run = _run_one(resolved, out_dir / f"{name}.csv", args)
+        rc = _report(run, args.quiet)
         if rc == EXIT_INTERRUPTED:
             return rc
         code = max(code, rc)
-        checks.append(measure(result.frame, resolved.paper, name, resolved.level, resolved.system.stop_time))
+        checks.append(measure(run.frame, resolved.paper, name, resolved.level, resolved.system.stop_time))
     table = table_markdown(checks)
     analysis = Path(__file__).resolve().parent / "scenarios" / "paper_analysis.md"
     text = "# Section 4 of the paper: measured against its bounds\n\n" + table
@@ -290,11 +199,12 @@ def cmd_paper(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import run_compare_command
+    report = ssmr_cosim.compare(args.reference, args.actual, method=args.method, signals=args.signals, tol=args.tol,
+                                plot=args.plot)
+    print(report.to_text())
     if args.plot is not None:
-        _check_outputs([("--plot", args.plot)], [args.reference, args.actual])
-    return run_compare_command(args.reference, args.actual, method=args.method, signals=args.signals,
-                               tol=args.tol, plot=args.plot)
+        print(f"plot written to {args.plot}")
+    return EXIT_OK if report.passed else EXIT_FAILED
 
 
 def cmd_reference(args) -> int:
@@ -308,8 +218,8 @@ def cmd_reference(args) -> int:
 
 def cmd_export_ssp(args) -> int:
     from .export.ssp import export_ssp
-    resolved = resolve_run(args.scenario, _run_options(args))
-    _check_outputs([("SSP package", args.out)], _inputs(resolved))
+    resolved = ssmr_cosim.resolve(args.scenario, **_run_kwargs(args))
+    _check_outputs([("SSP package", args.out)], inputs(resolved))
     system = resolved.system
     out = export_ssp(system, args.out, resolved.info, worker_threads=args.worker_threads)
     print(f"SSP: {out} ({len(system.instances)} components, {len(system.connections)} connections, "
@@ -319,13 +229,12 @@ def cmd_export_ssp(args) -> int:
 
 def cmd_export_fmu(args) -> int:
     from .export.container import export_container
-    from .engine.errors import ConfigError
     options = _run_options(args)
     if options.scheme in ("jacobi", "gauss_seidel"):
         flag = "--jacobi" if options.scheme == "jacobi" else "--scheme gauss_seidel"
         raise ConfigError(f"{flag}: the container FMU has one coupling of its own, the master's --scheme container "
                           "(docs/interop.md section 7); drop it")
-    resolved = resolve_run(args.scenario, options)
+    resolved = ssmr_cosim.resolve(args.scenario, **_run_kwargs(args))
     export = export_container(resolved.system, args.out, resolved.info, requested_rates=options.rates)
     for line in export.notes():
         print(f"note: {line}", file=sys.stderr)
@@ -336,19 +245,12 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    require_extra("analysis", "analyze")
-    from .analysis.cli import RESULTS_DIR, run_analyze
-    resolved = resolve_run(args.scenario, _run_options(args))
-    out_dir = args.out_dir or RESULTS_DIR / resolved.name
-    _check_outputs(_folder_outputs(out_dir, "output", [f"{resolved.level}_report.md"]), _inputs(resolved))
-    if args.per_instance and (args.no_horizon or args.no_rates):
-        raise ConfigError("--per-instance searches the slowest rates over the whole horizon: drop "
-                          + ("--no-horizon" if args.no_horizon else "--no-rates") + ", or --per-instance")
-    from .engine.interrupts import stop_on_signal
-    with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
-        return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
-                           rate_limits=not args.no_rates, per_instance=args.per_instance,
-                           horizon=not args.no_horizon, quiet=args.quiet)
+    analysis = ssmr_cosim.analyze(args.scenario, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
+                                  rate_limits=not args.no_rates, per_instance=args.per_instance,
+                                  horizon=not args.no_horizon, summary=not args.quiet, **_run_kwargs(args))
+    for line in analysis.lines:
+        print(line)
+    return EXIT_OK
 
 
 def cmd_bench(args) -> int:
@@ -373,16 +275,15 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    require_extra("sweep", "sweep")
-    from .sweep.engine import run_sweep
-    from .sweep.study import load_study
-    study = load_study(args.study)
-    out = Path(args.out) if args.out else RESULTS / "sweeps" / study.name
+    from ssmr_cosim.studies import study, sweep_folder
+    parsed = study(args.study)
+    out = Path(args.out) if args.out else sweep_folder(parsed)
     if not args.quiet:
-        print(f"sweep {study.name}: {study.n_runs} runs -> {out}", file=sys.stderr)
-    summary = run_sweep(study, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                        keep_runs=args.keep_runs, progress=not args.quiet and sys.stderr.isatty(),
-                        plot=not args.no_plot, quiet=args.quiet, fmu_dir=args.fmu_dir, build=not args.no_build)
+        print(f"sweep {parsed.name}: {parsed.n_runs} runs -> {out}", file=sys.stderr)
+    summary = ssmr_cosim.sweep(parsed, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                               keep_runs=args.keep_runs, progress=not args.quiet and sys.stderr.isatty(),
+                               plot=not args.no_plot, quiet=args.quiet, fmu_dir=args.fmu_dir,
+                               build=not args.no_build)
     counts = ", ".join(f"{n} {status}" for status, n in sorted(summary.statuses.items()))
     print(f"{summary.n_run} runs now, {summary.n_skipped} kept from runs.csv ({counts})")
     if summary.n_run and summary.wall_seconds > 0:
@@ -662,8 +563,8 @@ def console_main() -> None:
     """The console script: `main`, then leave without interpreter finalization.
 
     pythonfmu 0.7's libraries can corrupt the heap when the interpreter that hosts them is finalized
-    (glibc then aborts with "corrupted double-linked list" after the work is done; PythonFMU issue
-    #228). Every result is written and flushed before this point, so the process exits directly.
+    (glibc then aborts with "corrupted double-linked list" after the work is done; PythonFMU #228).
+    Every result is written and flushed before this point, so the process exits directly.
     """
     code = main()
     sys.stdout.flush()

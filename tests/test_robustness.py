@@ -1,4 +1,4 @@
-"""Robustness suite (issue 10): bad input and faults across the command line, data-driven.
+"""Robustness suite: bad input and faults across the command line, data-driven.
 
 Every case asserts the exit code (orchestration.engine.errors: 0, 1, 2, 130), that the message names the cause, that
 no Python traceback reaches the terminal, and that nothing was lost: the files present before the command
@@ -693,9 +693,9 @@ def test_a_signal_while_the_result_is_written_takes_effect_after_the_write(tmp_p
 
 
 def test_an_internal_error_prints_one_line_and_where_the_traceback_is(tmp_path, ssmr_fmu_dir):
-    prelude = ("import orchestration.cli as c\n"
+    prelude = ("import ssmr_cosim.ratecheck as c\n"
                "def boom(*a, **k):\n    raise ZeroDivisionError('deliberate bug')\n"
-               "c._precheck = boom\n")
+               "c.pre_check = boom\n")
     proc = _start(tmp_path, ssmr_fmu_dir, ["run", "paper-tracking-2", *KIN, "--out", "crash.csv"], prelude)
     out, err = proc.communicate(timeout=120)
     assert_clean(proc.returncode, 1, out + err, ("internal error: ZeroDivisionError: deliberate bug",
@@ -708,11 +708,11 @@ def test_an_internal_error_prints_one_line_and_where_the_traceback_is(tmp_path, 
 
 
 def test_an_internal_error_in_process(cli, monkeypatch, tmp_path):
-    import orchestration.cli as c
+    import ssmr_cosim.ratecheck as c
 
     def boom(*a, **k):
         raise KeyError("no such thing")
-    monkeypatch.setattr(c, "_precheck", boom)
+    monkeypatch.setattr(c, "pre_check", boom)
     text = cli(["run", "paper-tracking-2", *KIN, "--out", "x.csv"], 1, "internal error: KeyError",
                "the full traceback is in")
     assert list((tmp_path / "results").glob("ssmr-cosim-crash-*.txt"))
