@@ -147,7 +147,7 @@ def declare_types(src: Path, dest: Path, enumerations: tuple[str, ...], starts: 
 
 @pytest.fixture(scope="session")
 def tfmu_foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Test FMUs for FMI semantics foreign FMUs rely on (issue 21), by short name:
+    """Test FMUs for FMI semantics foreign FMUs rely on, by short name:
 
     - ``cross``: ``y1 = u1 + k u2`` (depends on u1, u2), ``y2 = x + u2`` (on u2 only), ``x' = u1``;
     - ``cross_loop``: the same FMU declaring ``y2`` dependent on u1 too (a real loop when cross-wired);
@@ -228,7 +228,7 @@ def scenario_run(ssmr_fmu_dir):
 
 # BEGIN process exit (owner: components)
 # pythonfmu 0.7's libraries can corrupt the heap when the interpreter hosting them is finalized (glibc aborts with
-# "corrupted double-linked list" after the session is over; PythonFMU issue #228). After pytest has reported
+# "corrupted double-linked list" once pytest is done; PythonFMU issue #228). After pytest has reported
 # everything, leave without finalization, keeping pytest's exit status.
 
 _EXIT_STATUS = [0]

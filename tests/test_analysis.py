@@ -490,9 +490,8 @@ def _stubbed_search(resolve, monkeypatch, name: str, growth_from: float, start_f
 def test_slowest_rate_search_brackets_up_from_where_the_start_fails(resolve, monkeypatch):
     """The slowest-rate search, its decisions stubbed (growth stable from 300 Hz, the co-simulated start from
     700 Hz): the growth's boundary to 1 %, then the whole verdict bracketed upwards from it (doubling) and
-    resolved to START_RTOL. No candidate above twice the start's boundary is judged (before session 8 the second
-    phase bisected from 100 kHz down: a 100 kHz candidate co-simulated 16 s at the motor level took minutes),
-    and none is judged twice."""
+    resolved to START_RTOL. No candidate above twice the start's boundary is judged (a bisection from 100 kHz down
+    would co-simulate 16 s at the motor level at 100 kHz: minutes), and none is judged twice."""
     from orchestration.analysis import horizon_rates as HRt
     f, judged = _stubbed_search(resolve, monkeypatch, "motor", 300.0, 700.0)
     assert 700.0 <= f <= 700.0 * math.exp(HRt.START_RTOL) * 1.001, f

@@ -1,4 +1,4 @@
-"""FMI semantics that FMUs from outside the project rely on (issue 21), with the project's own test FMUs.
+"""FMI semantics that FMUs from outside the project rely on, with the project's own test FMUs.
 
 Per-variable loops (two cross-wired feedthroughs whose instances form a cycle and whose variables do not), an
 FMU that ends the simulation itself, `--set` of every type and every settable variable, stop time from the

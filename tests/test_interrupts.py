@@ -1,4 +1,4 @@
-"""A stop signal during the rate check of a first `ssmr-cosim run` stops the command (issue 21).
+"""A stop signal during the rate check of a first `ssmr-cosim run` stops the command.
 
 The check co-simulates the start of the run (`orchestration.analysis.chatter`) before the real run; a signal
 inside that co-simulation used to stop only it, and the run then started and completed with exit code 0."""

@@ -1,4 +1,4 @@
-"""The rate check on rates off the integer grid (issue 20): paper-tracking-2 at the kinematic level, the kinematic
+"""The rate check on rates off the integer grid: paper-tracking-2 at the kinematic level, the kinematic
 controller at 76.9 (13 ms), 79, 80, 81 and 83.3 Hz (12 ms) beside the reference and plant at 1 kHz, both couplings,
 40 s. The hyperperiod lift called 80 Hz stable (a mode flipping sign every 12.5 ms, squared by the 25 ms
 hyperperiod, passed for a slow one) and skipped 79 and 81 Hz (hyperperiods of 79000 and 81000 ticks). Here every
@@ -19,7 +19,7 @@ from orchestration.scenarios import build_system, load_scenario
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 RATES = (1000.0 / 13.0, 79.0, 80.0, 81.0, 1000.0 / 12.0, 250.0)
-"""The five rates of the issue, and 250 Hz, where the runs settle in both couplings and the check must say so
+"""Five rates around the kinematic boundary, and 250 Hz, where the runs settle in both couplings and the check must say so
 (at 200 Hz the Jacobi run settles too but grows 8.0 e-folds: unstable since GROWTH_MAX = 7.5, the safe side)."""
 
 

@@ -18,11 +18,11 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 FOUND = {
     # (scenario, level, coupling, label): (outcome, predicted); the outcomes as the full study found them, the
-    # verdicts of the check on main
+    # verdicts of the check as it is
     ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.5 of 111.9 Hz"): ("diverged", "unstable"),
-    # a miss of the study's first check (commit 15b3b75, docs/analysis.md 7): at 100 Hz the frozen-time growth
+    # a miss of the study's first check (commit 15b3b75, docs/validation.md): at 100 Hz the frozen-time growth
     # near the curvature peaks (from 26 s) was called unstable, too brief to grow in the run, which settles; the
-    # check on main counts the decay between the peaks (LATE_GROWTH_MAX) and calls it stable
+    # check counts the decay between the peaks (LATE_GROWTH_MAX) and calls it stable
     ("paper-tracking-2", "kinematic", "gauss-seidel", "common x0.8 of 111.9 Hz"): ("settled", "stable"),
     # the plant alone at 500 Hz beside the kinematic controller's 1 kHz: the commands are a sawtooth (the plant
     # held 2 steps) that the study's first outcome rule called chatter-locked (100 % reversals); counted where

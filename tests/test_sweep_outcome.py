@@ -347,7 +347,7 @@ def test_reclassify_from_the_rows_agrees_with_the_frames():
 
 def test_predictions_written_before_the_runs_are_joined_by_hash(tmp_path):
     """`confusion --predictions`: the verdicts of a predictions file (orchestration.sweep.predictions) join the
-    rows of runs.csv by run hash; a run predicted stable that locks into chatter is a miss (issue 20)."""
+    rows of runs.csv by run hash; a run predicted stable that locks into chatter is a miss."""
     from orchestration.sweep.confusion import confusion, main, misses, with_predictions
     runs = pd.DataFrame({"level": ["motor"] * 3, "outcome": ["chatter-locked", "diverged", "settled"],
                          "run_id": ["aa", "bb", "cc"], "scenario": "paper-tracking-1", "label": "x"})

@@ -2,7 +2,7 @@
 
 Built by `orchestration.bench.steps.floor_fmu` into the FMU folder as ``BenchFloor.fmu``. Its step cost
 (set inputs, get outputs, doStep) is what any pythonfmu FMU pays before doing any work: with one input and
-one output (u0, y0) the floor of the issue's ratio; with as many inputs and outputs as an FMU of the SSMR
+one output (u0, y0) the floor of the bench's ratio; with as many inputs and outputs as an FMU of the SSMR
 set has, the floor of that FMU's I/O (fmpy's and pythonfmu's per-value costs included).
 """
 

@@ -22,8 +22,8 @@ UNSTABLE = {
     "motor": ("paper-tracking-2", {k: 700.0 for k in ("reference", "kinematic", "dynamic", "motor", "drive", "plant")},
               (), "gauss_seidel"),
 }
-"""Per level: scenario, rates, parameter sets and coupling of a run predicted unstable (issue 20's examples; its
-ratio is to that run's own wall time, the run stopping where it fails)."""
+"""Per level: scenario, rates, parameter sets and coupling of a run predicted unstable (the rates of
+docs/validation.md's first study; the ratio is to that run's own wall time, the run stopping where it fails)."""
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ outputs, doStep. Two call paths are timed, each for every FMU and for the floor 
 output, an empty doStep) in the same process, and the floor again with each FMU's numbers of inputs and outputs
 (what fmpy's and pythonfmu's per-value costs alone make of that FMU's calls):
 
-- ``fmpy``: fmpy's Python API (``FMU2Slave.setReal / getReal / doStep``), as the issue's numbers were taken;
+- ``fmpy``: fmpy's Python API (``FMU2Slave.setReal / getReal / doStep``), the way an fmpy user steps an FMU;
 - ``ctypes``: the master's own calls (`orchestration.engine.calls.c_function` on ready-made ctypes arrays).
 """
 
