@@ -10,7 +10,7 @@ import pandas as pd
 
 __all__ = ["plot_result", "check_plottable", "new_figure", "save_figure", "FIGURES", "KNOWN_SIGNALS"]
 
-FIGURES = ("path", "errors", "velocities", "actuation", "z", "friction")
+FIGURES = ("path", "errors", "overview", "velocities", "actuation", "z", "friction")
 """The figures `plot_result` can write (``<name>_<figure>.png``)."""
 KNOWN_SIGNALS = frozenset({
     "plant.X", "plant.Y", "plant.theta", "reference.X_r", "reference.Y_r", "kinematic.X_err", "kinematic.Y_err",
@@ -81,11 +81,72 @@ def _robot_outline(X: float, Y: float, th: float, length: float = 0.078, width: 
     return X + c * pts[:, 0] - s * pts[:, 1], Y + s * pts[:, 0] + c * pts[:, 1]
 
 
+def _draw_path(a: Any, frame: pd.DataFrame, **legend: Any) -> None:
+    """The robot's path (its COM), its posture every 1 s and the reference path, on axes `a` (Fig. 12a)."""
+    t = frame["time"].to_numpy()
+    X, Y, th = _col(frame, "plant.X"), _col(frame, "plant.Y"), _col(frame, "plant.theta")
+    Xr, Yr = _col(frame, "reference.X_r"), _col(frame, "reference.Y_r")
+    if Xr is not None and np.ptp(Xr) + np.ptp(Yr) > 0:
+        a.plot(Xr, Yr, "--", color="0.5", lw=1, label="reference")
+    a.plot(X, Y, color="C0", lw=1.2, label="robot (COM)")
+    if th is not None:
+        dt = np.median(np.diff(t)) if len(t) > 1 else 1.0
+        every = max(1, int(round(1.0 / dt)))
+        for i in range(0, len(t), every):
+            ox, oy = _robot_outline(X[i], Y[i], th[i])
+            a.plot(ox, oy, color="C1", lw=0.7)
+    a.plot(X[0], Y[0], "o", color="C2", label="start")
+    if Xr is not None:
+        a.plot(Xr[-1], Yr[-1], "x", color="k", label="reference at stop")
+    a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("X [m]")
+    a.set_ylabel("Y [m]")
+    a.legend(**{"fontsize": 8, **legend})
+
+
+def _errors(frame: pd.DataFrame) -> list[tuple[np.ndarray, str]]:
+    """The errors X~, Y~, theta~ of (63) with their axis labels, or [] when one is missing."""
+    errs = [(_col(frame, f"kinematic.{c}"), lab) for c, lab in
+            (("X_err", "X~ [m]"), ("Y_err", "Y~ [m]"), ("theta_err", "theta~ [rad]"))]
+    return errs if all(e is not None for e, _ in errs) else []
+
+
+def _overview(frame: pd.DataFrame, errs: list[tuple[np.ndarray, str]], path: Path, settling_time: float | None,
+              title: str) -> Path:
+    """One small figure of a run: the path with postures beside the reference (left), the errors (right)."""
+    from matplotlib.gridspec import GridSpec
+    from matplotlib.figure import Figure
+    t = frame["time"].to_numpy()
+    fig = Figure(figsize=(9.0, 4.2), layout="constrained")
+    grid = GridSpec(3, 2, figure=fig, width_ratios=(1.0, 1.15))
+    a = fig.add_subplot(grid[:, 0])
+    _draw_path(a, frame, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=4, fontsize=7)   # below: the path
+    a.set_title(f"{title}path, postures every 1 s", fontsize=10)                             # keeps the plot
+    first = None
+    for row, (e, lab) in enumerate(errs):
+        ax = fig.add_subplot(grid[row, 1], sharex=first)
+        first = first or ax
+        ax.plot(t, e, lw=1)
+        ax.axhline(0.0, color="k", lw=0.5)
+        if settling_time is not None:
+            ax.axvline(settling_time, color="0.5", ls=":", lw=0.9)
+        ax.set_ylabel(lab, fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+        if row < 2:
+            ax.tick_params(labelbottom=False)
+    first.set_title("errors" + (f" (dotted: the settling time, {settling_time:g} s)" if settling_time is not None
+                                else ""), fontsize=10)
+    ax.set_xlabel("t [s]")
+    return save_figure(fig, path, dpi=100)
+
+
 def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
                 settling_time: float | None = None, title: str = "") -> list[Path]:
     """Write the figures of one run into `out_dir`; return their paths.
 
-    path (Fig. 12a: path, postures every 1 s, reference), errors (Fig. 12b), velocities (Fig. 14c),
+    path (Fig. 12a: path, postures every 1 s, reference), errors (Fig. 12b), overview (the path beside the
+    errors, one small figure), velocities (Fig. 14c),
     torques and voltages (Fig. 12d), z against z_d (Fig. 12c), friction coefficients (Fig. 14e).
     Figures whose signals are absent from the frame are skipped.
     """
@@ -93,32 +154,13 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
     out_dir.mkdir(parents=True, exist_ok=True)
     t = frame["time"].to_numpy()
     written = []
-    X, Y, th = _col(frame, "plant.X"), _col(frame, "plant.Y"), _col(frame, "plant.theta")
-    Xr, Yr = _col(frame, "reference.X_r"), _col(frame, "reference.Y_r")
-    if X is not None and Y is not None:
+    if _col(frame, "plant.X") is not None and _col(frame, "plant.Y") is not None:
         fig, ax = new_figure(size=(6.5, 6.0))
-        a = ax[0, 0]
-        if Xr is not None and np.ptp(Xr) + np.ptp(Yr) > 0:
-            a.plot(Xr, Yr, "--", color="0.5", lw=1, label="reference")
-        a.plot(X, Y, color="C0", lw=1.2, label="robot (COM)")
-        if th is not None:
-            dt = np.median(np.diff(t)) if len(t) > 1 else 1.0
-            every = max(1, int(round(1.0 / dt)))
-            for i in range(0, len(t), every):
-                ox, oy = _robot_outline(X[i], Y[i], th[i])
-                a.plot(ox, oy, color="C1", lw=0.7)
-        a.plot(X[0], Y[0], "o", color="C2", label="start")
-        if Xr is not None:
-            a.plot(Xr[-1], Yr[-1], "x", color="k", label="reference at stop")
-        a.set_aspect("equal", adjustable="datalim")
-        a.set_xlabel("X [m]")
-        a.set_ylabel("Y [m]")
-        a.set_title(f"{title}path, postures every 1 s")
-        a.legend(fontsize=8)
+        _draw_path(ax[0, 0], frame)
+        ax[0, 0].set_title(f"{title}path, postures every 1 s")
         written.append(save_figure(fig, out_dir / f"{name}_path.png"))
-    errs = [(_col(frame, f"kinematic.{c}"), lab) for c, lab in
-            (("X_err", "X~ [m]"), ("Y_err", "Y~ [m]"), ("theta_err", "theta~ [rad]"))]
-    if all(e is not None for e, _ in errs):
+    errs = _errors(frame)
+    if errs:
         fig, ax = new_figure(3, 2, size=(10, 7), sharex="col")
         for row, (e, lab) in enumerate(errs):
             ax[row, 0].plot(t, e, lw=1)
@@ -133,6 +175,8 @@ def plot_result(frame: pd.DataFrame, out_dir: Path | str, name: str = "run",
         ax[2, 0].set_xlabel("t [s]")
         ax[2, 1].set_xlabel("t [s]")
         written.append(save_figure(fig, out_dir / f"{name}_errors.png"))
+        if _col(frame, "plant.X") is not None and _col(frame, "plant.Y") is not None:
+            written.append(_overview(frame, errs, out_dir / f"{name}_overview.png", settling_time, title))
     v, w = _col(frame, "plant.v_x"), _col(frame, "plant.omega", "kinematic.omega_d")
     vd, wd = _col(frame, "kinematic.v_d"), _col(frame, "kinematic.omega_d")
     if vd is not None:
