@@ -254,6 +254,8 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.sweep and args.markdown:
+        raise ConfigError("--markdown records the bench's parts; --sweep is a study of its own: give one of them")
     if args.sweep:
         require_extra("sweep", "bench --sweep")
     elif not (args.no_check and (args.no_monolithic or args.check_only)):
@@ -263,15 +265,23 @@ def cmd_bench(args) -> int:
         from .bench import sweep_speedup
         sweep_speedup(args.scenario, args.stop_time, args.levels.split(",")[-1], fmu_dir=args.fmu_dir)
         return EXIT_OK
-    code = EXIT_OK
-    if not args.check_only:
-        code = run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=not args.no_libcosim,
-                         monolithic=not args.no_monolithic, libcosim_stop_time=args.libcosim_stop_time,
-                         full_stop_time=args.full_stop_time, n_steps=args.steps, fmu_dir=args.fmu_dir)
-    if not args.no_check:
-        from .bench.check_cost import print_check_costs
-        print_check_costs(levels=args.levels.split(","), fmu_dir=args.fmu_dir)
-    return code
+
+    def bench(record=None) -> int:
+        code = EXIT_OK
+        if not args.check_only:
+            code = run_bench(args.scenario, args.stop_time, args.levels.split(","), libcosim=not args.no_libcosim,
+                             monolithic=not args.no_monolithic, libcosim_stop_time=args.libcosim_stop_time,
+                             full_stop_time=args.full_stop_time, n_steps=args.steps, fmu_dir=args.fmu_dir,
+                             record=record)
+        if not args.no_check:
+            from .bench.check_cost import print_check_costs
+            print_check_costs(levels=args.levels.split(","), fmu_dir=args.fmu_dir, record=record)
+        return code
+
+    if args.markdown:
+        from .bench.record import run_markdown
+        return run_markdown(bench)
+    return bench()
 
 
 def cmd_sweep(args) -> int:
@@ -448,6 +458,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-check", action="store_true",
                    help="skip the rate check's cost against the run, per level (paper-regulation-1, 40 s)")
     p.add_argument("--check-only", action="store_true", help="only the rate check's cost against the run")
+    p.add_argument("--markdown", action="store_true",
+                   help="print the run as a dated Markdown record instead (date, commit, machine, every number; the "
+                        "bench's lines go to stderr meanwhile): ssmr-cosim bench --markdown > docs/measurements.md")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("sweep", parents=[_output_parent()],

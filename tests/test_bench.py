@@ -67,3 +67,25 @@ def test_floor_fmu_is_built_once_and_rebuilt_when_it_is_not_the_shipped_script(t
     result = run_system(System(instances=(Instance(name="f", fmu=fmu, step=0.01, parameters={"u0": 2.5, "u7": -1.0}),),
                                connections=(), stop_time=0.02)).check()
     assert result.frame["f.y0"].tolist() == [2.5, 2.5, 2.5] and result.frame["f.y7"].tolist() == [-1.0] * 3
+
+
+def test_the_markdown_record_holds_every_number_the_bench_printed(ssmr_fmu_dir, capsys):
+    """``bench --markdown``: the run's facts, a table with each printed number, and the printed lines themselves;
+    the lines went to stderr while it ran, so stdout is the record alone."""
+    import re
+    from orchestration.cli import main
+    code = main(["--fmu-dir", str(ssmr_fmu_dir), "bench", "--markdown", "--no-libcosim", "--no-monolithic",
+                 "--no-check", "--steps", "50", "--stop-time", "0.2", "--levels", "kinematic,motor"])
+    out, err = capsys.readouterr()
+    assert code == 0 and out.startswith("# Measurements\n")
+    for fact in ("| date | 20", "| commit | ", "| machine | ", "| model math | ", "| packages | fmpy "):
+        assert fact in out, fact
+    printed = out.split("```text\n", 1)[1].split("\n```", 1)[0]
+    assert printed.strip() and printed.strip() in err           # the same lines, shown while it ran
+    for level in ("kinematic", "motor"):                        # each level's number equals its printed line
+        wall = float(re.search(rf"^{level}\s+([0-9.]+)", printed, re.M).group(1))
+        cell = re.search(rf"\| {level}: wall seconds per simulated second \| ([0-9.e+-]+) s/s \|", out).group(1)
+        assert float(cell) == pytest.approx(wall, rel=5e-3, abs=1e-3)
+    floor = re.search(r"^\s+floor\s+([0-9.]+)us", printed, re.M).group(1)
+    assert f"| floor: one step through fmpy's API | {float(floor):.3g} us |" in out
+    assert main(["bench", "--markdown", "--sweep"]) == 2

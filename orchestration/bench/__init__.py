@@ -48,7 +48,7 @@ def late_error_gap(cosim, mono, settle_time: float) -> dict[str, tuple[float, fl
 def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
               levels: Sequence[str] = ("kinematic", "dynamic", "motor"), *, libcosim: bool = True,
               monolithic: bool = True, libcosim_stop_time: float = 10.0, full_stop_time: float | None = None,
-              n_steps: int = 5000, fmu_dir: Path | None = None) -> int:
+              n_steps: int = 5000, fmu_dir: Path | None = None, record=None) -> int:
     """Print the bench (see the module docstring) for one scenario.
 
     Parameters
@@ -74,6 +74,8 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         Steps per FMU in the per-step table.
     fmu_dir : pathlib.Path, optional
         Folder of the FMUs.
+    record : orchestration.bench.record.Record, optional
+        Gets every number printed (``ssmr-cosim bench --markdown``).
 
     Returns
     -------
@@ -84,6 +86,8 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
     from ..engine.master import run_system
     from ..runspec import RunOptions, resolve_run
     from ..compiled import mode
+    from .record import Record
+    record = record if record is not None else Record()
     math_mode = "compiled (mypyc)" if mode() == "compiled" else "pure Python"
     print(f"benchmark: scenario {scenario}, {stop_time:g} s simulated per level; model math in this process "
           f"{math_mode}", flush=True)
@@ -99,6 +103,9 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         rates = ", ".join(f"{k} {v:g}" for k, v in resolved.info["rates_hz"].items())
         print(f"{level:10s} {res.wall_seconds / stop_time:9.3f} {res.wall_seconds:8.2f} "
               f"{res.fmu_seconds:8.2f} {100 * res.overhead:7.1f}%  {rates}", flush=True)
+        part = f"Wall time per level ({scenario}, {stop_time:g} s simulated, default rates)"
+        record.add(part, f"{level}: wall seconds per simulated second", res.wall_seconds / stop_time, "s/s")
+        record.add(part, f"{level}: the master's share of the loop outside FMU calls", 100 * res.overhead, "%")
     print("(master: the share of the loop's wall time outside FMU calls)")
 
     print(f"\nper-step cost of each FMU alone at the motor level (set inputs, get outputs, doStep; "
@@ -110,6 +117,12 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         print(f"  {name:10s} {c['fmpy']:7.1f}us {c['fmpy'] / floor['fmpy']:7.2f}x "
               f"{c['fmpy'] / c['fmpy_io_floor']:5.2f}x {c['ctypes']:6.1f}us {c['ctypes'] / floor['ctypes']:7.2f}x "
               f"{c['ctypes'] / c['ctypes_io_floor']:5.2f}x", flush=True)
+        part = f"One FMU step alone against the floor FMU (motor level, {n_steps} steps, best of 3)"
+        record.add(part, f"{name}: one step through fmpy's API", c["fmpy"], "us")
+        record.add(part, f"{name}: one step through the master's ctypes calls", c["ctypes"], "us")
+        if name != FLOOR:
+            record.add(part, f"{name}: fmpy's API / the floor", c["fmpy"] / floor["fmpy"], "x")
+            record.add(part, f"{name}: ctypes / the floor", c["ctypes"] / floor["ctypes"], "x")
     print("(x I/O: against the floor FMU with that FMU's numbers of inputs and outputs)")
 
     if libcosim:
@@ -131,6 +144,12 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
                       f"{sbs.ratio:.2f}x (stepping {sbs.libcosim_loop / sbs.master_loop:.2f}x; CPU seconds "
                       f"{sbs.master_cpu:.3f} / {sbs.libcosim_cpu:.3f}: {sbs.libcosim_cpu / sbs.master_cpu:.2f}x)",
                       flush=True)
+                part = f"libcosim on the same exported system (motor level, Jacobi, {libcosim_stop_time:g} s)"
+                record.add(part, "this master: wall time", sbs.master, "s")
+                record.add(part, "libcosim: wall time", sbs.libcosim, "s")
+                record.add(part, "libcosim / this master, wall time", sbs.ratio, "x", "above 1: this master is faster")
+                record.add(part, "libcosim / this master, stepping only", sbs.libcosim_loop / sbs.master_loop, "x")
+                record.add(part, "libcosim / this master, CPU seconds", sbs.libcosim_cpu / sbs.master_cpu, "x")
 
     if monolithic:
         from ..regression import REFERENCE_TOL
@@ -177,6 +196,13 @@ def run_bench(scenario: str = "paper-tracking-2", stop_time: float = 2.0,
         print(f"  fastest accurate: {best.method} rtol {best.rtol:g}. co-simulation {cosim_wall:.2f} s, monolithic "
               f"{mono.wall_seconds:.2f} s: monolithic / co-simulation {mono.wall_seconds / cosim_wall:.2f}x "
               f"(CPU seconds of the co-simulation {cosim_cpu:.2f}, of all the solver runs {mono_cpu:.2f})", flush=True)
+        part = f"The default run against a monolithic scipy simulation ({scenario}, motor level, {span:g} s)"
+        record.add(part, f"the co-simulation at the default rates ({system.scheme})", cosim_wall, "s",
+                   f"{span / cosim_wall:.3g} simulated seconds per second")
+        record.add(part, f"the fastest accurate monolithic run ({best.method}, rtol {best.rtol:g})",
+                   mono.wall_seconds, "s")
+        record.add(part, "monolithic / co-simulation, wall time", mono.wall_seconds / cosim_wall, "x",
+                   "above 1: the co-simulation is faster")
         print(f"  late errors after t = {settle:g} s: co-simulation max |e|, monolithic max |e|, max difference")
         for name, (c, m, d) in late_error_gap(res.frame, mono.frame, settle).items():
             print(f"    {name:20s} {c:.3e} {m:.3e} {d:.3e}")

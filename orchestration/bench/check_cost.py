@@ -87,8 +87,8 @@ def check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("
 
 
 def print_check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str] = ("kinematic", "dynamic", "motor"),
-                      fmu_dir: Path | None = None) -> None:
-    """Print `check_costs` as a table."""
+                      fmu_dir: Path | None = None, record=None) -> None:
+    """Print `check_costs` as a table (each number also into `record`, a `record.Record`, when given)."""
     print(f"\nthe rate check against the run ({scenario}, default rates, the whole stop time; one process):")
     print(f"  {'level':10s} {'run s':>7s} {'first s':>8s} {'x run':>6s} {'cached s':>9s}  {'unstable run s':>14s} "
           f"{'+slowest s':>10s} {'x run':>6s}  slowest safe")
@@ -97,6 +97,13 @@ def print_check_costs(scenario: str = "paper-regulation-1", levels: Sequence[str
               f"{c.unstable_run_s:14.2f} {c.unstable_s:10.2f} {c.unstable_s / c.unstable_run_s:6.2f}  "
               f"{c.slowest_hz:.4g} Hz (verdicts: default "
               f"rates {c.verdict}, the unstable case {c.unstable_verdict})", flush=True)
+        if record is not None:
+            part = f"The rate check against the run it guards ({scenario}, default rates, whole stop time)"
+            record.add(part, f"{c.level}: the run", c.run_s, "s")
+            record.add(part, f"{c.level}: a first-time verdict / the run", c.first_s / c.run_s, "x")
+            record.add(part, f"{c.level}: a verdict read back from the cache", c.cached_s * 1e3, "ms")
+            record.add(part, f"{c.level}: at unstable rates, verdict and slowest safe rate / that run",
+                       c.unstable_s / c.unstable_run_s, "x", f"the run stops where it fails, {c.unstable_run_s:.2f} s")
     print("  (unstable: " + "; ".join(f"{lv}: {sc} " + (", ".join(f"{k} {v:g} Hz" for k, v in r.items()) if len(r) < 6
                                                          else f"all {next(iter(r.values())):g} Hz")
                                      + "".join(f", {i}.{p} = {v:g}" for i, p, v in s) + f", {sch}"
