@@ -21,7 +21,7 @@ from pathlib import Path
 
 # One BLAS thread: the analysis multiplies matrices of at most a few hundred rows, where OpenBLAS's
 # threads only compete with the run (a frozen-time point took 2.6 ms with one thread and 17-25 ms with
-# its default threads on the loaded 2-core machine, docs/analysis.md 3.4). Set before numpy loads; a
+# its default threads on a loaded 2-core machine). Set before numpy loads; a
 # user's own setting wins.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -233,7 +233,7 @@ def cmd_export_fmu(args) -> int:
     if options.scheme in ("jacobi", "gauss_seidel"):
         flag = "--jacobi" if options.scheme == "jacobi" else "--scheme gauss_seidel"
         raise ConfigError(f"{flag}: the container FMU has one coupling of its own, the master's --scheme container "
-                          "(docs/interop.md section 7); drop it")
+                          "(docs/export.md, section 3); drop it")
     resolved = ssmr_cosim.resolve(args.scenario, **_run_kwargs(args))
     export = export_container(resolved.system, args.out, resolved.info, requested_rates=options.rates)
     for line in export.notes():
@@ -385,7 +385,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_build)
 
     p = sub.add_parser("list", help="list scenarios and FMUs with their variables")
-    p.add_argument("--no-build", action="store_true")
+    p.add_argument("--no-build", action="store_true", help="refuse to (re)build missing or stale FMUs")
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("run", parents=[_run_parent(), _output_parent()],
@@ -414,8 +414,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, help="output folder (default results/analysis/<scenario>)")
     p.add_argument("--no-rates", action="store_true", help="skip the slowest-rate search")
     p.add_argument("--per-instance", action="store_true",
-                   help="also the slowest rate of each instance, the others at theirs (a search each; about two "
-                        "minutes at the motor level)")
+                   help="also the slowest rate of each instance, the others at theirs (a search each)")
     p.add_argument("--no-horizon", "--no-start", dest="no_horizon", action="store_true",
                    help="skip the whole-horizon rate check (the verdict `run` gives) and its slowest rates")
     p.set_defaults(func=cmd_analyze)
@@ -439,10 +438,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", help="comma-separated levels (default: all)")
     p.set_defaults(func=cmd_reference)
 
-    p = sub.add_parser("bench", help="wall seconds per simulated second per level, and master overhead")
-    p.add_argument("--scenario", default="paper-tracking-2")
-    p.add_argument("--stop-time", type=float, default=2.0)
-    p.add_argument("--levels", default="kinematic,dynamic,motor")
+    p = sub.add_parser("bench", help="the bench: wall time per level, each FMU's step against a trivial FMU, the "
+                                     "ratios to libcosim and to a monolithic scipy run, the rate check's cost")
+    p.add_argument("--scenario", default="paper-tracking-2",
+                   help="scenario of the level table, the per-FMU table and the comparisons (default paper-tracking-2)")
+    p.add_argument("--stop-time", type=float, default=2.0, help="simulated seconds per level (default 2)")
+    p.add_argument("--levels", default="kinematic,dynamic,motor",
+                   help="comma-separated levels of the level table and the check's cost (default all three)")
     p.add_argument("--libcosim", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
     p.add_argument("--no-libcosim", action="store_true", help="skip the side-by-side run in libcosim")
     p.add_argument("--libcosim-stop-time", type=float, default=10.0,
