@@ -391,7 +391,7 @@ def test_a_start_that_locks_at_8_s_recovers_by_16_s(ssmr_fmu_dir):
     """paper-regulation-1 at the dynamic level, Jacobi, every instance at 625 Hz (the validation study's run at
     half its boundary; the 40 s run settles, torque RMS 2 % of tau_max at the end): at 7-8 s the torque still
     chatters, at 15-16 s it is calm. Co-simulated over the first 8 s (the check's first versions) the start
-    is called locked, over `chatter.WINDOW` = 16 s recovered (docs/analysis.md 7)."""
+    is called locked, over `chatter.WINDOW` = 16 s recovered (docs/validation.md)."""
     from dataclasses import replace
     from orchestration.analysis.chatter import WINDOW, start_run
     system, info = build_system(load_scenario("paper-regulation-1"), level="dynamic", fmu_dir=ssmr_fmu_dir)
@@ -406,7 +406,7 @@ def test_a_start_that_locks_at_8_s_recovers_by_16_s(ssmr_fmu_dir):
 def test_a_start_linear_in_frozen_time_is_still_co_simulated(ssmr_fmu_dir, tmp_path, monkeypatch):
     """paper-tracking-1 at the motor level with the kinematic controller alone at 50 Hz (the others at
     1 kHz): the staircase of commands pins the actuation at its limit from about 1 s on and the 40 s run of the
-    validation study diverges (docs/analysis.md 7). The whole-horizon verdict co-simulates the start at every
+    validation study diverges (docs/validation.md). The whole-horizon verdict co-simulates the start at every
     level with an actuation limit and calls it unstable (3 s: no interval after the start to grow over); the run
     itself shows the pinned voltage. At the default rates the start chatters for half a second and recovers:
     stable."""

@@ -11,7 +11,7 @@ subprocess, against this master.
    output point equals this master's Gauss-Seidel run of the same system at that single rate, bit for bit.
    At the motor level the drive and the plant (both without feedthrough) are coupled as in Jacobi, the
    controllers as in Gauss-Seidel; no scheme of this master is that mix, so the comparison with each is a
-   strict expected failure, and docs/interop.md section 7 gives the measured differences.
+   strict expected failure, and docs/export.md, section 3, gives the measured differences.
 3. The export's refusals: a --rate slower than the fastest, --jacobi.
 """
 
@@ -165,7 +165,7 @@ def test_container_equals_the_container_scheme(level_runs: dict, level: str) -> 
 
 def test_container_at_motor_level_is_neither_gauss_seidel_nor_jacobi(level_runs: dict) -> None:
     """Semantics, not error: the container hands the drive torque to the plant one step later than Gauss-Seidel
-    and evaluates the controllers from the newest plant outputs, unlike Jacobi (docs/interop.md section 7)."""
+    and evaluates the controllers from the newest plant outputs, unlike Jacobi (docs/export.md, section 3)."""
     run = level_runs["motor"]
     for scheme in ("gauss_seidel", "jacobi"):
         assert _max_difference(run["frames"][scheme], run["container"]) > 1e-2, scheme

@@ -18,7 +18,7 @@ aborts the process). Three checks:
    Gauss-Seidel) give different trajectories: the 1 kHz current loop of the motor controller and the drive is
    sensitive to the one-tick delays in which they differ, and the orchestrator's own two schemes differ from
    each other as much as from libcosim. That comparison is an expected failure (strict), kept so that it is
-   noticed when the semantics are aligned (docs/interop.md gives the numbers and the changes that align them).
+   noticed when the semantics are aligned (docs/interop.md gives the numbers).
 """
 
 from __future__ import annotations

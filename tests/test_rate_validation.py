@@ -1,6 +1,6 @@
 """A few runs of the shipped rate-validation study (orchestration/sweep/studies/rate-validation.toml), run again
 through the sweep at their full stop time: each run's outcome class and the whole-horizon verdict must be what
-the full study found for it (docs/analysis.md, "Validation study"). Three kinematic runs of one scenario and
+the full study found for it (docs/validation.md, the grid studies). Three kinematic runs of one scenario and
 one at the dynamic level (two trajectories for the check, computed afresh in a temporary cache)."""
 from __future__ import annotations
 

@@ -178,7 +178,7 @@ def test_fmpy_reads_the_ssd(exported: dict, level: str) -> None:
 
 
 def test_fmpy_simulate_fmu_refuses_an_ssp(exported: dict) -> None:
-    """fmpy.simulate_fmu treats the .ssp as an FMU and finds no binaries in it (docs/interop.md)."""
+    """fmpy.simulate_fmu treats the .ssp as an FMU and finds no binaries in it (docs/export.md)."""
     _, ssp = exported["kinematic"]
     with pytest.raises(Exception, match="cannot be simulated on the current platform"):
         fmpy.simulate_fmu(str(ssp), stop_time=0.01)

@@ -213,7 +213,7 @@ def test_a_direction_damped_less_than_DAMPED_MIN_continuously_is_not_counted():
 
 
 def test_the_lock_the_growth_missed_is_predicted_by_the_damping(ssmr_fmu_dir):
-    """The second held-out sample's predicted-stable lock (docs/analysis.md 7.2): paper-tracking-2, kinematic
+    """The second held-out sample's predicted-stable lock (docs/validation.md): paper-tracking-2, kinematic
     level, Jacobi, the kinematic controller alone at 179.4 Hz with k1 0.6456, k2 1.505, alpha1 0.2094. The run
     ends with bursts of oscillation of its commands from 36.5 s; the growth is 3.9 e-folds (under GROWTH_MAX), the
     least damped direction decays at about 5.4 1/s from 35.7 s (the continuous loop at about 160 1/s): unstable by
@@ -232,7 +232,7 @@ def test_the_lock_the_growth_missed_is_predicted_by_the_damping(ssmr_fmu_dir):
 
 
 def test_a_continuous_loop_that_saturates_after_the_start_is_unstable_at_every_rate(ssmr_fmu_dir):
-    """The third held-out sample's predicted-stable divergence at the dynamic level (docs/analysis.md 7.3):
+    """The third held-out sample's predicted-stable divergence at the dynamic level (docs/validation.md):
     paper-tracking-2, Gauss-Seidel, every instance at 1602 Hz, k1 0.6645, k2 0.5118, alpha1 0.509, k3 6.3,
     eps2 2.505 and the robot's mass 0.8377 (the controllers keep m0). Its continuous closed loop itself runs into
     the torque limit at about 14 s (demands a thousand times tau_max) and its integration stops there; the run

@@ -3,7 +3,7 @@
 The container (``fmpy.container_fmu``, FMPy 0.3.32; its binary is the Rust ``container-fmu`` of FMPy's
 ``native/``) holds every FMU of the system under ``resources/<stem>/`` and a ``resources/container.json`` with
 the components, the connections and, per container variable, the component variables it maps to. What it does
-(read from its source and measured, docs/interop.md section 7):
+(read from its source and measured, docs/export.md, section 3):
 
 - **One rate.** Every ``fmi2DoStep`` of the container makes ``n`` fixed steps of ``fixedStepSize``; in each,
   every component steps from ``t`` by ``fixedStepSize`` (in component order), then every connection copies its
@@ -29,7 +29,7 @@ the components, the connections and, per container variable, the component varia
   ``<instance>.<input>``, each with its unit; value reference 0 is ``time``, as the container binary requires.
 
 pythonfmu FMUs run in the Python of the process that loads them, so a container of them runs in ``fmpy
-simulate`` (a Python process), or in any host through the FMUs' loader (docs/interop.md section 2a).
+simulate`` (a Python process), or in any host through the FMUs' loader (docs/interop.md, section 2a).
 """
 
 from __future__ import annotations

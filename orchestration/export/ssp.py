@@ -13,7 +13,7 @@ the system. The SSD (SSP 1.0, namespaces ``ssd``/``ssc``/``ssv``) has
   item name (``ssv:Enumeration``). Every component's set has
   the same name, `PARAMETER_SET_NAME`: libcosim applies every binding whatever its name, Ecos collects the
   components' sets by name and applies the one named at initialization, so one name makes both apply every
-  parameter (Ecos reads no system-level ``ssd:ParameterBindings``; docs/interop.md section 3);
+  parameter (Ecos reads no system-level ``ssd:ParameterBindings``; docs/export.md, section 1);
 - the step of each instance as the Open Simulation Platform annotation read by libcosim's SSP parser
   (``ssc:Annotation type="com.opensimulationplatform"`` holding ``<osp:StepSizeHint value="..."/>``);
 - ``ssd:Connections`` (``startElement``/``startConnector`` -> ``endElement``/``endConnector``);
@@ -25,7 +25,7 @@ the system. The SSD (SSP 1.0, namespaces ``ssd``/``ssc``/``ssv``) has
   the output interval and, when given, the scenario and level the system was resolved from.
 
 libcosim (0.11) reads the SSD with literal prefixes (``ssd:``, ``ssc:``, ``ssv:``, ``osp:``), so the export
-always uses exactly those. See docs/interop.md for what importers do with the package.
+always uses exactly those. See docs/export.md and docs/interop.md for what importers do with the package.
 """
 
 from __future__ import annotations
