@@ -426,7 +426,7 @@ def horizon_cache(tmp_path_factory):
 def test_horizon_predicts_the_late_jacobi_divergence(resolve, horizon_cache):
     """paper-tracking-2 at the kinematic level with Jacobi coupling: the runs diverge to NaN at
     kinematic = 100 Hz (t = 23.5 s) and 125 Hz (30.4 s) and settle within the paper's bounds at
-    200 Hz (docs/analysis.md 3.4). The whole-horizon verdict calls 100 Hz unstable before the run's
+    200 Hz (docs/validation.md). The whole-horizon verdict calls 100 Hz unstable before the run's
     NaN and 250 Hz stable (200 Hz grows 8.0 e-folds, over the rule growth.max = 7.5: the safe side)."""
     case = _with(resolve("paper-tracking-2", "kinematic"), scheme="jacobi")
     slow = verdict(case, {"kinematic": 100.0}, cache=horizon_cache)

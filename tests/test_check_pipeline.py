@@ -115,7 +115,7 @@ def test_the_declared_sources_cover_what_a_verdict_imports(ssmr_fmu_dir):
 
 @pytest.fixture
 def resolve(ssmr_fmu_dir):
-    """Resolve a shipped scenario against the session's built FMUs."""
+    """Resolve a shipped scenario against the FMUs built for the tests."""
     def _resolve(source, **options):
         return resolve_run(source, RunOptions(fmu_dir=ssmr_fmu_dir, **options))
     return _resolve

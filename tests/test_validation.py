@@ -380,7 +380,7 @@ RECORDS = {
     "rate-events-holdout-4.outcomes.csv": "2cd16c063763ff3467e72c77ad94770e62ce4c212a305713995227fdb3fa9254",
 }
 """The judged samples' records as committed when they were judged (the predictions written before the runs,
-the outcomes read once; docs/analysis.md section 7 cites them): their bytes never change."""
+the outcomes read once; docs/validation.md cites them): their bytes never change."""
 
 
 def test_the_judged_records_are_kept_byte_for_byte():

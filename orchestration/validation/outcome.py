@@ -21,7 +21,7 @@ class              rule (first that applies)
 ``settled``        the rest
 =================  ================================================================================================
 
-The thresholds separate what the runs show (docs/analysis.md, "Validation study"): a run locked into chatter at
+The thresholds separate what the runs show (docs/validation.md): a run locked into chatter at
 the motor level (paper-tracking-1, every instance at 800 Hz) has the voltage at 12 V in 100 % of its last 5 s
 with 450 sign changes per second on 1.25 ms rows; the standstill limit cycle of docs/analysis.md 2.4
 (paper-regulation-2 at 1 kHz) oscillates at 5.1 Hz with at most 0.54 V (4.5 % of the limit, RMS 3 %): no row
@@ -152,7 +152,7 @@ def alternation_share(frame: pd.DataFrame, columns: tuple[str, ...], tail: float
     `fed_back`: the signals the commands are computed from (the plant's pose). Only the rows where one of
     them changed count: a plant held for k of the controller's steps makes the commands a sawtooth (they
     follow the controller's own time for k steps, then jump with the plant's new pose) that reverses in
-    2 of every k steps without any feedback oscillation (docs/analysis.md 7); sampled where the plant
+    2 of every k steps without any feedback oscillation (docs/validation.md); sampled where the plant
     stepped, the commands are what the loop responds to. A plant as fast as the controller changes its
     pose at every row: the share is then the same as without `fed_back`.
 
