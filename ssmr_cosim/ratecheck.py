@@ -109,10 +109,11 @@ def verdict_of(resolved: ResolvedRun) -> Verdict:
     nothing is computed here)."""
     from orchestration.check import Case
     from orchestration.check.book import book_of
+    from orchestration.check.decision import known_verdict
     try:
         case = Case.from_run(resolved)
         book = book_of(case, True)
-        known = book.verdict(book.key(case.rates, case.scheme))
+        known = known_verdict(book, book.key(case.rates, case.scheme))
     except Exception as exc:      # the check must never stop a run: the verdict says why there is none
         return not_checked(f"the verdict could not be read ({type(exc).__name__}: {exc})")
     if known is None:

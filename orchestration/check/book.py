@@ -171,16 +171,10 @@ class Book:
         self._touch(self.book_path)
         return data if isinstance(data, dict) else {}
 
-    def verdict(self, key: str):
-        """The `decision.Verdict` kept under `key`, or None."""
-        from .decision import Verdict
+    def entry(self, key: str) -> dict | None:
+        """The record kept under `key` (a `decision.Verdict.to_dict`), or None."""
         entry = self.known().get(key)
-        if not isinstance(entry, dict):
-            return None
-        try:
-            return Verdict.from_dict(entry)
-        except (KeyError, TypeError, ValueError):
-            return None
+        return entry if isinstance(entry, dict) else None
 
     def store(self, key: str, entry: dict) -> None:
         if self.book_path is None:

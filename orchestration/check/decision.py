@@ -90,6 +90,15 @@ class Verdict:
         return cls(**kw)
 
 
+def known_verdict(book, key: str) -> Verdict | None:
+    """The verdict `book` keeps under `key`, or None (none kept, or a record this code cannot read)."""
+    entry = book.entry(key)
+    try:
+        return None if entry is None else Verdict.from_dict(entry)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def judge(book, case, rates: Mapping[str, float], cosimulate: bool = True, stop_over: float | None = None) -> Verdict:
     """The verdict of `case` at `rates` [Hz by instance, every instance] over the points of `book` (a
     `book.Book`; its case may be another with the same points: the other coupling, another motor rate, so the
@@ -132,7 +141,7 @@ def verdict(case, rates: Mapping[str, float] | None = None, *, cache=True) -> Ve
     rates = case.resolve_rates(rates)
     book = book_of(case, cache)
     key = book.key(rates, case.scheme)
-    known = book.verdict(key)
+    known = known_verdict(book, key)
     if known is not None:
         known.cached, known.seconds = True, time.perf_counter() - t0
         return known

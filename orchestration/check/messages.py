@@ -12,7 +12,7 @@ from pathlib import Path
 from . import rules
 from .book import book_of
 from .case import rates_text
-from .decision import Verdict, verdict
+from .decision import Verdict, known_verdict, verdict
 
 __all__ = ["Level", "Message", "Mode", "messages"]
 
@@ -91,7 +91,7 @@ def _unstable_text(case, v: Verdict, cache) -> str:
 
 def _lines(case, compute: bool, cache) -> Iterator[Message]:
     book = book_of(case, cache)
-    known = book.verdict(book.key(case.rates, case.scheme))
+    known = known_verdict(book, book.key(case.rates, case.scheme))
     if known is None and not compute:
         yield _note("the whole run is not checked for these parameters and rates yet: `ssmr-cosim analyze` checks it "
                     "(or run with SSMR_COSIM_HORIZON=on)")

@@ -9,7 +9,7 @@ from typing import Callable, Sequence
 
 from . import rules
 from .book import book_of
-from .decision import Verdict, judge, verdict
+from .decision import Verdict, judge, known_verdict, verdict
 from .findings import KINDS
 
 __all__ = ["growth_margin", "passes_linear", "slowest_passing", "slowest_rate"]
@@ -43,7 +43,7 @@ class _Candidate:
     def verdict(self, rates: dict) -> Verdict:
         key = self.book.key(rates, self.case.scheme)
         if key not in self.seen:
-            known = self.book.verdict(key)
+            known = known_verdict(self.book, key)
             if known is not None:
                 self.seen[key] = known
             else:
@@ -167,7 +167,7 @@ def _slowest(case, book, names, lo, hi, rtol, fails_at, cache) -> float:
         return {**base, **{n: f for n in names}}
 
     if fails_at is None:   # bracket upwards from the instances' own rate: a candidate costs its step events
-        own = book.verdict(book.key(base, case.scheme))
+        own = known_verdict(book, book.key(base, case.scheme))
         fails_at = (min if own is not None and not own.stable else max)(base[n] for n in names)
     # first the growth alone (no co-simulation), then the whole verdict from there up (a rate that fails the
     # first pass fails the verdict: the co-simulated start can only add a failure)
