@@ -1,7 +1,6 @@
 """The Python API (`ssmr_cosim`): the same resolution, errors and results as the command line."""
 from __future__ import annotations
 
-import importlib
 import json
 
 import pandas as pd
@@ -17,9 +16,12 @@ KIN = dict(level="kinematic", stop_time=0.5)
 
 @pytest.fixture()
 def cache(tmp_path, monkeypatch):
-    """The rate check's cache in a fresh folder."""
-    monkeypatch.setattr(importlib.import_module("orchestration.analysis.horizon"), "CACHE_DIR", tmp_path / "cache")
-    return tmp_path / "cache"
+    """The rate check's cache in a fresh user cache (its kind ``check``)."""
+    from orchestration.check import book
+    monkeypatch.setenv("SSMR_COSIM_CACHE_DIR", str(tmp_path / "cache"))
+    book.forget()
+    yield tmp_path / "cache" / "check"
+    book.forget()
 
 
 def test_options_from_values_and_from_texts_are_one_resolution():
@@ -68,9 +70,9 @@ def test_run_returns_the_frame_the_verdict_and_the_resolved_run(ssmr_fmu_dir, tm
     assert list(r.frame.columns[:1]) == ["time"] and r.frame["time"].iloc[-1] == pytest.approx(0.5)
     assert r.resolved.info["rates_hz"]["kinematic"] == 200 and r.resolved.level == "kinematic"
     assert tuple(said) == r.messages and said[-1].kind == "info" and said[-1].text.startswith("running")
-    from orchestration.analysis.horizon import horizon_verdict
-    own = horizon_verdict(r.resolved.system, r.resolved.info)      # read back from the cache the run filled
-    assert own.cached and r.verdict.status == own.predicted and r.verdict.status in set(ssmr_cosim.Status)
+    from orchestration.check import Case, verdict
+    own = verdict(Case.from_run(r.resolved))      # read back from the cache the run filled
+    assert own.cached and r.verdict.status == own.status.value and r.verdict.status in set(ssmr_cosim.Status)
     assert r.verdict.findings == tuple(own.kinds) and r.verdict.message == own.summary()
 
 

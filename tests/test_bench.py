@@ -87,5 +87,6 @@ def test_the_markdown_record_holds_every_number_the_bench_printed(ssmr_fmu_dir, 
         cell = re.search(rf"\| {level}: wall seconds per simulated second \| ([0-9.e+-]+) s/s \|", out).group(1)
         assert float(cell) == pytest.approx(wall, rel=5e-3, abs=1e-3)
     floor = re.search(r"^\s+floor\s+([0-9.]+)us", printed, re.M).group(1)
-    assert f"| floor: one step through fmpy's API | {float(floor):.3g} us |" in out
+    cell = re.search(r"\| floor: one step through fmpy's API \| ([0-9.]+) us \|", out).group(1)
+    assert float(cell) == pytest.approx(float(floor), abs=0.051)   # the printed line rounds to 0.1 us
     assert main(["bench", "--markdown", "--sweep"]) == 2
