@@ -1,13 +1,5 @@
-"""``ssmr-cosim analyze``: the handler behind the command (its arguments are in orchestration/cli.py).
-
-    ssmr-cosim analyze SCENARIO|SYSTEM.toml [--at straight:0.2|turn:0.5|csv:FILE@T ...]
-                                [the run options: --level --set --rate --stop-time --output-interval --jacobi]
-                                [--out-dir DIR] [--no-plot] [--quiet] [--no-rates] [--per-instance] [--no-horizon]
-
-resolves the run with `orchestration.runspec.resolve_run` (as `ssmr-cosim run` does) and
-writes results/analysis/<scenario>/ (``<level>_report.md``, ``<level>_margins.csv``,
-``<level>_poles.csv``, ``<level>_rates.csv``, ``<level>_horizon.csv`` and the Bode, Nyquist, pole-map
-and whole-horizon PNGs) and prints a short summary.
+"""``ssmr-cosim analyze``: the handler behind the command (its arguments are in orchestration/cli.py); writes
+results/analysis/<scenario>/ (the report, tables and figures of docs/analysis.md) and prints a short summary.
 """
 from __future__ import annotations
 
@@ -33,33 +25,10 @@ def _write(path: Path, text: str) -> None:
 def run_analyze(resolved, *, at: Sequence[str] = ("auto",), out_dir: Path | None = None, plot: bool = True,
                 rate_limits: bool = True, per_instance: bool = False, horizon: bool = True,
                 quiet: bool = False) -> int:
-    """Analyze a resolved run, write its report, tables and figures, and print a summary.
-
-    Parameters
-    ----------
-    resolved : orchestration.runspec.ResolvedRun
-        The run as `resolve_run` resolved it (a scenario at a level, or a system file of project FMUs).
-    at : sequence of str
-        Operating points (`operating.parse_at`).
-    out_dir : pathlib.Path, optional
-        Output folder; default results/analysis/<name>.
-    plot : bool
-        Write the Bode, Nyquist, pole-map and whole-horizon PNGs.
-    rate_limits, per_instance, horizon
-        See `report.analyze_scenario`.
-    quiet : bool
-        Print only where the report and tables are, not the summary.
-
-    Returns
-    -------
-    int
-        `errors.EXIT_OK` once the report is written.
-
-    Raises
-    ------
-    ConfigError
-        If an operating point cannot be parsed or computed.
-    """
+    """Analyze a resolved run (`orchestration.runspec.ResolvedRun`) at the operating points `at`, write its report,
+    tables and (with `plot`) figures to `out_dir` (default results/analysis/<name>), print a summary (with `quiet`
+    only where they are) and return `errors.EXIT_OK`. `rate_limits`, `per_instance`, `horizon`: see
+    `report.analyze_scenario`. Raises ConfigError if an operating point cannot be parsed or computed."""
     from ..check import Case
     from ..engine.errors import EXIT_OK, ConfigError
     from . import loops

@@ -1,17 +1,9 @@
 """The sampled-data loop frozen at an operating point: its hyperperiod map, discrete poles, loop responses.
 
-Information for `ssmr-cosim analyze` (its per-point pole table and sampled Bode curves) and the study generator's
-quasi-steady boundary; not a verdict (the verdict is the whole-horizon check, `orchestration.check`). The map is
-the check's own: each instance linearized at the point (`orchestration.check.linearization.linearize_block`,
-central differences; the MotorController at the wrapper's ZOH gain for its step), held over its step, composed
-along the master's schedule over one hyperperiod (`orchestration.check.maps`). Its nonzero eigenvalues are the
-discrete closed-loop poles (table and input entries are overwritten every period and add zeros; Jacobi delays
-add genuine poles).
-
-`check` compares them with the continuous loop: stable when sampling adds no pole outside the unit circle to the
-continuous loop's right-half-plane poles, and (the margin) still with every rate divided by RATE_MARGIN; each
-discrete pole's equivalent damping zeta_d = -ln|z| / |ln z| beside the continuous pole it pairs with (an
-assignment minimising |z - exp(s T)|).
+Information for `ssmr-cosim analyze`, not a verdict (docs/analysis.md). The map is the rate check's own
+(`orchestration.check.linearization`, `orchestration.check.maps`) over one hyperperiod; its nonzero eigenvalues
+are the discrete closed-loop poles. `check`: stable when sampling adds no pole outside the unit circle to the
+continuous loop's right-half-plane poles, ok when still so with every rate divided by RATE_MARGIN.
 """
 from __future__ import annotations
 
@@ -90,9 +82,8 @@ def _linear(op: OperatingPoint, part: Part, step: float) -> Linear:
 
 def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: str = "gauss_seidel", *,
          inject: tuple[str, str | tuple[str, ...]] | None = None) -> Lifted:
-    """The master's hyperperiod map at `op` at `rates` (Hz by instance; default: each one's step) with `scheme`.
-    `inject` (source, target or targets): an injector y = u + d inserted at that connection (single rate only),
-    its held d the last state (`sampled_loop_response`)."""
+    """The master's hyperperiod map at `op` at `rates` [Hz by instance; default: each one's step] with `scheme`;
+    `inject` (source, target(s)): an injector y = u + d at that connection (single rate), d its last state."""
     from orchestration.engine.ticks import base_tick
     rates = dict(rates or {})
     pairs = list(op.connections)
@@ -114,15 +105,9 @@ def lift(op: OperatingPoint, rates: Mapping[str, float] | None = None, scheme: s
 
 def lift_parts(parts: Sequence[Part], pairs, mats: Mapping, ticks: Sequence[int], h: float,
                scheme: str = "gauss_seidel") -> Lifted:
-    """The hyperperiod map of instances `parts` connected by `pairs` (source, target), with their discretized
-    linearizations `mats` (by instance: (Ad, Bd, C, D) stacked over one point), stepping every `ticks[i]` base ticks
-    of `h` seconds, composed along the master's schedule for `scheme`.
-
-    Raises
-    ------
-    orchestration.engine.schedule.AlgebraicLoopError
-        If the instances' feedthrough forms an algebraic loop.
-    """
+    """The hyperperiod map of `parts` connected by `pairs`, with their discretized linearizations `mats` (by instance:
+    (Ad, Bd, C, D) over one point), stepping every `ticks[i]` base ticks of `h` s, along the master's schedule.
+    Raises `orchestration.engine.schedule.AlgebraicLoopError` for an algebraic loop."""
     from orchestration.engine.schedule import build_schedule
     names = [p.name for p in parts]
     schedule = build_schedule(names, list(ticks), [p.feedthrough for p in parts], list(pairs), scheme)
@@ -161,8 +146,8 @@ class SampledCheck:
 
 
 def _pole_rows(z: NDArray, s_c: NDArray, T: float) -> tuple[pd.DataFrame, float]:
-    """The discrete poles `z` beside the continuous ones `s_c` they pair with, and the least zeta_d of the ringing
-    ones inside the unit circle."""
+    """The discrete poles `z` beside the continuous ones `s_c` they pair with (an assignment minimising
+    |z - exp(s T)|), and the least zeta_d = -ln|z| / |ln z| of the ringing ones inside the unit circle."""
     from scipy.optimize import linear_sum_assignment
     match = {}
     if z.size and s_c.size:
@@ -227,12 +212,9 @@ DEFAULT_POINTS = ("reference:1", "auto", "straight:0.2", "turn:0.5")
 
 
 def default_points(case, points: Sequence[str] = DEFAULT_POINTS, extremes: bool = True) -> list[OperatingPoint]:
-    """The quasi-steady points of a case, linearized without the limits (a loop in saturation is open; what matters
-    is the loop once the demand is back inside them): the robot on the oscillator at t = 1 s, the end state
-    (standstill for a regulation, the reference at the paper's settling time for tracking), straight:0.2 and
-    turn:0.5 at T = max(stop time, settling time); for tracking (`extremes`), also the reference where |omega_r| and
-    |v_r| peak after the settling time (`reference_extremes`). A point that does not apply at the level is left
-    out."""
+    """The quasi-steady points `points` of a case (docs/analysis.md), linearized without the limits, at
+    T = max(stop time, settling time); with `extremes`, also where the reference's |omega_r| and |v_r| peak
+    (`reference_extremes`). A point that does not apply at the level is left out."""
     from .operating import operating_point
     t_end = max(float(case.system.stop_time), float(case.paper.get("settling_time", 0.0)))
     ref = next((i for i in case.system.instances if case.models[i.name] == "Reference"), None)
@@ -257,8 +239,7 @@ def default_points(case, points: Sequence[str] = DEFAULT_POINTS, extremes: bool 
 
 
 def reference_extremes(params: Mapping[str, float], t0: float, t1: float, dt: float = 0.05) -> list[float]:
-    """Times in [t0, t1] where the reference's |omega_r| and |v_r| peak (the reference model (64) integrated from
-    t = 0 as the FMU does): the quasi-steady points where the pose loop's gains, hence the rate it needs, peak."""
+    """Times in [t0, t1] where the reference's |omega_r| and |v_r| peak ((64) integrated from t = 0 as the FMU)."""
     from modelmath import reference as rf
     from modelmath.integrate import rk4, substeps_for
     from modelmath.interfaces import INTERFACES
@@ -283,8 +264,7 @@ def reference_extremes(params: Mapping[str, float], t0: float, t1: float, dt: fl
 
 def sampled_loop_response(op: OperatingPoint, channel: tuple, omega: NDArray, rates: Mapping[str, float] | None = None,
                           scheme: str = "gauss_seidel") -> tuple[NDArray, NDArray[np.complex128]]:
-    """L(e^{j omega h}) = -U/Y of the sampled loop broken at `channel` with an injector, as an injection experiment
-    through the master measures it. Frequencies above Nyquist are dropped."""
+    """(omega below Nyquist, L(e^{j omega h}) = -U/Y) of the sampled loop broken at `channel` with an injector."""
     import control as ct
     lifted = lift(op, rates, scheme, inject=channel)
     lay, h = lifted.layout, lifted.period

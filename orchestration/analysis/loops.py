@@ -1,28 +1,9 @@
-"""The loops of a level: loop transfer functions, margins, bandwidth, closed-loop poles.
+"""The loops of a level (pose, velocity, torque, electrical; docs/analysis.md): loop transfer functions, margins,
+bandwidth, closed-loop poles and their figures.
 
-A loop is broken at its input, one channel at a time with every other connection closed
-(loop-at-a-time): the connection source -> target is cut, `in:<target>` is injected and
-`out:<source>` measured, and L = -out/in (so the closed loop is 1 / (1 + L), negative feedback).
-
-==========  ==================================================  ===============================
-loop        broken at (per side / channel)                      what closes it
-==========  ==================================================  ===============================
-pose        kinematic.v_d -> plant.v, omega_d -> plant.omega    kinematic level: the law (98)
-            (kinematic level); kinematic.u_d1/u_d2 -> dynamic   on the pose; at the dynamic and
-            (dynamic, motor levels)                             motor levels through u_d
-velocity    dynamic.tau_L/R -> plant (dynamic level);           (130)/(139): k3 u~, tau_a of
-            dynamic -> motor.tau_d_L/R (motor level)            (131), M2 of (110)
-torque      motor.u_L/R -> drive.u_L/R                          (145): k4 tau~, the cancellation
-                                                                of 2 R_a i_a, the drive (59)
-electrical  plant.omega_L/R, into drive and motor together      the back-EMF of (59) and the
-                                                                law's 2 k_e n omega_w, which
-                                                                cancel (drive: pole -R_a/L_a)
-==========  ==================================================  ===============================
-
-Frequencies: `FREQUENCIES` spans 1e-2 to 1e6 rad/s explicitly (the pose loop crosses over near
-0.1-1 rad/s, the drive's electrical pole is R_a/L_a = 1.8e4 rad/s; python-control's default
-range would follow the poles and miss one end). Margins come from `ct.stability_margins` on
-the frequency response over that grid (an FRD), so they are the margins inside it.
+A loop is broken at its input one channel at a time with every other connection closed: the connection
+source -> target is cut, `in:<target>` injected and `out:<source>` measured, L = -out/in. Margins are those
+inside the grid `FREQUENCIES`.
 """
 from __future__ import annotations
 
@@ -43,7 +24,7 @@ __all__ = ["FREQUENCIES", "Loop", "LoopResult", "level_loops", "loop_transfer", 
            "plot_poles"]
 
 FREQUENCIES = np.logspace(-2, 6, 1601)
-"""Frequency grid [rad/s] for Bode plots and margins: 0.01 rad/s to 1e6 rad/s, 200 per decade."""
+"""Frequency grid [rad/s] for Bode plots and margins: 0.01 to 1e6 rad/s, 200 per decade."""
 
 
 @dataclass(frozen=True)
@@ -95,8 +76,7 @@ def level_loops(connections) -> list[Loop]:
 
 
 def channel_targets(channel) -> tuple[str, ...]:
-    """Targets of a channel: (source, target) or (source, (target, ...)) - a signal broken at
-    its source output, which feeds several inputs."""
+    """Targets of a channel: (source, target) or (source, (target, ...)) (broken at a source feeding several)."""
     tgt = channel[1]
     return tuple(tgt) if isinstance(tgt, (tuple, list)) else (tgt,)
 
@@ -108,8 +88,8 @@ def channel_key(channel) -> str:
 
 
 def loop_transfer(op: OperatingPoint, channel, *, components=None) -> ct.StateSpace:
-    """L(s) = -out/in with the connection(s) of `channel` cut, everything else closed (SISO);
-    with several targets, the same injection drives all of them."""
+    """L(s) = -out/in with the connection(s) of `channel` cut, everything else closed (SISO; one injection
+    drives every target)."""
     src = channel[0]
     targets = channel_targets(channel)
     broken = linear_closed_loop(op, open_at=[(src, t) for t in targets], components=components)
@@ -131,17 +111,9 @@ def _interp_log(w: NDArray, y: NDArray, k: int, level: float) -> float:
 
 
 def margins(resp: NDArray[np.complex128], omega: NDArray) -> dict[str, float]:
-    """Margins of a loop from its frequency response on `omega`.
-
-    Returns gm_db, w_pc (phase crossover), pm_deg, w_gc (gain crossover), sm (min |1 + L|),
-    w_sm, bandwidth (omega_B: the lowest frequency where |S| = |1/(1+L)| rises through
-    1/sqrt(2), i.e. where feedback stops reducing errors by 3 dB), peak_S_db.
-    `ct.stability_margins` gives gm, pm, sm and the crossovers; a gain margin reported at the
-    lowest grid frequency is the static one (L(0) real negative: positive feedback at DC).
-    `analyze_loops` adds open_loop_rhp, the number of unstable poles of the broken loop: with
-    open_loop_rhp > 0 the Nyquist plot must encircle -1 that many times and a negative gain
-    margin (in dB) means the loop is stable only above that gain (conditionally stable).
-    """
+    """Margins of a loop from its frequency response on `omega` (`ct.stability_margins` on an FRD): gm_db, w_pc,
+    pm_deg, w_gc, sm (min |1 + L|), w_sm, bandwidth (where |1/(1+L)| rises through 1/sqrt(2)), peak_S_db,
+    dc_gain_db, phase0_deg. A gain margin at the lowest frequency is the static one (L(0) real negative)."""
     mag = np.abs(resp)
     phase = np.unwrap(np.angle(resp)) * 180 / np.pi
     gm, pm, sm, wpc, wgc, wsm = ct.stability_margins(ct.frd(resp, omega, smooth=True), returnall=True)
@@ -173,11 +145,8 @@ def margins(resp: NDArray[np.complex128], omega: NDArray) -> dict[str, float]:
 
 
 def closed_loop_poles(sys_: ct.StateSpace) -> pd.DataFrame:
-    """Poles of a closed loop with natural frequency, damping and the dominant state.
-
-    The dominant state of a mode is the state with the largest participation factor
-    |w_ik v_ki| (right and left eigenvectors), so a pole can be traced to its component.
-    """
+    """Poles of a closed loop with natural frequency, damping and the dominant state (largest participation
+    factor |w_ik v_ki|)."""
     A = np.asarray(sys_.A)
     if A.size == 0:
         return pd.DataFrame(columns=["real", "imag", "wn", "zeta", "dominant", "participation"])
@@ -234,9 +203,6 @@ def analyze_loops(op: OperatingPoint, omega: NDArray = FREQUENCIES,
         results.append(res)
     return results, poles
 
-
-# ---------------------------------------------------------------------------------------------
-# figures (matplotlib; the caller saves them)
 
 def _db(resp) -> NDArray:
     """20 log10 |resp|, nan where it is exactly 0 (a sampled loop's zero on the unit circle: no point to draw)."""
@@ -299,8 +265,7 @@ def plot_nyquist(result: LoopResult, title: str = ""):
 
 def plot_poles(poles: pd.DataFrame, discrete: Sequence[complex] | None = None, h: float | None = None,
                title: str = ""):
-    """Pole map of the closed loop (s-plane, log-scaled magnitude), and the sampled poles mapped
-    back to s = ln(z)/h if given."""
+    """Pole map of the closed loop: the s-plane (symlog) and the z-plane with exp(s h) and the `discrete` poles."""
     from ..plots import new_figure
     fig, (ax1, ax2) = new_figure(1, 2, size=(11, 5), layout=None, squeeze=True)
     s = poles["real"].to_numpy() + 1j * poles["imag"].to_numpy()

@@ -1,29 +1,8 @@
-"""Operating points of a level, for `ssmr-cosim analyze`'s loops (`loops`) and frozen-point check (`frozen`).
+"""Operating points of a level (the `--at` kinds of ``ssmr-cosim analyze``, docs/analysis.md): ``standstill[@T]``,
+``straight:V[@T]``, ``turn:R[,V][@T]``, ``reference:T``, ``csv:FILE@T``, ``start`` (``rest``: at zero velocity).
 
-Kinds (the `--at` argument of ``ssmr-cosim analyze``):
-
-``standstill[@T]``
-    The end state of a regulation: q at the set-point up to the oscillator circle, z = z_d with ||z_d|| =
-    delta_d(T), w = 0, at rest; psi at the scenario's phi (every psi is an equilibrium: the set is a circle,
-    docs/paper-notes.md). Found with `ct.find_operating_point`.
-``straight:V[@T]`` / ``turn:R[,V][@T]``
-    Steady motion along an analysis-only reference (`systems.STEADY_REFERENCE`): a straight line at V m/s
-    (default 0.2), or a circle of signed radius R m (R > 0 turns left). The closed loop has a relative
-    equilibrium there (the error coordinates are constant while the pose moves with the reference), found on the
-    closed loop with that rigid motion subtracted from the pose rates; the oscillator sits at a stable root of
-    psi_dot = 0 (on a straight line the robot trails the reference by delta_d, the delay the paper observes).
-``reference:T``
-    A point on the scenario's own reference at T: q~ from z = z_d at the quasi-steady oscillator phase, the robot
-    at the desired velocity, the torque at the demand. Not an equilibrium: an explicit point on a trajectory.
-``csv:FILE@T``
-    The state of a recorded co-simulation of the same level at the row nearest T.
-``start``
-    The initial pose and phase at t = 0, the robot already moving at the velocity the kinematic law demands
-    (`rest`: the same at zero velocity, the wrapper's initial state).
-
-T defaults to the scenario's stop time. The time-varying laws are frozen at T. The nonlinear closed loop is
-`modelmath.composition.Composition` (the model math the FMUs call, every controller continuous); the
-linearization is the one linearizer (`systems.linear_component`).
+T defaults to the stop time; the time-varying laws are frozen at T. The nonlinear closed loop is
+`modelmath.composition.Composition`; the linearization is `systems.linear_component`.
 """
 from __future__ import annotations
 
@@ -85,13 +64,8 @@ class Component:
 
 @dataclass
 class OperatingPoint:
-    """A state of a level at a frozen time t, with every signal evaluated.
-
-    `models`: the instances (`Component`; the steady reference substituted for straight/turn); `connections`:
-    (source, target) pairs; `states`, `inputs`, `outputs`: by instance, in each one's interface order; `notes`:
-    derived quantities (delta_d, psi, w, l, g, Omega1, lambda_min(M2), ||Y_d||, the ICR mismatch v_y + x0 omega,
-    the equilibrium's residual).
-    """
+    """A state of a level at a frozen time t, with every signal evaluated (`states`, `inputs`, `outputs` by
+    instance in interface order; `notes`: derived quantities)."""
 
     name: str
     kind: str
@@ -164,18 +138,8 @@ def _time(text: str, whole: str) -> float:
 
 
 def parse_at(text: str) -> tuple[str, dict[str, Any]]:
-    """Parse an `--at` value into (kind, arguments).
-
-    Numbers must be finite and times >= 0; `check_at` adds the checks that need the system.
-
-    >>> parse_at("turn:0.5,0.1@30")
-    ('turn', {'radius': 0.5, 'v': 0.1, 't': 30.0})
-
-    Raises
-    ------
-    ValueError
-        Naming the `--at` text and what is wrong.
-    """
+    """Parse an `--at` value into (kind, arguments): ``"turn:0.5,0.1@30"`` -> ``('turn', {'radius': 0.5, 'v': 0.1,
+    't': 30.0})``. Raises ValueError naming the text and what is wrong (a number not finite, a time < 0)."""
     whole = text
     text = text.strip()
     kind, _, rest = text.partition(":")
@@ -213,11 +177,8 @@ def parse_at(text: str) -> tuple[str, dict[str, Any]]:
 
 
 def reachable_speed(case) -> tuple[float, str]:
-    """The largest wheel rim speed the drive can reach [m/s], and what limits it.
-
-    The free-running wheel speed of (59) at the supply limit, u_max / (2 k_e n), times the wheel radius r;
-    the drive of the system's Drive instance, else Table 1's (the robot has that drive at every level).
-    """
+    """(largest wheel rim speed [m/s], what limits it): r times the free-running wheel speed of (59) at u_max, of
+    the system's Drive (else Table 1's)."""
     dp, pp = record("Drive", _params(case, "Drive")), record("Plant", _params(case, "Plant"))
     from modelmath import drive as drv
     speed = pp.r * drv.free_running_speed(dp.u_max, dp)
@@ -225,17 +186,8 @@ def reachable_speed(case) -> tuple[float, str]:
 
 
 def check_at(text: str, case) -> None:
-    """Refuse an `--at` point outside the analysis' domain or beyond the actuator limits.
-
-    ``turn:R``: |R| must exceed |x0| (the ICR offset; asin(x0 / R) of the analysis reference);
-    ``straight:V`` and ``turn:R,V``: the wheels' rim speed |V| (1 + c / |R|) must be within
-    `reachable_speed`; ``csv:FILE@T``: the file must exist and be a readable result with a ``time`` column.
-
-    Raises
-    ------
-    ValueError
-        Naming the point, the limit and the value.
-    """
+    """Raise ValueError (naming the point, the limit and the value) for an `--at` point outside the domain:
+    ``turn:R`` with |R| <= |x0|, a rim speed |V| (1 + c / |R|) beyond `reachable_speed`, an unreadable CSV."""
     kind, args = parse_at(text)
     if kind not in ("straight", "turn", "csv"):
         return
@@ -263,9 +215,6 @@ def check_at(text: str, case) -> None:
                          f"choose |V| <= {limit / (rim / abs(v)):.3g} m/s")
 
 
-
-
-# ---------------------------------------------------------------------------------------------
 
 def _model(models, model_id: str):
     return next((m for m in models if m.model == model_id), None)
@@ -350,12 +299,8 @@ def _settle_motor_filter(op: OperatingPoint) -> None:
 
 
 def oscillator_phase(t: float, kin_params, v_r: float, omega_r: float, guess: float | None = None) -> float:
-    """A stable root of psi_dot = f(z_d(psi)) / delta_d^2 = 0 with w = 0, z = z_d (quasi-steady).
-
-    f of (92) with z1 = delta cos psi, z2 = delta sin psi: to first order in delta the roots are
-    tan psi = v_r / omega_r; the stable one (d psi_dot / d psi < 0) is atan2(-v_r, -omega_r).
-    At rest every psi is a root; `guess` (or 0) is returned.
-    """
+    """A stable root of psi_dot = f(z_d(psi)) / delta_d^2 = 0 (f of (92), w = 0, z = z_d), near
+    atan2(-v_r, -omega_r); at rest `guess` (or phi)."""
     from scipy.optimize import brentq
     k = record("KinematicController", kin_params)
     if math.hypot(v_r, omega_r) < 1e-12:
@@ -370,16 +315,6 @@ def oscillator_phase(t: float, kin_params, v_r: float, omega_r: float, guess: fl
     if rate(lo) * rate(hi) < 0:
         return brentq(rate, lo, hi, xtol=1e-14)
     return psi0
-
-
-def _error_pose(q_r: Sequence[float], z1: float, z2: float, x0: float) -> tuple[float, float, float]:
-    """Pose q with theta~ = z1, z2 given and w = 0 of (88): l = x0 z1 + z1 z2 / 2."""
-    theta = q_r[2] + z1
-    l = x0 * z1 + 0.5 * z1 * z2
-    c, s = math.cos(theta), math.sin(theta)
-    return (q_r[0] + z2 * c + l * s, q_r[1] + z2 * s - l * c, theta)
-
-
 
 
 def _error_pose(q_r: Sequence[float], z1: float, z2: float, x0: float) -> tuple[float, float, float]:
@@ -479,7 +414,6 @@ def _rigid_motion(models, ref_params):
     return motion, om
 
 
-
 def _find(op: OperatingPoint, fixed: Sequence[int], motion) -> tuple[NDArray, float, bool]:
     """`ct.find_operating_point` on the closed loop minus the rigid motion, states `fixed` held: (x, residual,
     found)."""
@@ -508,7 +442,7 @@ def _state_index(op: OperatingPoint, inst: str, state: str) -> int:
 
 
 def standstill_point(case, t: float | None = None, psi: float | None = None, limits: bool = True) -> OperatingPoint:
-    """Rest at the set-point on the oscillator circle (see the module docstring)."""
+    """Rest at the set-point: z = z_d, ||z_d|| = delta_d(t), psi at phi (or `psi`), w = 0."""
     t = float(case.system.stop_time if t is None else t)
     op = _point(case, t, f"standstill@{t:g}", "standstill", limits)
     kin, ref = _model(op.models, "KinematicController"), _reference(op.models)
@@ -527,7 +461,8 @@ def standstill_point(case, t: float | None = None, psi: float | None = None, lim
 
 def steady_point(case, v: float = 0.2, radius: float = math.inf, t: float | None = None,
                  limits: bool = True) -> OperatingPoint:
-    """Relative equilibrium on a straight line or a circle (see the module docstring)."""
+    """Relative equilibrium on the steady reference (`systems.STEADY_REFERENCE`): a straight line at `v` m/s or a
+    circle of signed `radius` (R > 0 turns left), found with the rigid motion subtracted from the pose rates."""
     ref_inst = next((n for n, m in case.models.items() if m == "Reference"), "reference")
     x0 = record("KinematicController", _params(case, "KinematicController")).x0
     ref_params = {"v": v, "radius": radius, "heading": 0.0, "X_r0": 0.0, "Y_r0": 0.0, "x0": x0}
@@ -565,10 +500,8 @@ def reference_point(case, t: float, limits: bool = True) -> OperatingPoint:
 
 
 def start_point(case, t: float = 0.0, moving: bool = True, limits: bool = True) -> OperatingPoint:
-    """The initial pose and oscillator phase at time t (default 0). With `moving` the robot already has the
-    velocity the kinematic law demands there (u~ = 0) and the drive the torque the dynamic law demands (tau~ = 0):
-    a proxy of the first instants of the transient. Without it the robot is at rest (the wrapper's initial state),
-    where the linearization is dominated by the friction's steep smooth sign at zero velocity."""
+    """The initial pose and phase at time t; with `moving` at the demanded velocity and torque (u~ = tau~ = 0),
+    else at rest (the wrapper's initial state)."""
     op = _point(case, 0.0, "start" if moving else "rest", "start", limits)
     op.t = float(t)
     if moving:
@@ -578,7 +511,7 @@ def start_point(case, t: float = 0.0, moving: bool = True, limits: bool = True) 
 
 
 def csv_point(case, source: str | Path | pd.DataFrame, t: float, limits: bool = True) -> OperatingPoint:
-    """The recorded state at the row of `source` nearest t (see the module docstring)."""
+    """The state of a recorded run of the same level (a CSV or a frame) at the row nearest t."""
     frame = pd.read_csv(source) if not isinstance(source, pd.DataFrame) else source
     row = frame.iloc[int(np.argmin(np.abs(frame["time"].to_numpy() - t)))]
     t_row = float(row["time"])
@@ -608,9 +541,8 @@ def csv_point(case, source: str | Path | pd.DataFrame, t: float, limits: bool = 
 
 
 def operating_point(case, at: str = "auto", *, limits: bool = True) -> OperatingPoint:
-    """The operating point named by an `--at` text (see the module docstring). `limits=False` linearizes the laws
-    without their clips. ``"auto"``: standstill for a regulation (reference kind 0), else ``reference:T`` with T
-    the paper's settling time (or the stop time)."""
+    """The operating point named by an `--at` text; `limits=False`: the laws without their clips. ``"auto"``:
+    standstill for a regulation, else ``reference:T`` at the paper's settling time (or the stop time)."""
     kind, args = parse_at(at)
     if kind == "auto":
         ref = next((i for i in case.system.instances if case.models[i.name] == "Reference"), None)
@@ -647,25 +579,10 @@ def linear_closed_loop(op: OperatingPoint, *, open_at=(), inject_at=(),
 
 
 def icr_mismatch_effect(op: OperatingPoint) -> dict[str, float]:
-    """What the ICR mismatch of a free-body plant does to the kinematic loop at `op`.
-
-    With a free body, X_dot sin(theta) - Y_dot cos(theta) = -v_y instead of x0 omega, so l of
-    (95) and w of (88) see d = v_y + x0 omega: l_dot gets -d and w_dot gets -2 d, a disturbance
-    outside the design (73). (121) then settles near w_ss = -2 d / k1, and the oscillator can only
-    stop turning (psi_dot = g + w Omega1 = 0 with g = (k1 w + f) / delta_d^2) if the drift f of
-    (92) can cancel k1 w: |f| <= 2 delta_d |eta_r| for ||z|| = delta_d, so it needs
-    |d| <~ delta_d |eta_r|. Once delta_d(t) falls below delta_crit = |d| / |eta_r| there is no
-    relative equilibrium: psi keeps turning at ~k1 |w| / delta_d^2 and the gains of (99),
-    k1 / delta_d on w through g J z_d, keep growing.
-
-    Returns
-    -------
-    dict
-        d, w_disturbance (= -2 d), w_ss_estimate, w (at the point), delta_d, eta_r (|(v_r,
-        omega_r)|), delta_crit, equilibrium_possible, t_crit (when delta_d(t) = delta_crit), w_gain
-        (k1 / delta_d), g_gain (k1 / delta_d^2), psi_dot (at the point), psi_dot_estimate
-        (k1 |w_ss| / delta_d^2 when no equilibrium).
-    """
+    """What the ICR mismatch d = v_y + x0 omega of a free-body plant does to the kinematic loop at `op`
+    (docs/analysis.md, section 4): d, w_disturbance (-2 d), w_ss_estimate (-2 d / k1), w, delta_d, eta_r,
+    delta_crit (|d| / |eta_r|), equilibrium_possible, t_crit (delta_d(t) = delta_crit), w_gain (k1 / delta_d),
+    g_gain (k1 / delta_d^2), psi_dot and psi_dot_estimate (k1 |w_ss| / delta_d^2)."""
     kin = _model(op.models, "KinematicController")
     ref = _reference(op.models)
     k = record("KinematicController", kin.params)

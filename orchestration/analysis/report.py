@@ -1,9 +1,5 @@
-"""The analysis of one scenario at one level: computed once, rendered as tables and markdown.
-
-`analyze_scenario` does the work (operating points, loops, sampled-data check, rate limits) and
-returns an `Analysis`; `margins_frame`, `poles_frame`, `rates_frame` and `markdown` render it.
-Nothing here writes files (cli.py does).
-"""
+"""The analysis of one scenario at one level (`analyze_scenario`, an `Analysis`), rendered as tables and markdown;
+nothing here writes files (cli.py does)."""
 from __future__ import annotations
 
 import math
@@ -54,13 +50,11 @@ class Analysis:
     horizon_profile: Any = None
     """The check's growth over the whole horizon at the scenario's rates (for the figure and the table)."""
     horizon_slowest: dict = field(default_factory=dict)
-    """Slowest rate stable over the whole horizon: "(all)" for the common rate, then (with ``per_instance``) per
-    instance, the others at the scenario's rates."""
+    """Slowest rate stable over the whole horizon: "(all)" for the common rate, then per instance."""
 
     @property
     def verdict(self) -> str:
-        """The rate check's verdict at the scenario's rates ("not checked" without it). The frozen points'
-        sampled checks are information per point, not a second verdict."""
+        """The rate check's verdict at the scenario's rates ("not checked" without it)."""
         return self.horizon.status.value if self.horizon is not None else "not checked"
 
     @property
@@ -71,23 +65,10 @@ class Analysis:
 
 def analyze_scenario(case: Case, at: Sequence[str] = ("auto",), *, rate_limits: bool = True,
                      per_instance: bool = False, responses: bool = True, horizon: bool = True) -> Analysis:
-    """Analyze a case (`orchestration.check.Case`), stage by stage.
-
-    Parameters
-    ----------
-    at : sequence of str
-        Operating points (`operating.parse_at`), each analysed in full: loops, margins, poles (python-control)
-        and the frozen-point sampled check at the scenario's rates (`frozen.check`: information, not a verdict).
-    horizon : bool
-        The rate check's verdict (`orchestration.check.verdict`, the one `ssmr-cosim run` gives, from the same
-        cache) and its profile.
-    rate_limits : bool
-        With `horizon`, the slowest common rate the check calls stable (`orchestration.check.slowest_rate`).
-    per_instance : bool
-        With `rate_limits`, also the slowest rate of each instance with the others at the scenario's rates.
-    responses : bool
-        Compute the sampled loop responses for the Bode plots (single-rate systems only).
-    """
+    """Analyze a case (`orchestration.check.Case`): at each operating point of `at` (`operating.parse_at`) its
+    loops, margins, poles and frozen-point sampled check (`frozen.check`), with `responses` the sampled loop
+    responses (single rate only); with `horizon` the rate check's verdict and profile, with `rate_limits` the
+    slowest common rate it calls stable, with `per_instance` each instance's too."""
     rates = case.rates
     scheme = case.scheme
     points = []
@@ -150,8 +131,8 @@ def rates_frame(an: Analysis) -> pd.DataFrame:
 
 
 def horizon_frame(an: Analysis) -> pd.DataFrame:
-    """Per interval of the whole-horizon check at the scenario's rates: its end t, the leading growth rates of
-    the sampled and the continuous loop and the excess [1/s] (`tangent.Growth`)."""
+    """Per interval of the whole-horizon check at the scenario's rates: its end t, the growth rates of the sampled
+    and the continuous loop and the excess [1/s] (`orchestration.check.growth.Growth`)."""
     g = an.horizon_profile
     if g is None:
         return pd.DataFrame()

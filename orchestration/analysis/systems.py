@@ -1,18 +1,9 @@
-"""The SSMR components as python-control systems, from the model math of `modelmath.blocks`.
+"""The SSMR components as python-control systems, from the model math of `modelmath.blocks` (docs/analysis.md).
 
-A component's nonlinear system (`component_system`, a `ct.nlsys`) and its linearization (`linear_component`, a
-`ct.StateSpace` from the one linearizer, `orchestration.check.linearization.linearize_block`) use the functions the
-FMU wrappers call, with the parameter record built by field name (`orchestration.check.case.record`); names, start
-values and output dependencies are the interface data the FMUs are built from (`modelmath.interfaces`).
-`closed_loop` connects linearized components along the master's connections (`ct.interconnect`).
-
-Continuous-time stand-ins for the sampled parts of the wrappers: the drive's exact step is (59) as an ODE, with
-the current limit as a rate that fades over the last ``modelmath.blocks.I_LAYER`` of i_max (a rate that switches
-off at i_max makes the ODE discontinuous); the MotorController uses L_a in (145) (the wrapper's ZOH gain realises
-(145) exactly at the sample points of a held voltage); the plant's ROS2 and the references' RK4 are the ODEs.
-
-`STEADY_REFERENCE` is not an FMU: the straight line or circle of the operating points ``straight:V`` and
-``turn:R``, with the Reference FMU's outputs and the reference model (64) for theta_r.
+`component_system` (a `ct.nlsys`), `linear_component` (a `ct.StateSpace` from the one linearizer,
+`orchestration.check.linearization.linearize_block`) and `closed_loop` (`ct.interconnect` along the master's
+connections). `STEADY_REFERENCE` is not an FMU: the straight line or circle of ``straight:V`` and ``turn:R``, with
+the Reference FMU's outputs and (64) for theta_r.
 """
 from __future__ import annotations
 
@@ -102,10 +93,8 @@ def block_of(model: str, params: Mapping[str, Any], limits: bool = True) -> B.Bl
 
 def component_system(model: str, name: str, params: Mapping[str, Any] | None = None, *,
                      limits: bool = True) -> ct.NonlinearIOSystem:
-    """The `ct.nlsys` of one model (`modelmath.blocks.block`, the continuous law), named `name`, with the FMU's
-    parameters (missing ones: the FMU's defaults; validated). `limits`: the wrappers' limits (without them the
-    system is the law as designed: a linearization where a limit is active describes the loop once the demand is
-    back inside it)."""
+    """The `ct.nlsys` of one model (`modelmath.blocks.block`), named `name`, with the FMU's parameters (missing
+    ones: the defaults; validated); `limits`: with the wrappers' limits."""
     params = dict(params or {})
     blk, iface = block_of(model, params, limits), interface(model)
     n = len(iface.output_names)
@@ -122,9 +111,8 @@ def component_system(model: str, name: str, params: Mapping[str, Any] | None = N
 
 def linear_component(name: str, model: str, blk: B.Block, t: float, x: Sequence[float], u: Sequence[float]
                      ) -> ct.StateSpace:
-    """The block `blk` of instance `name` linearized at (t, x, u) by central differences (`linearize_block`): every
-    input and output, named as in its FMU. A state without inputs gets an unused input ``_pad`` (python-control
-    0.10 cannot hold a (1 x 0) B)."""
+    """The block `blk` of instance `name` linearized at (t, x, u) by central differences (`linearize_block`), named
+    as in its FMU; one state without inputs gets an unused input ``_pad`` (python-control cannot hold a 1 x 0 B)."""
     iface = interface(model)
     ni, no = len(iface.input_names), len(iface.output_names)
     A, Bm, C, D = linearize_block(blk.rhs, blk.outputs, t, x, u, range(ni), range(no), central=True)
@@ -140,18 +128,16 @@ def connection_pairs(connections) -> list[tuple[str, str]]:
 
 
 def label(port: str) -> str:
-    """Closed-loop signal label of ``"instance.variable"``: ``"instance:variable"`` (python-control names cannot
-    contain dots)."""
+    """Closed-loop signal label of ``"instance.variable"``: ``"instance:variable"``."""
     return port.replace(".", ":", 1)
 
 
 def closed_loop(linear: Sequence[ct.StateSpace], connections, *, open_at: Sequence[tuple[str, str]] = (),
                 inject_at: Sequence[tuple[str, str]] = (), name: str = "closed_loop"):
-    """`ct.interconnect` of the linearized components along the master's connections (source, target).
-    `open_at`: connections cut (the target the input ``in:<target>``, the source the output ``out:<source>``);
-    `inject_at`: connections kept closed with an additive input ``d:<target>``. Outputs: every output of every
-    component, then the break outputs; inputs: the unconnected component inputs, then the break and injection
-    inputs (deviations from the point: 0 for the unconnected ones)."""
+    """`ct.interconnect` of the linearized components along the connections (source, target). `open_at`: cut
+    (input ``in:<target>``, output ``out:<source>``); `inject_at`: closed with an additive input ``d:<target>``.
+    Outputs: every component output, then the break outputs; inputs: the unconnected ones, then the break and
+    injection inputs."""
     pairs = connection_pairs(connections)
     opened = {tuple(p) for p in open_at}
     missing = sorted(f"{s} -> {t}" for s, t in opened | {tuple(p) for p in inject_at} if (s, t) not in set(pairs))

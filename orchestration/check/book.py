@@ -1,14 +1,8 @@
-"""The check's cache: a case's points and its book of verdicts, in the user cache, keyed by all they depend on.
+"""The check's cache: a case's points and its book of verdicts in the user cache (`orchestration.usercache`, kind
+``check``), keyed by a digest of the case, the rule table and every source in `SOURCES` (hashed once per process).
 
-An entry's key is a digest of the case (models, parameters, connections, start and stop time), of the rule
-table (`rules.digest`) and of every source a verdict depends on (`SOURCES`: the check, the engine that orders
-the events and runs the co-simulated start, the model math, and the FMU wrappers the start runs). An edit of any
-of them gives new keys, so no verdict outlives the code that made it; the cache is one folder per user
-(`orchestration.usercache`, kind ``check``), shared by every working folder and bounded in size. A process
-hashes the sources once, when it first needs the key: it keeps the code it loaded.
-
-Files: ``points-<key>.npz`` (the trajectory's points and linearizations, `trajectory.Points.arrays`) and
-``verdicts-<key>.json`` (by rates and scheme, `decision.Verdict.to_dict`; and the slowest rates found).
+Files: ``points-<key>.npz`` (`trajectory.Points.arrays`) and ``verdicts-<key>.json`` (`decision.Verdict.to_dict`
+by rates and scheme; and the slowest rates found).
 """
 from __future__ import annotations
 

@@ -27,19 +27,9 @@ class Actuation(NamedTuple):
 
 @dataclass(frozen=True)
 class Case:
-    """One run as the check sees it.
-
-    Parameters
-    ----------
-    system : orchestration.engine.system.System
-        Instances (steps, parameters), connections, coupling scheme, start and stop time.
-    models : mapping
-        Instance name -> FMU model identifier (``"Plant"``, ``"MotorController"``, ...).
-    paper : mapping
-        The scenario's paper bounds (``settling_time``, ...); empty for a system file.
-    name, level : str
-        The scenario (or system file) and the modelling level, for messages.
-    """
+    """One run as the check sees it: the `orchestration.engine.system.System`, `models` (instance -> FMU model
+    identifier), `paper` (the scenario's paper bounds; empty for a system file), and the scenario `name` and
+    modelling `level` for messages."""
 
     system: Any
     models: Mapping[str, str]
@@ -91,13 +81,8 @@ class Case:
         return None
 
     def resolve_rates(self, rates: Mapping[str, float] | None) -> dict[str, float]:
-        """The case's rates with `rates` [Hz by instance] applied.
-
-        Raises
-        ------
-        ValueError
-            If `rates` names an instance the system does not have, or a rate is not a finite number > 0.
-        """
+        """The case's rates with `rates` [Hz by instance] applied. Raises ValueError if `rates` names an instance the
+        system does not have, or a rate is not a finite number > 0."""
         full = self.rates
         for k, v in (rates or {}).items():
             if k not in full:
@@ -135,9 +120,8 @@ class Case:
 
 
 def record(model: str, parameters: Mapping[str, Any]):
-    """The model's parameter record (`modelmath.params`) from an instance's parameters: the FMU's start values
-    with `parameters` over them, validated (`modelmath.interfaces.Interface.params`). The one builder of records
-    from FMU parameters."""
+    """The model's parameter record (`modelmath.params`): the FMU's start values with `parameters` over them,
+    validated (`modelmath.interfaces.Interface.params`)."""
     from modelmath.interfaces import INTERFACES
     iface = INTERFACES[model]
     return iface.params({**iface.parameter_starts, **dict(parameters)})

@@ -127,15 +127,9 @@ def judge(book, case, rates: Mapping[str, float], cosimulate: bool = True, stop_
 
 
 def verdict(case, rates: Mapping[str, float] | None = None, *, cache=True) -> Verdict:
-    """The verdict of `case` (an `orchestration.check.Case`) at its rates, or at `rates` [Hz by instance; the
-    others keep theirs]: read from the book when these rates and scheme were judged before (``cached``), else
-    judged and kept there. `cache`: True for the user cache, a folder, or None for none.
-
-    Raises
-    ------
-    ValueError
-        If `rates` names an instance the system does not have, or a rate is not a finite number > 0.
-    """
+    """The verdict of `case` at its rates, or at `rates` [Hz by instance; the others keep theirs]: read from the
+    book when judged before (``cached``), else judged and kept there. `cache`: True for the user cache, a folder,
+    or None. Raises ValueError for a rate of an unknown instance or one that is not a finite number > 0."""
     from .book import book_of
     t0 = time.perf_counter()
     rates = case.resolve_rates(rates)

@@ -1,21 +1,6 @@
-"""The findings of the rate check: one registry, each kind declaring what it needs and how it is evaluated.
-
-=============  ===================  ===============  =========================================================
-kind           co-simulates         rate-dependent   unstable when
-=============  ===================  ===============  =========================================================
-``growth``     no                   yes              the excess growth (`growth.growth`) reaches ``growth.max``
-``damping``    no                   yes              sampling leaves a direction the continuous loop damps
-                                                     almost undamped (mean rate at ``damping.max`` or above)
-``trajectory`` no                   no               the continuous loop's integration stopped after the start
-                                                     with the limited actuation at ``trajectory.saturated`` of
-                                                     its limit: the loop itself saturates, at every rate
-``start``      yes                  yes              the co-simulated start (`start.start_run`) locks or fails
-=============  ===================  ===============  =========================================================
-
-The growth is judged over the intervals after the start at the levels with an actuation limit (their start is
-co-simulated) and over the whole run at the kinematic level. A kind that co-simulates is evaluated only when no
-finding before it is unstable (it costs a co-simulation; its process is started beside the others and stopped
-unread when they decide). `orchestration.check.decision.decide` makes the verdict of the findings.
+"""The findings of the rate check: one registry (`REGISTRY`), each kind declaring whether it co-simulates, whether
+it depends on the rates and how it is evaluated (the table in docs/rate-check.md). A kind that co-simulates is
+evaluated only while no finding before it is unstable.
 """
 from __future__ import annotations
 

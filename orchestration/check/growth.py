@@ -1,15 +1,10 @@
 """What sampling adds to the growth of a perturbation along the run, composed step event by step event.
 
-Each point stands for the interval that ends at it. Over an interval, every step event of the master is one
-linear map (`maps.Compiler`: the schedule's Read / Set / Step with each instance's linearization held over its
-own step); an orthonormal set of ``growth.directions`` perturbations is pushed through the interval's maps and
-orthonormalized again (QR) once per interval: the logs of R's diagonal are the growths of the leading 1, 2, ...
-directions over the interval (the sampled loop's finite-time Lyapunov exponents). The same is done for the
-continuous closed loop (expm of its Jacobian over the interval; rate-independent). The excess of interval j for
-direction k, rank for rank, is E_k(j) = ls_k(j) - max(0, lc_k(j)): what sampling adds to the growth, where the
-continuous loop's own growth is not charged to the rates and no credit is taken for its decay; 0 where the
-continuous loop itself is unstable (``growth.abscissa_max``). The *growth* is the largest sum of E_k over
-consecutive intervals, decay counted (max over k and over intervals).
+Each point stands for the interval that ends at it. ``growth.directions`` orthonormal perturbations are pushed
+through an interval's event maps (`maps`) and orthonormalized (QR): the logs of R's diagonal are the sampled
+loop's finite-time exponents ls_k(j); the continuous loop's lc_k(j) from expm of its Jacobian. The excess is
+E_k(j) = ls_k(j) - max(0, lc_k(j)), 0 where the continuous loop is unstable (``growth.abscissa_max``); the
+*growth* is the largest sum of E_k over consecutive intervals, decay counted (max over k).
 """
 from __future__ import annotations
 
@@ -76,8 +71,7 @@ class Growth:
 
 
 def qr(Z: NDArray) -> tuple[NDArray, NDArray]:
-    """(Q, |diag R|) of the reduced QR of Z (rows >= columns) by LAPACK's dgeqrf and dorgqr, called directly:
-    the same factorization as numpy.linalg.qr at a third of its overhead on these narrow matrices."""
+    """(Q, |diag R|) of the reduced QR of Z (rows >= columns) by LAPACK's dgeqrf and dorgqr, called directly."""
     packed, tau, _, info = dgeqrf(Z)
     if info != 0:
         raise np.linalg.LinAlgError(f"dgeqrf: info {info}")
@@ -263,8 +257,7 @@ def _growth(pts, rates: Mapping[str, float], scheme: str, thresholds: Sequence[f
 
 
 def one_thread():
-    """BLAS on one thread: the check multiplies thousands of small matrices, where OpenBLAS's threads only
-    contend (a verdict took 25 s with them on a loaded 2-core machine, 1.6 s on one)."""
+    """BLAS on one thread (the check multiplies thousands of small matrices, where BLAS threads only contend)."""
     from threadpoolctl import threadpool_limits
     return threadpool_limits(limits=1, user_api="blas")
 

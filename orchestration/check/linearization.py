@@ -1,8 +1,5 @@
-"""The one linearizer of the model math (`modelmath.blocks`), and the linearized instances stacked over points.
-
-Every linearization of the project goes through `linearize_block`: the rate check's at the trajectory's points,
-the frozen-point check and `ssmr-cosim analyze`'s loops (orchestration/analysis/) at operating points.
-"""
+"""The one linearizer of the model math (`linearize_block`: the rate check's and `ssmr-cosim analyze`'s), and the
+linearized instances stacked over points."""
 from __future__ import annotations
 
 from dataclasses import dataclass

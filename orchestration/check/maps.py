@@ -1,20 +1,11 @@
 """The master's Read / Set / Step operations compiled into linear maps, and their products.
 
-`Layout` is the perturbation vector of a co-simulation: [instance states, inputs as set in the FMUs, value
-table of connected outputs]. `Compiler` turns a plan of the master's coupling schedule
-(`orchestration.engine.schedule`, the plan the master itself executes) into row updates on a stack of maps:
-
-- Read(i): table <- C_i x_i + D_i u_i (its connected outputs);
-- Set(i): u_i <- table (each connected input from its source);
-- Step(i): x_i <- Ad_i x_i + Bd_i u_i, with (Ad, Bd) the zero-order hold over its own step.
-
-A step event (a base tick where some instance is due) is one map; it depends on which instances are due (its
-*pattern*) and on the linearization, so the maps of one pattern are built for a stack of intervals at once.
-Runs of one pattern are one map raised to a power (`power`, by squaring); where an interval's run list repeats,
-`interval_maps` composes the whole interval as the period's product raised to its repeat count and the rest,
-wherever a cost model says the (N x N) products cost less than pushing the perturbations event by event.
-Every map is kept as its columns that are not zero (`live_columns`): an event overwrites most inputs and table
-entries before it uses them. `hyperperiod` multiplies one hyperperiod of a frozen point (the frozen-point check).
+`Layout`: the perturbation vector [instance states, inputs as set in the FMUs, value table of connected outputs].
+`Compiler` turns a plan of the master's schedule (`orchestration.engine.schedule`) into row updates on a stack of
+maps: Read(i): table <- C_i x_i + D_i u_i; Set(i): u_i <- table; Step(i): x_i <- Ad_i x_i + Bd_i u_i (zero-order
+hold over its own step). A step event is one map per pattern of due instances; runs of one pattern are a power
+(`power`); `interval_maps` composes a whole interval where a cost model says it is cheaper than pushing; maps keep
+only their non-zero columns (`live_columns`). `hyperperiod`: one hyperperiod of a frozen point.
 """
 from __future__ import annotations
 
@@ -349,15 +340,9 @@ def hyperperiod_events(ticks: Sequence[int]) -> int:
 
 
 def hyperperiod(compiler: Compiler, ticks: Sequence[int]) -> tuple[NDArray, float]:
-    """(Phi, log_scale): the map of one hyperperiod of the master at a frozen point (the compiler's maps at one
-    point), exp(log_scale) Phi, its events' maps multiplied from tick 0 (every instance due) on, runs of one
-    pattern as one power, rescaled on the way (`power`).
-
-    Raises
-    ------
-    ValueError
-        If the hyperperiod has more step events than ``maps.max_frozen_events``.
-    """
+    """(Phi, log_scale): the map exp(log_scale) Phi of one hyperperiod of the master at a frozen point (the
+    compiler's maps at one point), from tick 0 on, runs of one pattern as one power, rescaled on the way (`power`).
+    Raises ValueError if the hyperperiod has more step events than ``maps.max_frozen_events``."""
     events = hyperperiod_events(ticks)
     if events > rules.get("maps.max_frozen_events"):
         raise ValueError(f"the steps {', '.join(map(str, ticks))} (base ticks) repeat only after {events} step "

@@ -1,9 +1,8 @@
 """Every number the rate check decides or computes with, in one enumerable table.
 
-Each rule has a value, a unit, what it means and what supports it: a judged held-out sample
-(docs/validation.md; the samples are numbered 1-4 in the order they were judged), a measurement, or the
-numerics. The check's modules read the rules here and nowhere else, so a study or a test changes one with
-`override`, never by patching a module; a verdict's cache key includes the whole table (`digest`).
+Each rule has a value, a unit, what it means and what supports it (a held-out sample of docs/validation.md, a
+measurement, or the numerics). The check reads its rules only here; `override` changes them for a study or a test;
+a verdict's cache key includes the whole table (`digest`).
 
 >>> from orchestration.check import rules
 >>> rules.get("growth.max")
@@ -127,13 +126,7 @@ def _known(name: str) -> None:
 
 
 def get(name: str) -> float:
-    """The value of rule `name` now.
-
-    Raises
-    ------
-    KeyError
-        For a name not in `RULES`, naming the nearest.
-    """
+    """The value of rule `name` now (KeyError for a name not in `RULES`, naming the nearest)."""
     _known(name)
     return _values[name]
 
@@ -145,15 +138,8 @@ def values() -> dict[str, float]:
 
 @contextlib.contextmanager
 def override(changes: Mapping[str, float]) -> Iterator[None]:
-    """Rules set to `changes` inside the block, back as they were after it (a study or a test).
-
-    Raises
-    ------
-    KeyError
-        For a name not in `RULES`.
-    TypeError
-        For a value that is not a real number.
-    """
+    """Rules set to `changes` inside the block, back as they were after it. Raises KeyError for a name not in
+    `RULES`, TypeError for a value that is not a real number."""
     for name, value in changes.items():
         _known(name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):

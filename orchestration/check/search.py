@@ -1,7 +1,5 @@
 """The slowest rates the check calls stable: Brent's method on the growth's margin, then bisection on log(rate)
-over the whole verdict (`decision.judge`: the same findings and the same decision; nothing restated here), the
-answer kept in the case's book. Any rate the master accepts is a candidate: the check composes the master's
-step events, so no candidate needs to divide another."""
+over the whole verdict (`decision.judge`), the answer kept in the case's book."""
 from __future__ import annotations
 
 import math
@@ -132,12 +130,7 @@ def slowest_rate(case, names: Sequence[str] | None = None, *, lo: float | None =
     `names` when the book calls the case's own rates unstable, else the fastest). Then, where the start is
     co-simulated, the whole verdict from there up (bisection to ``search.start_rtol``). For some of the instances
     the answer is rounded up to a rate the master runs within its tick budget beside the others (`_runnable`).
-
-    Raises
-    ------
-    ValueError
-        If `names` has an instance the case does not have.
-    """
+    Raises ValueError if `names` has an instance the case does not have."""
     all_names = list(case.instances)
     names = list(names) if names is not None else all_names
     unknown = [n for n in names if n not in all_names]
@@ -211,9 +204,7 @@ def _ticks(case, names: Sequence[str], f: float) -> float:
 def _runnable(case, names: Sequence[str], found: float, rtol: float, candidate: _Candidate, rates_at) -> float:
     """A rate for `names` (the others at theirs) that the master runs within its default tick budget, from the
     search's answer `found`: `found` itself when it needs at most ``search.tick_share`` of the budget, else rounded
-    up to the fewest significant digits (2 to 4) within `rtol` of `found`, within that share and stable. Beside
-    rates of other instances a rate of four digits often has no base tick the master accepts (86.66 Hz beside
-    1 kHz: 1.7e8 ticks over 40 s; 87 Hz: 3.5e6)."""
+    up to the fewest significant digits (2 to 4) within `rtol` of `found`, within that share and stable."""
     from orchestration.engine.master import DEFAULT_MAX_TICKS
     budget = rules.get("search.tick_share") * DEFAULT_MAX_TICKS
     if _ticks(case, names, found) <= budget:

@@ -1,15 +1,8 @@
-"""Does a chattering start die out or lock? The first ``start.window`` seconds co-simulated at the rates.
-
-When the start leaves the small-signal regime (the linearized growth is hundreds of e-folds over a saturated
-start), the voltage (motor level) or torque (dynamic level) chatters between its limits, and whether that dies
-out is a large-signal question no linearization settles. The master answers it: `start_run` runs the system at
-the candidate rates to min(``start.window``, the stop time), a row at every step of the instance computing the
-actuation. In the last ``start.last`` seconds, per actuation channel: the share of its changes that reverse the
-change before by more than ``start.band`` of the limit on both sides (chatter; counted over the rows where it
-changed), and the share of rows at the limit (``start.at_limit``). The start is *locked* if a channel chatters on
-more than ``start.chatter_max`` of its steps or sits at the limit more than ``start.pinned_max`` of the time,
-else *recovered*; a run that fails (NaN, an FMU error) is *failed*. The kinematic level has no limit: nothing to
-chatter (None).
+"""The co-simulated start: the first ``start.window`` seconds run by the master at the rates, and the limited
+actuation of the last ``start.last`` seconds classified per channel (docs/rate-check.md): *locked* if a channel
+reverses on more than ``start.chatter_max`` of its steps (both steps beyond ``start.band`` of the limit) or sits
+at the limit (``start.at_limit``) more than ``start.pinned_max`` of the rows, else *recovered*; *failed* if the
+run fails. None at the kinematic level (no limit).
 """
 from __future__ import annotations
 
@@ -71,13 +64,7 @@ def _classify(last, signals, limit: float) -> tuple[float, float, str]:
 
 def start_run(case, rates: Mapping[str, float], window: float | None = None) -> StartRun | None:
     """Co-simulate the start of `case` at `rates` [Hz] and classify its actuation (module docstring); None if the
-    level has no limited actuation.
-
-    Raises
-    ------
-    orchestration.engine.errors.Interrupted
-        When a stop signal stopped the co-simulation (the command stops; the start is not "failed").
-    """
+    level has no limited actuation. Raises `orchestration.engine.errors.Interrupted` on a stop signal."""
     from orchestration.engine.master import run_system
     act = case.actuation
     if act is None:
@@ -103,12 +90,8 @@ def start_run(case, rates: Mapping[str, float], window: float | None = None) -> 
 
 
 class StartInBackground:
-    """`start_run` in a forked process on the machine's other core while this one computes the growth; `result`
-    waits for it. Where a process cannot be forked here (a daemonic Dask worker, not the main thread, no ``fork``
-    start method, one core) it runs `start_run` in this process when `result` is called: the same StartRun.
-
-    A stop signal (or any exception) in this process while it runs stops the child (SIGINT, so that its
-    co-simulation tears its FMUs down; SIGKILL after 5 s); `close` does it too and is idempotent."""
+    """`start_run` in a forked process beside the growth; `result` waits for it (where no process can be forked:
+    `start_run` here, when `result` is called). `close` (idempotent) stops the child: SIGINT, SIGKILL after 5 s."""
 
     def __init__(self, case, rates: Mapping[str, float], window: float | None = None):
         self.args = (case, dict(rates), window)

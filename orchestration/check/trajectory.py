@@ -1,10 +1,6 @@
-"""The rate-independent part of the check: the continuous closed loop's trajectory and its linearizations.
-
-The level's continuous closed loop (`modelmath.composition.Composition`: the model math of `modelmath.blocks`
-with its limits, every controller continuous) is integrated with scipy's BDF over the stop time; at a point
-every ``points.dt_start`` over the start (t <= ``points.start_window``) and every ``points.dt_late`` after it,
-every instance is linearized (`linearization.linearize_block`; states and connected inputs and outputs), the
-MotorController at its continuous gain L_a and, per verdict, at the ZOH gain of the step its FMU takes.
+"""The rate-independent part of the check: the continuous closed loop (`modelmath.composition.Composition`)
+integrated with scipy's BDF, and every instance linearized (`linearization.linearize_block`) at points along it
+(`point_times`); the MotorController also per verdict at the ZOH gain of its step.
 """
 from __future__ import annotations
 
