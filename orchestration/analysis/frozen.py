@@ -19,6 +19,7 @@ from ..check.case import record
 from ..check.linearization import Linear, Part, linearize_block
 from ..check.maps import Compiler, Layout, hyperperiod
 from ..check.search import slowest_passing
+from . import systems as S
 from .operating import OperatingPoint, linear_closed_loop
 
 __all__ = ["RATE_MARGIN", "ARG_MIN", "DEFAULT_POINTS", "Lifted", "lift", "lift_parts", "SampledCheck", "check", "continuous_poles",
@@ -60,10 +61,7 @@ class Lifted:
 
 
 def _parts(op: OperatingPoint, pairs) -> list[Part]:
-    consumed, connected = {s for s, _ in pairs}, {t for _, t in pairs}
-    return [Part(m.name, m.model, m.nx, tuple(k for k, n in enumerate(m.inputs) if f"{m.name}.{n}" in connected),
-                 tuple(k for k, n in enumerate(m.outputs) if f"{m.name}.{n}" in consumed), m.feedthrough_inputs,
-                 tuple(m.inputs), tuple(m.outputs)) for m in op.models]
+    return [Part.of(m.name, m.model, m.nx, S.interface(m.model), pairs) for m in op.models]
 
 
 def _linear(op: OperatingPoint, part: Part, step: float) -> Linear:

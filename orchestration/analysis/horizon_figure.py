@@ -12,9 +12,8 @@ __all__ = ["plot_horizon"]
 
 
 def plot_horizon(res, verdict=None, title: str = ""):
-    """The excess growth rate of a perturbation over the run at the rates of `res` (an
-    `orchestration.check.growth.Growth`, top) and its running growth, decay counted (bottom), with the end of the
-    start and the first time of `verdict` (an `orchestration.check.Verdict`); a Figure."""
+    """A Figure: the growth rates along the run of `res` (a `orchestration.check.growth.Growth`, top) and its
+    running excess growth, decay counted (bottom), with the first time of `verdict` (a `Verdict`)."""
     from matplotlib.figure import Figure
     limit, window = rules.get("growth.max"), rules.get("points.start_window")
     fig = Figure(figsize=(9, 5.5))

@@ -56,11 +56,6 @@ class Component:
     def outputs(self) -> list[str]:
         return list(S.interface(self.model).output_names)
 
-    @property
-    def feedthrough_inputs(self) -> frozenset[str]:
-        """Inputs some output depends on directly."""
-        return frozenset(i for deps in S.interface(self.model).depends.values() for i in deps)
-
 
 @dataclass
 class OperatingPoint:

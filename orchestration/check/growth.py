@@ -187,8 +187,7 @@ def _compose_run(pts, rates: Mapping[str, float], scheme: str, stop_over: float 
     K, P, N = pts.t.size, pts.directions, layout.N
     K_end = np.rint((pts.t - start) / h).astype(np.int64)
     K_start = np.concatenate([[int(round((pts.t0 - start) / h))], K_end[:-1]])
-    # the perturbations start in the states, with the table and the inputs as the master initializes them
-    # (otherwise the first read of a table entry that a gain makes large counts as growth)
+    # the perturbations start in the states, the table and the inputs as the master initializes them
     nx = layout.n_states
     G0 = np.random.default_rng(0).standard_normal((nx, P)) if nx > P else np.eye(max(nx, 1))[:, :P]
     Q, _ = np.linalg.qr(compiler.initial()[:, :nx] @ G0[:nx])

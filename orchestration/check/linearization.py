@@ -30,23 +30,24 @@ class Part:
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
 
+    @classmethod
+    def of(cls, name: str, model: str, nx: int, iface, pairs: Sequence[tuple[str, str]]) -> "Part":
+        """Instance `name` of `model` with `nx` states and the interface `iface`, connected by `pairs`."""
+        consumed, connected = {s for s, _ in pairs}, {t for _, t in pairs}
+        return cls(name, model, nx, tuple(k for k, n in enumerate(iface.input_names) if f"{name}.{n}" in connected),
+                   tuple(k for k, n in enumerate(iface.output_names) if f"{name}.{n}" in consumed),
+                   frozenset(i for deps in iface.depends.values() for i in deps),
+                   tuple(iface.input_names), tuple(iface.output_names))
+
 
 def parts_of(case) -> list[Part]:
     """The `Part` of every instance of `case` (an `orchestration.check.Case`), in instance order."""
     from modelmath import blocks
     from modelmath.interfaces import INTERFACES
-    consumed = {c.source for c in case.system.connections}
-    connected = {c.target for c in case.system.connections}
-    parts = []
-    for inst in case.system.instances:
-        iface = INTERFACES[case.models[inst.name]]
-        nx = len(blocks.block(iface.model, case.record(inst.name)).states)
-        parts.append(Part(inst.name, iface.model, nx,
-                          tuple(k for k, n in enumerate(iface.input_names) if f"{inst.name}.{n}" in connected),
-                          tuple(k for k, n in enumerate(iface.output_names) if f"{inst.name}.{n}" in consumed),
-                          frozenset(i for deps in iface.depends.values() for i in deps),
-                          tuple(iface.input_names), tuple(iface.output_names)))
-    return parts
+    pairs = [(c.source, c.target) for c in case.system.connections]
+    ifaces = [(inst.name, INTERFACES[case.models[inst.name]]) for inst in case.system.instances]
+    return [Part.of(name, iface.model, len(blocks.block(iface.model, case.record(name)).states), iface, pairs)
+            for name, iface in ifaces]
 
 
 def linearize_block(rhs: Callable | None, outputs: Callable, t: float, x: Sequence[float], u: Sequence[float],
@@ -114,9 +115,8 @@ class Linear:
         return iter((self.A, self.B, self.C, self.D))
 
     def zoh(self, h: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """(Ad, Bd, C, D): zero-order hold over the step `h` [s] at every point (one batched expm). Where A is
-        zero at every point (the kinematic controller: its phase rate does not depend on its phase) the hold is
-        exact without one: exp([[0, B h], [0, 0]]) = I + [[0, B h], [0, 0]]."""
+        """(Ad, Bd, C, D): zero-order hold over the step `h` [s] at every point (one batched expm; where A is zero
+        at every point, exactly I + [[0, B h], [0, 0]] without one)."""
         A, B = self.A, self.B
         K, n, m = B.shape
         if n == 0:

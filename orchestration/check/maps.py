@@ -137,8 +137,7 @@ def event_runs(k_start: NDArray, k_end: NDArray, counts: Sequence[int]) -> Event
 
 def live_columns(m: NDArray) -> NDArray | None:
     """The columns of the map `m` (or of any map of a stack) that are not zero, where they are fewer than the share
-    ``maps.live_share`` of them (None otherwise): a product needs only those columns and the matching rows of the other
-    factor (the same sums without their terms 0 x z)."""
+    ``maps.live_share`` of them (None otherwise): a product needs only those columns and the other factor's rows."""
     nz = np.flatnonzero(np.abs(m).max(axis=tuple(range(m.ndim - 1))) > 0.0)
     return nz if nz.size < rules.get("maps.live_share") * m.shape[-1] else None
 
@@ -166,7 +165,7 @@ def _rescaled(a: NDArray, log_a: float) -> tuple[NDArray, float]:
 def power(m: NDArray, k: int, top: NDArray | None = None, scaled: bool = False) -> tuple[NDArray, float]:
     """(P, log_scale) with m^k = exp(log_scale) P (stacked), by squaring over live columns. `top` (per slice), when
     given, is raised to the largest |entry| of every factor formed. `scaled`: every factor formed is rescaled
-    (`_rescaled`; a frozen strongly unstable loop overflows float64 otherwise); unscaled, log_scale is 0."""
+    (`_rescaled`); unscaled, log_scale is 0."""
     def keep(a: NDArray, log_a: float) -> tuple[NDArray, float]:
         return _rescaled(a, log_a) if scaled else (a, log_a)
     out, log_out, log_m = None, 0.0, 0.0

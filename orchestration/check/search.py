@@ -14,9 +14,8 @@ __all__ = ["growth_margin", "passes_linear", "slowest_passing", "slowest_rate"]
 
 
 def growth_margin(growth: float) -> float:
-    """ln(growth / ``growth.max``): negative where the growth finding passes, the quantity whose root the search
-    finds; bounded (the growth clipped to [``search.margin_floor``, ``search.margin_ceiling``]) so that an
-    unbounded growth still gives a number to interpolate."""
+    """ln(growth / ``growth.max``), negative where the growth finding passes, with the growth clipped to
+    [``search.margin_floor``, ``search.margin_ceiling``] (an unbounded growth still gives a number)."""
     g, floor, ceiling = float(growth), rules.get("search.margin_floor"), rules.get("search.margin_ceiling")
     return math.log((max(g, floor) if g <= ceiling else ceiling) / rules.get("growth.max"))   # inf and nan: unbounded
 
@@ -83,8 +82,7 @@ def slowest_passing(passes: Callable[[float], bool], lo: float, hi: float, rtol:
 
 def _bracket_up(passes, lo: float, hi: float, fails_at: float | None) -> tuple[float, float]:
     """(lo, top) to search between: from `fails_at` (when in [lo, hi)) doubling upwards while `passes` fails,
-    `lo` the last rate that failed; else (lo, hi). A candidate costs its step events: no rate far above the
-    answer is tried."""
+    `lo` the last rate that failed; else (lo, hi)."""
     if fails_at is not None and lo <= fails_at < hi:
         top = fails_at
         while top < hi and not passes(top):
@@ -96,9 +94,8 @@ def _bracket_up(passes, lo: float, hi: float, fails_at: float | None) -> tuple[f
 def _growth_boundary(candidate: _Candidate, rates_at, lo: float, hi: float, fails_at: float | None,
                      rtol: float) -> float:
     """The slowest rate in [lo, hi] that passes the first pass (nan if none): bracketed upwards by doubling from
-    `fails_at`, then Brent's method (scipy.optimize.brentq) on the growth's margin in log(rate), to `rtol`: where
-    the growth changes gradually with the rate it interpolates, at a cliff it bisects. The answer is the slowest
-    judged rate that passes, above every judged rate that fails."""
+    `fails_at`, then Brent's method on the growth's margin in log(rate), to `rtol`: the slowest judged rate that
+    passes, above every judged rate that fails."""
     from scipy.optimize import brentq
     judged: dict[float, tuple[bool, float]] = {}
 
@@ -162,14 +159,12 @@ def _slowest(case, book, names, lo, hi, rtol, fails_at, cache) -> float:
     if fails_at is None:   # bracket upwards from the instances' own rate: a candidate costs its step events
         own = known_verdict(book, book.key(base, case.scheme))
         fails_at = (min if own is not None and not own.stable else max)(base[n] for n in names)
-    # first the growth alone (no co-simulation), then the whole verdict from there up (a rate that fails the
-    # first pass fails the verdict: the co-simulated start can only add a failure)
+    # first the growth alone (no co-simulation), then the whole verdict from there up
     found = _growth_boundary(_Candidate(book, case, cosimulate=False), rates_at, lo, hi, fails_at, rtol)
     if math.isfinite(found) and book.after is not None:
         full = _Candidate(book, case)
         if not full(rates_at(found)):
-            # upwards from `found`, and no higher than the instances' own rate when the verdict there is stable:
-            # a rate far above it costs a co-simulated start at that rate
+            # upwards from `found`, no higher than the instances' own rate when the verdict there is stable
             own = max(base[n] for n in names)
             top = own if found < own and all(base[n] == own for n in names) and full(dict(base)) else hi
             found = _typed_search(full, rates_at, found, top, max(rtol, rules.get("search.start_rtol")))

@@ -17,9 +17,8 @@ from .linearization import Linear, Part, closed_loop, linearize_block, parts_of
 __all__ = ["CENTRAL", "Points", "point_times", "compute_points"]
 
 CENTRAL = frozenset({"Plant", "KinematicPlant", "Drive"})
-"""Models linearized by central differences: the friction's smooth sign (curvature ~k_s^2 at zero slip: a forward
-step errs by ~1e-3 there) and the current limit's layer. The controllers and the reference by forward differences
-(half the evaluations; their laws are smooth on the scale of the step)."""
+"""Models linearized by central differences (the friction's smooth sign and the current limit's layer are steep);
+the controllers and the reference by forward differences."""
 
 
 class Points:
@@ -66,8 +65,7 @@ class Points:
 
     def discrete(self, part: Part, step: float):
         """(Ad, Bd, C, D) of `part` stacked over the points, zero-order hold over its `step` [s] (the
-        MotorController with the wrapper's gain for that step); kept by instance and step, so a search that changes
-        one instance's rate discretizes only that one again."""
+        MotorController with the wrapper's gain for that step), kept by instance and step."""
         key = (part.name, step)
         if key not in self._discrete:
             lin = self.lin[part.name]
