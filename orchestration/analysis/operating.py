@@ -210,7 +210,6 @@ def check_at(text: str, case) -> None:
                          f"choose |V| <= {limit / (rim / abs(v)):.3g} m/s")
 
 
-
 def _model(models, model_id: str):
     return next((m for m in models if m.model == model_id), None)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import rules
 
-__all__ = ["SOURCES", "source_files", "sources_digest", "case_key", "Book", "book_of", "forget"]
+__all__ = ["SOURCES", "sources_digest", "case_key", "Book", "book_of", "forget"]
 
 SOURCES: tuple[tuple[str, str], ...] = (
     ("orchestration", "check/*.py"),
@@ -43,12 +43,6 @@ def _roots() -> dict[str, Path]:
     from orchestration.fmus import COMPONENTS_DIR
     return {"orchestration": Path(orchestration.__file__).parent, "modelmath": Path(modelmath.__file__).parent,
             "components": COMPONENTS_DIR}
-
-
-def source_files() -> list[Path]:
-    """The files of `SOURCES`, in a fixed order."""
-    roots = _roots()
-    return [f for root, pattern in SOURCES for f in sorted(roots[root].glob(pattern))]
 
 
 @functools.cache
