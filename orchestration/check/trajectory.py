@@ -1,10 +1,6 @@
-"""The rate-independent part of the check: the continuous closed loop's trajectory and its linearizations.
-
-The level's continuous closed loop (`modelmath.composition.Composition`: the model math of `modelmath.blocks`
-with its limits, every controller continuous) is integrated with scipy's BDF over the stop time; at a point
-every ``points.dt_start`` over the start (t <= ``points.start_window``) and every ``points.dt_late`` after it,
-every instance is linearized (`linearization.linearize_block`; states and connected inputs and outputs), the
-MotorController at its continuous gain L_a and, per verdict, at the ZOH gain of the step its FMU takes.
+"""The rate-independent part of the check: the continuous closed loop (`modelmath.composition.Composition`)
+integrated with scipy's BDF, and every instance linearized (`linearization.linearize_block`) at points along it
+(`point_times`); the MotorController also per verdict at the ZOH gain of its step.
 """
 from __future__ import annotations
 
@@ -21,9 +17,8 @@ from .linearization import Linear, Part, closed_loop, linearize_block, parts_of
 __all__ = ["CENTRAL", "Points", "point_times", "compute_points"]
 
 CENTRAL = frozenset({"Plant", "KinematicPlant", "Drive"})
-"""Models linearized by central differences: the friction's smooth sign (curvature ~k_s^2 at zero slip: a forward
-step errs by ~1e-3 there) and the current limit's layer. The controllers and the reference by forward differences
-(half the evaluations; their laws are smooth on the scale of the step)."""
+"""Models linearized by central differences (the friction's smooth sign and the current limit's layer are steep);
+the controllers and the reference by forward differences."""
 
 
 class Points:
@@ -70,8 +65,7 @@ class Points:
 
     def discrete(self, part: Part, step: float):
         """(Ad, Bd, C, D) of `part` stacked over the points, zero-order hold over its `step` [s] (the
-        MotorController with the wrapper's gain for that step); kept by instance and step, so a search that changes
-        one instance's rate discretizes only that one again."""
+        MotorController with the wrapper's gain for that step), kept by instance and step."""
         key = (part.name, step)
         if key not in self._discrete:
             lin = self.lin[part.name]
