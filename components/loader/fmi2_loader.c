@@ -22,6 +22,30 @@
  * and returns NULL. fmi2GetTypesPlatform and fmi2GetVersion answer without loading anything; the others return
  * fmi2Error (fmi2FreeInstance: nothing) before a successful fmi2Instantiate.
  *
+ * What it also guards the host against (pythonfmu 0.7.0's library; PythonFMU issues #228 and #229):
+ *
+ *   5. The host's exit. pythonfmu keeps its interpreter state in a static std::shared_ptr that two things
+ *      destroy at exit: its C++ static destructor (registered with __cxa_atexit when the library is loaded, run
+ *      by exit()'s handlers) and then its __attribute__((destructor)) finalizePythonInterpreter (run by
+ *      _dl_fini), which assigns to the pointer already destroyed: a write into the freed 128-byte block of the
+ *      shared state (valgrind: "Invalid read ... in finalizePythonInterpreter ... inside a block of size 128
+ *      free'd ... by __run_exit_handlers"), which glibc reports now and then as "corrupted double-linked list"
+ *      (abort, exit -6), in every host. Right after loading pythonfmu's library this loader registers an exit
+ *      handler of its own (atexit: run before the handlers registered earlier, and at dlclose of this loader)
+ *      that calls that exported finalizePythonInterpreter once: the state is released while the pointer is
+ *      alive, and the two later destructions find it empty.
+ *   6. The interpreter's end in a host that is not Python. pythonfmu starts an interpreter it finds
+ *      uninitialized on a thread of its own and finalizes it (Py_Finalize) from that same exit-time destructor,
+ *      after other libraries' destructors may have run. This loader starts it itself instead (Py_InitializeEx(0):
+ *      no signal handlers taken from the host; the GIL then released with PyEval_SaveThread), so pythonfmu finds
+ *      it initialized and never finalizes it; at exit the loader's handler flushes sys.stdout and sys.stderr and
+ *      leaves the interpreter to the end of the process (nothing is finalized from a destructor).
+ *   7. Calls after fmi2Fatal. pythonfmu returns fmi2Fatal after a Python exception, having already released the
+ *      instance's Python objects (without forgetting them): any later call on that instance, fmi2FreeInstance
+ *      included, releases or uses them again (a crash at a later garbage collection). Each instance is wrapped:
+ *      after an fmi2Fatal every call on it returns fmi2Fatal without reaching pythonfmu, and fmi2FreeInstance
+ *      frees only the wrapper (the instance is leaked, as FMI 2.0 allows no call after fmi2Fatal).
+ *
  * Build (components/loader.py does it): cc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -Wl,--no-undefined
  *   -include <config.h> fmi2_loader.c -o <id>.so -ldl -lpthread, where config.h defines SSMR_LIBPYTHON,
  *   SSMR_PYTHON_SONAME and SSMR_PYTHONHOME as C string literals ("" when unknown).
@@ -131,11 +155,24 @@ static FreeInstanceFn p_fmi2FreeInstance;
 
 static pthread_mutex_t load_mutex = PTHREAD_MUTEX_INITIALIZER;
 static int loaded; /* set once, under load_mutex, after every p_* is resolved */
+static void (*p_finalizePythonInterpreter)(void); /* pythonfmu's exported release of its state (step 5) */
+static int owns_python; /* this loader started the interpreter (step 6) */
 
-/* Python C API functions called here, all callable before Py_Initialize */
+/* Python C API functions called here (the first three callable before Py_Initialize) */
 typedef int (*IsInitializedFn)(void);
 typedef wchar_t *(*DecodeLocaleFn)(const char *, size_t *);
 typedef void (*SetPythonHomeFn)(const wchar_t *);
+typedef void (*InitializeExFn)(int);
+typedef void *(*SaveThreadFn)(void);
+typedef int (*GILStateEnsureFn)(void);
+typedef void (*GILStateReleaseFn)(int);
+typedef int (*RunSimpleStringFn)(const char *);
+
+/* the instance handed to the host: pythonfmu's, and whether it returned fmi2Fatal (step 7) */
+typedef struct {
+    fmi2Component inner;
+    volatile int fatal;
+} Instance;
 
 static int report(char *msg, size_t size, const char *format, ...) {
     va_list args;
@@ -159,6 +196,40 @@ static int defined_in(void *symbol, const char *path) {
     char a[PATH_MAX], b[PATH_MAX];
     if (!path[0] || !dladdr(symbol, &info) || !info.dli_fname) return 0;
     return realpath(info.dli_fname, a) && realpath(path, b) && !strcmp(a, b);
+}
+
+/* step 6: start the interpreter found uninitialized, here, for good (never finalized), the GIL released */
+static int start_python(void *is_initialized, char *msg, size_t size) {
+    InitializeExFn initialize = (InitializeExFn)dlsym(RTLD_DEFAULT, "Py_InitializeEx");
+    SaveThreadFn save_thread = (SaveThreadFn)dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
+    if (!initialize || !save_thread)
+        return report(msg, size, "the libpython in the process has no Py_InitializeEx or PyEval_SaveThread");
+    initialize(0); /* 0: the host keeps its own signal handlers */
+    if (!((IsInitializedFn)is_initialized)()) return report(msg, size, "Py_InitializeEx did not start Python");
+    save_thread();
+    owns_python = 1;
+    return 0;
+}
+
+/* step 5 (and 6 at exit): release pythonfmu's state before its two destructors run; flush the interpreter's
+ * standard streams if this loader started it (it is never finalized) */
+static void at_exit(void) {
+    if (p_finalizePythonInterpreter) {
+        void (*release)(void) = p_finalizePythonInterpreter;
+        p_finalizePythonInterpreter = NULL;
+        release();
+    }
+    if (owns_python) {
+        GILStateEnsureFn ensure = (GILStateEnsureFn)dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+        GILStateReleaseFn release = (GILStateReleaseFn)dlsym(RTLD_DEFAULT, "PyGILState_Release");
+        RunSimpleStringFn run = (RunSimpleStringFn)dlsym(RTLD_DEFAULT, "PyRun_SimpleString");
+        if (ensure && release && run) {
+            const int state = ensure();
+            run("import sys\nfor _s in (sys.stdout, sys.stderr):\n    try:\n        _s.flush()\n"
+                "    except Exception:\n        pass\n");
+            release(state);
+        }
+    }
 }
 
 /* steps 1-3: a CPython in the global scope, with its home set if this loader started it */
@@ -189,16 +260,17 @@ static int find_python(char *msg, size_t size) {
         if (((IsInitializedFn)is_initialized)()) return 0;
     }
     const char *home = getenv("PYTHONHOME");
-    if ((home && home[0]) || !SSMR_PYTHONHOME[0] || !defined_in(is_initialized, SSMR_LIBPYTHON)) return 0;
-    SetPythonHomeFn set_home = (SetPythonHomeFn)dlsym(RTLD_DEFAULT, "Py_SetPythonHome");
-    DecodeLocaleFn decode = (DecodeLocaleFn)dlsym(RTLD_DEFAULT, "Py_DecodeLocale");
-    wchar_t *wide = set_home && decode ? decode(SSMR_PYTHONHOME, NULL) : NULL;
-    if (wide) {
-        set_home(wide); /* kept for the life of the process, as Py_SetPythonHome requires */
-    } else if (setenv("PYTHONHOME", SSMR_PYTHONHOME, 0) != 0) {
-        return report(msg, size, "cannot set the Python home %s", SSMR_PYTHONHOME);
+    if (!(home && home[0]) && SSMR_PYTHONHOME[0] && defined_in(is_initialized, SSMR_LIBPYTHON)) {
+        SetPythonHomeFn set_home = (SetPythonHomeFn)dlsym(RTLD_DEFAULT, "Py_SetPythonHome");
+        DecodeLocaleFn decode = (DecodeLocaleFn)dlsym(RTLD_DEFAULT, "Py_DecodeLocale");
+        wchar_t *wide = set_home && decode ? decode(SSMR_PYTHONHOME, NULL) : NULL;
+        if (wide) {
+            set_home(wide); /* kept for the life of the process, as Py_SetPythonHome requires */
+        } else if (setenv("PYTHONHOME", SSMR_PYTHONHOME, 0) != 0) {
+            return report(msg, size, "cannot set the Python home %s", SSMR_PYTHONHOME);
+        }
     }
-    return 0;
+    return start_python(is_initialized, msg, size);
 }
 
 /* step 4: the pythonfmu library beside this one, and its functions */
@@ -217,6 +289,9 @@ static int load_pythonfmu(char *msg, size_t size) {
     SSMR_FORWARDED(SSMR_RESOLVE)
     SSMR_RESOLVE(fmi2Instantiate, , )
     SSMR_RESOLVE(fmi2FreeInstance, , )
+    /* step 5: registered after pythonfmu's static destructors (registered as it loaded), so run before them */
+    p_finalizePythonInterpreter = (__typeof__(p_finalizePythonInterpreter))dlsym(lib, "finalizePythonInterpreter");
+    if (atexit(at_exit) != 0) return report(msg, size, "cannot register the loader's exit handler");
     return 0;
 }
 
@@ -249,15 +324,35 @@ SSMR_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         }
         return NULL;
     }
-    return p_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn);
+    Instance *instance = calloc(1, sizeof *instance);
+    if (!instance) return NULL;
+    instance->inner =
+        p_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn);
+    if (!instance->inner) {
+        free(instance);
+        return NULL;
+    }
+    return instance;
 }
 
 SSMR_EXPORT void fmi2FreeInstance(fmi2Component c) {
-    if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+    Instance *instance = c;
+    if (!instance) return;
+    if (!instance->fatal && p_fmi2FreeInstance) p_fmi2FreeInstance(instance->inner);
+    free(instance);
 }
 
-#define SSMR_FORWARD(name, params, args) \
-    SSMR_EXPORT fmi2Status name params { return p_##name ? p_##name args : fmi2Error; }
+/* every other function: pythonfmu's on the wrapped instance, unless it returned fmi2Fatal before (step 7) */
+#define SSMR_FORWARD(name, params, args)                                    \
+    SSMR_EXPORT fmi2Status name params {                                    \
+        Instance *instance = c;                                             \
+        if (!p_##name || !instance) return fmi2Error;                       \
+        if (instance->fatal) return fmi2Fatal;                              \
+        c = instance->inner;                                                \
+        const fmi2Status status = p_##name args;                            \
+        if (status == fmi2Fatal) instance->fatal = 1;                       \
+        return status;                                                      \
+    }
 SSMR_FORWARDED(SSMR_FORWARD)
 
 #ifdef SSMR_HAVE_FMI2_HEADERS
