@@ -178,10 +178,12 @@ def _precheck(resolved: ResolvedRun, quiet: bool) -> None:
             print(f"warning: {resolved.name} at level {resolved.level}: {msg}", file=sys.stderr)
 
 
-def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None):
+def _run_one(resolved: ResolvedRun, out: Path, *, quiet: bool, plot: bool, max_ticks: int | None = None,
+             call_timeout: float | None = None):
     """Check the outputs, pre-check, run and write CSV, sidecar and figures of a resolved run."""
     from .engine.master import run_system
     from .results import sidecar_path, write_result
+    resolved = _with_call_timeout(resolved, call_timeout)
     system, name, lv = resolved.system, resolved.name, resolved.level
     _check_outputs([("CSV", out), ("sidecar", sidecar_path(out))], _inputs(resolved))
     from .engine.interrupts import stop_on_signal
@@ -221,8 +223,7 @@ def _report(result, csv, sidecar, figures, quiet: bool = False) -> int:
                   f"(FMU calls {result.fmu_seconds:.1f} s)")
     else:
         print(f"run {'stopped' if result.status == 'interrupted' else 'failed'} ({result.status}): "
-              f"{result.message}", file=sys.stderr)
-        print(f"the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
+              f"{result.message}; the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
     print(f"CSV: {csv}\nsidecar: {sidecar}")
     if figures:
         print("figures: " + ", ".join(str(f) for f in figures))
@@ -235,7 +236,7 @@ def cmd_run(args) -> int:
     resolved = resolve_run(args.scenario, _run_options(args))
     out = Path(args.out) if args.out else _default_out(resolved)
     result, csv, sidecar, figures = _run_one(resolved, out, quiet=args.quiet, plot=not args.no_plot,
-                                             max_ticks=args.max_ticks)
+                                             max_ticks=args.max_ticks, call_timeout=args.call_timeout)
     return _report(result, csv, sidecar, figures, args.quiet)
 
 
@@ -270,7 +271,8 @@ def cmd_paper(args) -> int:
     for name in PAPER_SCENARIOS:
         resolved = resolve_run(name, options)
         result, csv, sidecar, figures = _run_one(resolved, out_dir / f"{name}.csv", quiet=args.quiet,
-                                                 plot=not args.no_plot, max_ticks=args.max_ticks)
+                                                 plot=not args.no_plot, max_ticks=args.max_ticks,
+                                                 call_timeout=args.call_timeout)
         rc = _report(result, csv, sidecar, figures, args.quiet)
         if rc == EXIT_INTERRUPTED:
             return rc
@@ -344,6 +346,7 @@ def cmd_analyze(args) -> int:
     if args.per_instance and (args.no_horizon or args.no_rates):
         raise ConfigError("--per-instance searches the slowest rates over the whole horizon: drop "
                           + ("--no-horizon" if args.no_horizon else "--no-rates") + ", or --per-instance")
+    resolved = _with_call_timeout(resolved, args.call_timeout)
     from .engine.interrupts import stop_on_signal
     with stop_on_signal():   # a signal inside the check's co-simulated starts stops the command, not only that run
         return run_analyze(resolved, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
@@ -442,6 +445,30 @@ def _run_parent() -> argparse.ArgumentParser:
     return p
 
 
+def _call_timeout_option(parser: argparse.ArgumentParser) -> None:
+    """``--call-timeout SECONDS`` (the system file's ``call_timeout``; off by default)."""
+    parser.add_argument("--call-timeout", type=_seconds, default=None, metavar="SECONDS",
+                        help="end the run (status timed_out, the rows kept) when one FMU call has not returned after "
+                             "SECONDS; overrides a system file's call_timeout (default: none)")
+
+
+def _seconds(text: str) -> float:
+    from .engine.system import check_call_timeout
+    try:
+        return check_call_timeout(float(text), "--call-timeout")
+    except (ValueError, ConfigError) as exc:   # float('abc'), or not finite and > 0
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0 (for no limit, leave it out), "
+                                         f"found {text!r}") from exc
+
+
+def _with_call_timeout(resolved: ResolvedRun, seconds: float | None) -> ResolvedRun:
+    """`resolved` with its system's call timeout `seconds` (unchanged when None)."""
+    import dataclasses
+    if seconds is None:
+        return resolved
+    return dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(float(text))
@@ -482,6 +509,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="paper-regulation-1",
                    help="scenario name, scenario .toml or system .toml file")
     p.add_argument("--out", type=Path, help="CSV path (default results/<name>-<level>/<name>-<level>.csv)")
+    _call_timeout_option(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("plot", help="figures like the paper's from a result CSV")
@@ -492,6 +520,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("paper", parents=[_run_parent(), _output_parent()],
                        help="run the paper scenarios (section 4, and regulation-1 tuned) and write results/paper/")
     p.add_argument("--out-dir", default="results/paper", help="output folder (default results/paper)")
+    _call_timeout_option(p)
     p.set_defaults(level="motor", func=cmd_paper)
 
     p = sub.add_parser("analyze", parents=[_run_parent(), _output_parent()],
@@ -507,6 +536,7 @@ def _parser() -> argparse.ArgumentParser:
                         "minutes at the motor level)")
     p.add_argument("--no-horizon", "--no-start", dest="no_horizon", action="store_true",
                    help="skip the whole-horizon rate check (the verdict `run` gives) and its slowest rates")
+    _call_timeout_option(p)
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("compare", help="compare two result CSVs (tube or band)")
@@ -659,18 +689,8 @@ def _internal_error(exc: BaseException, argv) -> int:
 
 
 def console_main() -> None:
-    """The console script: `main`, then leave without interpreter finalization.
-
-    pythonfmu 0.7's libraries can corrupt the heap when the interpreter that hosts them is finalized
-    (glibc then aborts with "corrupted double-linked list" after the work is done; PythonFMU issue
-    #228). Every result is written and flushed before this point, so the process exits directly.
-    """
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    from .engine.unzip import remove_root
-    remove_root()           # the unzip folders' exit handler does not run under os._exit (they were left in TMPDIR)
-    os._exit(code)
+    """The console script: `main`, its code the exit status."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -137,6 +137,11 @@ def write_result(
 ) -> tuple[Path, Path]:
     """Write the recorded frame as CSV and the run's description as a JSON sidecar.
 
+    The sidecar's ``status`` is the run's (`CosimResult.status`: ``ok``, ``ended_by_fmu``, ``discard``,
+    ``error``, ``fatal``, ``nan``, ``crashed``, ``timed_out``, ``interrupted``); after a crash or a call timeout
+    its ``failure`` says where: ``instance``, ``call`` (the FMI function), ``time`` [s] and ``cause``
+    (``SIGSEGV``, ``abort``, ``exit 7``, ``call timeout``).
+
     Parameters
     ----------
     result : CosimResult
@@ -176,6 +181,10 @@ def write_result(
         "versions": package_versions(),
         "fmus": {name: dict(meta) for name, meta in result.fmus.items()},
     }
+    call = getattr(result.error, "call", "")
+    if call:   # crashed or timed_out: what the master was doing when its process ended
+        ours["failure"] = {"instance": result.error.instance, "call": call, "time": result.error.time,
+                           "cause": result.error.cause}
     clashes = sorted(set(info) & set(ours))
     if clashes:
         logger.warning("sidecar entries %s are replaced by the run's own", ", ".join(clashes))

@@ -22,8 +22,13 @@ import pytest
 TFMU_SOURCES = Path(__file__).parent / "fmu_sources"
 
 
+COMPONENTS = Path(__file__).resolve().parents[1] / "components"
+
+
 def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = ()) -> Path:
-    """pythonfmu's FmuBuilder.build_FMU, run in a fresh interpreter.
+    """pythonfmu's FmuBuilder.build_FMU, run in a fresh interpreter, its Linux library then put behind the
+    project's loader as in every FMU the project ships (components/fmuloader.py: what keeps a host from
+    aborting at exit, PythonFMU #228).
 
     Once this process has run a pythonfmu FMU, `import pythonfmu` resolves to the copy bundled in that FMU's
     resources/, which has no binaries: building in-process would write FMUs without binaries
@@ -31,14 +36,16 @@ def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = 
     import subprocess
     import sys
 
-    code = ("import sys; from pythonfmu import FmuBuilder; "
-            "print(FmuBuilder.build_FMU(sys.argv[1], sys.argv[2], project_files=sys.argv[3:]))")
-    proc = subprocess.run([sys.executable, "-c", code, str(script), str(dest), *map(str, project_files)],
-                          capture_output=True, text=True)
+    code = ("import sys; from pythonfmu import FmuBuilder; sys.path.insert(0, sys.argv[1]); "
+            "from fmuloader import install_loader; "
+            "fmu = FmuBuilder.build_FMU(sys.argv[2], sys.argv[3], project_files=sys.argv[4:]); "
+            "install_loader(fmu); print(fmu)")
+    proc = subprocess.run([sys.executable, "-c", code, str(COMPONENTS), str(script), str(dest),
+                           *map(str, project_files)], capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"building {script} failed:\n{proc.stderr[-3000:]}")
     return Path(proc.stdout.strip().splitlines()[-1])
-TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer")
+TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer", "tfmu_crasher")
 
 
 def _read_fmu(src: Path):
@@ -96,7 +103,7 @@ def patch_fmu(
 
 @pytest.fixture(scope="session")
 def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Built test FMUs by short name: integrator, gain, counter, failer (dependencies declared)."""
+    """Built test FMUs by short name: integrator, gain, counter, failer, crasher (dependencies declared)."""
     raw = tmp_path_factory.mktemp("tfmu_raw")
     out = tmp_path_factory.mktemp("tfmu")
     built = {}
@@ -104,7 +111,7 @@ def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         built[script.removeprefix("tfmu_")] = build_fmu_fresh(TFMU_SOURCES / f"{script}.py", raw)
     no_feedthrough = {"integrator": {"x": ()}, "counter": {o: () for o in ("count", "last_step", "last_time",
                                                                             "u_seen", "odd", "n_seen")},
-                      "failer": {"y": ()}, "gain": {"y": ("u",)}}
+                      "failer": {"y": ()}, "gain": {"y": ("u",)}, "crasher": {"y": (), "u_seen": ()}}
     return {
         name: patch_fmu(path, out / path.name, dependencies=no_feedthrough[name])
         for name, path in built.items()
@@ -168,26 +175,53 @@ def tfmu_foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
-# END master test FMUs
-# ---------------------------------------------------------------------------------------------------------------
+_STAIR_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="TfmuStair" guid="{5f1d2c3a-6b7e-4c1d-9a0b-7e3f2a1c4d50}"
+    generationTool="tests/conftest.py" variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="TfmuStair" canHandleVariableCommunicationStepSize="true"/>
+  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.2"/>
+  <ModelVariables>
+    <ScalarVariable name="t" valueReference="0" causality="output" variability="continuous" initial="calculated"
+        description="[s] the internal time"><Real/></ScalarVariable>
+    <ScalarVariable name="counter" valueReference="1" causality="output" variability="discrete"
+        initial="calculated" description="[1] 1, then one more at every whole second"><Integer/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="1" dependencies=""/><Unknown index="2" dependencies=""/></Outputs>
+    <InitialUnknowns><Unknown index="1"/><Unknown index="2"/></InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+@pytest.fixture(scope="session")
+def tfmu_stair(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TfmuStair.fmu``: tests/fmu_sources/tfmu_stair.c compiled with gcc (a counter that ends the simulation at
+    t = 9 s, inside a communication step, reporting that time as fmi2LastSuccessfulTime)."""
+    import shutil
+    import subprocess
+
+    import fmpy
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc is not available to compile tests/fmu_sources/tfmu_stair.c")
+    folder = tmp_path_factory.mktemp("tfmu_stair")
+    library = folder / "TfmuStair.so"
+    proc = subprocess.run([gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
+                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(TFMU_SOURCES / "tfmu_stair.c"),
+                           "-o", str(library), "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    fmu = folder / "TfmuStair.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("modelDescription.xml", _STAIR_DESCRIPTION)
+        zf.write(library, f"binaries/{fmpy.platform}/TfmuStair.so")
+    return fmu
 
 
 # END master test FMUs
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN SSMR FMUs (owner: components; built once per session from the current sources, never from fmus/)
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _never_unload_fmu_libraries():
-    """fmpy's freeInstance dlcloses the FMU library; unloading a pythonfmu 0.7 library corrupts the heap and
-    the process aborts at exit (PythonFMU issue #228). The master never unloads; fmpy.simulate_fmu in tests
-    gets the same treatment here."""
-    import fmpy.fmi1
-
-    original = fmpy.fmi1._FMU.freeLibrary
-    fmpy.fmi1._FMU.freeLibrary = lambda self: None
-    yield
-    fmpy.fmi1._FMU.freeLibrary = original
 
 
 @pytest.fixture(scope="session")
@@ -225,25 +259,3 @@ def scenario_run(ssmr_fmu_dir):
 
 # END scenario runs
 
-
-# BEGIN process exit (owner: components)
-# pythonfmu 0.7's libraries can corrupt the heap when the interpreter hosting them is finalized (glibc aborts with
-# "corrupted double-linked list" after the session is over; PythonFMU issue #228). After pytest has reported
-# everything, leave without finalization, keeping pytest's exit status.
-
-_EXIT_STATUS = [0]
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT_STATUS[0] = int(exitstatus)
-
-
-def pytest_unconfigure(config):
-    import os
-    import sys
-
-    if not hasattr(config, "workerinput"):  # not inside an xdist worker
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS[0])
-# END process exit

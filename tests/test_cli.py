@@ -405,10 +405,10 @@ def test_bench_times_the_rate_check_against_the_run(ssmr_fmu_dir):
 
 
 def test_a_run_leaves_no_unzipped_fmus_in_tmpdir(ssmr_fmu_dir, tmp_path):
-    """The console script leaves with os._exit (pythonfmu's heap at finalization), which runs no exit handler: the
-    folders the FMUs were extracted into were left in TMPDIR by every run (317 of them in /tmp here). The
-    rate check's co-simulated start, forked, removes its own. A first run at the motor level (check included)
-    and a check-less run leave TMPDIR as they found it."""
+    """The folders the FMUs are extracted into were once left in TMPDIR by every run (317 of them in /tmp here:
+    the console script left with os._exit, which runs no exit handler). The rate check's co-simulated start,
+    forked, removes its own. A first run at the motor level (check included) and a check-less run leave TMPDIR
+    as they found it."""
     import os
     tmp = tmp_path / "tmp"
     tmp.mkdir()

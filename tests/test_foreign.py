@@ -85,6 +85,37 @@ def test_the_row_at_the_end_is_kept_off_the_output_grid(tfmu, tfmu_foreign):
     np.testing.assert_allclose(result.frame["e.y"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("step", [0.2, 0.4])
+def test_the_last_row_is_the_fmus_at_its_last_successful_time_as_in_fmpy(tfmu_stair, step):
+    """The counter ends the simulation at t = 9 s: in a step from 8.8 (step 0.2: at its end; 0.4: inside it).
+    Its last row, read after the discard at fmi2LastSuccessfulTime, is fmpy's: t = 9, counter 10 (the row at
+    8.8, counter 9, was the last before); every row equals fmpy.simulate_fmu's with the same step (times to
+    1e-12: the master's are k h, fmpy's a sum)."""
+    import fmpy
+
+    system = System(instances=(Instance("s", tfmu_stair, step),), stop_time=10.0, output_interval=step)
+    result = run_system(system)
+    assert result.success and result.status == "ended_by_fmu", result.message
+    assert "ended the simulation at t=9 " in result.message
+    theirs = fmpy.simulate_fmu(str(tfmu_stair), stop_time=10.0, output_interval=step)
+    assert (theirs["time"][-1], theirs["counter"][-1]) == (9.0, 10)
+    np.testing.assert_allclose(result.frame["time"], theirs["time"], rtol=0, atol=1e-12)  # k h against fmpy's sum
+    assert result.frame["time"].iloc[-1] == 9.0
+    np.testing.assert_array_equal(result.frame["s.counter"], theirs["counter"])
+    np.testing.assert_allclose(result.frame["s.t"], theirs["t"], rtol=0, atol=1e-12)
+    assert result.frame["s.counter"].iloc[-2] == 9 and result.frame["time"].iloc[-2] == pytest.approx(8.8)
+
+
+def test_the_last_row_holds_the_other_instances_at_the_tick(tfmu, tfmu_stair):
+    """Beside the counter, an integrator stepped (and read) before it in the tick of 8.8: the row at 9 s has
+    the integrator's value of 8.8, as the row at 8.8 (held between its steps), not its value after its step."""
+    system = System(instances=(Instance("plant", tfmu["integrator"], 0.4, {"u": 1.0, "x0": 0.0}),
+                               Instance("s", tfmu_stair, 0.4)), stop_time=10.0, output_interval=0.4)
+    frame = run_system(system).frame
+    assert list(frame["time"].iloc[-2:]) == [pytest.approx(8.8), 9.0] and list(frame["s.counter"].iloc[-2:]) == [9, 10]
+    assert frame["plant.x"].iloc[-1] == frame["plant.x"].iloc[-2] == pytest.approx(8.8)
+
+
 def test_a_discard_with_an_error_logged_stays_a_failure(tfmu, tfmu_foreign):
     result = run_system(ender_system(tfmu, tfmu_foreign, as_error=True))
     assert not result.success and result.status == "discard"

@@ -101,8 +101,7 @@ def test_pure_build_ships_no_extension_and_the_compiled_build_ships_them_beside_
 
 
 _SIMULATE = """
-import sys, json, fmpy, fmpy.fmi1, numpy as np
-fmpy.fmi1._FMU.freeLibrary = lambda self: None   # pythonfmu 0.7 corrupts the heap when unloaded (conftest)
+import sys, json, fmpy, numpy as np
 fmu, model = sys.argv[1], sys.argv[2]
 start = {"Plant": {"v_x0": 0.4, "omega0": 0.8, "friction_map": 1}, "KinematicPlant": {"theta0": 0.3},
          "Drive": {"i_L0": 0.5}, "Plant:free_body": {"model": 1, "v_x0": 0.4, "omega0": 0.8}}.get(model, {})
@@ -153,8 +152,7 @@ def test_an_extension_that_does_not_load_falls_back_to_the_py(ssmr_fmu_dir, tmp_
             if item.filename == f"resources/modelmath/friction{SUFFIX}":
                 data = b"not an ELF file"
             zout.writestr(item, data)
-    code = ("import logging, sys; logging.basicConfig(level=logging.INFO); import fmpy, fmpy.fmi1; "
-            "fmpy.fmi1._FMU.freeLibrary = lambda self: None; "
+    code = ("import logging, sys; logging.basicConfig(level=logging.INFO); import fmpy; "
             "fmpy.simulate_fmu(sys.argv[1], stop_time=0.1); print(sys.modules['fmukit.native'].MODE)")
     proc = subprocess.run([sys.executable, "-c", code, str(broken)], capture_output=True, text=True, env=_env(),
                           timeout=300)

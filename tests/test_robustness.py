@@ -577,8 +577,7 @@ LONG = ["--level", "kinematic", "--stop-time", "30", "--rate", "reference=20000"
 
 
 def _start(tmp_path, fmu_dir, argv, prelude=""):
-    code = (f"{prelude}\nimport sys\nfrom orchestration.cli import main\nimport os\n"
-            "code = main(sys.argv[1:])\nsys.stdout.flush(); sys.stderr.flush(); os._exit(code)\n")
+    code = f"{prelude}\nimport sys\nfrom orchestration.cli import main\nsys.exit(main(sys.argv[1:]))\n"
     return subprocess.Popen([sys.executable, "-c", code, "--fmu-dir", str(fmu_dir), *argv], cwd=tmp_path,
                             env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -13,6 +13,11 @@ of a run with no read between them (Jacobi's, after every read of the tick) shar
 
 The compiled entries are plain tuples, not the NamedTuples that name their fields: CPython 3.11 unpacks an
 exact tuple in a ``for`` statement about twice as fast as a tuple subclass, and the loop unpacks one per call.
+
+Each compiled call carries a code (`call_code`) that the loop stores, just before the call, where the process
+supervising the run can read it (`orchestration.engine.shared.RunMemory.call`): the instance, the FMI function,
+and a serial number unique to the call's place in the compiled plans, so that a supervisor sees a new code at
+every call and can name the call a master died or hung in (`describe_call`).
 """
 
 from __future__ import annotations
@@ -27,10 +32,35 @@ from fmpy.fmi2 import FMU2Slave
 from .layout import DTYPE, FMI_NAME, KINDS, STORAGE, Layout
 from .schedule import Op, Read, Set, Step, TickPlan
 
-__all__ = ["CTYPE", "Call", "StepCall", "CallTable", "c_function"]
+__all__ = ["CTYPE", "Call", "StepCall", "CallTable", "c_function", "FMI_CALLS", "IDLE", "call_code", "describe_call"]
 
 CTYPE = {"real": ctypes.c_double, "int": ctypes.c_int, "bool": ctypes.c_int}
 """C type of each kind's values."""
+
+FMI_CALLS = ("", "loading the FMU binary", "fmi2Instantiate", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+             "fmi2ExitInitializationMode", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2SetReal",
+             "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2DoStep", "fmi2GetBooleanStatus",
+             "fmi2GetRealStatus", "fmi2Terminate", "fmi2FreeInstance")
+"""What a master process can be doing with an instance, by function index (`call_code`); index 0: none."""
+IDLE = 0
+"""The code of the master's own work between FMU calls (no FMU call in progress)."""
+_SERIAL = 1 << 24
+"""`call_code` layout: serial * 2**24 + instance * 2**8 + function index."""
+
+
+def call_code(instance: int, function: str, serial: int = 0) -> int:
+    """The code of a call of `function` (one of `FMI_CALLS`) on instance `instance` at place `serial`."""
+    if not 0 <= instance < 1 << 16:
+        raise ValueError(f"instance index {instance} out of range for a call code")
+    return serial * _SERIAL + (instance << 8) + FMI_CALLS.index(function)
+
+
+def describe_call(code: int) -> tuple[int, str] | None:
+    """(instance index, FMI function) of a `call_code`; None for `IDLE` (no FMU call in progress)."""
+    function = code & 0xFF
+    if function == IDLE or function >= len(FMI_CALLS):
+        return None
+    return (code >> 8) & 0xFFFF, FMI_CALLS[function]
 
 
 class Call(NamedTuple):
@@ -51,6 +81,8 @@ class Call(NamedTuple):
     before the call; None otherwise."""
     instance: int
     """Index of the instance called."""
+    code: int = 0
+    """`call_code` of the call (its serial filled in when compiled)."""
 
 
 class StepCall(NamedTuple):
@@ -67,6 +99,8 @@ class StepCall(NamedTuple):
     instance: int
     post: tuple[tuple[Any, ...], ...]
     """`Call` tuples reading the instance's outputs right after its step."""
+    code: int = 0
+    """`call_code` of the doStep."""
 
 
 def c_function(slave: FMU2Slave, name: str) -> Any:
@@ -111,6 +145,13 @@ class CallTable:
         """Per instance, per output: the call reading that output alone (`Read` with ``variables``)."""
         self.set_one = set_one if set_one is not None else [{} for _ in sets]
         """Per instance, per input: the call setting that input alone (`Set` with ``variables``)."""
+        self.serial = 0
+        """Places compiled so far (each compiled call gets the next, `call_code`)."""
+
+    def _placed(self, call: tuple[Any, ...]) -> tuple[Any, ...]:
+        """`call` (a `Call` or `StepCall` tuple) with the next serial in its code (its last field)."""
+        self.serial += 1
+        return (*call[:-1], call[-1] % _SERIAL + self.serial * _SERIAL)
 
     @classmethod
     def for_instances(cls, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> CallTable:
@@ -147,13 +188,14 @@ class CallTable:
                     vrs = (ctypes.c_uint * len(names))(*(model.variables[v].valueReference for v in names))
                     first = layout.slots[(ii, names[0])][1]
                     ptr = ctypes.cast(table.ctypes.data + first * table.itemsize, pointer(ctype))
-                    reads.append(Call(fn, comp, vrs, ctypes.c_size_t(len(names)), ptr, None, ii))
+                    code = call_code(ii, f"fmi2Get{FMI_NAME[kind]}")
+                    reads.append(Call(fn, comp, vrs, ctypes.c_size_t(len(names)), ptr, None, ii, code))
                     keep.append(vrs)
                     for v in names:
                         vr1 = (ctypes.c_uint * 1)(model.variables[v].valueReference)
                         at = layout.slots[(ii, v)][1]
                         p1 = ctypes.cast(table.ctypes.data + at * table.itemsize, pointer(ctype))
-                        one_r[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii)
+                        one_r[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii, code)
                         keep.append(vr1)
                 entries = layout.inputs[ii][kind]
                 if entries:
@@ -168,12 +210,13 @@ class CallTable:
                         ptr = buf.ctypes.data_as(pointer(ctype))
                         gather = (buf, table, np.asarray(src, dtype=np.intp))
                         keep.append(buf)
-                    sets.append(Call(fn, comp, vrs, ctypes.c_size_t(len(entries)), ptr, gather, ii))
+                    code = call_code(ii, f"fmi2Set{FMI_NAME[kind]}")
+                    sets.append(Call(fn, comp, vrs, ctypes.c_size_t(len(entries)), ptr, gather, ii, code))
                     keep.append(vrs)
                     for v, slot in entries:
                         vr1 = (ctypes.c_uint * 1)(model.variables[v].valueReference)
                         p1 = ctypes.cast(table.ctypes.data + slot * table.itemsize, pointer(ctype))
-                        one_s[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii)
+                        one_s[v] = Call(fn, comp, vr1, ctypes.c_size_t(1), p1, None, ii, code)
                         keep.append(vr1)
             all_reads.append(tuple(reads))
             all_sets.append(tuple(sets))
@@ -197,9 +240,10 @@ class CallTable:
             start = len(calls)
             if op.variables is not None:
                 one = (self.read_one if isinstance(op, Read) else self.set_one)[op.instance]
-                calls.extend(tuple(one[v]) for v in op.variables if v in one)
+                calls.extend(self._placed(tuple(one[v])) for v in op.variables if v in one)
             else:
-                calls.extend(tuple(c) for c in (self.reads if isinstance(op, Read) else self.sets)[op.instance])
+                calls.extend(self._placed(tuple(c))
+                             for c in (self.reads if isinstance(op, Read) else self.sets)[op.instance])
             if isinstance(op, Set):
                 sets += range(start, len(calls))
         if len(sets) > 1:
@@ -224,10 +268,10 @@ class CallTable:
             self.keep.append(buf)
             at = 0
             for j in group:
-                fn, comp, vr, nv, ptr, gather, ii = calls[j]
+                fn, comp, vr, nv, ptr, gather, ii, code = calls[j]
                 ptr = ctypes.cast(buf.ctypes.data + at * buf.itemsize, type(ptr))
                 at += len(gather[2])
-                calls[j] = (fn, comp, vr, nv, ptr, (buf, table, slots) if j == group[0] else None, ii)
+                calls[j] = (fn, comp, vr, nv, ptr, (buf, table, slots) if j == group[0] else None, ii, code)
 
     def compile_advance(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The steps of a plan's ``advance``, as plain tuples in `StepCall` field order.
@@ -241,7 +285,9 @@ class CallTable:
             if isinstance(op, Step):
                 fn, comp = self.steps[op.instance]
                 size = ctypes.c_double(op.ticks * self.base_step)
-                steps.append(StepCall(self.compile_ops(pending), fn, comp, size, op.ticks, op.instance, ()))
+                sets = self.compile_ops(pending)
+                code = self._placed((call_code(op.instance, "fmi2DoStep"),))[0]
+                steps.append(StepCall(sets, fn, comp, size, op.ticks, op.instance, (), code))
                 pending = []
             elif isinstance(op, Read) and steps and not pending:
                 steps[-1] = steps[-1]._replace(post=steps[-1].post + self.compile_ops([op]))

@@ -7,8 +7,9 @@ Exit codes (the same for every command):
 
 =====================  ===  ======================================================================
 `EXIT_OK`                0  success
-`EXIT_FAILED`            1  the work ran and failed: an FMU failure or a non-finite output
-                            (`StepFailed`), a comparison that does not pass, a paper bound missed
+`EXIT_FAILED`            1  the work ran and failed: an FMU failure, crash or call timeout, or a
+                            non-finite output (`StepFailed`), a comparison that does not pass, a
+                            paper bound missed
 `EXIT_USAGE`             2  bad input or usage: `ConfigError` (unknown scenario, instance, parameter,
                             an override that does not apply, a bad file) and argparse's own usage
                             errors
@@ -51,20 +52,29 @@ class StepFailed(CosimError, RuntimeError):
     time : float
         Simulated time [s] of the failing call (the communication point at the start of the step).
     status : str
-        ``"discard"``, ``"error"``, ``"fatal"`` or ``"nan"``.
+        ``"discard"``, ``"error"``, ``"fatal"`` or ``"nan"``; ``"crashed"`` when the master's process died in an FMU
+        call, ``"timed_out"`` when a call did not return within the call timeout.
     message : str
-        One line: ``"instance <name> at t=<time>: <what happened>, <last FMU log message>"``.
+        One line: ``"instance <name> at t=<time>: <what happened>, <last FMU log message>"``; for a crash
+        ``"instance <name> died in <FMI call> at t=<time> (<cause>)"``.
+    call : str
+        The FMI call in progress (``"fmi2DoStep"``) for ``"crashed"`` and ``"timed_out"``, else empty.
+    cause : str
+        How the master's process ended (``"SIGSEGV"``, ``"abort"``, ``"exit 7"``, ``"call timeout"``), else empty.
     """
 
-    def __init__(self, instance: str, time: float, status: str, message: str) -> None:
+    def __init__(self, instance: str, time: float, status: str, message: str, call: str = "",
+                 cause: str = "") -> None:
         super().__init__(message)
         self.instance = instance
         self.time = time
         self.status = status
         self.message = message
+        self.call = call
+        self.cause = cause
 
-    def __reduce__(self):  # keep the exception picklable (multiprocessing, pytest-xdist)
-        return (type(self), (self.instance, self.time, self.status, self.message))
+    def __reduce__(self):  # keep the exception picklable (multiprocessing, pytest-xdist, the supervised run)
+        return (type(self), (self.instance, self.time, self.status, self.message, self.call, self.cause))
 
 
 class Interrupted(CosimError):

@@ -23,7 +23,7 @@ from fmpy.fmi2 import (
 
 from .errors import StepFailed
 
-__all__ = ["STATUS_LABELS", "MessageCallback", "FmuLog", "status_label"]
+__all__ = ["STATUS_LABELS", "MessageCallback", "FmuLog", "status_label", "deliver"]
 
 logger = logging.getLogger("orchestration.engine.master")
 fmu_logger = logging.getLogger("orchestration.fmu")
@@ -114,14 +114,7 @@ class FmuLog:
             return
         self.messages.append((name, label, text))
         self._message_seq.append(self.seq)
-        if self.on_message is None:
-            level = logging.WARNING if status in (1, 2) else logging.ERROR
-            fmu_logger.log(level, "%s: [%s] %s", name, label, text)
-        else:
-            try:
-                self.on_message(name, label, text)
-            except Exception:
-                logger.exception("on_message raised for a message of instance %s", name)
+        deliver(self.on_message, name, label, text)
 
     def recent(self, ii: int) -> str:
         """Messages of instance `ii` since `mark`, as one line."""
@@ -155,6 +148,19 @@ class FmuLog:
             log = self.last_error(ii) or ""
         message = f"instance {self.names[ii]} at t={t:.12g}: {what}" + (f", {log}" if log else "")
         return StepFailed(instance=self.names[ii], time=t, status=status, message=message)
+
+
+def deliver(on_message: MessageCallback | None, name: str, label: str, text: str) -> None:
+    """Hand one message (status `label`, warning or worse) of instance `name` to `on_message`, else to the
+    ``orchestration.fmu`` logger (warning and discard as warnings, the others as errors)."""
+    if on_message is None:
+        level = logging.WARNING if label in ("warning", "discard") else logging.ERROR
+        fmu_logger.log(level, "%s: [%s] %s", name, label, text)
+        return
+    try:
+        on_message(name, label, text)
+    except Exception:
+        logger.exception("on_message raised for a message of instance %s", name)
 
 
 _ROUTES: dict[int, tuple[FmuLog, int]] = {}

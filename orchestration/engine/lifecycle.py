@@ -1,14 +1,19 @@
 """The FMU instances of one run: extract, instantiate, set up, parameterize, initialize, terminate, free.
 
-FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): unloading a pythonfmu 0.7 library
-corrupts the heap of the importing process, which then aborts at exit ("corrupted double-linked list",
-PythonFMU issue #228). Instances are freed with fmi2FreeInstance only. Each archive is therefore extracted
-once per process (`orchestration.engine.unzip.extracted`): later runs instantiate the library already loaded, and a
-rebuilt archive gets a folder (and a library) of its own.
+FMU libraries are never unloaded (fmpy's freeInstance would dlclose them): an FMU's library may not survive it
+(pythonfmu 0.7's did not, PythonFMU issue #228), and a supervised run's process ends with its libraries anyway.
+Instances are freed with fmi2FreeInstance only. Each archive is extracted once per process
+(`orchestration.engine.unzip.extracted`; `extract_all` in the supervising process, so that each run's process
+finds the folders ready): later runs in one process instantiate the library already loaded, and a rebuilt
+archive gets a folder (and a library) of its own.
+
+Every FMI call made here stores its code first (`orchestration.engine.calls.call_code`) where a supervisor reads
+it (`Instances.mark`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import sys
@@ -19,18 +24,20 @@ from typing import Any
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
+from .calls import call_code
 from .fmulog import STATUS_LABELS, FmuLog
 from .interrupts import CallFailed, UserInterrupt
 from .layout import Layout
 from .system import System
 from .unzip import extracted
 
-__all__ = ["KEEP_LOADED", "Instances", "forget_stale_slave_module"]
+__all__ = ["KEEP_LOADED", "Instances", "extract_all", "forget_stale_slave_module"]
 
 logger = logging.getLogger("orchestration.engine.master")
 
 KEEP_LOADED = True
 """FMU libraries stay loaded for good (see the module docstring)."""
+_FMI_KIND = {"real": "Real", "int": "Integer", "bool": "Boolean", "str": "String"}
 _LEAKED_CALLBACKS: list[Any] = []
 """Logger callbacks of instances that could not be freed (see `Instances.teardown`)."""
 
@@ -46,9 +53,11 @@ class Instances:
         Its validated layout (models, start values).
     log : FmuLog
         Receives the instances' log messages.
+    mark : ctypes.c_int64, optional
+        Where the code of each FMI call goes just before it is made (`shared.RunMemory.call`).
     """
 
-    def __init__(self, system: System, layout: Layout, log: FmuLog) -> None:
+    def __init__(self, system: System, layout: Layout, log: FmuLog, mark: Any = None) -> None:
         self.system = system
         self.layout = layout
         self.grid = layout.grid
@@ -60,14 +69,17 @@ class Instances:
         """Per instance: new, instantiated, initialized, discard, error, fatal."""
         self.stop: list[Any] = [False]
         """The run's stop flag (`interrupts.stop_flag`), checked between set-up calls."""
+        self.mark = mark if mark is not None else ctypes.c_int64(0)
 
     def _check_stop(self) -> None:
         if self.stop[0]:
             raise UserInterrupt(self.grid.start_time)
 
-    def _call(self, ii: int, what: str, function: Callable[..., Any], *args: Any) -> Any:
-        """Call a (non-hot-loop) fmpy method, translating its failures to CallFailed; check the stop flag."""
+    def _call(self, ii: int, what: str, call: str, function: Callable[..., Any], *args: Any) -> Any:
+        """Call a (non-hot-loop) fmpy method (the FMI function `call`), translating its failures to CallFailed;
+        check the stop flag."""
         self._check_stop()
+        self.mark.value = call_code(ii, call)
         try:
             return function(*args)
         except FMICallException as exc:
@@ -86,6 +98,7 @@ class Instances:
                 unzipped[key] = extracted(model.path)
                 forget_stale_slave_module(unzipped[key])
             log.mark = log.seq
+            self.mark.value = call_code(ii, "loading the FMU binary")
             try:
                 slave = FMU2Slave(
                     guid=model.md.guid,
@@ -95,6 +108,7 @@ class Instances:
                 )
             except Exception as exc:  # fmpy raises plain Exception when the binary cannot be loaded
                 raise CallFailed(ii, f"cannot load the FMU binary ({exc})", 3, self.grid.start_time) from exc
+            self.mark.value = call_code(ii, "fmi2Instantiate")
             try:
                 slave.instantiate(visible=False, callbacks=log.callbacks_for(ii), loggingOn=True)
             except Exception as exc:  # fmpy raises plain Exception when fmi2Instantiate returns NULL
@@ -106,17 +120,19 @@ class Instances:
         setters = {"real": "setReal", "int": "setInteger", "bool": "setBoolean", "str": "setString"}
         for ii, slave in enumerate(self.slaves):
             log.mark = log.seq
-            self._call(ii, "setupExperiment", slave.setupExperiment, None, self.grid.start_time, self.grid.stop_time)
+            self._call(ii, "setupExperiment", "fmi2SetupExperiment", slave.setupExperiment, None,
+                       self.grid.start_time, self.grid.stop_time)
             model = layout.models[ii]
             for kind, name, value in layout.parameters[ii]:
                 vr = model.variables[name].valueReference
-                self._call(ii, f"setting parameter {name} = {value!r}", getattr(slave, setters[kind]), [vr], [value])
+                self._call(ii, f"setting parameter {name} = {value!r}", f"fmi2Set{_FMI_KIND[kind]}",
+                           getattr(slave, setters[kind]), [vr], [value])
         for ii, slave in enumerate(self.slaves):
             log.mark = log.seq
-            self._call(ii, "enterInitializationMode", slave.enterInitializationMode)
+            self._call(ii, "enterInitializationMode", "fmi2EnterInitializationMode", slave.enterInitializationMode)
         for ii, slave in enumerate(self.slaves):
             log.mark = log.seq
-            self._call(ii, "exitInitializationMode", slave.exitInitializationMode)
+            self._call(ii, "exitInitializationMode", "fmi2ExitInitializationMode", slave.exitInitializationMode)
             self.state[ii] = "initialized"
         self._check_stop()
 
@@ -134,6 +150,7 @@ class Instances:
             if slave is None:
                 continue
             if self.state[ii] in ("initialized", "discard"):
+                self.mark.value = call_code(ii, "fmi2Terminate")
                 try:
                     slave.terminate()
                 except Exception as exc:
@@ -142,6 +159,7 @@ class Instances:
                 logger.debug("instance %s returned fmi2Fatal: not freed", self.names[ii])
                 leaked = True
             else:
+                self.mark.value = call_code(ii, "fmi2FreeInstance")
                 try:
                     slave.fmi2FreeInstance(slave.component)  # not freeInstance(): see KEEP_LOADED
                 except Exception as exc:
@@ -151,6 +169,12 @@ class Instances:
             _LEAKED_CALLBACKS.extend(self.log.callbacks)
         self.log.callbacks.clear()
         self.log.release()
+
+
+def extract_all(system: System) -> None:
+    """Extract every FMU archive of `system` into this process's folders (`unzip.extracted`)."""
+    for inst in system.instances:
+        extracted(inst.fmu)
 
 
 def forget_stale_slave_module(unzip_dir: str) -> None:

@@ -54,18 +54,20 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from fmpy.fmi2 import fmi2Terminated, fmi2True
+from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated, fmi2True
 
-from .calls import CallTable, c_function
+from .calls import IDLE, CallTable, c_function, call_code, describe_call
 from .errors import ConfigError, Interrupted, StepFailed
-from .fmulog import STATUS_LABELS, FmuLog, MessageCallback
+from .fmulog import STATUS_LABELS, FmuLog, MessageCallback, deliver
 from .interrupts import CallFailed, NonFinite, UserInterrupt, interrupt_message, stop_flag
 from .layout import STORAGE, Layout, compile_layout
 from .held import held_plans
-from .lifecycle import Instances
+from .lifecycle import Instances, extract_all
 from .recording import Recording
 from .schedule import TickPlan
-from .system import System
+from .shared import RunMemory
+from .supervisor import Death, can_supervise, supervise
+from .system import System, check_call_timeout
 from .ticks import MAX_PERIOD
 
 __all__ = ["CosimResult", "run_system", "due_ticks", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
@@ -94,19 +96,24 @@ class CosimResult:
         True if the run reached stop time, or an FMU ended it (status ``"ended_by_fmu"``).
     status : str
         ``"ok"``; ``"ended_by_fmu"`` when an FMU's doStep returned discard and it then reported fmi2Terminated
-        (FMI 2.0: the FMU asks to end the simulation; the frame ends with the row at that time); or why the run
-        failed: ``"error"``, ``"discard"``, ``"fatal"``, ``"nan"``, ``"interrupted"``.
+        (FMI 2.0: the FMU asks to end the simulation; the frame ends with a row at its fmi2LastSuccessfulTime);
+        or why the run failed: ``"error"``, ``"discard"``, ``"fatal"``, ``"nan"``, ``"interrupted"``;
+        ``"crashed"`` (the master's process died in an FMU call: a signal or an exit), ``"timed_out"`` (an FMU
+        call did not return within the call timeout).
     message : str
         Empty on ``"ok"``; for ``"ended_by_fmu"`` one line naming the instance and time; else one line
-        ``"instance <name> at t=<time>: <what>, <FMU log message>"``.
+        ``"instance <name> at t=<time>: <what>, <FMU log message>"``; after a crash ``"instance <name> died in
+        <FMI call> at t=<time> (<cause>)"``.
     messages : list of tuple of str
         ``(instance, status, text)`` of every FMU log message with status warning or worse.
     wall_seconds : float
         Wall time of the stepping loop (ticks, transfers, recording) [s].
     fmu_seconds : float
-        Part of `wall_seconds` spent inside FMU calls [s] (NaN for a run without FMU timing).
+        Part of `wall_seconds` spent inside FMU calls [s] (NaN for a run without FMU timing, or whose master's
+        process died).
     steps : dict of str to int
-        Number of doStep calls per instance.
+        Number of doStep calls per instance (empty after a crash or a call timeout: the count died with the
+        master's process).
     base_step : float
         The tick length [s].
     setup_seconds : float
@@ -199,16 +206,18 @@ class _Plans:
         return self._cache[due]
 
 
-def _call_all(calls: tuple[tuple[Any, ...], ...], t: float, timed: bool) -> float:
-    """Make the fmi2Get<Kind> and fmi2Set<Kind> calls `calls` (`calls.Call` tuples) in order, each checked.
+def _call_all(calls: tuple[tuple[Any, ...], ...], t: float, timed: bool, mark: Any) -> float:
+    """Make the fmi2Get<Kind> and fmi2Set<Kind> calls `calls` (`calls.Call` tuples) in order, each checked, each
+    call's code stored in `mark` (`shared.RunMemory.call`) just before it.
 
     Returns the seconds spent inside the calls (0 when not `timed`). Raises `CallFailed` on a status above
     warning.
     """
     spent = 0.0
-    for fn, comp, vr, nv, ptr, gather, ii in calls:
+    for fn, comp, vr, nv, ptr, gather, ii, code in calls:
         if gather is not None:
             gather[0][:] = gather[1][gather[2]]
+        mark.value = code
         if timed:
             t1 = _clock()
         st = fn(comp, vr, nv, ptr)
@@ -223,19 +232,22 @@ class _Runner:
     """One run: its FMU log, instances, value tables and call tables, and the run by phases."""
 
     def __init__(self, system: System, layout: Layout, on_message: MessageCallback | None,
-                 timed: bool = True) -> None:
+                 timed: bool = True, memory: RunMemory | None = None) -> None:
         self.layout = layout
         self.grid = layout.grid
+        self.memory = memory if memory is not None else RunMemory.for_layout(layout)
+        self.mark = self.memory.call
+        """Where the code of each FMU call goes just before it is made (`calls.call_code`)."""
         self.log = FmuLog(layout.names, on_message)
-        self.instances = Instances(system, layout, self.log)
-        self.recording = Recording(layout)
+        self.instances = Instances(system, layout, self.log, self.mark)
+        self.recording = Recording(layout, self.memory)
         self.calls: CallTable | None = None
         self.timed = timed
         self.fmu_seconds_loop = 0.0
         self.interrupted = [False]
         self.steps = [0] * len(layout.names)
-        self.t_c = ctypes.c_double(layout.grid.start_time)
-        """doStep's currentCommunicationPoint, updated in place."""
+        self.t_c = self.memory.time
+        """doStep's currentCommunicationPoint, updated in place (in the shared memory: the time of the tick)."""
         self.ended: tuple[int, float] | None = None
         """(instance, time) when an FMU ended the simulation itself (Discard, then fmi2Terminated)."""
 
@@ -248,11 +260,27 @@ class _Runner:
         slave = self.instances.slaves[ii]
         value = ctypes.c_int(0)
         try:
-            st = c_function(slave, "fmi2GetBooleanStatus")(ctypes.c_void_p(slave.component), fmi2Terminated,
-                                                            ctypes.byref(value))
+            function = c_function(slave, "fmi2GetBooleanStatus")
         except Exception:  # no such function: not terminated
             return False
+        self.mark.value = call_code(ii, "fmi2GetBooleanStatus")
+        st = function(ctypes.c_void_p(slave.component), fmi2Terminated, ctypes.byref(value))
         return st == 0 and bool(value.value)
+
+    def last_successful_time(self, ii: int, t: float) -> float:
+        """fmi2GetRealStatus(fmi2LastSuccessfulTime) of instance `ii`, which ended the simulation in its step from
+        `t` (FMI 2.0 section 4.2.3: how far it got); `t` if it does not say, or says something outside
+        [t, stop time]."""
+        slave = self.instances.slaves[ii]
+        value = ctypes.c_double(t)
+        try:
+            function = c_function(slave, "fmi2GetRealStatus")
+        except Exception:  # no such function: it got no further than t
+            return t
+        self.mark.value = call_code(ii, "fmi2GetRealStatus")
+        st = function(ctypes.c_void_p(slave.component), fmi2LastSuccessfulTime, ctypes.byref(value))
+        got = value.value
+        return got if st <= 1 and math.isfinite(got) and t <= got <= self.grid.stop_time else t
 
     def setup(self) -> None:
         """Instantiate and initialize the instances, then build their call tables."""
@@ -286,7 +314,7 @@ class _Runner:
         # no RuntimeWarning line for an overflow of the NaN test's dot product (check_finite then decides)
         with np.errstate(over="ignore"):
             try:
-                self.fmu_seconds_loop += _call_all(plans.initial, t, self.timed)
+                self.fmu_seconds_loop += _call_all(plans.initial, t, self.timed, self.mark)
                 self.check_finite(t)
                 if self._tick_loop(plans, bar):
                     return
@@ -303,11 +331,38 @@ class _Runner:
         """The final plan: the reads at stop time, their NaN check and the last row."""
         self.t_c.value = t
         self.log.mark = self.log.seq
-        self.fmu_seconds_loop += _call_all(plans.final, t, self.timed)
+        self.fmu_seconds_loop += _call_all(plans.final, t, self.timed, self.mark)
         self.check_finite(t)
         self.recording.record()
         if self.interrupted[0]:
             raise UserInterrupt(t)
+
+    def _end_row(self, ii: int, t: float, recorded: bool, snap: list[np.ndarray] | None) -> None:
+        """The last row of a run that instance `ii` ended in its step from `t` (Discard, then fmi2Terminated).
+
+        As fmpy's ``simulate_fmu`` does: the outputs of `ii` at its fmi2LastSuccessfulTime, read after the
+        discard, at that time; the other instances' columns are those of the row at `t` (the tick's values before
+        its steps: held, as between any two of their steps). An FMU that got no further than `t` (pythonfmu's
+        report after any discard), or whose outputs cannot be read then, leaves the row at `t` as the last
+        (recorded now if `t` is off the output grid). `recorded`: the row at `t` is recorded; `snap`: the value
+        tables at `t` if outputs were read after a step of this tick (`Recording.snapshot`).
+        """
+        recording = self.recording
+        t_end = self.last_successful_time(ii, t)
+        if t_end > t:
+            recording.restore(recording.rows - 1 if recorded else None, snap)   # the values at t
+            self.t_c.value = t_end
+            try:
+                self.fmu_seconds_loop += _call_all(tuple(self.calls.reads[ii]), t_end, self.timed, self.mark)
+            except CallFailed:
+                t_end = t
+            else:
+                recording.record()
+                recording.end_time = t_end
+        if t_end == t and not recorded:
+            recording.record(snap)
+            recording.end_time = t
+        self.ended = (ii, t_end)
 
     def _chunks(self, plans: _Plans, bar: Any):
         """The ticks 0 to K-1 in chunks of `_CHUNK` ticks; between chunks, Ctrl-C and the progress bar."""
@@ -331,7 +386,7 @@ class _Runner:
         """Ticks 0 to K-1, each: its sample (phase A: `calls.Call` tuples), its NaN check, its row at an output
         point, its advance (phase B: `calls.StepCall` tuples: sets, doStep, post-step reads). Returns True if
         an FMU ended the simulation (its row at that tick recorded), False at stop time."""
-        grid, log, steps, timed, call_all = self.grid, self.log, self.steps, self.timed, _call_all
+        grid, log, steps, timed, call_all, mark = self.grid, self.log, self.steps, self.timed, _call_all, self.mark
         t0, h, K, every = grid.start_time, grid.base_step, grid.n_ticks, grid.output_every
         recording = self.recording
         table_real, record, pc = recording.tables["real"], recording.record, _clock
@@ -348,18 +403,19 @@ class _Runner:
                     log.mark = log.seq
                     phase_a, phase_b = (plan_for(k) if tick_plans is None else tick_plans[k % period] if k >= period
                                         else first_plans[k])
-                    fmu += call_all(phase_a, t, timed)
+                    fmu += call_all(phase_a, t, timed, mark)
                     if check_nan and not isfinite(dot(table_real)):
                         self.check_finite(t)  # raises unless it was a harmless overflow of the dot product
                     if k == next_row:
                         record()
                         next_row += every
                         rec_k = k
-                    for sets, fn, comp, size, nt, ii, post in phase_b:
+                    for sets, fn, comp, size, nt, ii, post, code in phase_b:
                         if sets:
-                            fmu += call_all(sets, t, timed)
+                            fmu += call_all(sets, t, timed, mark)
                         if k + nt > K:  # the last step of a slow instance ends at stop time
                             size = ctypes.c_double((K - k) * h)
+                        mark.value = code
                         if timed:
                             t1 = pc()
                         st = fn(comp, t_c, size, true_c)
@@ -372,14 +428,11 @@ class _Runner:
                         if post:
                             if rec_k != k and snap_k != k:  # the row at t_k, should an FMU end here
                                 snap, snap_k = recording.snapshot(), k
-                            fmu += call_all(post, t, timed)
+                            fmu += call_all(post, t, timed, mark)
         except CallFailed as exc:
             if not (exc.step and exc.status == 2 and self.terminated(exc.instance)):
                 raise
-            if rec_k != k:  # the FMU ended the simulation: the row at t_k (before this tick's steps) is the last
-                recording.record(snap if snap_k == k else None)
-                recording.end_time = t
-            self.ended = (exc.instance, t)
+            self._end_row(exc.instance, t, rec_k == k, snap if snap_k == k else None)
             return True
         except KeyboardInterrupt:  # a second Ctrl-C while the loop was in Python code: at this tick
             self.interrupted[0] = self.interrupted[0] or "SIGINT"
@@ -492,8 +545,14 @@ def run_system(
     on_message: MessageCallback | None = None,
     max_ticks: int | None = None,
     timing: bool = True,
+    call_timeout: float | None = None,
+    supervised: bool = True,
 ) -> CosimResult:
     """Co-simulate `system` from start to stop time.
+
+    The master runs in a process of its own, supervised by this one (`orchestration.engine.supervisor`): an FMU
+    that crashes the process (a segmentation fault, an abort, an exit) or does not return from a call ends the
+    run with a result, never this process.
 
     Parameters
     ----------
@@ -502,21 +561,28 @@ def run_system(
     progress : bool
         Show a tqdm progress bar over simulated time (updated at most 20 times a second).
     on_message : callable, optional
-        ``on_message(instance, status, text)`` for each FMU log message with status warning or worse. By
-        default they go to the ``orchestration.fmu`` logger. Messages with status ok go to that logger at debug
-        level only.
+        ``on_message(instance, status, text)`` for each FMU log message with status warning or worse, called in
+        this process. By default they go to the ``orchestration.fmu`` logger. Messages with status ok go to that
+        logger at debug level only (in the master's process).
     max_ticks : int, optional
         Refuse, before any FMU is loaded, a run whose `estimate_work` exceeds this (None: no limit; the
         command line's default is `DEFAULT_MAX_TICKS`, lifted by ``--max-ticks``).
     timing : bool
         Time every FMU call (`CosimResult.fmu_seconds`, `CosimResult.overhead`); False skips the two clock
         reads per call (then both are NaN).
+    call_timeout : float, optional
+        End the run (status ``"timed_out"``) when one FMU call has not returned after this many seconds
+        (default: the system's `System.call_timeout`; None there too: no limit).
+    supervised : bool
+        False runs the master in this process instead (no fork; an FMU that crashes takes this process with
+        it, and `call_timeout` cannot be kept): for debugging an FMU in this interpreter.
 
     Returns
     -------
     CosimResult
         The recorded frame and run statistics. A failure during the run (an FMU call returning discard, error
-        or fatal; a NaN or Inf value; Ctrl-C) does not raise: it gives ``success=False``, a `status`, a one-line
+        or fatal; a NaN or Inf value; Ctrl-C; the master's process dying in an FMU call, status ``"crashed"``;
+        a call timeout, ``"timed_out"``) does not raise: it gives ``success=False``, a `status`, a one-line
         `message` and the rows recorded before the failure. Use `CosimResult.check` to raise instead.
 
     Raises
@@ -524,37 +590,59 @@ def run_system(
     ConfigError
         If the system does not match its FMUs: unknown instance, variable or parameter (the message lists the
         valid names), a connection from a non-output or to a non-input, mismatched types or units, an input
-        connected twice, or an algebraic loop (the message names its instances); or if the work exceeds
-        `max_ticks`.
+        connected twice, or an algebraic loop (the message names its instances); if the work exceeds
+        `max_ticks`; or if `call_timeout` is not a number of seconds > 0 or cannot be kept (unsupervised).
     """
     started = time.perf_counter()
     layout = compile_layout(system)
     if max_ticks is not None:
         check_work(layout, system, max_ticks)
+    timeout = check_call_timeout(system.call_timeout if call_timeout is None else call_timeout)
+    unsupervisable = can_supervise() if supervised else "supervised=False"
+    if unsupervisable is not None and timeout is not None:
+        raise ConfigError(f"a call timeout ({timeout:g} s) needs the supervised run, which is not possible here "
+                          f"({unsupervisable}); drop the timeout")
     with stop_flag() as flag:
-        return _run(system, layout, on_message, progress, flag, started, timing)
+        if unsupervisable is None:
+            return _run_supervised(system, layout, on_message, progress, flag, started, timing, timeout)
+        parts, recording = _run(system, layout, on_message, progress, flag, started, timing)
+        try:
+            return _result(layout, recording.frame(), **parts)
+        finally:
+            recording.memory.close()
 
 
-def _outcome(runner: _Runner, error: StepFailed | Interrupted | None) -> tuple[str, str]:
-    """The status and one-line message of a finished run (logged unless ``"ok"``)."""
-    if error is None and runner.ended is not None:
-        ii, t_end = runner.ended
-        said = runner.log.recent(ii)
-        message = (f"instance {runner.layout.names[ii]} ended the simulation at t={t_end:.12g} (doStep returned "
+def _outcome(layout: Layout, error: StepFailed | Interrupted | None, ended: tuple[int, float] | None,
+             said: str) -> tuple[str, str]:
+    """The status and one-line message of a finished run (`said`: what the ending instance logged)."""
+    if error is None and ended is not None:
+        ii, t_end = ended
+        message = (f"instance {layout.names[ii]} ended the simulation at t={t_end:.12g} (doStep returned "
                    f"discard and fmi2Terminated is true)" + (f": {said}" if said else ""))
-        logger.info("run ended: %s", message)
         return "ended_by_fmu", message
     if error is None:
         return "ok", ""
-    status, message = ("interrupted", str(error)) if isinstance(error, Interrupted) else (error.status, error.message)
-    logger.info("run stopped: %s", message)
-    return status, message
+    if isinstance(error, Interrupted):
+        return "interrupted", str(error)
+    return error.status, error.message
+
+
+def _result(layout: Layout, frame: pd.DataFrame, *, status: str, message: str, error: StepFailed | Interrupted | None,
+            **fields: Any) -> CosimResult:
+    """The `CosimResult` of a run from its parts (logged unless ``"ok"``)."""
+    if status == "ended_by_fmu":
+        logger.info("run ended: %s", message)
+    elif status != "ok":
+        logger.info("run stopped: %s", message)
+    return CosimResult(frame=frame, success=error is None, status=status, message=message,
+                       base_step=layout.grid.base_step, fmus=_fmu_metadata(layout), error=error, **fields)
 
 
 def _run(system: System, layout: Layout, on_message: MessageCallback | None, progress: bool, flag: list[Any],
-         started: float, timing: bool) -> CosimResult:
-    """`run_system` with its layout compiled and the stop flag installed."""
-    runner = _Runner(system, layout, on_message, timing)
+         started: float, timing: bool, memory: RunMemory | None = None) -> tuple[dict[str, Any], Recording]:
+    """`run_system` with its layout compiled and the stop flag installed, in this process: the parts of its
+    `CosimResult` but the frame (`_result`), and the recording (rows in `memory`, a new one by default)."""
+    runner = _Runner(system, layout, on_message, timing, memory)
     runner.interrupted = runner.instances.stop = flag
     error: StepFailed | Interrupted | None = None
     loop_seconds = 0.0
@@ -562,6 +650,7 @@ def _run(system: System, layout: Layout, on_message: MessageCallback | None, pro
         try:
             runner.setup()
             loop_start = time.perf_counter()
+            runner.memory.loop_started.value = loop_start
             try:
                 runner.run(progress)
             finally:
@@ -584,21 +673,65 @@ def _run(system: System, layout: Layout, on_message: MessageCallback | None, pro
             error = Interrupted(interrupt_message(flag, layout.grid.start_time))
     finally:
         runner.instances.teardown()
-    frame = runner.recording.frame()
-    fmu_loop = runner.fmu_seconds_loop if timing else math.nan
-    wall = time.perf_counter() - started
-    status, message = _outcome(runner, error)
-    return CosimResult(
-        frame=frame,
-        success=error is None,
-        status=status,
-        message=message,
-        messages=list(runner.log.messages),
-        wall_seconds=loop_seconds,
-        fmu_seconds=fmu_loop,
-        steps=dict(zip(layout.names, runner.steps)),
-        base_step=layout.grid.base_step,
-        setup_seconds=wall - loop_seconds,
-        fmus=_fmu_metadata(layout),
-        error=error,
-    )
+    runner.mark.value = IDLE
+    said = runner.log.recent(runner.ended[0]) if error is None and runner.ended is not None else ""
+    status, message = _outcome(layout, error, runner.ended, said)
+    parts = dict(status=status, message=message, error=error, messages=list(runner.log.messages),
+                 wall_seconds=loop_seconds, fmu_seconds=runner.fmu_seconds_loop if timing else math.nan,
+                 steps=dict(zip(layout.names, runner.steps)), setup_seconds=time.perf_counter() - started - loop_seconds)
+    return parts, runner.recording
+
+
+def _run_supervised(system: System, layout: Layout, on_message: MessageCallback | None, progress: bool,
+                    flag: list[Any], started: float, timing: bool, timeout: float | None) -> CosimResult:
+    """`run_system` in a process of its own (`supervisor.supervise`), its rows in shared memory."""
+    memory = RunMemory.for_layout(layout)
+    try:
+        try:
+            extract_all(system)   # here: every run's process then finds the folders extracted
+        except KeyboardInterrupt:
+            flag[0] = flag[0] or "SIGINT"
+        if flag[0]:   # a stop signal while extracting: no FMU was loaded
+            error = Interrupted(interrupt_message(flag, layout.grid.start_time))
+            return _result(layout, Recording(layout, memory).frame(), status="interrupted", message=str(error),
+                           error=error, messages=[], wall_seconds=0.0, fmu_seconds=math.nan,
+                           steps=dict.fromkeys(layout.names, 0), setup_seconds=time.perf_counter() - started)
+
+        def work(forward: MessageCallback, child_flag: list[Any]) -> dict[str, Any]:
+            parts, recording = _run(system, layout, forward, progress, child_flag, started, timing, memory)
+            return {**parts, "rows": recording.rows, "end_time": recording.end_time}
+
+        outcome = supervise(work, memory, stop=flag, on_message=lambda *m: deliver(on_message, *m),
+                            call_timeout=timeout)
+        recording = Recording(layout, memory)
+        if outcome.death is None:
+            parts = dict(outcome.payload)
+            recording.rows, recording.end_time = parts.pop("rows"), parts.pop("end_time")
+            return _result(layout, recording.frame(), **parts)
+        recording.rows = memory.rows.value
+        death = outcome.death
+        error = _death_error(layout, death, flag, timeout)
+        status = "interrupted" if isinstance(error, Interrupted) else error.status
+        return _result(layout, recording.frame(), status=status, message=str(error), error=error,
+                       messages=outcome.messages, wall_seconds=death.seconds, fmu_seconds=math.nan, steps={},
+                       setup_seconds=time.perf_counter() - started - death.seconds)
+    finally:
+        memory.close()
+
+
+def _death_error(layout: Layout, death: Death, flag: list[Any], timeout: float | None) -> StepFailed | Interrupted:
+    """The error of a run whose master's process ended without a result (`supervisor.Death`)."""
+    where = describe_call(death.call)
+    name, call = (layout.names[where[0]], where[1]) if where is not None else ("", "")
+    t = death.time
+    if death.how == "interrupted":
+        stuck = (f"; instance {name} did not return from {call}, so the master's process was ended" if name else
+                 "; the master's process did not stop, so it was ended")
+        return Interrupted(interrupt_message(flag, t) + stuck)
+    if death.how == "timed_out":
+        message = (f"instance {name} did not return from {call} at t={t:.12g} within the call timeout of "
+                   f"{timeout:g} s; the master's process was ended")
+        return StepFailed(instance=name, time=t, status="timed_out", message=message, call=call, cause=death.cause)
+    message = (f"instance {name} died in {call} at t={t:.12g} ({death.cause})" if name else
+               f"the master's process died at t={t:.12g} ({death.cause}), outside any FMU call")
+    return StepFailed(instance=name, time=t, status="crashed", message=message, call=call, cause=death.cause)

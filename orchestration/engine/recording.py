@@ -2,7 +2,9 @@
 
 Every read output lands in a value table (one float64 table for Reals, one int32 table for Integers and
 Booleans, which are both C ints in FMI 2.0); inputs are set from them. A recorded row is a copy of the tables
-at an output point; `Recording.frame` turns the rows into the result's DataFrame (``time`` first).
+at an output point, into record buffers that live in the run's shared memory (`orchestration.engine.shared`:
+they outlive the master's process, and the supervisor reads the rows completed from there);
+`Recording.frame` turns the rows into the result's DataFrame (``time`` first).
 """
 
 from __future__ import annotations
@@ -13,23 +15,29 @@ import numpy as np
 import pandas as pd
 
 from .layout import DTYPE, FRAME_DTYPE, STORAGE, Layout
+from .shared import RunMemory, table_sizes
 
 __all__ = ["Recording"]
 
 
 class Recording:
-    """Value tables (``tables[storage]``) and the preallocated rows (``records[storage]``) of one run."""
+    """Value tables (``tables[storage]``) and the preallocated rows (``records[storage]``) of one run.
 
-    def __init__(self, layout: Layout) -> None:
+    Parameters
+    ----------
+    layout : Layout
+        The run's layout.
+    memory : RunMemory, optional
+        The shared memory holding the record buffers and the completed-row counter (default: a new one).
+    """
+
+    def __init__(self, layout: Layout, memory: RunMemory | None = None) -> None:
         self.layout = layout
         self.grid = layout.grid
-        self.tables = {
-            storage: np.zeros(sum(1 for kind, _ in layout.slots.values() if STORAGE[kind] == storage), dtype)
-            for storage, dtype in DTYPE.items()
-        }
-        self.records = {
-            storage: np.empty((self.grid.n_rows, table.size), table.dtype) for storage, table in self.tables.items()
-        }
+        self.tables = {storage: np.zeros(size, DTYPE[storage]) for storage, size in table_sizes(layout).items()}
+        self.memory = memory if memory is not None else RunMemory.for_layout(layout)
+        self.records = self.memory.records
+        self._completed = self.memory.rows
         self._pairs = self.pairs()
         self.rows = 0
         """Rows recorded so far."""
@@ -54,6 +62,16 @@ class Recording:
             for (rec, _), old in zip(self._pairs, tables):
                 rec[r] = old
         self.rows = r + 1
+        self._completed.value = r + 1
+
+    def restore(self, row: int | None = None, tables: list[np.ndarray] | None = None) -> None:
+        """Put back into the value tables recorded row `row`, else a `snapshot` `tables` (neither: unchanged)."""
+        if row is not None:
+            for rec, table in self._pairs:
+                table[:] = rec[row]
+        elif tables is not None:
+            for (_, table), old in zip(self._pairs, tables):
+                table[:] = old
 
     def first_non_finite(self) -> tuple[int, str, float] | None:
         """(instance, variable, value) of the first NaN or Inf in the Real table, None if all are finite."""

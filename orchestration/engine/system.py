@@ -12,6 +12,7 @@ A TOML file read by `load_system` (relative ``fmu`` paths are resolved against t
     stop_time = 2.0
     output_interval = 0.01
     scheme = "gauss_seidel"
+    call_timeout = 5.0    # optional: end the run if one FMU call has not returned after 5 s
     [instances.plant]
     fmu = "fmus/Plant.fmu"
     step = 0.001          # or: rate = 1000.0  (Hz); exactly one of the two
@@ -45,6 +46,7 @@ from .ticks import check_time as _check_time
 from .validation import unknown_key_message
 
 __all__ = [
+    "check_call_timeout",
     "Instance",
     "Connection",
     "SCHEMES",
@@ -59,6 +61,23 @@ __all__ = [
 ]
 
 ParameterValue = float | int | bool | str
+
+
+def check_call_timeout(value: Any, what: str = "call_timeout") -> float | None:
+    """`value` as a call timeout [s] (None: none).
+
+    Raises
+    ------
+    ConfigError
+        Naming `what`, what it takes and the value found, if `value` is not a finite number > 0 (a boolean is
+        not a number here).
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{what}: expected a finite number of seconds > 0 (for no limit, leave it out), "
+                          f"found {value!r}")
+    return float(value)
 
 
 def split_port(port: str, what: str = "port") -> tuple[str, str]:
@@ -241,13 +260,17 @@ class System:
         Coupling scheme (``container``: the container FMU's coupling, `orchestration.engine.schedule`).
     outputs : tuple of str or None
         ``"instance.variable"`` to record; None records every output of every instance.
+    call_timeout : float or None
+        Seconds an FMU call may take before the run ends as ``timed_out`` (`orchestration.engine.run_system`);
+        None: no limit.
 
     Raises
     ------
     ConfigError
         On duplicate or unknown instance names, non-positive steps, steps without a common tick of 1 ns or
         more, steps or intervals that are not integer multiples of an explicit base step, a span or output
-        interval that is not one of the base tick, or an unknown scheme.
+        interval that is not one of the base tick, an unknown scheme, or a call timeout that is not a number of
+        seconds > 0.
     """
 
     instances: tuple[Instance, ...]
@@ -258,6 +281,7 @@ class System:
     base_step: float | None = None
     scheme: Literal["gauss_seidel", "jacobi", "container"] = "gauss_seidel"
     outputs: tuple[str, ...] | None = None
+    call_timeout: float | None = None
 
     def __post_init__(self) -> None:
         instances = tuple(self.instances)
@@ -291,6 +315,7 @@ class System:
                     raise ConfigError(f"output {port!r}: unknown instance {inst_name!r} (instances: {valid})")
         if self.scheme not in SCHEMES:
             raise ConfigError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
+        object.__setattr__(self, "call_timeout", check_call_timeout(self.call_timeout))
         object.__setattr__(self, "start_time", _check_time(self.start_time, "start_time"))
         object.__setattr__(self, "stop_time", _check_time(self.stop_time, "stop_time"))
         if self.stop_time <= self.start_time:
@@ -368,7 +393,8 @@ def _valid_intervals(interval: float, tick: Fraction) -> str:
     return text(n) if whole_ms == n else f"{text(n)} or {text(whole_ms)}"
 
 
-_TOP_KEYS = ("start_time", "stop_time", "output_interval", "base_step", "scheme", "outputs", "instances", "connections")
+_TOP_KEYS = ("start_time", "stop_time", "output_interval", "base_step", "scheme", "call_timeout", "outputs", "instances",
+             "connections")
 _INSTANCE_KEYS = ("fmu", "step", "rate", "parameters")
 _CONNECTION_KEYS = ("source", "target")
 
@@ -499,7 +525,7 @@ def load_system(path: str | PathLike[str], stop_time: float | None = None) -> Sy
         ):
             raise ConfigError("outputs must be an array of 'instance.variable' strings")
         kwargs: dict[str, Any] = {}
-        for key in ("start_time", "stop_time", "output_interval", "base_step", "scheme"):
+        for key in ("start_time", "stop_time", "output_interval", "base_step", "scheme", "call_timeout"):
             if key in data:
                 kwargs[key] = data[key]
         if "stop_time" not in data:
@@ -549,6 +575,8 @@ def system_toml(system: System) -> str:
     if system.base_step is not None:
         lines.append(f"base_step = {_toml_value(system.base_step)}")
     lines.append(f"scheme = {_toml_value(system.scheme)}")
+    if system.call_timeout is not None:
+        lines.append(f"call_timeout = {_toml_value(system.call_timeout)}")
     if system.outputs is not None:
         lines.append("outputs = [" + ", ".join(_toml_value(o) for o in system.outputs) + "]")
     for inst in system.instances:

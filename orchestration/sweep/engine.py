@@ -12,9 +12,13 @@ address an existing cluster is used instead. The project's FMUs go to the worker
 (`FmuPlugin`, registered once; a restarted worker gets it again), written into the worker's local folder, so a
 worker on another machine needs the installed package but neither the client's files nor a build.
 
-Isolation. A run that fails (discard, error, fatal, NaN) or raises is a row with its status; a worker process
-that dies loses only its run, which the scheduler retries on another worker (``allowed-failures``: 1 on the
-local cluster, the cluster's own setting on an existing one), and then it is a row with status ``crashed``.
+Isolation. A run that fails (discard, error, fatal, NaN) or raises is a row with its status. A run whose FMU
+crashes the master's process (a signal, an exit) or does not return from a call within the system's
+``call_timeout`` is a row with status ``crashed`` or ``timed_out``, final like any failure: the master runs in a
+process of its own (`orchestration.engine.run_system`), so the worker lives on. A worker process that dies all
+the same loses only its run, which the scheduler retries on another worker (``allowed-failures``: 1 on the
+local cluster, the cluster's own setting on an existing one), and then it is a row with status ``worker_lost``,
+which ``resume`` runs again.
 The local scheduler gives each worker one run at a time (``worker-saturation`` 1.0), so a dying worker takes
 no queued run with it (an existing cluster should be started with the same two settings, see docs/sweep.md).
 Ctrl-C cancels what is queued and keeps the finished rows. ``resume`` skips the runs already in ``runs.csv``,
@@ -61,8 +65,8 @@ __all__ = ["SweepTask", "RunOutcome", "SweepSummary", "FmuPlugin", "run_hash", "
 logger = logging.getLogger(__name__)
 
 SIDECAR = "runs.json"
-RERUN_STATUSES = ("crashed", "interrupted", "cancelled")
-"""Rows that ``resume`` runs again (the others are final: a failing run fails again)."""
+RERUN_STATUSES = ("worker_lost", "interrupted", "cancelled")
+"""Rows that ``resume`` runs again (the others are final: a failing run fails again, a crashing FMU crashes again)."""
 TRACE_COLUMNS = ("time", "plant.X", "plant.Y", "plant.theta", "kinematic.delta_d") + tuple(
     c for group in TORQUE + VOLTAGE for c in group)
 """Signals kept per run (``traces/<run_id>.npz``) for the figures, when the level records them."""
@@ -238,8 +242,9 @@ def _keep_quiet(instance: str, status: str, text: str) -> None:
 def run_task(task: SweepTask) -> RunOutcome:
     """Run one sweep task (on a worker): `run_system`, then the metrics; never raises for a failing run.
 
-    A run that fails gives its status (``discard``, ``error``, ``fatal``, ``nan``, ``interrupted``); an
-    exception (e.g. a `ConfigError` of the master) gives ``exception`` with its type and message.
+    A run that fails gives its status (``discard``, ``error``, ``fatal``, ``nan``, ``interrupted``, ``crashed``,
+    ``timed_out``: the master's process died or hung in an FMU call, the worker did not); an exception (e.g. a
+    `ConfigError` of the master) gives ``exception`` with its type and message.
     """
     from ..engine.master import run_system
     address = _worker_address()
@@ -680,7 +685,7 @@ def _outcome(fut: Any, index: int, run_id: str) -> RunOutcome:
         return RunOutcome(index, run_id, "cancelled", "cancelled", {}, math.nan, "")
     exc = fut.exception()
     if isinstance(exc, KilledWorker):
-        return RunOutcome(index, run_id, "crashed", f"the worker process died running it (retried): {exc}", {},
+        return RunOutcome(index, run_id, "worker_lost", f"the worker process died running it (retried): {exc}", {},
                           math.nan, getattr(exc, "last_worker", None) and str(exc.last_worker.address) or "")
     return RunOutcome(index, run_id, "exception", f"{type(exc).__name__}: {exc}", {}, math.nan, "")
 

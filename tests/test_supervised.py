@@ -1,0 +1,139 @@
+"""Runs survive the failures that end or freeze the master's process: an FMU that segfaults, aborts, calls
+``_exit`` or never returns from doStep (tests/fmu_sources/tfmu_crasher.py). Each ends `ssmr-cosim run` with one
+line naming the instance, the FMI call, the time and the cause, a CSV of the rows computed before it, a sidecar
+with its status, and no traceback; a stop signal ends a run stuck in an FMU call within 2 s."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from orchestration.engine.errors import ConfigError
+from orchestration.engine.master import run_system
+from orchestration.engine.system import Instance, System, system_toml
+
+pytestmark = pytest.mark.fmu
+
+ROOT = Path(__file__).resolve().parents[1]
+SEGFAULT, ABORT, EXIT, LOOP, SEGFAULT_AT_INIT = 1, 2, 3, 4, 5
+"""The crasher's modes (tests/fmu_sources/tfmu_crasher.py)."""
+
+
+def crash_system(tfmu, mode: int, touch: str = "", **extra) -> System:
+    """A clock (the crasher in mode 0) and `plant`, the crasher in `mode` at t = 0.1 s; rows every 10 ms to 0.3 s."""
+    plant = {"mode": mode, "crash_time": 0.1, **({"touch": touch} if touch else {})}
+    return System(instances=(Instance("clock", tfmu["crasher"], 0.01), Instance("plant", tfmu["crasher"], 0.01, plant)),
+                  stop_time=0.3, output_interval=0.01, **extra)
+
+
+def _env(tmp_path: Path) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "components"), env.get("PYTHONPATH", "")])
+    return env
+
+
+def _command(tmp_path: Path, system: System, *extra: str) -> list[str]:
+    (tmp_path / "s.toml").write_text(system_toml(system))
+    return [sys.executable, "-m", "orchestration.cli", "run", "s.toml", "--out", "r.csv", "--no-plot", *extra]
+
+
+def _run(tmp_path: Path, system: System, *extra: str) -> tuple[int, str]:
+    proc = subprocess.run(_command(tmp_path, system, *extra), cwd=tmp_path, env=_env(tmp_path), capture_output=True,
+                          text=True, timeout=300)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def _assert_rows_before(tmp_path: Path, n: int) -> dict:
+    """The CSV holds the rows t = 0, 0.01, ... (n of them), each with both clocks' y = t; the sidecar says so."""
+    frame = pd.read_csv(tmp_path / "r.csv")
+    assert list(frame.columns) == ["time", "clock.y", "clock.u_seen", "plant.y", "plant.u_seen"]
+    np.testing.assert_allclose(frame["time"], np.arange(n) * 0.01, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(frame["plant.y"], frame["time"], rtol=0, atol=1e-12)   # y: the end of its last step
+    np.testing.assert_allclose(frame["clock.y"], frame["time"], rtol=0, atol=1e-12)
+    side = json.loads((tmp_path / "r.json").read_text())
+    assert side["rows"] == n
+    return side
+
+
+@pytest.mark.parametrize("mode, cause", [(SEGFAULT, "SIGSEGV"), (ABORT, "abort"), (EXIT, "exit 7")])
+def test_an_fmu_that_kills_the_process_ends_the_run_with_its_rows_and_its_name(tfmu, tmp_path, mode, cause):
+    code, text = _run(tmp_path, crash_system(tfmu, mode))
+    assert code == 1, text
+    assert "Traceback" not in text and "Fatal Python error" not in text, text
+    assert (f"run failed (crashed): instance plant died in fmi2DoStep at t=0.1 ({cause}); "
+            f"the 11 rows computed before it are kept") in text, text
+    side = _assert_rows_before(tmp_path, 11)   # t = 0 ... 0.1: the row at 0.1 is recorded before its steps
+    assert side["status"] == "crashed"
+    assert side["failure"] == {"instance": "plant", "call": "fmi2DoStep", "time": 0.1, "cause": cause}
+
+
+def test_a_crash_in_initialization_names_that_call(tfmu, tmp_path):
+    code, text = _run(tmp_path, crash_system(tfmu, SEGFAULT_AT_INIT))
+    assert code == 1 and "Traceback" not in text, text
+    assert "instance plant died in fmi2ExitInitializationMode at t=0 (SIGSEGV)" in text, text
+    side = json.loads((tmp_path / "r.json").read_text())
+    assert side["status"] == "crashed" and side["rows"] == 0
+
+
+@pytest.mark.parametrize("where", ["option", "system file"])
+def test_a_call_that_does_not_return_ends_the_run_at_the_call_timeout(tfmu, tmp_path, where):
+    system = crash_system(tfmu, LOOP, call_timeout=0.5 if where == "system file" else None)
+    code, text = _run(tmp_path, system, *(["--call-timeout", "0.5"] if where == "option" else []))
+    assert code == 1 and "Traceback" not in text, text
+    assert ("run failed (timed_out): instance plant did not return from fmi2DoStep at t=0.1 within the call "
+            "timeout of 0.5 s") in text, text
+    side = _assert_rows_before(tmp_path, 11)
+    assert side["status"] == "timed_out"
+    assert side["failure"] == {"instance": "plant", "call": "fmi2DoStep", "time": 0.1, "cause": "call timeout"}
+
+
+def test_a_bad_call_timeout_is_a_usage_error(tfmu, tmp_path):
+    code, text = _run(tmp_path, crash_system(tfmu, 0), "--call-timeout", "0")
+    assert code == 2 and "Traceback" not in text, text
+    assert "--call-timeout" in text and "expected a finite number of seconds > 0" in text and "'0'" in text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu, tmp_path, sig):
+    touch = tmp_path / "stuck"
+    proc = subprocess.Popen(_command(tmp_path, crash_system(tfmu, LOOP, str(touch))), cwd=tmp_path,
+                            env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120
+    while not touch.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < end, "the FMU never got stuck"
+        time.sleep(0.02)
+    time.sleep(0.2)   # inside its endless loop
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    took = time.monotonic() - sent
+    assert proc.returncode == 130 and "Traceback" not in out + err, out + err
+    assert took < 2.0, f"the command ended {took:.2f} s after the signal"
+    assert "run stopped (interrupted)" in err and "instance plant did not return from fmi2DoStep" in err, err
+    assert "the 11 rows computed before it are kept" in err, err
+    side = _assert_rows_before(tmp_path, 11)
+    assert side["status"] == "interrupted"
+
+
+def test_run_system_returns_the_crash_and_this_process_lives_on(tfmu):
+    result = run_system(crash_system(tfmu, SEGFAULT))
+    assert not result.success and result.status == "crashed"
+    assert result.message == "instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)"
+    assert (result.error.instance, result.error.call, result.error.cause) == ("plant", "fmi2DoStep", "SIGSEGV")
+    np.testing.assert_allclose(result.frame["plant.y"], np.arange(11) * 0.01, rtol=0, atol=1e-12)
+    again = run_system(crash_system(tfmu, 0))   # and the next run in this process is whole
+    assert again.success and len(again.frame) == 31 and again.steps == {"clock": 30, "plant": 30}
+
+
+def test_a_call_timeout_needs_the_supervised_run(tfmu):
+    with pytest.raises(ConfigError, match=r"call timeout \(1 s\) needs the supervised run"):
+        run_system(crash_system(tfmu, 0), call_timeout=1.0, supervised=False)
