@@ -45,7 +45,7 @@ def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = 
     if proc.returncode != 0:
         raise RuntimeError(f"building {script} failed:\n{proc.stderr[-3000:]}")
     return Path(proc.stdout.strip().splitlines()[-1])
-TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer", "tfmu_crasher")
+TFMU_SCRIPTS = ("tfmu_integrator", "tfmu_gain", "tfmu_counter", "tfmu_failer")
 
 
 def _read_fmu(src: Path):
@@ -103,7 +103,7 @@ def patch_fmu(
 
 @pytest.fixture(scope="session")
 def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Built test FMUs by short name: integrator, gain, counter, failer, crasher (dependencies declared)."""
+    """Built test FMUs by short name: integrator, gain, counter, failer (dependencies declared)."""
     raw = tmp_path_factory.mktemp("tfmu_raw")
     out = tmp_path_factory.mktemp("tfmu")
     built = {}
@@ -111,7 +111,7 @@ def tfmu(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         built[script.removeprefix("tfmu_")] = build_fmu_fresh(TFMU_SOURCES / f"{script}.py", raw)
     no_feedthrough = {"integrator": {"x": ()}, "counter": {o: () for o in ("count", "last_step", "last_time",
                                                                             "u_seen", "odd", "n_seen")},
-                      "failer": {"y": ()}, "gain": {"y": ("u",)}, "crasher": {"y": (), "u_seen": ()}}
+                      "failer": {"y": ()}, "gain": {"y": ("u",)}}
     return {
         name: patch_fmu(path, out / path.name, dependencies=no_feedthrough[name])
         for name, path in built.items()
@@ -194,10 +194,36 @@ _STAIR_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-@pytest.fixture(scope="session")
-def tfmu_stair(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``TfmuStair.fmu``: tests/fmu_sources/tfmu_stair.c compiled with gcc (a counter that ends the simulation at
-    t = 9 s, inside a communication step, reporting that time as fmi2LastSuccessfulTime)."""
+_CRASHER_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="TfmuCrasher" guid="{0c6b1f64-3f0e-4d59-8d7e-2a4c9b1e7f21}"
+    generationTool="tests/conftest.py" variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="TfmuCrasher" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+    <ScalarVariable name="mode" valueReference="0" causality="parameter" variability="fixed" initial="exact"
+        description="[1] 0 none, 1 segfault, 2 abort, 3 _exit(7), 4 endless loop, 5 segfault at initialization">
+      <Integer start="0"/></ScalarVariable>
+    <ScalarVariable name="crash_time" valueReference="1" causality="parameter" variability="fixed" initial="exact"
+        description="[s] first step start time at which it happens"><Real start="1e300"/></ScalarVariable>
+    <ScalarVariable name="touch" valueReference="2" causality="parameter" variability="fixed" initial="exact"
+        description="[1] a file to create just before it happens (empty: none)"><String start=""/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="3" causality="input" variability="continuous"
+        description="[1] any input"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="4" causality="output" variability="continuous" initial="calculated"
+        description="[s] time at the end of the last step"><Real/></ScalarVariable>
+    <ScalarVariable name="u_seen" valueReference="5" causality="output" variability="continuous"
+        initial="calculated" description="[1] u at the last step"><Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="5" dependencies=""/><Unknown index="6" dependencies=""/></Outputs>
+    <InitialUnknowns><Unknown index="5"/><Unknown index="6"/></InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_c_fmu(source: Path, model_identifier: str, description: str, folder: Path) -> Path:
+    """An FMU of the C file `source` (compiled with gcc -shared against fmpy's FMI 2.0 headers) and the model
+    description `description`, written to `folder`; skips the test where gcc is missing."""
     import shutil
     import subprocess
 
@@ -205,18 +231,33 @@ def tfmu_stair(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     gcc = shutil.which("gcc")
     if gcc is None:
-        pytest.skip("gcc is not available to compile tests/fmu_sources/tfmu_stair.c")
-    folder = tmp_path_factory.mktemp("tfmu_stair")
-    library = folder / "TfmuStair.so"
+        pytest.skip(f"gcc is not available to compile {source.name}")
+    library = folder / f"{model_identifier}.so"
     proc = subprocess.run([gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
-                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(TFMU_SOURCES / "tfmu_stair.c"),
-                           "-o", str(library), "-lm"], capture_output=True, text=True)
+                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(source), "-o", str(library), "-lm"],
+                          capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    fmu = folder / "TfmuStair.fmu"
+    fmu = folder / f"{model_identifier}.fmu"
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("modelDescription.xml", _STAIR_DESCRIPTION)
-        zf.write(library, f"binaries/{fmpy.platform}/TfmuStair.so")
+        zf.writestr("modelDescription.xml", description)
+        zf.write(library, f"binaries/{fmpy.platform}/{model_identifier}.so")
     return fmu
+
+
+@pytest.fixture(scope="session")
+def tfmu_stair(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TfmuStair.fmu``: tests/fmu_sources/tfmu_stair.c compiled with gcc (a counter that ends the simulation at
+    t = 9 s, inside a communication step, reporting that time as fmi2LastSuccessfulTime)."""
+    return build_c_fmu(TFMU_SOURCES / "tfmu_stair.c", "TfmuStair", _STAIR_DESCRIPTION,
+                       tmp_path_factory.mktemp("tfmu_stair"))
+
+
+@pytest.fixture(scope="session")
+def tfmu_crasher(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TfmuCrasher.fmu``: tests/fmu_sources/tfmu_crasher.c compiled with gcc (a native clock that segfaults,
+    aborts, calls _exit or never returns inside doStep at its crash_time, as its parameter mode says)."""
+    return build_c_fmu(TFMU_SOURCES / "tfmu_crasher.c", "TfmuCrasher", _CRASHER_DESCRIPTION,
+                       tmp_path_factory.mktemp("tfmu_crasher"))
 
 
 # END master test FMUs

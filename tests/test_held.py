@@ -67,7 +67,7 @@ def test_runs_with_and_without_held_sets_are_identical(tfmu, monkeypatch, scheme
     held = M.run_system(system)
     made = []
     monkeypatch.setattr(M, "held_plans", lambda *a: made.append(1) and None)
-    every = M.run_system(system, supervised=False)   # in this process: `made` sees the call
+    every = M.run_system(system)
     assert made and held.success and every.success and held.steps == every.steps
     assert held.frame.equals(every.frame)
     for name in held.frame.columns:
@@ -93,9 +93,9 @@ def test_consecutive_sets_gather_once_and_change_no_value(tfmu, tfmu_foreign, mo
     real = CallTable.compile_tick
     monkeypatch.setattr(CallTable, "compile_tick", lambda self, plan: gathers.append(
         sum(c[5] is not None for c in real(self, plan)[0])) or real(self, plan))
-    once = M.run_system(system, supervised=False)   # in this process: `gathers` sees the compiled plans
+    once = M.run_system(system)
     monkeypatch.setattr(CallTable, "_one_gather", lambda self, calls, sets: None)
-    each = M.run_system(system, supervised=False)
+    each = M.run_system(system)
     assert once.success and each.success
     # Gauss-Seidel reads c1 between the two sets (c2 is evaluated after it): two gathers either way
     assert gathers[0] == (1 if scheme == "jacobi" else 2) and gathers[-1] == 2

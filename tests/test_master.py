@@ -439,7 +439,7 @@ def test_a_long_hyperperiod_skips_the_idle_ticks_bit_for_bit(ssmr_fmu_dir, monke
     calls = []
     real = M._busy_ticks
     monkeypatch.setattr(M, "_busy_ticks", lambda a, b, *rest: calls.append((a, b)) or list(range(a, b)))
-    slow = M.run_system(system, supervised=False)   # in this process: `calls` sees the loop
+    slow = M.run_system(system)
     assert calls and fast.success and slow.success and fast.steps == slow.steps
     assert fast.frame.equals(slow.frame)
     assert real(0, 200, (79, 1000), 790) == [0, 79, 158]

@@ -1,5 +1,5 @@
 """Runs survive the failures that end or freeze the master's process: an FMU that segfaults, aborts, calls
-``_exit`` or never returns from doStep (tests/fmu_sources/tfmu_crasher.py). Each ends `ssmr-cosim run` with one
+``_exit`` or never returns from doStep (tests/fmu_sources/tfmu_crasher.c). Each ends `ssmr-cosim run` with one
 line naming the instance, the FMI call, the time and the cause, a CSV of the rows computed before it, a sidecar
 with its status, and no traceback; a stop signal ends a run stuck in an FMU call within 2 s."""
 from __future__ import annotations
@@ -18,19 +18,19 @@ import pytest
 
 from orchestration.engine.errors import ConfigError
 from orchestration.engine.master import run_system
-from orchestration.engine.system import Instance, System, system_toml
+from orchestration.engine.system import Connection, Instance, System, system_toml
 
 pytestmark = pytest.mark.fmu
 
 ROOT = Path(__file__).resolve().parents[1]
 SEGFAULT, ABORT, EXIT, LOOP, SEGFAULT_AT_INIT = 1, 2, 3, 4, 5
-"""The crasher's modes (tests/fmu_sources/tfmu_crasher.py)."""
+"""The crasher's modes (tests/fmu_sources/tfmu_crasher.c)."""
 
 
-def crash_system(tfmu, mode: int, touch: str = "", **extra) -> System:
+def crash_system(crasher, mode: int, touch: str = "", **extra) -> System:
     """A clock (the crasher in mode 0) and `plant`, the crasher in `mode` at t = 0.1 s; rows every 10 ms to 0.3 s."""
     plant = {"mode": mode, "crash_time": 0.1, **({"touch": touch} if touch else {})}
-    return System(instances=(Instance("clock", tfmu["crasher"], 0.01), Instance("plant", tfmu["crasher"], 0.01, plant)),
+    return System(instances=(Instance("clock", crasher, 0.01), Instance("plant", crasher, 0.01, plant)),
                   stop_time=0.3, output_interval=0.01, **extra)
 
 
@@ -64,8 +64,8 @@ def _assert_rows_before(tmp_path: Path, n: int) -> dict:
 
 
 @pytest.mark.parametrize("mode, cause", [(SEGFAULT, "SIGSEGV"), (ABORT, "abort"), (EXIT, "exit 7")])
-def test_an_fmu_that_kills_the_process_ends_the_run_with_its_rows_and_its_name(tfmu, tmp_path, mode, cause):
-    code, text = _run(tmp_path, crash_system(tfmu, mode))
+def test_an_fmu_that_kills_the_process_ends_the_run_with_its_rows_and_its_name(tfmu_crasher, tmp_path, mode, cause):
+    code, text = _run(tmp_path, crash_system(tfmu_crasher, mode))
     assert code == 1, text
     assert "Traceback" not in text and "Fatal Python error" not in text, text
     assert (f"run failed (crashed): instance plant died in fmi2DoStep at t=0.1 ({cause}); "
@@ -75,8 +75,8 @@ def test_an_fmu_that_kills_the_process_ends_the_run_with_its_rows_and_its_name(t
     assert side["failure"] == {"instance": "plant", "call": "fmi2DoStep", "time": 0.1, "cause": cause}
 
 
-def test_a_crash_in_initialization_names_that_call(tfmu, tmp_path):
-    code, text = _run(tmp_path, crash_system(tfmu, SEGFAULT_AT_INIT))
+def test_a_crash_in_initialization_names_that_call(tfmu_crasher, tmp_path):
+    code, text = _run(tmp_path, crash_system(tfmu_crasher, SEGFAULT_AT_INIT))
     assert code == 1 and "Traceback" not in text, text
     assert "instance plant died in fmi2ExitInitializationMode at t=0 (SIGSEGV)" in text, text
     side = json.loads((tmp_path / "r.json").read_text())
@@ -84,8 +84,8 @@ def test_a_crash_in_initialization_names_that_call(tfmu, tmp_path):
 
 
 @pytest.mark.parametrize("where", ["option", "system file"])
-def test_a_call_that_does_not_return_ends_the_run_at_the_call_timeout(tfmu, tmp_path, where):
-    system = crash_system(tfmu, LOOP, call_timeout=0.5 if where == "system file" else None)
+def test_a_call_that_does_not_return_ends_the_run_at_the_call_timeout(tfmu_crasher, tmp_path, where):
+    system = crash_system(tfmu_crasher, LOOP, call_timeout=0.5 if where == "system file" else None)
     code, text = _run(tmp_path, system, *(["--call-timeout", "0.5"] if where == "option" else []))
     assert code == 1 and "Traceback" not in text, text
     assert ("run failed (timed_out): instance plant did not return from fmi2DoStep at t=0.1 within the call "
@@ -95,16 +95,16 @@ def test_a_call_that_does_not_return_ends_the_run_at_the_call_timeout(tfmu, tmp_
     assert side["failure"] == {"instance": "plant", "call": "fmi2DoStep", "time": 0.1, "cause": "call timeout"}
 
 
-def test_a_bad_call_timeout_is_a_usage_error(tfmu, tmp_path):
-    code, text = _run(tmp_path, crash_system(tfmu, 0), "--call-timeout", "0")
+def test_a_bad_call_timeout_is_a_usage_error(tfmu_crasher, tmp_path):
+    code, text = _run(tmp_path, crash_system(tfmu_crasher, 0), "--call-timeout", "0")
     assert code == 2 and "Traceback" not in text, text
     assert "--call-timeout" in text and "expected a finite number of seconds > 0" in text and "'0'" in text
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu, tmp_path, sig):
+def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu_crasher, tmp_path, sig):
     touch = tmp_path / "stuck"
-    proc = subprocess.Popen(_command(tmp_path, crash_system(tfmu, LOOP, str(touch))), cwd=tmp_path,
+    proc = subprocess.Popen(_command(tmp_path, crash_system(tfmu_crasher, LOOP, str(touch))), cwd=tmp_path,
                             env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     end = time.monotonic() + 120
     while not touch.exists():
@@ -124,16 +124,63 @@ def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu, tmp_path,
     assert side["status"] == "interrupted"
 
 
-def test_run_system_returns_the_crash_and_this_process_lives_on(tfmu):
-    result = run_system(crash_system(tfmu, SEGFAULT))
+def test_run_system_returns_the_crash_and_this_process_lives_on(tfmu_crasher):
+    result = run_system(crash_system(tfmu_crasher, SEGFAULT))
     assert not result.success and result.status == "crashed"
     assert result.message == "instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)"
     assert (result.error.instance, result.error.call, result.error.cause) == ("plant", "fmi2DoStep", "SIGSEGV")
     np.testing.assert_allclose(result.frame["plant.y"], np.arange(11) * 0.01, rtol=0, atol=1e-12)
-    again = run_system(crash_system(tfmu, 0))   # and the next run in this process is whole
+    again = run_system(crash_system(tfmu_crasher, 0))   # and the next run in this process is whole
     assert again.success and len(again.frame) == 31 and again.steps == {"clock": 30, "plant": 30}
 
 
-def test_a_call_timeout_needs_the_supervised_run(tfmu):
+def test_a_call_timeout_needs_the_supervised_run(tfmu_crasher):
     with pytest.raises(ConfigError, match=r"call timeout \(1 s\) needs the supervised run"):
-        run_system(crash_system(tfmu, 0), call_timeout=1.0, supervised=False)
+        run_system(crash_system(tfmu_crasher, 0), call_timeout=1.0, supervised=False)
+
+
+def test_only_a_run_with_a_native_fmu_is_supervised_by_default(tfmu, tfmu_crasher, monkeypatch):
+    """pythonfmu FMUs (Python code: their failures are error statuses) run in this process; a native FMU, or a
+    call timeout, makes the run supervised."""
+    import orchestration.engine.master as M
+    from orchestration.engine.layout import compile_layout
+
+    python_only = System(instances=(Instance("a", tfmu["integrator"], 0.01, {"u": 1.0}),), stop_time=0.1)
+    assert M.native_instances(compile_layout(python_only)) == []
+    assert M.native_instances(compile_layout(crash_system(tfmu_crasher, 0))) == ["clock", "plant"]
+    forks = []
+    real = M.supervise
+    monkeypatch.setattr(M, "supervise", lambda *a, **k: forks.append(1) or real(*a, **k))
+    assert run_system(python_only).success and forks == []
+    assert run_system(crash_system(tfmu_crasher, 0)).success and forks == [1]
+    assert run_system(python_only, call_timeout=5.0).success and forks == [1, 1]
+    assert run_system(crash_system(tfmu_crasher, 0), supervised=False).success and forks == [1, 1]
+
+
+def test_the_supervised_loop_and_the_plain_one_give_the_same_rows(tfmu):
+    """The loop without call marks (compiled from the supervised loop's source, `engine.unmark`) and the marked
+    one: the same frame bit for bit and the same steps, on a multi-rate Gauss-Seidel system with feedthrough."""
+    system = System(instances=(Instance("a", tfmu["integrator"], 0.01, {"u": 1.0}),
+                               Instance("g", tfmu["gain"], 0.02, {"k": 2.0}),
+                               Instance("c", tfmu["counter"], 0.03)),
+                    connections=(Connection("a.x", "g.u"), Connection("g.y", "c.u")), stop_time=0.6)
+    plain, marked = run_system(system), run_system(system, supervised=True)
+    assert plain.success and marked.success and plain.steps == marked.steps
+    assert plain.frame.equals(marked.frame) and len(plain.frame) == 61
+
+
+def test_the_plain_loop_has_no_mark_left():
+    import orchestration.engine.master as M
+    from orchestration.engine.unmark import without_marks
+
+    plain, marked = M._Runner._tick_loop_plain.__code__, M._Runner._tick_loop.__code__
+    assert "mark" in marked.co_varnames and "code" in marked.co_varnames
+    assert "mark" not in plain.co_varnames and "code" not in plain.co_varnames
+    assert "_call_all_plain" in plain.co_names and "_call_all" not in plain.co_names
+    assert M._call_all_plain.__code__.co_argcount == 3 and M._call_all.__code__.co_argcount == 4
+    assert plain.co_filename == marked.co_filename and plain.co_firstlineno == marked.co_firstlineno
+
+    def uses_mark_otherwise(mark):
+        return mark + 1
+    with pytest.raises(ValueError, match="mark still used"):
+        without_marks(uses_mark_otherwise)

@@ -14,10 +14,12 @@ of a run with no read between them (Jacobi's, after every read of the tick) shar
 The compiled entries are plain tuples, not the NamedTuples that name their fields: CPython 3.11 unpacks an
 exact tuple in a ``for`` statement about twice as fast as a tuple subclass, and the loop unpacks one per call.
 
-Each compiled call carries a code (`call_code`) that the loop stores, just before the call, where the process
-supervising the run can read it (`orchestration.engine.shared.RunMemory.call`): the instance, the FMI function,
-and a serial number unique to the call's place in the compiled plans, so that a supervisor sees a new code at
-every call and can name the call a master died or hung in (`describe_call`).
+In a supervised run (`orchestration.engine.supervisor`) each compiled call carries one more field, a code
+(`call_code`) that the loop stores, just before the call, where the supervising process can read it
+(`orchestration.engine.shared.RunMemory.call`): the instance, the FMI function, and a serial number unique to the
+call's place in the compiled plans, so that the supervisor sees a new code at every call and can name the call a
+master died or hung in (`describe_call`). A table built with ``marked=False`` (every other run) compiles the
+tuples without it, for the loop that stores nothing (`orchestration.engine.master`).
 """
 
 from __future__ import annotations
@@ -135,7 +137,8 @@ class CallTable:
 
     def __init__(self, reads: list[tuple[Call, ...]], sets: list[tuple[Call, ...]],
                  steps: list[tuple[Any, Any]], base_step: float, keep: list[Any] | None = None,
-                 read_one: list[dict[str, Call]] | None = None, set_one: list[dict[str, Call]] | None = None) -> None:
+                 read_one: list[dict[str, Call]] | None = None, set_one: list[dict[str, Call]] | None = None,
+                 marked: bool = False) -> None:
         self.reads = reads
         self.sets = sets
         self.steps = steps
@@ -145,16 +148,22 @@ class CallTable:
         """Per instance, per output: the call reading that output alone (`Read` with ``variables``)."""
         self.set_one = set_one if set_one is not None else [{} for _ in sets]
         """Per instance, per input: the call setting that input alone (`Set` with ``variables``)."""
+        self.marked = marked
+        """Compiled tuples end with their `call_code` (a supervised run); else they stop before it."""
         self.serial = 0
-        """Places compiled so far (each compiled call gets the next, `call_code`)."""
+        """Places compiled so far (each compiled call of a marked table gets the next, `call_code`)."""
 
-    def _placed(self, call: tuple[Any, ...]) -> tuple[Any, ...]:
-        """`call` (a `Call` or `StepCall` tuple) with the next serial in its code (its last field)."""
+    def entry(self, call: Call | StepCall) -> tuple[Any, ...]:
+        """`call` as a plain tuple for the loop: with its code and the next serial in it (its last field) when
+        `marked`, else without the code."""
+        if not self.marked:
+            return tuple(call)[:-1]
         self.serial += 1
         return (*call[:-1], call[-1] % _SERIAL + self.serial * _SERIAL)
 
     @classmethod
-    def for_instances(cls, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray]) -> CallTable:
+    def for_instances(cls, slaves: Sequence[FMU2Slave], layout: Layout, tables: dict[str, np.ndarray],
+                      marked: bool = False) -> CallTable:
         """The call tables of instantiated FMUs.
 
         Parameters
@@ -165,6 +174,8 @@ class CallTable:
             What each instance reads and sets, and where in the value tables.
         tables : dict of str to numpy.ndarray
             The value tables by storage (``"real"``, ``"int"``); the calls point into them.
+        marked : bool
+            Compile each call with its `call_code` (a supervised run).
         """
         pointer = ctypes.POINTER
         keep: list[Any] = []
@@ -223,7 +234,7 @@ class CallTable:
             read_one.append(one_r)
             set_one.append(one_s)
             steps.append((c_function(slave, "fmi2DoStep"), comp))
-        return cls(all_reads, all_sets, steps, layout.grid.base_step, keep, read_one, set_one)
+        return cls(all_reads, all_sets, steps, layout.grid.base_step, keep, read_one, set_one, marked)
 
     def compile_ops(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The calls of a sequence of `Read` and `Set` operations, as plain tuples in `Call` field order; the
@@ -240,10 +251,9 @@ class CallTable:
             start = len(calls)
             if op.variables is not None:
                 one = (self.read_one if isinstance(op, Read) else self.set_one)[op.instance]
-                calls.extend(self._placed(tuple(one[v])) for v in op.variables if v in one)
+                calls.extend(self.entry(one[v]) for v in op.variables if v in one)
             else:
-                calls.extend(self._placed(tuple(c))
-                             for c in (self.reads if isinstance(op, Read) else self.sets)[op.instance])
+                calls.extend(self.entry(c) for c in (self.reads if isinstance(op, Read) else self.sets)[op.instance])
             if isinstance(op, Set):
                 sets += range(start, len(calls))
         if len(sets) > 1:
@@ -268,10 +278,10 @@ class CallTable:
             self.keep.append(buf)
             at = 0
             for j in group:
-                fn, comp, vr, nv, ptr, gather, ii, code = calls[j]
-                ptr = ctypes.cast(buf.ctypes.data + at * buf.itemsize, type(ptr))
-                at += len(gather[2])
-                calls[j] = (fn, comp, vr, nv, ptr, (buf, table, slots) if j == group[0] else None, ii, code)
+                call = calls[j]
+                ptr = ctypes.cast(buf.ctypes.data + at * buf.itemsize, type(call[4]))
+                at += len(call[5][2])
+                calls[j] = (*call[:4], ptr, (buf, table, slots) if j == group[0] else None, *call[6:])
 
     def compile_advance(self, ops: Sequence[Op]) -> tuple[tuple[Any, ...], ...]:
         """The steps of a plan's ``advance``, as plain tuples in `StepCall` field order.
@@ -285,9 +295,8 @@ class CallTable:
             if isinstance(op, Step):
                 fn, comp = self.steps[op.instance]
                 size = ctypes.c_double(op.ticks * self.base_step)
-                sets = self.compile_ops(pending)
-                code = self._placed((call_code(op.instance, "fmi2DoStep"),))[0]
-                steps.append(StepCall(sets, fn, comp, size, op.ticks, op.instance, (), code))
+                steps.append(StepCall(self.compile_ops(pending), fn, comp, size, op.ticks, op.instance, (),
+                                      call_code(op.instance, "fmi2DoStep")))
                 pending = []
             elif isinstance(op, Read) and steps and not pending:
                 steps[-1] = steps[-1]._replace(post=steps[-1].post + self.compile_ops([op]))
@@ -297,7 +306,7 @@ class CallTable:
                 raise ValueError(f"{op!r} in a plan's advance must follow a Step (a Read) or precede one (a Set)")
         if pending:
             raise ValueError(f"{pending!r} at the end of a plan's advance: sets must precede a Step")
-        return tuple(tuple(s) for s in steps)
+        return tuple(self.entry(s) for s in steps)
 
     def compile_tick(self, plan: TickPlan) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """Phase A (the plan's ``sample``) and phase B (its ``advance``) of a tick, ready for the loop."""

@@ -69,8 +69,9 @@ from .shared import RunMemory
 from .supervisor import Death, can_supervise, supervise
 from .system import System, check_call_timeout
 from .ticks import MAX_PERIOD
+from .unmark import without_marks
 
-__all__ = ["CosimResult", "run_system", "due_ticks", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
+__all__ = ["CosimResult", "run_system", "native_instances", "due_ticks", "STATUS_LABELS", "MessageCallback", "DEFAULT_MAX_TICKS", "WorkEstimate",
            "estimate_work", "check_work"]
 
 logger = logging.getLogger(__name__)
@@ -208,7 +209,8 @@ class _Plans:
 
 def _call_all(calls: tuple[tuple[Any, ...], ...], t: float, timed: bool, mark: Any) -> float:
     """Make the fmi2Get<Kind> and fmi2Set<Kind> calls `calls` (`calls.Call` tuples) in order, each checked, each
-    call's code stored in `mark` (`shared.RunMemory.call`) just before it.
+    call's code stored in `mark` (`shared.RunMemory.call`) just before it. `_call_all_plain` (`unmark`): the
+    same without `mark`, for the tuples without a code of a run that is not supervised.
 
     Returns the seconds spent inside the calls (0 when not `timed`). Raises `CallFailed` on a status above
     warning.
@@ -228,12 +230,17 @@ def _call_all(calls: tuple[tuple[Any, ...], ...], t: float, timed: bool, mark: A
     return spent
 
 
+_call_all_plain = without_marks(_call_all)
+
+
 class _Runner:
     """One run: its FMU log, instances, value tables and call tables, and the run by phases."""
 
     def __init__(self, system: System, layout: Layout, on_message: MessageCallback | None,
-                 timed: bool = True, memory: RunMemory | None = None) -> None:
+                 timed: bool = True, memory: RunMemory | None = None, marked: bool = False) -> None:
         self.layout = layout
+        self.marked = marked
+        """Store each FMU call's code in `mark` before making it (a supervised run); else the loop without."""
         self.grid = layout.grid
         self.memory = memory if memory is not None else RunMemory.for_layout(layout)
         self.mark = self.memory.call
@@ -285,7 +292,15 @@ class _Runner:
     def setup(self) -> None:
         """Instantiate and initialize the instances, then build their call tables."""
         self.instances.setup()
-        self.calls = CallTable.for_instances(self.instances.slaves, self.layout, self.recording.tables)
+        self.calls = CallTable.for_instances(self.instances.slaves, self.layout, self.recording.tables,
+                                             marked=self.marked)
+        self.mark.value = IDLE
+
+    def call_all(self, calls: tuple[tuple[Any, ...], ...], t: float) -> float:
+        """`_call_all` (marked) or `_call_all_plain` of compiled `calls` at `t`: the seconds spent in them."""
+        if self.marked:
+            return _call_all(calls, t, self.timed, self.mark)
+        return _call_all_plain(calls, t, self.timed)
 
     def non_finite_failure(self, t: float) -> StepFailed:
         """The failure of the instance whose output in the value table is NaN or Inf at `t`."""
@@ -314,9 +329,9 @@ class _Runner:
         # no RuntimeWarning line for an overflow of the NaN test's dot product (check_finite then decides)
         with np.errstate(over="ignore"):
             try:
-                self.fmu_seconds_loop += _call_all(plans.initial, t, self.timed, self.mark)
+                self.fmu_seconds_loop += self.call_all(plans.initial, t)
                 self.check_finite(t)
-                if self._tick_loop(plans, bar):
+                if (self._tick_loop if self.marked else self._tick_loop_plain)(plans, bar):
                     return
                 t = grid.start_time + grid.n_ticks * grid.base_step
                 self._final(plans, t)
@@ -331,7 +346,7 @@ class _Runner:
         """The final plan: the reads at stop time, their NaN check and the last row."""
         self.t_c.value = t
         self.log.mark = self.log.seq
-        self.fmu_seconds_loop += _call_all(plans.final, t, self.timed, self.mark)
+        self.fmu_seconds_loop += self.call_all(plans.final, t)
         self.check_finite(t)
         self.recording.record()
         if self.interrupted[0]:
@@ -353,7 +368,7 @@ class _Runner:
             recording.restore(recording.rows - 1 if recorded else None, snap)   # the values at t
             self.t_c.value = t_end
             try:
-                self.fmu_seconds_loop += _call_all(tuple(self.calls.reads[ii]), t_end, self.timed, self.mark)
+                self.fmu_seconds_loop += self.call_all(tuple(map(self.calls.entry, self.calls.reads[ii])), t_end)
             except CallFailed:
                 t_end = t
             else:
@@ -385,8 +400,11 @@ class _Runner:
     def _tick_loop(self, plans: _Plans, bar: Any) -> bool:
         """Ticks 0 to K-1, each: its sample (phase A: `calls.Call` tuples), its NaN check, its row at an output
         point, its advance (phase B: `calls.StepCall` tuples: sets, doStep, post-step reads). Returns True if
-        an FMU ended the simulation (its row at that tick recorded), False at stop time."""
-        grid, log, steps, timed, call_all, mark = self.grid, self.log, self.steps, self.timed, _call_all, self.mark
+        an FMU ended the simulation (its row at that tick recorded), False at stop time. Marked: each call's code
+        stored in `mark` just before it; `_tick_loop_plain` (`unmark`), the same loop without, is the one of a run
+        that is not supervised."""
+        grid, log, steps, timed, call_all = self.grid, self.log, self.steps, self.timed, _call_all
+        mark = self.mark
         t0, h, K, every = grid.start_time, grid.base_step, grid.n_ticks, grid.output_every
         recording = self.recording
         table_real, record, pc = recording.tables["real"], recording.record, _clock
@@ -440,6 +458,9 @@ class _Runner:
         finally:
             self.fmu_seconds_loop += fmu
         return False
+
+
+_Runner._tick_loop_plain = without_marks(_Runner._tick_loop)
 
 
 def _connections(layout: Layout) -> list[tuple[int, str, int, str]]:
@@ -525,6 +546,14 @@ def check_work(layout: Layout, system: System, max_ticks: int) -> WorkEstimate:
     return work
 
 
+def native_instances(layout: Layout) -> list[str]:
+    """The instances of `layout` whose FMU is native code: not made by pythonfmu (its model description's
+    ``generationTool`` does not start with ``PythonFMU``). Such an FMU can crash or hang its host's process;
+    `run_system` supervises a run with one."""
+    return [name for name, model in zip(layout.names, layout.models)
+            if not (model.md.generationTool or "").lower().startswith("pythonfmu")]
+
+
 def _fmu_metadata(layout: Layout) -> dict[str, dict[str, str | None]]:
     return {
         name: {
@@ -546,13 +575,16 @@ def run_system(
     max_ticks: int | None = None,
     timing: bool = True,
     call_timeout: float | None = None,
-    supervised: bool = True,
+    supervised: bool | None = None,
 ) -> CosimResult:
     """Co-simulate `system` from start to stop time.
 
-    The master runs in a process of its own, supervised by this one (`orchestration.engine.supervisor`): an FMU
+    A run with a native FMU (one not made by pythonfmu, `native_instances`) or a call timeout is supervised: the
+    master runs in a process of its own, watched by this one (`orchestration.engine.supervisor`), so that an FMU
     that crashes the process (a segmentation fault, an abort, an exit) or does not return from a call ends the
-    run with a result, never this process.
+    run with a result, never this process. A run of pythonfmu FMUs only (the project's) runs in this process,
+    as ever: their code is Python, whose failures are error statuses, and supervision would cost each run a fork
+    and a second loading of its FMUs (docs/interop.md section 10).
 
     Parameters
     ----------
@@ -573,9 +605,10 @@ def run_system(
     call_timeout : float, optional
         End the run (status ``"timed_out"``) when one FMU call has not returned after this many seconds
         (default: the system's `System.call_timeout`; None there too: no limit).
-    supervised : bool
-        False runs the master in this process instead (no fork; an FMU that crashes takes this process with
-        it, and `call_timeout` cannot be kept): for debugging an FMU in this interpreter.
+    supervised : bool, optional
+        None (default): supervised when a native FMU or a call timeout asks for it (and the platform can fork;
+        else in this process). True: supervised whatever the FMUs. False: in this process (no fork; an FMU that
+        crashes takes this process with it, and `call_timeout` cannot be kept), e.g. to debug an FMU here.
 
     Returns
     -------
@@ -591,19 +624,23 @@ def run_system(
         If the system does not match its FMUs: unknown instance, variable or parameter (the message lists the
         valid names), a connection from a non-output or to a non-input, mismatched types or units, an input
         connected twice, or an algebraic loop (the message names its instances); if the work exceeds
-        `max_ticks`; or if `call_timeout` is not a number of seconds > 0 or cannot be kept (unsupervised).
+        `max_ticks`; if `call_timeout` is not a number of seconds > 0 or cannot be kept (unsupervised); or if
+        `supervised` is True where the platform cannot fork.
     """
     started = time.perf_counter()
     layout = compile_layout(system)
     if max_ticks is not None:
         check_work(layout, system, max_ticks)
     timeout = check_call_timeout(system.call_timeout if call_timeout is None else call_timeout)
-    unsupervisable = can_supervise() if supervised else "supervised=False"
+    unsupervisable = can_supervise() if supervised is not False else "supervised=False"
     if unsupervisable is not None and timeout is not None:
         raise ConfigError(f"a call timeout ({timeout:g} s) needs the supervised run, which is not possible here "
                           f"({unsupervisable}); drop the timeout")
+    if unsupervisable is not None and supervised:
+        raise ConfigError(f"a supervised run is not possible here ({unsupervisable}); run it unsupervised")
+    wanted = supervised if supervised is not None else timeout is not None or bool(native_instances(layout))
     with stop_flag() as flag:
-        if unsupervisable is None:
+        if wanted and unsupervisable is None:
             return _run_supervised(system, layout, on_message, progress, flag, started, timing, timeout)
         parts, recording = _run(system, layout, on_message, progress, flag, started, timing)
         try:
@@ -641,8 +678,9 @@ def _result(layout: Layout, frame: pd.DataFrame, *, status: str, message: str, e
 def _run(system: System, layout: Layout, on_message: MessageCallback | None, progress: bool, flag: list[Any],
          started: float, timing: bool, memory: RunMemory | None = None) -> tuple[dict[str, Any], Recording]:
     """`run_system` with its layout compiled and the stop flag installed, in this process: the parts of its
-    `CosimResult` but the frame (`_result`), and the recording (rows in `memory`, a new one by default)."""
-    runner = _Runner(system, layout, on_message, timing, memory)
+    `CosimResult` but the frame (`_result`), and the recording (rows in `memory`, a new one by default). Given
+    a `memory` (a supervised run), the loop stores there the code of each call before making it."""
+    runner = _Runner(system, layout, on_message, timing, memory, marked=memory is not None)
     runner.interrupted = runner.instances.stop = flag
     error: StepFailed | Interrupted | None = None
     loop_seconds = 0.0
