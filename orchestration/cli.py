@@ -388,6 +388,7 @@ def cmd_sweep(args) -> int:
                         plot=not args.no_plot, quiet=args.quiet, fmu_dir=args.fmu_dir, build=not args.no_build)
     counts = ", ".join(f"{n} {status}" for status, n in sorted(summary.statuses.items()))
     print(f"{summary.n_run} runs now, {summary.n_skipped} kept from runs.csv ({counts})")
+    _print_failed_runs(summary.csv)
     if summary.n_run and summary.wall_seconds > 0:
         print(f"{summary.n_run} runs in {summary.wall_seconds:.1f} s on {summary.n_workers} workers; the runs took "
               f"{summary.run_seconds:.1f} s back to back: speed-up {summary.run_seconds / summary.wall_seconds:.2f} "
@@ -399,6 +400,20 @@ def cmd_sweep(args) -> int:
         print("interrupted: the finished rows are kept; --resume runs the rest", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK if all(s == "ok" for s in summary.statuses) else EXIT_FAILED
+
+
+_FAILED_LINES = 20
+"""Failed runs of a sweep named one line each at its end (the rest: a count; every one is in runs.csv)."""
+
+
+def _print_failed_runs(csv: Path) -> None:
+    """One line per failed run of a sweep's ``runs.csv`` (its row, status, message), at most `_FAILED_LINES`."""
+    from .sweep.runs import read_runs
+    failed = [(i, r) for i, r in enumerate(read_runs(csv)) if r.get("status") not in ("ok", "ended_by_fmu")]
+    for i, row in failed[:_FAILED_LINES]:
+        print(f"run {i} {row.get('status')}: {row.get('message', '')}", file=sys.stderr)
+    if len(failed) > _FAILED_LINES:
+        print(f"... and {len(failed) - _FAILED_LINES} more failed runs (runs.csv)", file=sys.stderr)
 
 
 def cmd_cache(args) -> int:

@@ -184,3 +184,58 @@ def test_the_plain_loop_has_no_mark_left():
         return mark + 1
     with pytest.raises(ValueError, match="mark still used"):
         without_marks(uses_mark_otherwise)
+
+
+def _sweep(tmp_path: Path, system: System, modes: list[int], *extra: str) -> tuple[int, str, list[dict]]:
+    """`ssmr-cosim sweep` of `system` with the plant's mode per run (2 local Dask workers): exit code, output,
+    the rows of runs.csv."""
+    pytest.importorskip("distributed")
+    import csv
+
+    (tmp_path / "s.toml").write_text(system_toml(system))
+    distinct = [float(i) for i in range(1, len(modes) + 1)]   # the clock never crashes: it makes each run distinct
+    (tmp_path / "study.toml").write_text(f'scenario = "s.toml"\n[zip.z]\n"plant.mode" = {modes}\n'
+                                         f'"clock.crash_time" = {distinct}\n')
+    proc = subprocess.run([sys.executable, "-m", "orchestration.cli", "sweep", "study.toml", "--workers", "2",
+                           "--out", "out", "--no-plot", *extra], cwd=tmp_path, env=_env(tmp_path),
+                          capture_output=True, text=True, timeout=600)
+    with open(tmp_path / "out" / "runs.csv", newline="") as fh:
+        return proc.returncode, proc.stdout + proc.stderr, list(csv.DictReader(fh))
+
+
+def test_a_sweep_names_each_crash_and_hang_keeps_its_rows_and_goes_on(tfmu_crasher, tmp_path):
+    """The four failures in one sweep (call timeout 1 s in the system file): each a row with its status and the
+    named line, printed at the end too; with --keep-runs its CSV holds the rows before it and its sidecar the
+    status; the run after them, on the same workers, is whole."""
+    modes = [SEGFAULT, ABORT, EXIT, LOOP, 0]
+    code, text, rows = _sweep(tmp_path, crash_system(tfmu_crasher, 0, call_timeout=1.0), modes, "--keep-runs")
+    assert code == 1 and "Traceback" not in text, text
+    expected = [("crashed", "instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)"),
+                ("crashed", "instance plant died in fmi2DoStep at t=0.1 (abort)"),
+                ("crashed", "instance plant died in fmi2DoStep at t=0.1 (exit 7)"),
+                ("timed_out", "instance plant did not return from fmi2DoStep at t=0.1 within the call timeout of "
+                              "1 s; the master's process was ended"),
+                ("ok", "")]
+    assert [(r["status"], r["message"]) for r in rows] == expected
+    for i, (status, message) in enumerate(expected[:4]):
+        assert f"run {i} {status}: {message}" in text, text
+    kept = sorted((tmp_path / "out" / "runs").glob("*.csv"))
+    assert len(kept) == 5
+    for path, (status, _) in zip(kept, expected):
+        frame = pd.read_csv(path)
+        side = json.loads(path.with_suffix(".json").read_text())
+        assert side["status"] == status
+        n = 31 if status == "ok" else 11   # t = 0 ... 0.1: the row at 0.1 is recorded before its steps
+        np.testing.assert_allclose(frame["time"], np.arange(n) * 0.01, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(frame["plant.y"], frame["time"], rtol=0, atol=1e-12)
+
+
+def test_a_sweep_of_20_runs_with_one_crash_finishes_the_other_19(tfmu_crasher, tmp_path):
+    modes = [0] * 20
+    modes[7] = SEGFAULT
+    code, text, rows = _sweep(tmp_path, crash_system(tfmu_crasher, 0), modes)
+    assert code == 1 and "Traceback" not in text, text
+    assert [r["status"] for r in rows] == ["ok"] * 7 + ["crashed"] + ["ok"] * 12
+    assert rows[7]["message"] == "instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)"
+    assert "20 runs now, 0 kept from runs.csv (1 crashed, 19 ok)" in text, text
+    assert "run 7 crashed: instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)" in text, text

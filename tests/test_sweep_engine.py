@@ -180,19 +180,19 @@ def crasher_system(tmp_path_factory) -> Path:
 
 
 def test_killed_worker_loses_only_its_run(tmp_path, crasher_system):
-    """The run whose FMU kills its worker process is retried once, then recorded as crashed; the other runs
-    complete on the restarted workers."""
+    """The run whose pythonfmu FMU kills its worker process (a pythonfmu run is not supervised: nothing names the
+    call) is retried once, then recorded as worker_lost; the other runs complete on the restarted workers."""
     study = load_study(_write(tmp_path, f'scenario = "{crasher_system}"\n'
                                         '[zip.z]\n"c.crash" = [0, 1, 0, 0]\n"rate.c" = [100, 100, 50, 20]\n'))
     out = tmp_path / "out"
     summary = run_sweep(study, out, workers=2, progress=False, plot=False, quiet=True)
     rows = _rows(out)
-    assert [r["status"] for r in rows] == ["ok", "crashed", "ok", "ok"]
-    assert "died" in rows[1]["message"]
-    assert summary.statuses == {"ok": 3, "crashed": 1} and not summary.interrupted
-    # a crashed run is run again by --resume (it may have been a transient kill)
+    assert [r["status"] for r in rows] == ["ok", "worker_lost", "ok", "ok"]
+    assert "the worker process died running it (retried)" in rows[1]["message"]
+    assert summary.statuses == {"ok": 3, "worker_lost": 1} and not summary.interrupted
+    # a lost run is run again by --resume (it may have been a transient kill)
     summary = run_sweep(study, out, workers=1, resume=True, progress=False, plot=False, quiet=True)
-    assert summary.n_run == 1 and summary.statuses == {"ok": 3, "crashed": 1}
+    assert summary.n_run == 1 and summary.statuses == {"ok": 3, "worker_lost": 1}
 
 
 @pytest.fixture(scope="module")

@@ -24,13 +24,11 @@ no queued run with it (an existing cluster should be started with the same two s
 Ctrl-C cancels what is queued and keeps the finished rows. ``resume`` skips the runs already in ``runs.csv``,
 identified by `run_hash` of the resolved run.
 
-Worker processes. pythonfmu libraries are never unloaded (`orchestration.engine.master`), and a process that hosts
-them can abort at interpreter finalization (PythonFMU #228); `FmuPlugin` therefore ends each worker process
-with ``os._exit`` from an ``atexit`` hook, after Dask's own close has run and the logs are flushed.
+Worker processes end as any Python process does: the FMU loader of the project's FMUs (components/fmuloader.py)
+keeps a process that hosts pythonfmu libraries from aborting at interpreter finalization (PythonFMU #228).
 """
 from __future__ import annotations
 
-import atexit
 import dataclasses
 import hashlib
 import json
@@ -123,7 +121,7 @@ def run_hash(system: System) -> str:
 # the worker side
 
 class FmuPlugin(WorkerPlugin):
-    """Worker plugin: writes the sweep's FMUs into each worker's local folder and ends the process cleanly.
+    """Worker plugin: writes the sweep's FMUs into each worker's local folder.
 
     Parameters
     ----------
@@ -133,8 +131,7 @@ class FmuPlugin(WorkerPlugin):
     Notes
     -----
     Registered with `distributed.Client.register_plugin` (Dask calls `setup` on every worker, also on
-    workers that join later, e.g. after a crash). `setup` also registers `exit_without_finalization` with
-    ``atexit``.
+    workers that join later, e.g. after a crash).
     """
 
     name = "ssmr-cosim-sweep-fmus"
@@ -151,23 +148,6 @@ class FmuPlugin(WorkerPlugin):
             if not path.exists():
                 atomic_write(path, lambda f, data=data: f.write(data), binary=True, mkdir=True)
             _WORKER_FMUS[digest] = path
-        atexit.register(exit_without_finalization)
-
-
-
-def exit_without_finalization() -> None:
-    """End a worker process that has loaded pythonfmu FMUs without interpreter finalization (PythonFMU #228).
-
-    Runs as an ``atexit`` hook, i.e. after Dask has closed the worker; flushes the logs and the standard
-    streams, then ``os._exit(0)``.
-    """
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:   # a closed stream: nothing to flush
-            pass
-    os._exit(0)
 
 
 @dataclass(frozen=True)

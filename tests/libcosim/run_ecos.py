@@ -104,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         for row in rows:
             writer.writerow([repr(v) for v in row])
     print(f"wall_seconds={wall:.6f}")
-    sys.stdout.flush()
-    os._exit(0)   # no interpreter finalization with pythonfmu FMUs loaded (PythonFMU issue #228)
+    return 0
 
 
 if __name__ == "__main__":
