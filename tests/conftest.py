@@ -224,6 +224,42 @@ _CRASHER_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 def build_c_fmu(source: Path, model_identifier: str, description: str, folder: Path) -> Path:
     """An FMU of the C file `source` (compiled with gcc -shared against fmpy's FMI 2.0 headers) and the model
     description `description`, written to `folder`; skips the test where gcc is missing."""
+    import fmpy
+
+    library = compile_c(source, folder / f"{model_identifier}.so")
+    fmu = folder / f"{model_identifier}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("modelDescription.xml", description)
+        zf.write(library, f"binaries/{fmpy.platform}/{model_identifier}.so")
+    return fmu
+
+
+def wrap_fmu(fmu: Path, dest: Path, wrapper: Path) -> Path:
+    """A copy of `fmu` at `dest` whose Linux library is the compiled tests/fmu_sources/tfmu_wrap.c `wrapper` (a
+    native FMU that forwards every call to the original, renamed <id>_inner.so, and crashes or hangs as the
+    environment's TFMU_WRAP_CRASH asks), its generationTool no longer pythonfmu's: the master supervises it."""
+    import fmpy
+
+    binaries = f"binaries/{fmpy.platform}/"
+    with zipfile.ZipFile(fmu) as zin:
+        model_id = ET.fromstring(zin.read("modelDescription.xml")).find("CoSimulation").get("modelIdentifier")
+        renamed = {f"{binaries}{model_id}.so": f"{binaries}{model_id}_inner.so",      # the project's loader
+                   f"{binaries}{model_id}_pythonfmu.so": f"{binaries}{model_id}_inner_pythonfmu.so"}
+        with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            for item in zin.infolist():
+                data = zin.read(item)
+                if item.filename == "modelDescription.xml":
+                    root = ET.fromstring(data)
+                    root.set("generationTool", f"tfmu_wrap around {root.get('generationTool')}")
+                    data = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+                zout.writestr(renamed.get(item.filename, item.filename), data)
+            zout.write(wrapper, f"{binaries}{model_id}.so")
+    return dest
+
+
+def compile_c(source: Path, library: Path) -> Path:
+    """`source` compiled with gcc into the shared library `library` (fmpy's FMI 2.0 headers); skips the test
+    where gcc is missing."""
     import shutil
     import subprocess
 
@@ -232,16 +268,28 @@ def build_c_fmu(source: Path, model_identifier: str, description: str, folder: P
     gcc = shutil.which("gcc")
     if gcc is None:
         pytest.skip(f"gcc is not available to compile {source.name}")
-    library = folder / f"{model_identifier}.so"
     proc = subprocess.run([gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
-                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(source), "-o", str(library), "-lm"],
-                          capture_output=True, text=True)
+                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(source), "-o", str(library), "-lm",
+                           "-ldl"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    fmu = folder / f"{model_identifier}.fmu"
-    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("modelDescription.xml", description)
-        zf.write(library, f"binaries/{fmpy.platform}/{model_identifier}.so")
-    return fmu
+    return library
+
+
+@pytest.fixture(scope="session")
+def ssmr_fmu_dir_wrapped(ssmr_fmu_dir, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The SSMR FMUs with Reference.fmu wrapped in the native tests/fmu_sources/tfmu_wrap.c (`wrap_fmu`): set
+    TFMU_WRAP_CRASH in a run's environment to make it crash or hang."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("ssmr_fmus_wrapped")
+    wrapper = compile_c(TFMU_SOURCES / "tfmu_wrap.c", folder / "tfmu_wrap.so")
+    for fmu in ssmr_fmu_dir.glob("*.fmu"):
+        if fmu.name == "Reference.fmu":
+            wrap_fmu(fmu, folder / fmu.name, wrapper)
+        else:
+            shutil.copy2(fmu, folder / fmu.name)
+    wrapper.unlink()
+    return folder
 
 
 @pytest.fixture(scope="session")

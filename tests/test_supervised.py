@@ -101,12 +101,10 @@ def test_a_bad_call_timeout_is_a_usage_error(tfmu_crasher, tmp_path):
     assert "--call-timeout" in text and "expected a finite number of seconds > 0" in text and "'0'" in text
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu_crasher, tmp_path, sig):
-    touch = tmp_path / "stuck"
-    proc = subprocess.Popen(_command(tmp_path, crash_system(tfmu_crasher, LOOP, str(touch))), cwd=tmp_path,
-                            env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    end = time.monotonic() + 120
+def _interrupt_when_stuck(proc: subprocess.Popen, touch: Path, sig: int) -> float:
+    """Send `sig` to `proc` once its FMU is stuck in its endless loop (`touch` exists); the seconds until it
+    ended."""
+    end = time.monotonic() + 300
     while not touch.exists():
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < end, "the FMU never got stuck"
@@ -114,8 +112,17 @@ def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu_crasher, t
     time.sleep(0.2)   # inside its endless loop
     sent = time.monotonic()
     proc.send_signal(sig)
+    proc.wait(timeout=60)
+    return time.monotonic() - sent
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_a_run_stuck_in_an_fmu_within_two_seconds(tfmu_crasher, tmp_path, sig):
+    touch = tmp_path / "stuck"
+    proc = subprocess.Popen(_command(tmp_path, crash_system(tfmu_crasher, LOOP, str(touch))), cwd=tmp_path,
+                            env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    took = _interrupt_when_stuck(proc, touch, sig)
     out, err = proc.communicate(timeout=60)
-    took = time.monotonic() - sent
     assert proc.returncode == 130 and "Traceback" not in out + err, out + err
     assert took < 2.0, f"the command ended {took:.2f} s after the signal"
     assert "run stopped (interrupted)" in err and "instance plant did not return from fmi2DoStep" in err, err
@@ -239,3 +246,74 @@ def test_a_sweep_of_20_runs_with_one_crash_finishes_the_other_19(tfmu_crasher, t
     assert rows[7]["message"] == "instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)"
     assert "20 runs now, 0 kept from runs.csv (1 crashed, 19 ok)" in text, text
     assert "run 7 crashed: instance plant died in fmi2DoStep at t=0.1 (SIGSEGV)" in text, text
+
+
+# The rate check's co-simulated start (`analysis.chatter.start_run`, in a forked process) with a native FMU: the
+# project's Reference FMU wrapped in tests/fmu_sources/tfmu_wrap.c, which fails as TFMU_WRAP_CRASH says.
+
+CHECKED_RUN = ["run", "paper-regulation-1", "--level", "motor", "--stop-time", "2", "--out", "r.csv", "--no-plot"]
+WRAPPED_LINES = {
+    "segv": ("crashed", "instance reference died in fmi2DoStep at t=0.1 (SIGSEGV)"),
+    "abort": ("crashed", "instance reference died in fmi2DoStep at t=0.1 (abort)"),
+    "exit": ("crashed", "instance reference died in fmi2DoStep at t=0.1 (exit 7)"),
+    "hang": ("timed_out", "instance reference did not return from fmi2DoStep at t=0.1 within the call timeout of "
+                          "1 s; the master's process was ended"),
+}
+
+
+@pytest.fixture(scope="module")
+def tangent_cache(tmp_path_factory) -> Path:
+    """One cache of the rate check's rate-independent points for the runs below (its verdicts are not cached
+    when the start fails)."""
+    return tmp_path_factory.mktemp("tangent_cache")
+
+
+def _checked_env(tmp_path: Path, tangent_cache: Path, crash: str, touch: Path | None = None) -> dict:
+    (tmp_path / "results" / "analysis").mkdir(parents=True)
+    (tmp_path / "results" / "analysis" / ".cache").symlink_to(tangent_cache)
+    env = _env(tmp_path)
+    env.update(TFMU_WRAP_CRASH=crash, SSMR_COSIM_CACHE_DIR=str(tmp_path / "user-cache"))
+    if touch is not None:
+        env["TFMU_WRAP_TOUCH"] = str(touch)
+    return env
+
+
+@pytest.mark.parametrize("what", list(WRAPPED_LINES))
+def test_a_crash_in_the_co_simulated_start_stops_the_check_and_the_run_keeps_its_rows(
+        ssmr_fmu_dir_wrapped, tangent_cache, tmp_path, what):
+    """`ssmr-cosim run` at the motor level: its rate check co-simulates the start at the candidate rates, where
+    the wrapped Reference FMU fails at t = 0.1 s. The check stops there in one line naming the instance, call,
+    time and cause, without a verdict (a crash says nothing of the rates); the run then fails the same way,
+    its CSV holding the rows before it and its sidecar the status. Before supervised runs, the start's process
+    died (the check said "the co-simulated start's process ended with code -11") and then the command itself
+    died of the run's SIGSEGV, with no CSV."""
+    status, line = WRAPPED_LINES[what]
+    extra = ["--call-timeout", "1"] if what == "hang" else []
+    proc = subprocess.run([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir_wrapped),
+                           *CHECKED_RUN, *extra], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          env=_checked_env(tmp_path, tangent_cache, f"{what}@0.1"))
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 1 and "Traceback" not in text, text
+    assert (f"note: whole-horizon check stopped: the rate check's co-simulated start failed ({status}): {line}; "
+            "the quasi-steady points instead") in text, text
+    assert "predicted" not in text, text
+    assert f"run failed ({status}): {line}; the 11 rows computed before it are kept" in text, text
+    frame = pd.read_csv(tmp_path / "r.csv")
+    np.testing.assert_allclose(frame["time"], np.arange(11) * 0.01, rtol=0, atol=1e-12)   # rows every 10 ms
+    side = json.loads((tmp_path / "r.json").read_text())
+    assert side["status"] == status and side["rows"] == 11
+    assert (side["failure"]["instance"], side["failure"]["call"], side["failure"]["time"]) == (
+        "reference", "fmi2DoStep", 0.1)
+
+
+def test_ctrl_c_while_the_co_simulated_start_hangs_stops_the_command_within_two_seconds(
+        ssmr_fmu_dir_wrapped, tangent_cache, tmp_path):
+    touch = tmp_path / "stuck"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", "--fmu-dir", str(ssmr_fmu_dir_wrapped),
+                             *CHECKED_RUN], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_checked_env(tmp_path, tangent_cache, "hang@0.1", touch))
+    took = _interrupt_when_stuck(proc, touch, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in out + err, out + err
+    assert took < 2.0, f"the command ended {took:.2f} s after the signal"
+    assert "interrupted" in err and not (tmp_path / "r.csv").exists()   # stopped in the check, before the run

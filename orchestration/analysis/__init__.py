@@ -56,6 +56,7 @@ def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str
     cached, False only reads it, None follows HORIZON_ENV). When it is off or not available, the
     quasi-steady points (`sampled.predict_unstable`) as before. Imported lazily: python-control
     loads only when used."""
+    from ..engine.errors import StepFailed
     from .sampled import predict_unstable as _predict
     mode = horizon_mode()
     if compute is None:
@@ -69,6 +70,8 @@ def precheck_messages(system, info, compute: bool | None = None) -> Iterator[str
         for line in horizon_lines(system, info, compute):
             verdict = verdict or line.verdict
             yield line.text
+    except StepFailed as exc:     # its co-simulated start crashed or hung (the FMU's doing): the run will say too
+        yield f"note: whole-horizon check stopped: {exc.message}; the quasi-steady points instead"
     except Exception as exc:      # the analysis must never stop a run
         yield f"note: whole-horizon check failed ({type(exc).__name__}: {exc}); the quasi-steady points instead"
     if not verdict:               # not cached, or failed: the quasi-steady points as before

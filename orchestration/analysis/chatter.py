@@ -18,7 +18,9 @@ actuation computed from a slower instance's output is held between that instance
 count over every row would take for calm), and the
 fraction of rows at the limit (within 1 %). The start is *locked* if either channel chatters on more than CHATTER_MAX = 10 %
 of its steps or sits at the limit more than PINNED_MAX = 50 % of the time, else *recovered*.
-A run that fails (NaN, an FMU error) is *failed*. The standstill limit cycle of
+A run that fails (NaN, an FMU error) is *failed*. A run whose native FMU crashed or hung (status ``crashed`` or
+``timed_out``, `orchestration.engine.supervisor`) says nothing of the rates: `start_run` raises its `StepFailed`
+(the instance, FMI call, time and cause), which stops the check without a verdict. The standstill limit cycle of
 docs/analysis.md 2.4 (torque +-0.013 N m at 5.1 Hz) is far below BAND: it is not called locked.
 The kinematic level has no limits: there is nothing to chatter (``None``).
 """
@@ -31,6 +33,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ..engine.errors import StepFailed
 from . import systems as S
 
 __all__ = ["WINDOW", "LAST", "BAND", "CHATTER_MAX", "PINNED_MAX", "StartRun", "StartInBackground", "actuation",
@@ -111,6 +114,10 @@ def start_run(system, info, rates: Mapping[str, float], window: float = WINDOW) 
     seconds = time.perf_counter() - t0
     if res.status == "interrupted":     # a stop signal: the command stops, the start is not judged "failed"
         raise res.error
+    if res.status in ("crashed", "timed_out"):   # the FMU, not the rates: no verdict
+        err = res.error
+        raise StepFailed(err.instance, err.time, err.status, f"the rate check's co-simulated start failed "
+                         f"({err.status}): {err.message}", err.call, err.cause)
     if not res.success:
         return StartRun("failed", window, math.nan, math.nan, "", seconds, res.message)
     frame = res.frame
@@ -151,7 +158,8 @@ class StartInBackground:
         child.close()
 
     def result(self) -> StartRun | None:
-        """The StartRun (raises what `start_run` raised, an `errors.Interrupted` for a stop signal)."""
+        """The StartRun (raises what `start_run` raised: an `errors.Interrupted` for a stop signal, its
+        `errors.StepFailed` for a crash or a call timeout)."""
         if self.proc is None:
             return start_run(*self.args)
         try:
@@ -162,6 +170,8 @@ class StartInBackground:
             self.proc.join(5.0)          # it ends by itself once it has sent (its FMU folders removed)
             if kind == "ok":
                 return value
+            if kind == "failed":
+                raise value
             from ..engine.errors import Interrupted
             raise Interrupted(value) if kind == "interrupted" else RuntimeError(value)
         finally:
@@ -198,6 +208,8 @@ def _start_child(conn, system, info, rates, window) -> None:
     inherited = unzip.root()
     try:
         conn.send(("ok", start_run(system, info, rates, window)))
+    except StepFailed as exc:          # a crash or call timeout of its FMU: sent whole (it pickles)
+        conn.send(("failed", exc))
     except Interrupted as exc:
         conn.send(("interrupted", str(exc)))
     except KeyboardInterrupt as exc:

@@ -15,8 +15,8 @@ caller's modules, system and layout, and costs no interpreter start) and waits f
 - with a call timeout, an FMU call whose code and time stay the same longer than it ends the master's process
   (SIGKILL): ``timed_out``;
 - a stop signal (SIGINT, SIGTERM, SIGHUP) is passed on to the master, which stops at its next check (between
-  calls), and if it has not ended `GRACE` seconds later (stuck inside a call) its process is killed:
-  ``interrupted``, the rows kept.
+  calls); if it is stuck inside a call (the call and time it stored unchanged for `STUCK` seconds after the
+  signal), or has not ended `GRACE` seconds later, its process is killed: ``interrupted``, the rows kept.
 
 The master's process dies with its supervisor (``prctl(PR_SET_PDEATHSIG, SIGKILL)``) and leaves with
 ``os._exit`` (so it never runs the interpreter's finalization, nor any FMU library's exit-time code). Its
@@ -50,12 +50,15 @@ from .calls import IDLE
 from .interrupts import STOP_SIGNALS
 from .shared import RunMemory
 
-__all__ = ["GRACE", "POLL", "Death", "Supervised", "can_supervise", "supervise", "cause_of"]
+__all__ = ["GRACE", "STUCK", "POLL", "Death", "Supervised", "can_supervise", "supervise", "cause_of"]
 
 logger = logging.getLogger("orchestration.engine.master")
 
 GRACE = 1.0
-"""Seconds a stop signal gives the master to stop by itself before its process is ended (a stuck FMU call)."""
+"""Seconds a stop signal gives the master to stop by itself before its process is ended."""
+STUCK = 0.25
+"""Seconds after a stop signal with the master's call and time unchanged, inside an FMU call, after which it is
+taken to be stuck there and its process is ended (a master that is not stores a new call code every few us)."""
 POLL = 0.05
 """Seconds between the supervisor's looks at the master (its messages, its end, its progress, the signals)."""
 _FRAME = struct.Struct("<Q")
@@ -170,6 +173,7 @@ def supervise(work: Callable[[Callable[[str, str, str], None], list[Any]], Any],
     forwarded_at: float | None = None
     seen, changed = (memory.call.value, memory.time.value), time.monotonic()
     status = None
+    stuck = min(grace, STUCK)
     try:
         while status is None:
             try:
@@ -181,19 +185,20 @@ def supervise(work: Callable[[Callable[[str, str, str], None], list[Any]], Any],
                     status = wait_status
                     break
                 now = time.monotonic()
+                current = (memory.call.value, memory.time.value)
+                if current != seen:
+                    seen, changed = current, now
                 if stop[0] and forwarded_at is None:
                     forwarded_at = now
                     _kill(pid, getattr(signal, stop[0], signal.SIGINT) if isinstance(stop[0], str) else signal.SIGINT)
-                if forwarded_at is not None and killed is None and now - forwarded_at > grace:
+                if forwarded_at is not None and killed is None and (
+                        now - forwarded_at > grace
+                        or (current[0] != IDLE and now - max(changed, forwarded_at) > stuck)):
                     killed = "interrupted"
                     _kill(pid, signal.SIGKILL)
-                if call_timeout is not None and killed is None:
-                    current = (memory.call.value, memory.time.value)
-                    if current != seen:
-                        seen, changed = current, now
-                    elif current[0] != IDLE and now - changed > call_timeout:
-                        killed = "timed_out"
-                        _kill(pid, signal.SIGKILL)
+                if call_timeout is not None and killed is None and current[0] != IDLE and now - changed > call_timeout:
+                    killed = "timed_out"
+                    _kill(pid, signal.SIGKILL)
             except KeyboardInterrupt:   # a second stop signal here (the first one restored the handlers)
                 stop[0] = stop[0] or "SIGINT"
                 if killed is None:
