@@ -262,3 +262,21 @@ def test_recorded_paths_with_any_characters_compile(host: Path, tmp_path: Path) 
     proc = _run_host(host, tmp_path, host_environment(), tmp_path)
     assert proc.returncode == 1 and f"cannot load libpython {odd} (recorded at build time" in proc.stderr, \
         proc.stderr
+
+
+def test_twenty_host_processes_end_without_an_abort(ssmr_fmu_dir: Path) -> None:
+    """tests/c_host/exit_soak.py, small: 14 fmpy processes (which unload the library), 5 C hosts and one C host
+    under valgrind (where installed) each run Drive.fmu and end as hosts do, with no exit workaround: every one
+    ends with code 0 and no heap message. The valgrind run is what fails with the loader before it released
+    pythonfmu's interpreter state itself (an invalid write at exit; the plain processes ended with 0 then too)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("exit_soak", Path(__file__).parent / "c_host" / "exit_soak.py")
+    soak = sys.modules[spec.name] = importlib.util.module_from_spec(spec)   # (its dataclass looks itself up there)
+    spec.loader.exec_module(soak)
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not available to compile tests/c_host/host.c")
+    n_valgrind = 1 if shutil.which("valgrind") else 0
+    tallies = soak.soak(ssmr_fmu_dir / "Drive.fmu", 14, 5, n_valgrind, jobs=2, quiet=True)
+    for kind, n in zip(soak.KINDS, (14, 5, n_valgrind)):
+        assert tallies[kind].clean == n, tallies[kind].line(kind, n) + "\n" + "\n".join(tallies[kind].examples)
