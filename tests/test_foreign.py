@@ -85,25 +85,34 @@ def test_the_row_at_the_end_is_kept_off_the_output_grid(tfmu, tfmu_foreign):
     np.testing.assert_allclose(result.frame["e.y"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("step", [0.2, 0.4])
-def test_the_last_row_is_the_fmus_at_its_last_successful_time_as_in_fmpy(tfmu_stair, step):
-    """The counter ends the simulation at t = 9 s: in a step from 8.8 (step 0.2: at its end; 0.4: inside it).
-    Its last row, read after the discard at fmi2LastSuccessfulTime, is fmpy's: t = 9, counter 10 (the row at
-    8.8, counter 9, was the last before); every row equals fmpy.simulate_fmu's with the same step (times to
-    1e-12: the master's are k h, fmpy's a sum)."""
-    import fmpy
+@pytest.mark.parametrize("step, interval", [(0.2, 0.2), (0.4, 0.4), (1.0, 1.0), (0.2, 0.6)])
+def test_the_stair_ends_at_9_s_with_counter_10(tfmu_stair, step, interval):
+    """The Stair FMU (tests/fmu_sources/tfmu_stair.c, as the Reference FMUs' Stair): counter = 1 at t = 0, one
+    more at every whole second, and when it reaches 10, at t = 9 s, the FMU ends the simulation: doStep returns
+    fmi2Discard, fmi2Terminated is true and fmi2LastSuccessfulTime is 9. Run to 10 s, the rows are those of the
+    output grid before 9 s, each with counter floor(t) + 1, then one last row at t = 9.0 exactly with counter 10,
+    read after the discard at the time the FMU says it got to (FMI 2.0 section 4.2.3): on the output grid
+    (interval 0.2, 1, 0.6) or off it (0.4: 8.8, then 9.0, not 9.2); the run is a success, status ended_by_fmu.
+    Before the master asked fmi2GetRealStatus, the last row was the one at the start of the discarded step
+    (8.8, counter 9; with 1 s steps t = 8)."""
+    import math
 
-    system = System(instances=(Instance("s", tfmu_stair, step),), stop_time=10.0, output_interval=step)
+    system = System(instances=(Instance("s", tfmu_stair, step),), stop_time=10.0, output_interval=interval)
     result = run_system(system)
     assert result.success and result.status == "ended_by_fmu", result.message
-    assert "ended the simulation at t=9 " in result.message
-    theirs = fmpy.simulate_fmu(str(tfmu_stair), stop_time=10.0, output_interval=step)
-    assert (theirs["time"][-1], theirs["counter"][-1]) == (9.0, 10)
-    np.testing.assert_allclose(result.frame["time"], theirs["time"], rtol=0, atol=1e-12)  # k h against fmpy's sum
+    assert "instance s ended the simulation at t=9 " in result.message
+    before = [k * interval for k in range(round(9.0 / interval + 0.5)) if k * interval < 9.0 - 1e-9]
+    expected_time = [*before, 9.0]
+    np.testing.assert_allclose(result.frame["time"], expected_time, rtol=0, atol=1e-12)
     assert result.frame["time"].iloc[-1] == 9.0
-    np.testing.assert_array_equal(result.frame["s.counter"], theirs["counter"])
-    np.testing.assert_allclose(result.frame["s.t"], theirs["t"], rtol=0, atol=1e-12)
-    assert result.frame["s.counter"].iloc[-2] == 9 and result.frame["time"].iloc[-2] == pytest.approx(8.8)
+    assert list(result.frame["s.counter"]) == [math.floor(t + 1e-9) + 1 for t in expected_time]
+    assert result.frame["s.counter"].iloc[-1] == 10
+    np.testing.assert_allclose(result.frame["s.t"], expected_time, rtol=0, atol=1e-12)   # its internal time
+    if interval == step:   # the same rows as fmpy.simulate_fmu with that step (times to 1e-12: fmpy sums them)
+        import fmpy
+        theirs = fmpy.simulate_fmu(str(tfmu_stair), stop_time=10.0, output_interval=step)
+        np.testing.assert_allclose(result.frame["time"], theirs["time"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(result.frame["s.counter"], theirs["counter"])
 
 
 def test_the_last_row_holds_the_other_instances_at_the_tick(tfmu, tfmu_stair):
