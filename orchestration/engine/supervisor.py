@@ -20,9 +20,10 @@ caller's modules, system and layout, and costs no interpreter start) and waits f
 
 The master's process dies with its supervisor (``prctl(PR_SET_PDEATHSIG, SIGKILL)``) and leaves with
 ``os._exit`` (so it never runs the interpreter's finalization, nor any FMU library's exit-time code). Its
-standard streams are the caller's. The cost, measured against the master in the caller's process (docs/interop.md
-section 10): one fork per run and the FMUs' loading in that process; nothing per tick beyond the two stores per
-call that also name a crash.
+standard streams are the caller's. The cost, against the master in the caller's process (docs/interop.md
+section 10): one fork per run, the FMUs loaded again in each run's process, and the store of a call code before
+each FMU call (about 1 percentage point of the master's share at the motor level), which is why
+`orchestration.engine.run_system` supervises by default only runs with a native FMU or a call timeout.
 
 Messages from the master, over the pipe, each a length-prefixed pickle: ``("m", instance, status, text)`` an
 FMU message; ``("d", payload)`` the run ended; ``("e", exception, traceback text)`` the master raised.
