@@ -115,6 +115,7 @@ def _printer(quiet: bool):
 
 def _run_one(resolved: ResolvedRun, out: Path, args: argparse.Namespace) -> ssmr_cosim.RunResult:
     """`ssmr_cosim.run` of a resolved run as the command line runs it (messages on stderr, files at `out`)."""
+    resolved = _with_call_timeout(resolved, getattr(args, "call_timeout", None))
     try:
         return ssmr_cosim.run(resolved, max_ticks=args.max_ticks, out=out, plot=not args.no_plot,
                               progress=not args.quiet and sys.stderr.isatty(), on_message=_printer(args.quiet),
@@ -134,8 +135,7 @@ def _report(run: ssmr_cosim.RunResult, quiet: bool = False) -> int:
                   f"(FMU calls {result.fmu_seconds:.1f} s)")
     else:
         print(f"run {'stopped' if result.status == 'interrupted' else 'failed'} ({result.status}): "
-              f"{result.message}", file=sys.stderr)
-        print(f"the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
+              f"{result.message}; the {len(result.frame)} rows computed before it are kept", file=sys.stderr)
     print(f"CSV: {run.csv}\nsidecar: {run.sidecar}")
     if run.figures:
         print("figures: " + ", ".join(str(f) for f in run.figures))
@@ -246,9 +246,12 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    analysis = ssmr_cosim.analyze(args.scenario, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
+    source, options = args.scenario, _run_kwargs(args)
+    if args.call_timeout is not None:     # for the rate check's co-simulated start
+        source, options = _with_call_timeout(ssmr_cosim.resolve(source, **options), args.call_timeout), {}
+    analysis = ssmr_cosim.analyze(source, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
                                   rate_limits=not args.no_rates, per_instance=args.per_instance,
-                                  horizon=not args.no_horizon, summary=not args.quiet, **_run_kwargs(args))
+                                  horizon=not args.no_horizon, summary=not args.quiet, **options)
     for line in analysis.lines:
         print(line)
     return EXIT_OK
@@ -297,6 +300,7 @@ def cmd_sweep(args) -> int:
                                build=not args.no_build)
     counts = ", ".join(f"{n} {status}" for status, n in sorted(summary.statuses.items()))
     print(f"{summary.n_run} runs now, {summary.n_skipped} kept from runs.csv ({counts})")
+    _print_failed_runs(summary.csv)
     if summary.n_run and summary.wall_seconds > 0:
         print(f"{summary.n_run} runs in {summary.wall_seconds:.1f} s on {summary.n_workers} workers; the runs took "
               f"{summary.run_seconds:.1f} s back to back: speed-up {summary.run_seconds / summary.wall_seconds:.2f} "
@@ -308,6 +312,20 @@ def cmd_sweep(args) -> int:
         print("interrupted: the finished rows are kept; --resume runs the rest", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK if all(s == "ok" for s in summary.statuses) else EXIT_FAILED
+
+
+_FAILED_LINES = 20
+"""Failed runs of a sweep named one line each at its end (the rest: a count; every one is in runs.csv)."""
+
+
+def _print_failed_runs(csv: Path) -> None:
+    """One line per failed run of a sweep's ``runs.csv`` (its row, status, message), at most `_FAILED_LINES`."""
+    from .sweep.runs import read_runs
+    failed = [(i, r) for i, r in enumerate(read_runs(csv)) if r.get("status") not in ("ok", "ended_by_fmu")]
+    for i, row in failed[:_FAILED_LINES]:
+        print(f"run {i} {row.get('status')}: {row.get('message', '')}", file=sys.stderr)
+    if len(failed) > _FAILED_LINES:
+        print(f"... and {len(failed) - _FAILED_LINES} more failed runs (runs.csv)", file=sys.stderr)
 
 
 def cmd_cache(args) -> int:
@@ -354,6 +372,30 @@ def _run_parent() -> argparse.ArgumentParser:
     return p
 
 
+def _call_timeout_option(parser: argparse.ArgumentParser) -> None:
+    """``--call-timeout SECONDS`` (the system file's ``call_timeout``; off by default)."""
+    parser.add_argument("--call-timeout", type=_seconds, default=None, metavar="SECONDS",
+                        help="end the run (status timed_out, the rows kept) when one FMU call has not returned after "
+                             "SECONDS; overrides a system file's call_timeout (default: none)")
+
+
+def _seconds(text: str) -> float:
+    from .engine.system import check_call_timeout
+    try:
+        return check_call_timeout(float(text), "--call-timeout")
+    except (ValueError, ConfigError) as exc:   # float('abc'), or not finite and > 0
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0 (for no limit, leave it out), "
+                                         f"found {text!r}") from exc
+
+
+def _with_call_timeout(resolved: ResolvedRun, seconds: float | None) -> ResolvedRun:
+    """`resolved` with its system's call timeout `seconds` (unchanged when None)."""
+    import dataclasses
+    if seconds is None:
+        return resolved
+    return dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(float(text))
@@ -394,6 +436,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="paper-regulation-1",
                    help="scenario name, scenario .toml or system .toml file")
     p.add_argument("--out", type=Path, help="CSV path (default results/<name>-<level>/<name>-<level>.csv)")
+    _call_timeout_option(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("plot", help="figures like the paper's from a result CSV")
@@ -404,6 +447,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("paper", parents=[_run_parent(), _output_parent()],
                        help="run the paper scenarios (section 4, and regulation-1 tuned) and write results/paper/")
     p.add_argument("--out-dir", default="results/paper", help="output folder (default results/paper)")
+    _call_timeout_option(p)
     p.set_defaults(level="motor", func=cmd_paper)
 
     p = sub.add_parser("analyze", parents=[_run_parent(), _output_parent()],
@@ -418,6 +462,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="also the slowest rate of each instance, the others at theirs (a search each)")
     p.add_argument("--no-horizon", "--no-start", dest="no_horizon", action="store_true",
                    help="skip the whole-horizon rate check (the verdict `run` gives) and its slowest rates")
+    _call_timeout_option(p)
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("compare", help="compare two result CSVs (tube or band)")
@@ -577,18 +622,8 @@ def _internal_error(exc: BaseException, argv) -> int:
 
 
 def console_main() -> None:
-    """The console script: `main`, then leave without interpreter finalization.
-
-    pythonfmu 0.7's libraries can corrupt the heap when the interpreter that hosts them is finalized
-    (glibc then aborts with "corrupted double-linked list" after the work is done; PythonFMU #228).
-    Every result is written and flushed before this point, so the process exits directly.
-    """
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    from .engine.unzip import remove_root
-    remove_root()           # the unzip folders' exit handler does not run under os._exit (they were left in TMPDIR)
-    os._exit(code)
+    """The console script: `main`, its code the exit status."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -38,8 +38,13 @@ import pytest
 TFMU_SOURCES = Path(__file__).parent / "fmu_sources"
 
 
+COMPONENTS = Path(__file__).resolve().parents[1] / "components"
+
+
 def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = ()) -> Path:
-    """pythonfmu's FmuBuilder.build_FMU, run in a fresh interpreter.
+    """pythonfmu's FmuBuilder.build_FMU, run in a fresh interpreter, its Linux library then put behind the
+    project's loader as in every FMU the project ships (components/fmuloader.py: what keeps a host from
+    aborting at exit, PythonFMU #228).
 
     Once this process has run a pythonfmu FMU, `import pythonfmu` resolves to the copy bundled in that FMU's
     resources/, which has no binaries: building in-process would write FMUs without binaries
@@ -47,10 +52,12 @@ def build_fmu_fresh(script: Path, dest: Path, project_files: tuple[Path, ...] = 
     import subprocess
     import sys
 
-    code = ("import sys; from pythonfmu import FmuBuilder; "
-            "print(FmuBuilder.build_FMU(sys.argv[1], sys.argv[2], project_files=sys.argv[3:]))")
-    proc = subprocess.run([sys.executable, "-c", code, str(script), str(dest), *map(str, project_files)],
-                          capture_output=True, text=True)
+    code = ("import sys; from pythonfmu import FmuBuilder; sys.path.insert(0, sys.argv[1]); "
+            "from fmuloader import install_loader; "
+            "fmu = FmuBuilder.build_FMU(sys.argv[2], sys.argv[3], project_files=sys.argv[4:]); "
+            "install_loader(fmu); print(fmu)")
+    proc = subprocess.run([sys.executable, "-c", code, str(COMPONENTS), str(script), str(dest),
+                           *map(str, project_files)], capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"building {script} failed:\n{proc.stderr[-3000:]}")
     return Path(proc.stdout.strip().splitlines()[-1])
@@ -184,26 +191,142 @@ def tfmu_foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
-# END master test FMUs
-# ---------------------------------------------------------------------------------------------------------------
+_STAIR_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="TfmuStair" guid="{5f1d2c3a-6b7e-4c1d-9a0b-7e3f2a1c4d50}"
+    generationTool="tests/conftest.py" variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="TfmuStair" canHandleVariableCommunicationStepSize="true"/>
+  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.2"/>
+  <ModelVariables>
+    <ScalarVariable name="t" valueReference="0" causality="output" variability="continuous" initial="calculated"
+        description="[s] the internal time"><Real/></ScalarVariable>
+    <ScalarVariable name="counter" valueReference="1" causality="output" variability="discrete"
+        initial="calculated" description="[1] 1, then one more at every whole second"><Integer/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="1" dependencies=""/><Unknown index="2" dependencies=""/></Outputs>
+    <InitialUnknowns><Unknown index="1"/><Unknown index="2"/></InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+_CRASHER_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="TfmuCrasher" guid="{0c6b1f64-3f0e-4d59-8d7e-2a4c9b1e7f21}"
+    generationTool="tests/conftest.py" variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="TfmuCrasher" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+    <ScalarVariable name="mode" valueReference="0" causality="parameter" variability="fixed" initial="exact"
+        description="[1] 0 none, 1 segfault, 2 abort, 3 _exit(7), 4 endless loop, 5 segfault at initialization">
+      <Integer start="0"/></ScalarVariable>
+    <ScalarVariable name="crash_time" valueReference="1" causality="parameter" variability="fixed" initial="exact"
+        description="[s] first step start time at which it happens"><Real start="1e300"/></ScalarVariable>
+    <ScalarVariable name="touch" valueReference="2" causality="parameter" variability="fixed" initial="exact"
+        description="[1] a file to create just before it happens (empty: none)"><String start=""/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="3" causality="input" variability="continuous"
+        description="[1] any input"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="4" causality="output" variability="continuous" initial="calculated"
+        description="[s] time at the end of the last step"><Real/></ScalarVariable>
+    <ScalarVariable name="u_seen" valueReference="5" causality="output" variability="continuous"
+        initial="calculated" description="[1] u at the last step"><Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="5" dependencies=""/><Unknown index="6" dependencies=""/></Outputs>
+    <InitialUnknowns><Unknown index="5"/><Unknown index="6"/></InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_c_fmu(source: Path, model_identifier: str, description: str, folder: Path) -> Path:
+    """An FMU of the C file `source` (compiled with gcc -shared against fmpy's FMI 2.0 headers) and the model
+    description `description`, written to `folder`; skips the test where gcc is missing."""
+    import fmpy
+
+    library = compile_c(source, folder / f"{model_identifier}.so")
+    fmu = folder / f"{model_identifier}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("modelDescription.xml", description)
+        zf.write(library, f"binaries/{fmpy.platform}/{model_identifier}.so")
+    return fmu
+
+
+def wrap_fmu(fmu: Path, dest: Path, wrapper: Path) -> Path:
+    """A copy of `fmu` at `dest` whose Linux library is the compiled tests/fmu_sources/tfmu_wrap.c `wrapper` (a
+    native FMU that forwards every call to the original, renamed <id>_inner.so, and crashes or hangs as the
+    environment's TFMU_WRAP_CRASH asks), its generationTool no longer pythonfmu's: the master supervises it."""
+    import fmpy
+
+    binaries = f"binaries/{fmpy.platform}/"
+    with zipfile.ZipFile(fmu) as zin:
+        model_id = ET.fromstring(zin.read("modelDescription.xml")).find("CoSimulation").get("modelIdentifier")
+        renamed = {f"{binaries}{model_id}.so": f"{binaries}{model_id}_inner.so",      # the project's loader
+                   f"{binaries}{model_id}_pythonfmu.so": f"{binaries}{model_id}_inner_pythonfmu.so"}
+        with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            for item in zin.infolist():
+                data = zin.read(item)
+                if item.filename == "modelDescription.xml":
+                    root = ET.fromstring(data)
+                    root.set("generationTool", f"tfmu_wrap around {root.get('generationTool')}")
+                    data = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+                zout.writestr(renamed.get(item.filename, item.filename), data)
+            zout.write(wrapper, f"{binaries}{model_id}.so")
+    return dest
+
+
+def compile_c(source: Path, library: Path) -> Path:
+    """`source` compiled with gcc into the shared library `library` (fmpy's FMI 2.0 headers); skips the test
+    where gcc is missing."""
+    import shutil
+    import subprocess
+
+    import fmpy
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip(f"gcc is not available to compile {source.name}")
+    proc = subprocess.run([gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
+                           f"-I{Path(fmpy.__file__).parent / 'c-code'}", str(source), "-o", str(library), "-lm",
+                           "-ldl"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return library
+
+
+@pytest.fixture(scope="session")
+def ssmr_fmu_dir_wrapped(ssmr_fmu_dir, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The SSMR FMUs with Reference.fmu wrapped in the native tests/fmu_sources/tfmu_wrap.c (`wrap_fmu`): set
+    TFMU_WRAP_CRASH in a run's environment to make it crash or hang."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("ssmr_fmus_wrapped")
+    wrapper = compile_c(TFMU_SOURCES / "tfmu_wrap.c", folder / "tfmu_wrap.so")
+    for fmu in ssmr_fmu_dir.glob("*.fmu"):
+        if fmu.name == "Reference.fmu":
+            wrap_fmu(fmu, folder / fmu.name, wrapper)
+        else:
+            shutil.copy2(fmu, folder / fmu.name)
+    wrapper.unlink()
+    return folder
+
+
+@pytest.fixture(scope="session")
+def tfmu_stair(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TfmuStair.fmu``: tests/fmu_sources/tfmu_stair.c compiled with gcc (a counter that ends the simulation at
+    t = 9 s, inside a communication step, reporting that time as fmi2LastSuccessfulTime)."""
+    return build_c_fmu(TFMU_SOURCES / "tfmu_stair.c", "TfmuStair", _STAIR_DESCRIPTION,
+                       tmp_path_factory.mktemp("tfmu_stair"))
+
+
+@pytest.fixture(scope="session")
+def tfmu_crasher(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TfmuCrasher.fmu``: tests/fmu_sources/tfmu_crasher.c compiled with gcc (a native clock that segfaults,
+    aborts, calls _exit or never returns inside doStep at its crash_time, as its parameter mode says)."""
+    return build_c_fmu(TFMU_SOURCES / "tfmu_crasher.c", "TfmuCrasher", _CRASHER_DESCRIPTION,
+                       tmp_path_factory.mktemp("tfmu_crasher"))
 
 
 # END master test FMUs
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN SSMR FMUs (owner: components; built once per session from the current sources, never from fmus/)
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _never_unload_fmu_libraries():
-    """fmpy's freeInstance dlcloses the FMU library; unloading a pythonfmu 0.7 library corrupts the heap and
-    the process aborts at exit (PythonFMU issue #228). The master never unloads; fmpy.simulate_fmu in tests
-    gets the same treatment here."""
-    import fmpy.fmi1
-
-    original = fmpy.fmi1._FMU.freeLibrary
-    fmpy.fmi1._FMU.freeLibrary = lambda self: None
-    yield
-    fmpy.fmi1._FMU.freeLibrary = original
 
 
 @pytest.fixture(scope="session")
@@ -242,27 +365,8 @@ def scenario_run(ssmr_fmu_dir):
 # END scenario runs
 
 
-# BEGIN process exit (owner: components)
-# pythonfmu 0.7's libraries can corrupt the heap when the interpreter hosting them is finalized (glibc aborts with
-# "corrupted double-linked list" once pytest is done; PythonFMU issue #228). After pytest has reported
-# everything, leave without finalization, keeping pytest's exit status.
-
-_EXIT_STATUS = [0]
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT_STATUS[0] = int(exitstatus)
-
-
 def pytest_unconfigure(config):
-    import os
-    import sys
-
-    if not hasattr(config, "workerinput"):  # not inside an xdist worker
-        if _SESSION_CACHE is not None:
-            import shutil
-            shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS[0])
-# END process exit
+    """The test run's own check cache is removed (the compiled model math it links to stays)."""
+    if _SESSION_CACHE is not None and not hasattr(config, "workerinput"):   # not inside an xdist worker
+        import shutil
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)

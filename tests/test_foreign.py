@@ -85,6 +85,46 @@ def test_the_row_at_the_end_is_kept_off_the_output_grid(tfmu, tfmu_foreign):
     np.testing.assert_allclose(result.frame["e.y"], [0.0, 0.02, 0.04, 0.05], rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("step, interval", [(0.2, 0.2), (0.4, 0.4), (1.0, 1.0), (0.2, 0.6)])
+def test_the_stair_ends_at_9_s_with_counter_10(tfmu_stair, step, interval):
+    """The Stair FMU (tests/fmu_sources/tfmu_stair.c, as the Reference FMUs' Stair): counter = 1 at t = 0, one
+    more at every whole second, and when it reaches 10, at t = 9 s, the FMU ends the simulation: doStep returns
+    fmi2Discard, fmi2Terminated is true and fmi2LastSuccessfulTime is 9. Run to 10 s, the rows are those of the
+    output grid before 9 s, each with counter floor(t) + 1, then one last row at t = 9.0 exactly with counter 10,
+    read after the discard at the time the FMU says it got to (FMI 2.0 section 4.2.3): on the output grid
+    (interval 0.2, 1, 0.6) or off it (0.4: 8.8, then 9.0, not 9.2); the run is a success, status ended_by_fmu.
+    Before the master asked fmi2GetRealStatus, the last row was the one at the start of the discarded step
+    (8.8, counter 9; with 1 s steps t = 8)."""
+    import math
+
+    system = System(instances=(Instance("s", tfmu_stair, step),), stop_time=10.0, output_interval=interval)
+    result = run_system(system)
+    assert result.success and result.status == "ended_by_fmu", result.message
+    assert "instance s ended the simulation at t=9 " in result.message
+    before = [k * interval for k in range(round(9.0 / interval + 0.5)) if k * interval < 9.0 - 1e-9]
+    expected_time = [*before, 9.0]
+    np.testing.assert_allclose(result.frame["time"], expected_time, rtol=0, atol=1e-12)
+    assert result.frame["time"].iloc[-1] == 9.0
+    assert list(result.frame["s.counter"]) == [math.floor(t + 1e-9) + 1 for t in expected_time]
+    assert result.frame["s.counter"].iloc[-1] == 10
+    np.testing.assert_allclose(result.frame["s.t"], expected_time, rtol=0, atol=1e-12)   # its internal time
+    if interval == step:   # the same rows as fmpy.simulate_fmu with that step (times to 1e-12: fmpy sums them)
+        import fmpy
+        theirs = fmpy.simulate_fmu(str(tfmu_stair), stop_time=10.0, output_interval=step)
+        np.testing.assert_allclose(result.frame["time"], theirs["time"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(result.frame["s.counter"], theirs["counter"])
+
+
+def test_the_last_row_holds_the_other_instances_at_the_tick(tfmu, tfmu_stair):
+    """Beside the counter, an integrator stepped (and read) before it in the tick of 8.8: the row at 9 s has
+    the integrator's value of 8.8, as the row at 8.8 (held between its steps), not its value after its step."""
+    system = System(instances=(Instance("plant", tfmu["integrator"], 0.4, {"u": 1.0, "x0": 0.0}),
+                               Instance("s", tfmu_stair, 0.4)), stop_time=10.0, output_interval=0.4)
+    frame = run_system(system).frame
+    assert list(frame["time"].iloc[-2:]) == [pytest.approx(8.8), 9.0] and list(frame["s.counter"].iloc[-2:]) == [9, 10]
+    assert frame["plant.x"].iloc[-1] == frame["plant.x"].iloc[-2] == pytest.approx(8.8)
+
+
 def test_a_discard_with_an_error_logged_stays_a_failure(tfmu, tfmu_foreign):
     result = run_system(ender_system(tfmu, tfmu_foreign, as_error=True))
     assert not result.success and result.status == "discard"

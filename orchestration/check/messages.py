@@ -49,7 +49,7 @@ def _note(text: str) -> Message:
 def messages(case, mode: Mode | str = Mode.ON, *, cache: bool | Path | str | None = True) -> Iterator[Message]:
     """The rate check's lines for a run of `case` at its rates (`Mode`); a failure of the check is one warning, never
     an exception (a stop signal stops it: `orchestration.engine.errors.Interrupted` and KeyboardInterrupt pass)."""
-    from orchestration.engine.errors import Interrupted
+    from orchestration.engine.errors import Interrupted, StepFailed
     mode = Mode(mode)
     if mode is Mode.OFF:
         yield _note("no rate check (SSMR_COSIM_HORIZON=off): these rates are not judged")
@@ -58,6 +58,8 @@ def messages(case, mode: Mode | str = Mode.ON, *, cache: bool | Path | str | Non
         yield from _lines(case, mode is Mode.ON, cache)
     except Interrupted:
         raise
+    except StepFailed as exc:          # its co-simulated start crashed or hung (the FMU's doing): the run will say too
+        yield _note(f"whole-horizon check stopped: {exc.message}; these rates are not judged")
     except Exception as exc:           # the check must never stop a run
         yield Message(Level.WARNING, f"the rate check failed ({type(exc).__name__}: {' '.join(str(exc).split())}): "
                                      "these rates are not judged")

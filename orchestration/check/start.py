@@ -80,6 +80,11 @@ def start_run(case, rates: Mapping[str, float], window: float | None = None) -> 
     seconds = time.perf_counter() - t0
     if res.status == "interrupted":
         raise res.error
+    if res.status in ("crashed", "timed_out"):   # the FMU, not the rates: no verdict
+        from orchestration.engine.errors import StepFailed
+        err = res.error
+        raise StepFailed(err.instance, err.time, err.status, f"the rate check's co-simulated start failed "
+                         f"({err.status}): {err.message}", err.call, err.cause)
     if not res.success:
         return StartRun("failed", window, math.nan, math.nan, "", seconds, res.message)
     frame = res.frame
@@ -106,7 +111,8 @@ class StartInBackground:
         child.close()
 
     def result(self) -> StartRun | None:
-        """The StartRun (raises what `start_run` raised, an `errors.Interrupted` for a stop signal)."""
+        """The StartRun (raises what `start_run` raised: an `errors.Interrupted` for a stop signal, its
+        `errors.StepFailed` for a crash or a call timeout)."""
         if self.proc is None:
             return start_run(*self.args)
         try:
@@ -117,6 +123,8 @@ class StartInBackground:
             self.proc.join(5.0)          # it ends by itself once it has sent (its FMU folders removed)
             if kind == "ok":
                 return value
+            if kind == "failed":
+                raise value
             from orchestration.engine.errors import Interrupted
             raise Interrupted(value) if kind == "interrupted" else RuntimeError(value)
         finally:
@@ -149,10 +157,12 @@ def _start_child(conn, case, rates, window) -> None:
     """The forked process: `start_run`, its StartRun (or what stopped it) sent back. The FMU folders it
     extracts are removed as it ends (a forked process ends without the interpreter's exit handlers)."""
     from orchestration.engine import unzip
-    from orchestration.engine.errors import Interrupted
+    from orchestration.engine.errors import Interrupted, StepFailed
     inherited = unzip.root()
     try:
         conn.send(("ok", start_run(case, rates, window)))
+    except StepFailed as exc:          # a crash or call timeout of its FMU: sent whole (it pickles)
+        conn.send(("failed", exc))
     except Interrupted as exc:
         conn.send(("interrupted", str(exc)))
     except KeyboardInterrupt as exc:
