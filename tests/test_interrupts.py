@@ -18,9 +18,13 @@ pytestmark = [pytest.mark.fmu, pytest.mark.slow]
 
 
 def _signal_once_cosimulating(argv, cwd: Path, env, tmp: Path, sig):
-    """Start ``python -m orchestration.cli ARGV``, send `sig` once a co-simulation has extracted its FMUs into
-    `tmp`; (process, stdout, stderr, seconds from the signal to the exit)."""
-    proc = subprocess.Popen([sys.executable, "-m", "orchestration.cli", *argv], cwd=cwd, env=env,
+    """Start the console script ``ssmr-cosim ARGV``, send `sig` once a co-simulation has extracted its FMUs into
+    `tmp`; (process, stdout, stderr, seconds from the signal to the exit). The console script, not ``python -m
+    orchestration.cli``: under ``-m`` CPython ends a process by SIGINT, whatever its exit code, once a
+    KeyboardInterrupt has passed through code run from a string (`run_eval_code_obj`), which a stop signal during
+    the rate check can do (a shell still sees 130)."""
+    script = Path(sys.executable).with_name("ssmr-cosim")
+    proc = subprocess.Popen([str(script) if script.exists() else "ssmr-cosim", *argv], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300

@@ -2,10 +2,10 @@
 
 Usage::
 
-    python tests/c_host/exit_soak.py fmus/Drive.fmu [--fmpy 500] [--c-host 100] [--valgrind 2] [--jobs 2]
+    python tests/c_host/exit_soak.py fmus/*.fmu [--fmpy 500] [--c-host 100] [--valgrind 2] [--stop-time 0.5]
 
-Two kinds of host, each running FMU (one of the project's FMUs: pythonfmu behind the project's loader) for 10 ms
-and ending as a host does, with nothing done to avoid the interpreter's or the C library's exit-time code:
+Two kinds of host, each running one FMU (the project's FMUs: pythonfmu behind the project's loader; the processes
+take the FMUs given in turn) for `--stop-time` seconds and ending as a host does, with nothing done to avoid the interpreter's or the C library's exit-time code:
 
 - fmpy: ``fmpy.simulate_fmu`` in a fresh interpreter, which frees the instance and unloads the library
   (``dlclose``: what used to corrupt the heap at exit, PythonFMU #228), then returns from ``main``;
@@ -42,8 +42,9 @@ MEMCHECK_ERROR = 99
 """valgrind's exit code on a memory error (``--error-exitcode``)."""
 
 FMPY_CODE = ("import sys, fmpy\n"
-             "result = fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, output_interval=0.001)\n"
-             "assert len(result) == 11, len(result)\n")
+             "stop = float(sys.argv[2])\n"
+             "result = fmpy.simulate_fmu(sys.argv[1], stop_time=stop, output_interval=0.001)\n"
+             "assert len(result) == round(stop / 0.001) + 1, len(result)\n")
 
 
 @dataclass
@@ -87,40 +88,53 @@ def compile_host(dest: Path) -> Path:
     return dest
 
 
-def run_fmpy(unzipped: Path) -> tuple[int, str]:
-    proc = subprocess.run([sys.executable, "-c", FMPY_CODE, str(unzipped)], capture_output=True, text=True,
-                          timeout=300)
+def run_fmpy(unzipped: Path, stop: float = 0.01) -> tuple[int, str]:
+    proc = subprocess.run([sys.executable, "-c", FMPY_CODE, str(unzipped), repr(stop)], capture_output=True,
+                          text=True, timeout=300)
     return proc.returncode, proc.stderr
 
 
-def run_c_host(host: Path, unzipped: Path, cwd: Path, valgrind: bool = False) -> tuple[int, str]:
+def run_c_host(host: Path, unzipped: Path, cwd: Path, valgrind: bool = False, stop: float = 0.01) -> tuple[int, str]:
     env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin")}   # no Python of its own: the loader starts one
     prefix = ["valgrind", "-q", f"--error-exitcode={MEMCHECK_ERROR}"] if valgrind else []
-    proc = subprocess.run([*prefix, str(host), str(unzipped), "0.001", "0.01", "-o", "r", "0"], capture_output=True,
+    proc = subprocess.run([*prefix, str(host), str(unzipped), "0.001", repr(stop), "-o", "r", _first_real(unzipped)],
+                          capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=600)
     return proc.returncode, proc.stderr
+
+
+def _first_real(unzipped: Path) -> str:
+    """The value reference of the FMU's first Real variable (modelDescription.xml), which the C host reads."""
+    import xml.etree.ElementTree as ET
+    root = ET.parse(unzipped / "modelDescription.xml").getroot()
+    return next(v.get("valueReference") for v in root.iter("ScalarVariable") if v.find("Real") is not None)
 
 
 KINDS = ("fmpy", "C host", "valgrind")
 
 
-def soak(fmu: Path, n_fmpy: int, n_c_host: int, n_valgrind: int = 0, jobs: int = 2,
-         quiet: bool = False) -> dict[str, Tally]:
-    """Run the processes (`jobs` at a time) and tally them per kind (`KINDS`: "valgrind" is the C host under
-    valgrind, skipped where valgrind is missing)."""
+def soak(fmu: Path | list[Path], n_fmpy: int, n_c_host: int, n_valgrind: int = 0, jobs: int = 2,
+         quiet: bool = False, stop: float = 0.01) -> dict[str, Tally]:
+    """Run the processes (`jobs` at a time; process i of a kind runs the FMU i modulo their number, for `stop`
+    seconds) and tally them per kind (`KINDS`: "valgrind" is the C host under valgrind, skipped where valgrind is
+    missing)."""
     tallies = {kind: Tally() for kind in KINDS}
+    fmus = [fmu] if isinstance(fmu, Path) else list(fmu)
     with tempfile.TemporaryDirectory(prefix="exit-soak-") as tmp:
         folder = Path(tmp)
-        unzipped = folder / "fmu"
-        with zipfile.ZipFile(fmu) as zf:
-            zf.extractall(unzipped)
+        unzipped = []
+        for k, one in enumerate(fmus):
+            unzipped.append(folder / f"fmu{k}")
+            with zipfile.ZipFile(one) as zf:
+                zf.extractall(unzipped[-1])
         host = compile_host(folder / "host") if n_c_host or n_valgrind else None
         if shutil.which("valgrind") is None:
             n_valgrind = 0
+        u = lambda i: unzipped[i % len(unzipped)]   # noqa: E731
         with ThreadPoolExecutor(jobs) as pool:
-            jobs_ = [("valgrind", pool.submit(run_c_host, host, unzipped, folder, True)) for _ in range(n_valgrind)]
-            jobs_ += [("fmpy", pool.submit(run_fmpy, unzipped)) for _ in range(n_fmpy)]
-            jobs_ += [("C host", pool.submit(run_c_host, host, unzipped, folder)) for _ in range(n_c_host)]
+            jobs_ = [("valgrind", pool.submit(run_c_host, host, u(i), folder, True, stop)) for i in range(n_valgrind)]
+            jobs_ += [("fmpy", pool.submit(run_fmpy, u(i), stop)) for i in range(n_fmpy)]
+            jobs_ += [("C host", pool.submit(run_c_host, host, u(i), folder, False, stop)) for i in range(n_c_host)]
             for i, (kind, job) in enumerate(jobs_, 1):
                 tallies[kind].add(*job.result())
                 if not quiet and i % 50 == 0:
@@ -130,17 +144,19 @@ def soak(fmu: Path, n_fmpy: int, n_c_host: int, n_valgrind: int = 0, jobs: int =
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("fmu", type=Path, help="a pythonfmu FMU built by the project whose value reference 0 is a Real output (Drive.fmu)")
+    parser.add_argument("fmu", type=Path, nargs="+",
+                        help="pythonfmu FMUs built by the project (fmus/*.fmu)")
     parser.add_argument("--fmpy", type=int, default=500, help="fmpy host processes (default 500)")
     parser.add_argument("--c-host", type=int, default=100, help="C host processes (default 100)")
     parser.add_argument("--valgrind", type=int, default=2,
                         help="C host processes under valgrind (default 2; about 6 s each; none without valgrind)")
     parser.add_argument("--jobs", type=int, default=2, help="processes at a time (default 2)")
+    parser.add_argument("--stop-time", type=float, default=0.5, help="seconds each process simulates (default 0.5)")
     args = parser.parse_args(argv)
     if shutil.which("valgrind") is None and args.valgrind:
         print("note: valgrind is not installed: no C host under valgrind", file=sys.stderr)
         args.valgrind = 0
-    tallies = soak(args.fmu, args.fmpy, args.c_host, args.valgrind, args.jobs)
+    tallies = soak(args.fmu, args.fmpy, args.c_host, args.valgrind, args.jobs, stop=args.stop_time)
     counts = dict(zip(KINDS, (args.fmpy, args.c_host, args.valgrind)))
     for kind, n in counts.items():
         print(tallies[kind].line(kind, n))
