@@ -27,6 +27,13 @@ from pathlib import Path
 CHILD = r"""
 import json, sys
 from pathlib import Path
+try:
+    from orchestration.compiled import use_model_math
+    use_model_math("auto")          # as the command line does first: the compiled model math if built
+except ImportError:                 # an older checkout: importing its analysis chose the compiled model math
+    import orchestration.analysis
+import modelmath.blocks
+math_mode = "compiled" if not modelmath.blocks.__file__.endswith(".py") else "python"
 from orchestration.engine.master import run_system
 from orchestration.runspec import RunOptions, resolve_run
 level, stop, fmu_dir, supervised = sys.argv[1], float(sys.argv[2]), sys.argv[3] or None, sys.argv[4] == "1"
@@ -40,7 +47,8 @@ for _ in range(3):
     ticks = round((resolved.system.stop_time - resolved.system.start_time) / res.base_step)
     got = ((res.wall_seconds - res.fmu_seconds) / ticks, res.overhead)
     best = got if best is None or got[0] < best[0] else best
-print(json.dumps({"per_tick": best[0], "share": best[1], "source": __import__("orchestration").__file__}))
+print(json.dumps({"per_tick": best[0], "share": best[1], "source": __import__("orchestration").__file__,
+                  "math": math_mode}))
 """
 
 
@@ -79,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         first = best[variants[0][0]]
         for name, _, _ in variants:
             b = best[name]
-            print(f"  {level:10s} {name:40s} {1e9 * b['per_tick']:8.1f} ns/tick  share {100 * b['share']:5.1f}%  "
+            print(f"  {level:10s} {name:34s} {b['math']:8s} {1e9 * b['per_tick']:8.1f} ns/tick  share "
+                  f"{100 * b['share']:5.1f}%  "
                   f"x{b['per_tick'] / first['per_tick']:.3f} per tick, x{b['share'] / first['share']:.3f} share",
                   flush=True)
     return 0
