@@ -411,6 +411,11 @@ def _study_record(study: Study, runs: list[StudyRun], resolved: list[ResolvedRun
     }
 
 
+_TLS_HINT = ("; for a TLS scheduler give the client's certificate, key and authority in Dask's configuration "
+             "(distributed.comm.tls.ca-file, distributed.comm.tls.client.cert and .key, e.g. as "
+             "DASK_DISTRIBUTED__COMM__TLS__CA_FILE=...; docs/sweep.md)")
+
+
 def _start_cluster(workers: int | None, scheduler: str | None, quiet: bool):
     """(client, cluster or None, number of workers)."""
     import dask
@@ -420,7 +425,10 @@ def _start_cluster(workers: int | None, scheduler: str | None, quiet: bool):
             client = Client(scheduler, timeout=20)
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"--scheduler {scheduler}: cannot connect ({exc}); start one with "
-                              "`dask scheduler` and `dask worker <address>`, or drop --scheduler") from None
+                              "`dask scheduler` and `dask worker <address>`, or drop --scheduler"
+                              + (_TLS_HINT if scheduler.startswith("tls://") else "")) from None
+        except (TypeError, ValueError) as exc:    # tls:// without certificates: "TLS expects a `ssl_context` ..."
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({exc}){_TLS_HINT}") from None
         n = len(client.scheduler_info(n_workers=-1)["workers"])
         if n == 0:
             client.close()
