@@ -115,11 +115,11 @@ def _printer(quiet: bool):
 
 def _run_one(resolved: ResolvedRun, out: Path, args: argparse.Namespace) -> ssmr_cosim.RunResult:
     """`ssmr_cosim.run` of a resolved run as the command line runs it (messages on stderr, files at `out`)."""
-    resolved = _with_call_timeout(resolved, getattr(args, "call_timeout", None))
     try:
         return ssmr_cosim.run(resolved, max_ticks=args.max_ticks, out=out, plot=not args.no_plot,
                               progress=not args.quiet and sys.stderr.isatty(), on_message=_printer(args.quiet),
-                              on_fmu_message=_print_message, command=" ".join(sys.argv))
+                              on_fmu_message=_print_message, command=" ".join(sys.argv),
+                              call_timeout=getattr(args, "call_timeout", None))
     except InterruptedAfterWriting as exc:   # written first, then interrupted
         print(f"CSV: {exc.csv}\nsidecar: {exc.sidecar}")
         raise

@@ -139,7 +139,8 @@ def run(source: str | Path | ResolvedRun = "paper-regulation-1", *, level: str |
         build: bool = True, max_ticks: int | None = DEFAULT_MAX_TICKS, out: str | Path | None = None,
         plot: bool = True, check: bool = True, progress: bool = False,
         on_message: Callable[[Message], None] | None = None,
-        on_fmu_message: Callable[[str, str, str], None] | None = None, command: str | None = None) -> RunResult:
+        on_fmu_message: Callable[[str, str, str], None] | None = None, command: str | None = None,
+        call_timeout: float | None = None) -> RunResult:
     """Check the rates, co-simulate, and (with `out`) write the CSV, its JSON sidecar and the figures.
 
     Parameters
@@ -163,6 +164,9 @@ def run(source: str | Path | ResolvedRun = "paper-regulation-1", *, level: str |
         ``orchestration.fmu`` logger).
     command : str, optional
         What the sidecar records as the command (default: this call).
+    call_timeout : float, optional
+        Seconds one FMU call may take before the run ends with status ``timed_out`` (the rows kept; the run is
+        then supervised: docs/interop.md section 5); overrides a system file's ``call_timeout``. Default: none.
 
     Returns
     -------
@@ -184,6 +188,11 @@ def run(source: str | Path | ResolvedRun = "paper-regulation-1", *, level: str |
     resolved = resolve(source, level=level, set=set, rates=rates, stop_time=stop_time,
                        output_interval=output_interval, scheme=scheme, fmu_dir=fmu_dir, build=build,
                        max_ticks=max_ticks)
+    if call_timeout is not None:
+        import dataclasses
+        from orchestration.engine.system import check_call_timeout
+        seconds = check_call_timeout(call_timeout, "call_timeout")
+        resolved = dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
     system, name, lv = resolved.system, resolved.name, resolved.level
     said: list[Message] = []
 

@@ -95,6 +95,19 @@ def test_a_call_that_does_not_return_ends_the_run_at_the_call_timeout(tfmu_crash
     assert side["failure"] == {"instance": "plant", "call": "fmi2DoStep", "time": 0.1, "cause": "call timeout"}
 
 
+def test_the_api_takes_a_call_timeout(tfmu_crasher, tmp_path):
+    """`ssmr_cosim.run(..., call_timeout=...)`: the same end as the option's, returned (not raised); a bad value
+    is refused naming the argument."""
+    import ssmr_cosim
+    (tmp_path / "s.toml").write_text(system_toml(crash_system(tfmu_crasher, LOOP)))
+    r = ssmr_cosim.run(tmp_path / "s.toml", call_timeout=0.5, check=False, out=tmp_path / "r.csv", plot=False)
+    assert not r.success and r.status == "timed_out" and len(r.frame) == 11
+    assert "instance plant did not return from fmi2DoStep at t=0.1 within the call timeout of 0.5 s" in r.message
+    assert json.loads((tmp_path / "r.json").read_text())["status"] == "timed_out"
+    with pytest.raises(ConfigError, match="call_timeout"):
+        ssmr_cosim.run(tmp_path / "s.toml", call_timeout=-1.0, check=False)
+
+
 def test_a_bad_call_timeout_is_a_usage_error(tfmu_crasher, tmp_path):
     code, text = _run(tmp_path, crash_system(tfmu_crasher, 0), "--call-timeout", "0")
     assert code == 2 and "Traceback" not in text, text
