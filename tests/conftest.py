@@ -21,7 +21,11 @@ else:
 
 from orchestration.compiled import use_model_math  # noqa: E402
 
-use_model_math("auto")   # as the command line does first: before any test module imports modelmath
+# As the command line does first: before any test module imports modelmath. Only in the process that runs the
+# tests: a sweep's worker that imports a test module (to unpickle a test's metric) imports this file too, and
+# there the sweep chooses (its FmuPlugin makes the client's choice).
+if os.environ.setdefault("SSMR_COSIM_TEST_PID", str(os.getpid())) == str(os.getpid()):
+    use_model_math("auto")
 
 # ---------------------------------------------------------------------------------------------------------------
 # BEGIN master test FMUs (owner: orchestration master; tests/test_master.py, tests/test_system.py)

@@ -148,6 +148,9 @@ class FmuPlugin(WorkerPlugin):
     def setup(self, worker: Any) -> None:
         """Choose the worker's model math, write every FMU not yet present into
         ``<worker local directory>/ssmr-fmus/<digest>/``."""
+        # a spawned worker starts with the client's sys.path, which holds the resources folder of every
+        # pythonfmu FMU the client instantiated: its modelmath (compiled, bundled) must not be the worker's
+        sys.path[:] = [p for p in sys.path if not _fmu_resources(p)]
         try:
             use_model_math("python" if self.model_math == "python" else "auto")
         except ConfigError as exc:      # a worker that imported modelmath already keeps it (the same numbers)
@@ -158,6 +161,12 @@ class FmuPlugin(WorkerPlugin):
             if not path.exists():
                 atomic_write(path, lambda f, data=data: f.write(data), binary=True, mkdir=True)
             _WORKER_FMUS[digest] = path
+
+
+def _fmu_resources(entry: str) -> bool:
+    """Whether a sys.path entry is the ``resources`` folder of an unzipped FMU."""
+    path = Path(entry) if entry else None
+    return path is not None and path.name == "resources" and (path.parent / "modelDescription.xml").is_file()
 
 
 @dataclass(frozen=True)
