@@ -68,22 +68,19 @@ def linearize_block(rhs: Callable | None, outputs: Callable, t: float, x: Sequen
         return (list(rhs(t, xx, uu)) if has_rhs else []) + [y[r] for r in rows]
     plus, minus, widths = [], [], []
     base = None if central else ev(x, u)
+
+    def column(v, j, at):    # one difference quotient's evaluations: v[j] moved, `at` evaluates the moved copy
+        h = rel * max(1.0, abs(v[j]))
+        vp, vm = v.copy(), v.copy()
+        vp[j] += h
+        vm[j] -= h if central else 0.0
+        plus.append(at(vp))
+        minus.append(at(vm) if central else base)
+        widths.append(2 * h if central else h)
     for j in range(nx):
-        h = rel * max(1.0, abs(x[j]))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += h
-        xm[j] -= h if central else 0.0
-        plus.append(ev(xp, u))
-        minus.append(ev(xm, u) if central else base)
-        widths.append(2 * h if central else h)
+        column(x, j, lambda xx: ev(xx, u))
     for j in cols:
-        h = rel * max(1.0, abs(u[j]))
-        up, um = u.copy(), u.copy()
-        up[j] += h
-        um[j] -= h if central else 0.0
-        plus.append(ev(x, up))
-        minus.append(ev(x, um) if central else base)
-        widths.append(2 * h if central else h)
+        column(u, j, lambda uu: ev(x, uu))
     nf = nx if has_rhs else 0
     width = nf + len(rows)
     if plus:
