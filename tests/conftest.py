@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # as orchestration/cli.py
@@ -374,3 +375,44 @@ def pytest_unconfigure(config):
     if _SESSION_CACHE is not None and not hasattr(config, "workerinput"):   # not inside an xdist worker
         import shutil
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# BEGIN external Dask clusters (owner: sweep; tests/test_sweep_engine.py, tests/test_sweep_tls.py)
+
+@contextlib.contextmanager
+def dask_cluster(folder: Path, env: Mapping[str, str], options=(), scheduler_options=(), security=None):
+    """A `dask scheduler` and two `dask worker` processes (one thread each) on 127.0.0.1, started with `env`
+    and `options` (both), `scheduler_options` (the scheduler only); yields the scheduler's address once both
+    workers have joined (`security`: the client's, for a TLS cluster), and ends them on exit."""
+    import json
+    import subprocess
+    import sys
+    import time
+    sched_file = folder / "scheduler.json"
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", *scheduler_options, "--host",
+                               "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file),
+                               *options], env=dict(env), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        for _ in range(2):
+            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads",
+                                           "1", "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1",
+                                           "--local-directory", str(folder), *options], env=dict(env),
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+        with Client(address, timeout=30, security=security) as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in reversed(procs):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+# END external Dask clusters

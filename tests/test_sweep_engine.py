@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import build_fmu_fresh
+from conftest import build_fmu_fresh, dask_cluster
 from test_sweep_study import MINIMAL
 from orchestration.cli import main
 from orchestration.engine.errors import EXIT_FAILED, EXIT_OK, ConfigError
@@ -198,38 +198,12 @@ def test_killed_worker_loses_only_its_run(tmp_path, crasher_system):
 @pytest.fixture(scope="module")
 def external_cluster(tmp_path_factory):
     """A `dask scheduler` and two `dask worker` processes (one thread each) on 127.0.0.1."""
-    folder = tmp_path_factory.mktemp("dask")
-    sched_file = folder / "scheduler.json"
     env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1",
                DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0",
                PYTHONPATH=os.pathsep.join([str(PROJECT), str(PROJECT / "components"),
                                            os.environ.get("PYTHONPATH", "")]))
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    procs = [subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)]
-    try:
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        address = json.loads(sched_file.read_text())["address"]
-        for _ in range(2):
-            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
-                                           "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                                           "--host", "127.0.0.1", "--local-directory", str(folder)],
-                                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from distributed import Client
-        with Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=60)
+    with dask_cluster(tmp_path_factory.mktemp("dask"), env) as address:
         yield address
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
 
 def test_minimal_study_on_an_external_cluster(tmp_path, ssmr_fmu_dir, external_cluster, capsys):

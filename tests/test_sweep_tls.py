@@ -9,10 +9,11 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+
+from conftest import dask_cluster
 
 pytestmark = pytest.mark.fmu
 
@@ -49,38 +50,15 @@ def tls_cluster(tmp_path_factory):
         pytest.skip("openssl is not installed")
     folder = tmp_path_factory.mktemp("dask_tls")
     cert, key = _certificate(folder)
-    sched_file = folder / "scheduler.json"
     tls = ["--tls-ca-file", str(cert), "--tls-cert", str(cert), "--tls-key", str(key)]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PROJECT), str(PROJECT / "components"),
                                                         os.environ.get("PYTHONPATH", "")]))
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--protocol", "tls", "--host",
-                               "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file),
-                               *tls], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    try:
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        address = json.loads(sched_file.read_text())["address"]
+    from distributed.security import Security
+    client = Security(tls_ca_file=str(cert), tls_client_cert=str(cert), tls_client_key=str(key),
+                      require_encryption=True)
+    with dask_cluster(folder, env, tls, ("--protocol", "tls"), client) as address:
         assert address.startswith("tls://"), address
-        for _ in range(2):
-            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads",
-                                           "1", "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1",
-                                           "--local-directory", str(folder), *tls], env=env,
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from distributed import Client
-        from distributed.security import Security
-        with Client(address, timeout=30, security=Security(tls_ca_file=str(cert), tls_client_cert=str(cert),
-                                                           tls_client_key=str(key), require_encryption=True)) as c:
-            c.wait_for_workers(2, timeout=60)
         yield address, cert, key
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
 
 def _sweep(tmp_path: Path, fmu_dir: Path, address: str, extra_env: dict[str, str]) -> subprocess.CompletedProcess:
