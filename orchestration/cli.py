@@ -246,12 +246,10 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    source, options = args.scenario, _run_kwargs(args)
-    if args.call_timeout is not None:     # for the rate check's co-simulated start
-        source, options = _with_call_timeout(ssmr_cosim.resolve(source, **options), args.call_timeout), {}
-    analysis = ssmr_cosim.analyze(source, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
+    analysis = ssmr_cosim.analyze(args.scenario, at=args.at or ["auto"], out_dir=args.out_dir, plot=not args.no_plot,
                                   rate_limits=not args.no_rates, per_instance=args.per_instance,
-                                  horizon=not args.no_horizon, summary=not args.quiet, **options)
+                                  horizon=not args.no_horizon, summary=not args.quiet,
+                                  call_timeout=args.call_timeout, **_run_kwargs(args))
     for line in analysis.lines:
         print(line)
     return EXIT_OK
@@ -386,14 +384,6 @@ def _seconds(text: str) -> float:
     except (ValueError, ConfigError) as exc:   # float('abc'), or not finite and > 0
         raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0 (for no limit, leave it out), "
                                          f"found {text!r}") from exc
-
-
-def _with_call_timeout(resolved: ResolvedRun, seconds: float | None) -> ResolvedRun:
-    """`resolved` with its system's call timeout `seconds` (unchanged when None)."""
-    import dataclasses
-    if seconds is None:
-        return resolved
-    return dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
 
 
 def _positive_int(text: str) -> int:

@@ -18,7 +18,7 @@ from . import ratecheck
 from .extras import require_extra
 from .options import Assignments, Rates
 from .ratecheck import Verdict
-from .runs import inputs, resolve
+from .runs import inputs, resolve, with_call_timeout
 
 __all__ = ["AnalysisResult", "analyze", "TABLES"]
 
@@ -71,7 +71,7 @@ def analyze(source: str | Path | ResolvedRun, *, at: Sequence[str] = ("auto",), 
             summary: bool = True, level: str | None = None, set: Assignments = None, rates: Rates = None,
             stop_time: float | None = None, output_interval: float | None = None, scheme: str | None = None,
             fmu_dir: str | Path | None = None, build: bool = True,
-            max_ticks: int | None = DEFAULT_MAX_TICKS) -> AnalysisResult:
+            max_ticks: int | None = DEFAULT_MAX_TICKS, call_timeout: float | None = None) -> AnalysisResult:
     """Analyze a scenario (or a system file of the project's FMUs) as ``ssmr-cosim analyze`` does.
 
     Parameters
@@ -83,6 +83,8 @@ def analyze(source: str | Path | ResolvedRun, *, at: Sequence[str] = ("auto",), 
         ``reference:T``, ``start``, ``csv:FILE@T``.
     out_dir : path-like, optional
         Output folder (default ``results/analysis/<name>``).
+    call_timeout : float, optional
+        Seconds one FMU call of the rate check's co-simulated starts may take (`run`'s `call_timeout`).
     plot : bool
         The Bode, Nyquist, pole-map and whole-run PNGs.
     rate_limits : bool
@@ -108,6 +110,7 @@ def analyze(source: str | Path | ResolvedRun, *, at: Sequence[str] = ("auto",), 
     resolved = resolve(source, level=level, set=set, rates=rates, stop_time=stop_time,
                        output_interval=output_interval, scheme=scheme, fmu_dir=fmu_dir, build=build,
                        max_ticks=max_ticks)
+    resolved = with_call_timeout(resolved, call_timeout)      # for the rate check's co-simulated starts
     folder = Path(out_dir) if out_dir else acli.RESULTS_DIR / resolved.name
     check_outputs([("output", folder / f"{resolved.level}_report.md")], inputs(resolved))
     if per_instance and not (horizon and rate_limits):

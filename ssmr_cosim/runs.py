@@ -133,6 +133,22 @@ def _log(message: Message) -> None:
     logger.log(logging.WARNING if message.kind == "warning" else logging.INFO, "%s", message)
 
 
+def with_call_timeout(resolved: ResolvedRun, seconds: float | None) -> ResolvedRun:
+    """`resolved` with its system's call timeout `seconds` [s] (unchanged when None).
+
+    Raises
+    ------
+    ConfigError
+        If `seconds` is not a finite number > 0.
+    """
+    if seconds is None:
+        return resolved
+    import dataclasses
+    from orchestration.engine.system import check_call_timeout
+    seconds = check_call_timeout(seconds, "call_timeout")
+    return dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
+
+
 def run(source: str | Path | ResolvedRun = "paper-regulation-1", *, level: str | None = None,
         set: Assignments = None, rates: Rates = None, stop_time: float | None = None,
         output_interval: float | None = None, scheme: str | None = None, fmu_dir: str | Path | None = None,
@@ -188,11 +204,7 @@ def run(source: str | Path | ResolvedRun = "paper-regulation-1", *, level: str |
     resolved = resolve(source, level=level, set=set, rates=rates, stop_time=stop_time,
                        output_interval=output_interval, scheme=scheme, fmu_dir=fmu_dir, build=build,
                        max_ticks=max_ticks)
-    if call_timeout is not None:
-        import dataclasses
-        from orchestration.engine.system import check_call_timeout
-        seconds = check_call_timeout(call_timeout, "call_timeout")
-        resolved = dataclasses.replace(resolved, system=dataclasses.replace(resolved.system, call_timeout=seconds))
+    resolved = with_call_timeout(resolved, call_timeout)
     system, name, lv = resolved.system, resolved.name, resolved.level
     said: list[Message] = []
 
